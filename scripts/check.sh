@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# What CI runs, and what to run before sending a change: installs the offscreen renderer's
+# system packages when missing (Mesa's lavapipe CPU Vulkan driver), then formats-checks, lints,
+# and runs every test. The rendering tests fail loudly if no wgpu adapter is found.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need=()
+ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 || need+=(mesa-vulkan-drivers)
+ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || need+=(libvulkan1)
+if [ ${#need[@]} -gt 0 ]; then
+  echo "installing ${need[*]} (offscreen rendering through lavapipe)"
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
+
+# Mesa's device-select layer complains about XDG_RUNTIME_DIR on headless machines; it is harmless.
+export NODEVICE_SELECT=1
+
+cargo fmt --all --check
+cargo clippy --locked --all-targets -- -D warnings
+cargo test --locked

@@ -1,0 +1,57 @@
+//! The command line: `grasphoi <command>`. Every command is a thin layer over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod metrics;
+
+/// grasphoi: full-body human–object reconstruction with finger-level grasps, the geometric core.
+#[derive(Debug, Parser)]
+#[command(name = "grasphoi", version, about, arg_required_else_help = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Hand–object metrics of two meshes: IV, PD, CPP, contact, Chamfer and F-score.
+    ///
+    /// The whole HAND mesh is the hand region. Both meshes are read in metres, in one frame.
+    Metrics {
+        /// Hand mesh (.glb, .gltf or .obj).
+        hand_mesh: PathBuf,
+        /// Object mesh (.glb, .gltf or .obj).
+        object_mesh: PathBuf,
+        /// Translate the object by X Y Z metres before measuring.
+        #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true)]
+        offset: Option<Vec<f32>>,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Parses the process arguments and runs the command; errors are printed to stderr.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Runs one parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Metrics { hand_mesh, object_mesh, offset, json } => {
+            let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));
+            metrics::run(&hand_mesh, &object_mesh, offset, json)
+        }
+    }
+}

@@ -1,0 +1,476 @@
+//! The triangle mesh every stage and metric works on.
+
+use std::collections::HashMap;
+
+use glam::{Affine3A, DVec3, Vec3};
+
+/// What is wrong with a mesh, found by [`TriMesh::sanity_check`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MeshError {
+    #[error("the mesh has no triangles")]
+    NoTriangles,
+    #[error("vertex {index} is not finite: {position:?}")]
+    NonFiniteVertex { index: usize, position: [f32; 3] },
+    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {num_vertices} vertices")]
+    IndexOutOfBounds { triangle: usize, index: u32, num_vertices: usize },
+}
+
+/// An indexed triangle mesh in metres.
+///
+/// `triangles` index into `positions`, counter-clockwise seen from outside for closed meshes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TriMesh {
+    /// One entry per vertex.
+    pub positions: Vec<Vec3>,
+    /// One entry per face: three indices into `positions`.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// An axis-aligned box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aabb {
+    pub min: Vec3,
+    pub max: Vec3,
+}
+
+impl Aabb {
+    /// The box around `points`, `None` when there are none.
+    pub fn from_points(points: impl IntoIterator<Item = Vec3>) -> Option<Self> {
+        let mut it = points.into_iter();
+        let first = it.next()?;
+        let (min, max) = it.fold((first, first), |(lo, hi), p| (lo.min(p), hi.max(p)));
+        Some(Self { min, max })
+    }
+
+    pub fn extent(&self) -> Vec3 {
+        self.max - self.min
+    }
+
+    pub fn center(&self) -> Vec3 {
+        0.5 * (self.min + self.max)
+    }
+
+    pub fn union(&self, other: &Self) -> Self {
+        Self { min: self.min.min(other.min), max: self.max.max(other.max) }
+    }
+
+    pub fn intersection(&self, other: &Self) -> Option<Self> {
+        let min = self.min.max(other.min);
+        let max = self.max.min(other.max);
+        (min.cmple(max).all()).then_some(Self { min, max })
+    }
+
+    pub fn expanded(&self, margin: f32) -> Self {
+        Self { min: self.min - Vec3::splat(margin), max: self.max + Vec3::splat(margin) }
+    }
+
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.cmpge(self.min).all() && p.cmple(self.max).all()
+    }
+}
+
+impl TriMesh {
+    pub fn new(positions: Vec<Vec3>, triangles: Vec<[u32; 3]>) -> Self {
+        Self { positions, triangles }
+    }
+
+    pub fn num_vertices(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn num_triangles(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// Checks what every query relies on: at least one triangle, finite vertices, indices in range.
+    pub fn sanity_check(&self) -> Result<(), MeshError> {
+        let Self { positions, triangles } = self;
+        if triangles.is_empty() {
+            return Err(MeshError::NoTriangles);
+        }
+        if let Some((index, p)) = positions.iter().enumerate().find(|(_, p)| !p.is_finite()) {
+            return Err(MeshError::NonFiniteVertex { index, position: p.to_array() });
+        }
+        for (t, tri) in triangles.iter().enumerate() {
+            if let Some(&index) = tri.iter().find(|&&i| i as usize >= positions.len()) {
+                return Err(MeshError::IndexOutOfBounds {
+                    triangle: t,
+                    index,
+                    num_vertices: positions.len(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The three corners of triangle `t`.
+    #[inline]
+    pub fn corners(&self, t: usize) -> [Vec3; 3] {
+        let [a, b, c] = self.triangles[t];
+        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+    }
+
+    pub fn aabb(&self) -> Option<Aabb> {
+        Aabb::from_points(self.positions.iter().copied())
+    }
+
+    /// Area of each triangle, one entry per face.
+    pub fn face_areas(&self) -> Vec<f32> {
+        (0..self.triangles.len())
+            .map(|t| {
+                let [a, b, c] = self.corners(t);
+                0.5 * (b - a).cross(c - a).length()
+            })
+            .collect()
+    }
+
+    pub fn surface_area(&self) -> f64 {
+        self.face_areas().iter().map(|&a| f64::from(a)).sum()
+    }
+
+    /// Unit normal of each triangle (zero for degenerate ones), one entry per face.
+    pub fn face_normals(&self) -> Vec<Vec3> {
+        (0..self.triangles.len())
+            .map(|t| {
+                let [a, b, c] = self.corners(t);
+                (b - a).cross(c - a).normalize_or_zero()
+            })
+            .collect()
+    }
+
+    /// Unit normal of each vertex: the angle-weighted mean of its faces' normals
+    /// (Thürmer & Wüthrich 1998), one entry per vertex; zero for vertices in no face.
+    pub fn vertex_normals(&self) -> Vec<Vec3> {
+        let mut acc = vec![Vec3::ZERO; self.positions.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let p = self.corners(t);
+            let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or_zero();
+            for k in 0..3 {
+                let e1 = (p[(k + 1) % 3] - p[k]).normalize_or_zero();
+                let e2 = (p[(k + 2) % 3] - p[k]).normalize_or_zero();
+                let angle = e1.dot(e2).clamp(-1.0, 1.0).acos();
+                acc[tri[k] as usize] += angle * n;
+            }
+        }
+        acc.into_iter().map(Vec3::normalize_or_zero).collect()
+    }
+
+    /// Signed enclosed volume by the divergence theorem (m³); positive for a closed,
+    /// outward-oriented mesh. Computed in f64 about the bounding-box centre.
+    pub fn signed_volume(&self) -> f64 {
+        let c = self.aabb().map_or(DVec3::ZERO, |b| b.center().as_dvec3());
+        (0..self.triangles.len())
+            .map(|t| {
+                let [a, b, d] = self.corners(t).map(|p| p.as_dvec3() - c);
+                a.dot(b.cross(d)) / 6.0
+            })
+            .sum()
+    }
+
+    /// This mesh with every vertex mapped by `a_from_self`.
+    pub fn transformed(&self, a_from_self: &Affine3A) -> Self {
+        Self {
+            positions: self.positions.iter().map(|&p| a_from_self.transform_point3(p)).collect(),
+            triangles: self.triangles.clone(),
+        }
+    }
+
+    pub fn translated(&self, offset: Vec3) -> Self {
+        Self {
+            positions: self.positions.iter().map(|&p| p + offset).collect(),
+            triangles: self.triangles.clone(),
+        }
+    }
+
+    /// Merges vertices with bit-identical positions (glTF and OBJ split vertices at UV and normal
+    /// seams) and drops triangles that become degenerate. Returns the welded mesh and, for each
+    /// old vertex, its new index.
+    pub fn welded(&self) -> (Self, Vec<u32>) {
+        let mut index_of: HashMap<[u32; 3], u32> = HashMap::with_capacity(self.positions.len());
+        let mut positions = Vec::new();
+        let remap: Vec<u32> = self
+            .positions
+            .iter()
+            .map(|p| {
+                // +0.0 and -0.0 are the same position.
+                let key = (*p + Vec3::ZERO).to_array().map(f32::to_bits);
+                *index_of.entry(key).or_insert_with(|| {
+                    positions.push(*p);
+                    (positions.len() - 1) as u32
+                })
+            })
+            .collect();
+        let triangles = self
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| remap[i as usize]))
+            .filter(|[a, b, c]| a != b && b != c && a != c)
+            .collect();
+        (Self { positions, triangles }, remap)
+    }
+
+    /// Appends `other` to this mesh.
+    pub fn append(&mut self, other: &Self) {
+        let base = self.positions.len() as u32;
+        self.positions.extend_from_slice(&other.positions);
+        self.triangles.extend(other.triangles.iter().map(|t| t.map(|i| i + base)));
+    }
+
+    /// The closed loops of boundary edges (edges used by one triangle), each as a vertex cycle
+    /// ordered as the edges run in their triangles. Empty for a closed mesh.
+    pub fn boundary_loops(&self) -> Vec<Vec<u32>> {
+        let mut count: HashMap<(u32, u32), i32> = HashMap::new();
+        for t in &self.triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                *count.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        // Directed boundary edges a -> b as they run in their triangle.
+        let mut next: HashMap<u32, Vec<u32>> = HashMap::new();
+        for t in &self.triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                if count[&(a.min(b), a.max(b))] == 1 {
+                    next.entry(a).or_default().push(b);
+                }
+            }
+        }
+        let mut starts: Vec<u32> = next.keys().copied().collect();
+        starts.sort_unstable();
+        let mut loops = Vec::new();
+        for start in starts {
+            while let Some(b) = next.get_mut(&start).and_then(Vec::pop) {
+                let mut cycle = vec![start];
+                let mut cur = b;
+                while cur != start {
+                    cycle.push(cur);
+                    match next.get_mut(&cur).and_then(Vec::pop) {
+                        Some(n) => cur = n,
+                        None => break, // A non-manifold boundary that does not close: keep the chain.
+                    }
+                }
+                loops.push(cycle);
+            }
+        }
+        loops
+    }
+
+    /// This mesh with every boundary loop closed by a fan around the loop's centroid, oriented
+    /// consistently with the surrounding triangles. The paper caps the wrist opening of the hand
+    /// (and any hole of an object) this way for inside/outside and volume queries only.
+    pub fn capped(&self) -> Self {
+        let mut out = self.clone();
+        for cycle in self.boundary_loops() {
+            if cycle.len() < 3 {
+                continue;
+            }
+            let centroid =
+                cycle.iter().map(|&i| self.positions[i as usize]).sum::<Vec3>() / cycle.len() as f32;
+            let c = out.positions.len() as u32;
+            out.positions.push(centroid);
+            for k in 0..cycle.len() {
+                let (a, b) = (cycle[k], cycle[(k + 1) % cycle.len()]);
+                // The boundary edge runs a -> b in its triangle; the cap must run b -> a.
+                out.triangles.push([b, a, c]);
+            }
+        }
+        out
+    }
+
+    /// A UV sphere of `radius` about `center`, `rings` latitude bands and `segments` longitudes;
+    /// closed and outward-oriented. Used by tests and benchmarks with analytic answers.
+    pub fn uv_sphere(center: Vec3, radius: f32, rings: u32, segments: u32) -> Self {
+        let rings = rings.max(2);
+        let segments = segments.max(3);
+        let mut positions = vec![center + Vec3::new(0.0, 0.0, radius)];
+        for r in 1..rings {
+            let theta = std::f32::consts::PI * r as f32 / rings as f32;
+            for s in 0..segments {
+                let phi = std::f32::consts::TAU * s as f32 / segments as f32;
+                positions.push(
+                    center
+                        + radius * Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()),
+                );
+            }
+        }
+        positions.push(center - Vec3::new(0.0, 0.0, radius));
+        let south = positions.len() as u32 - 1;
+        let ring = |r: u32, s: u32| 1 + (r - 1) * segments + (s % segments);
+        let mut triangles = Vec::new();
+        for s in 0..segments {
+            triangles.push([0, ring(1, s), ring(1, s + 1)]);
+            triangles.push([south, ring(rings - 1, s + 1), ring(rings - 1, s)]);
+        }
+        for r in 1..rings - 1 {
+            for s in 0..segments {
+                let (a, b, c, d) = (ring(r, s), ring(r, s + 1), ring(r + 1, s), ring(r + 1, s + 1));
+                triangles.push([a, c, d]);
+                triangles.push([a, d, b]);
+            }
+        }
+        Self { positions, triangles }
+    }
+
+    /// An icosphere: the icosahedron subdivided `levels` times and projected onto the sphere.
+    /// Nearly uniform triangles, closed and outward-oriented.
+    pub fn icosphere(center: Vec3, radius: f32, levels: u32) -> Self {
+        let t = (1.0 + 5f32.sqrt()) / 2.0;
+        let mut positions: Vec<Vec3> = [
+            [-1.0, t, 0.0],
+            [1.0, t, 0.0],
+            [-1.0, -t, 0.0],
+            [1.0, -t, 0.0],
+            [0.0, -1.0, t],
+            [0.0, 1.0, t],
+            [0.0, -1.0, -t],
+            [0.0, 1.0, -t],
+            [t, 0.0, -1.0],
+            [t, 0.0, 1.0],
+            [-t, 0.0, -1.0],
+            [-t, 0.0, 1.0],
+        ]
+        .iter()
+        .map(|&p| Vec3::from_array(p).normalize())
+        .collect();
+        let mut triangles: Vec<[u32; 3]> = vec![
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ];
+        for _ in 0..levels {
+            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+            let mut midpoint = |a: u32, b: u32, positions: &mut Vec<Vec3>| {
+                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                    positions.push((positions[a as usize] + positions[b as usize]).normalize());
+                    positions.len() as u32 - 1
+                })
+            };
+            let mut next = Vec::with_capacity(triangles.len() * 4);
+            for [a, b, c] in triangles {
+                let ab = midpoint(a, b, &mut positions);
+                let bc = midpoint(b, c, &mut positions);
+                let ca = midpoint(c, a, &mut positions);
+                next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+            }
+            triangles = next;
+        }
+        for p in &mut positions {
+            *p = center + radius * *p;
+        }
+        Self { positions, triangles }
+    }
+
+    /// An axis-aligned box from `min` to `max`, closed and outward-oriented (12 triangles).
+    pub fn cuboid(min: Vec3, max: Vec3) -> Self {
+        let positions = (0..8)
+            .map(|i| {
+                Vec3::new(
+                    if i & 1 == 0 { min.x } else { max.x },
+                    if i & 2 == 0 { min.y } else { max.y },
+                    if i & 4 == 0 { min.z } else { max.z },
+                )
+            })
+            .collect();
+        let triangles = vec![
+            [0, 2, 3],
+            [0, 3, 1], // -z
+            [4, 5, 7],
+            [4, 7, 6], // +z
+            [0, 1, 5],
+            [0, 5, 4], // -y
+            [2, 6, 7],
+            [2, 7, 3], // +y
+            [0, 4, 6],
+            [0, 6, 2], // -x
+            [1, 3, 7],
+            [1, 7, 5], // +x
+        ];
+        Self { positions, triangles }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sanity_check_names_the_problem() {
+        let mut m = TriMesh::cuboid(Vec3::ZERO, Vec3::ONE);
+        assert_eq!(m.sanity_check(), Ok(()));
+        m.triangles[3][1] = 99;
+        assert_eq!(
+            m.sanity_check(),
+            Err(MeshError::IndexOutOfBounds { triangle: 3, index: 99, num_vertices: 8 })
+        );
+        m.positions[2].x = f32::NAN;
+        m.triangles[3][1] = 0;
+        assert!(matches!(m.sanity_check(), Err(MeshError::NonFiniteVertex { index: 2, .. })));
+        assert_eq!(TriMesh::default().sanity_check(), Err(MeshError::NoTriangles));
+    }
+
+    #[test]
+    fn closed_primitives_have_analytic_volume_and_no_boundary() {
+        let cube = TriMesh::cuboid(Vec3::ZERO, Vec3::new(1.0, 2.0, 3.0));
+        assert!((cube.signed_volume() - 6.0).abs() < 1e-9);
+        assert!((cube.surface_area() - 22.0).abs() < 1e-6);
+        assert!(cube.boundary_loops().is_empty());
+        let r = 0.05_f64;
+        let ico = TriMesh::icosphere(Vec3::ZERO, r as f32, 4);
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * r.powi(3);
+        // A level-4 icosphere is inscribed in the sphere: its volume is a bit smaller.
+        let rel = ico.signed_volume() / exact;
+        assert!(rel < 1.0 && rel > 0.995, "icosphere volume ratio {rel}");
+        assert!(ico.boundary_loops().is_empty());
+        let uv = TriMesh::uv_sphere(Vec3::ZERO, 1.0, 16, 32);
+        assert!(uv.signed_volume() > 0.0 && uv.boundary_loops().is_empty());
+    }
+
+    #[test]
+    fn vertex_normals_of_a_sphere_point_outwards() {
+        let s = TriMesh::icosphere(Vec3::new(1.0, 2.0, 3.0), 0.5, 3);
+        for (p, n) in s.positions.iter().zip(s.vertex_normals()) {
+            let radial = (*p - Vec3::new(1.0, 2.0, 3.0)).normalize();
+            assert!(n.dot(radial) > 0.999, "normal {n} vs radial {radial}");
+        }
+    }
+
+    #[test]
+    fn welding_merges_seams_and_capping_closes_holes() {
+        // Two triangles of a square that share an edge but not vertex indices.
+        let m = TriMesh::new(
+            vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::X, Vec3::new(1.0, 1.0, 0.0), Vec3::Y],
+            vec![[0, 1, 2], [3, 4, 5]],
+        );
+        let (w, remap) = m.welded();
+        assert_eq!(w.num_vertices(), 4);
+        assert_eq!(remap, vec![0, 1, 2, 1, 3, 2]);
+        assert_eq!(w.boundary_loops().len(), 1);
+        assert_eq!(w.boundary_loops()[0].len(), 4);
+
+        // A cube with its top removed: one 4-vertex boundary loop; capping restores the volume.
+        let mut open = TriMesh::cuboid(Vec3::ZERO, Vec3::ONE);
+        open.triangles.drain(2..4);
+        assert_eq!(open.boundary_loops().len(), 1);
+        let capped = open.capped();
+        assert!(capped.boundary_loops().is_empty());
+        assert!((capped.signed_volume() - 1.0).abs() < 1e-6, "capped volume {}", capped.signed_volume());
+    }
+}

@@ -1,0 +1,23 @@
+//! Geometry core: triangle meshes and the queries every stage and metric stands on.
+//!
+//! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
+//! - [`load`]: GLB/glTF and OBJ loaders.
+//! - [`sample`]: area-uniform, seeded surface sampling.
+//! - [`query`]: BVH queries through parry3d: closest point on a mesh, all hits along a ray.
+//! - [`winding`]: generalized winding numbers, exact and hierarchical.
+//! - [`sdf`]: signed distance (closest point + winding sign) and the object SDF grid.
+
+mod bvh;
+pub mod load;
+pub mod mesh;
+pub mod query;
+pub mod sample;
+pub mod sdf;
+pub mod winding;
+
+pub use load::{LoadError, LoadOptions, load_mesh};
+pub use mesh::{Aabb, MeshError, TriMesh};
+pub use query::{ClosestPoint, MeshBvh, RayHit};
+pub use sample::{SurfaceSample, sample_surface};
+pub use sdf::{MeshSdf, SignedDistance};
+pub use winding::WindingNumber;

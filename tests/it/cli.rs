@@ -1,0 +1,79 @@
+//! The command line, run as a user runs it.
+
+use std::process::Command;
+
+use crate::geometry::asset;
+
+fn grasphoi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_grasphoi"))
+}
+
+#[test]
+fn metrics_json_has_the_documented_keys() {
+    let out = grasphoi()
+        .args(["metrics", "--json", "--offset", "0", "-0.05", "0"])
+        .arg(asset("makehuman_cc0/makehuman_hand_right.glb"))
+        .arg(asset("robosuite_objects/lemon.obj"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "iv_cm3",
+        "iv_obman_cm3",
+        "pd_mean_mm",
+        "pd_max_mm",
+        "cpp_percent",
+        "contact",
+        "chamfer_mm",
+        "fscore_5mm",
+        "hand_vertices",
+        "object_faces",
+    ] {
+        assert!(v.get(key).is_some(), "missing key {key} in {v}");
+    }
+    assert_eq!(v["hand_vertices"], 1596);
+    assert_eq!(v["object_faces"], 528);
+}
+
+#[test]
+fn metrics_table_and_offset_move_the_object() {
+    let run = |offset: &str| {
+        let out = grasphoi()
+            .args(["metrics", "--json", "--offset", offset, "0", "0"])
+            .arg(asset("robosuite_objects/can.obj"))
+            .arg(asset("robosuite_objects/can.obj"))
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    // The can against itself overlaps fully; 20 cm away not at all.
+    assert!(run("0")["iv_cm3"].as_f64().unwrap() > 100.0);
+    assert_eq!(run("0.2")["iv_cm3"].as_f64().unwrap(), 0.0);
+    let table = grasphoi()
+        .arg("metrics")
+        .arg(asset("robosuite_objects/can.obj"))
+        .arg(asset("robosuite_objects/lemon.obj"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert!(table.status.success() && text.contains("CPP") && text.contains("cm³"), "{text}");
+}
+
+#[test]
+fn bad_files_give_a_clear_error_naming_the_file() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let broken = dir.join("broken.obj");
+    std::fs::write(&broken, "v 0 0 0\nf 1 2 3\n").unwrap();
+    for bad in [dir.join("missing.glb"), broken.clone()] {
+        let out =
+            grasphoi().arg("metrics").arg(&bad).arg(asset("robosuite_objects/can.obj")).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert!(err.contains(bad.file_name().unwrap().to_str().unwrap()), "error names the file: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

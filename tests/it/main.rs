@@ -1,0 +1,9 @@
+//! The one integration-test binary: every integration test is a module here, so wgpu, egui and
+//! gltf are linked once.
+
+mod cli;
+mod geometry;
+mod metrics;
+mod render;
+mod shaders;
+mod snapshot;
