@@ -1,1 +1,62 @@
-fn main() {}
+//! Geometry benchmarks: hierarchical winding-number queries and the object SDF grid build, on
+//! the bundled object assets and on a 20k-face icosphere.
+//!
+//! `cargo bench --bench geometry`; sample sizes are small so the whole file runs in about a minute.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use glam::Vec3;
+use grasphoi::geometry::{LoadOptions, TriMesh, WindingNumber, load_mesh};
+use grasphoi::math::Rng;
+
+/// The meshes benchmarked: two real assets and the level-5 icosphere (20,480 faces).
+fn meshes() -> Vec<(&'static str, TriMesh)> {
+    let asset = |rel: &str| {
+        let path = format!("{}/assets/{rel}", env!("CARGO_MANIFEST_DIR"));
+        load_mesh(&path, LoadOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+    };
+    vec![
+        ("gelatin_box", asset("ycb_gelatin_box/009_gelatin_box.obj")),
+        ("soccerball", asset("pybullet_objects/soccerball.obj")),
+        ("icosphere20k", TriMesh::icosphere(Vec3::ZERO, 0.05, 5)),
+    ]
+}
+
+/// `n` seeded points uniform in the mesh's bounding box padded by a quarter of its size.
+fn query_points(mesh: &TriMesh, n: usize) -> Vec<Vec3> {
+    let b = mesh.aabb().expect("non-empty mesh");
+    let pad = 0.25 * b.extent().max_element();
+    let (lo, hi) = (b.min - pad, b.max + pad);
+    let mut rng = Rng::new(7);
+    (0..n)
+        .map(|_| {
+            Vec3::new(
+                rng.uniform(f64::from(lo.x), f64::from(hi.x)) as f32,
+                rng.uniform(f64::from(lo.y), f64::from(hi.y)) as f32,
+                rng.uniform(f64::from(lo.z), f64::from(hi.z)) as f32,
+            )
+        })
+        .collect()
+}
+
+fn winding(c: &mut Criterion) {
+    const N: usize = 20_000;
+    let mut g = c.benchmark_group("winding_query");
+    g.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(2));
+    g.throughput(Throughput::Elements(N as u64));
+    for (name, mesh) in meshes() {
+        let points = query_points(&mesh, N);
+        for beta in [2.0, WindingNumber::DEFAULT_BETA, 3.0] {
+            let wn = WindingNumber::with_accuracy(&mesh, beta);
+            g.bench_with_input(BenchmarkId::new(format!("{name}/beta{beta}"), mesh.num_triangles()), &points, |b, pts| {
+                b.iter(|| pts.iter().map(|&p| wn.query(black_box(p))).sum::<f64>())
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, winding);
+criterion_main!(benches);

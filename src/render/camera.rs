@@ -78,25 +78,13 @@ impl Camera {
 
     /// Checks what [`Self::clip_from_camera`] relies on.
     pub fn validate(&self) -> Result<(), RenderError> {
-        let Self {
-            fx,
-            fy,
-            cx,
-            cy,
-            width,
-            height,
-            near,
-            far,
-            camera_from_world,
-        } = *self;
+        let Self { fx, fy, cx, cy, width, height, near, far, camera_from_world } = *self;
         let invalid = |reason: String| Err(RenderError::InvalidCamera { reason });
         if width == 0 || height == 0 {
             return invalid(format!("empty image size {width}x{height}"));
         }
         if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-            return invalid(format!(
-                "focal lengths must be positive, got fx={fx}, fy={fy}"
-            ));
+            return invalid(format!("focal lengths must be positive, got fx={fx}, fy={fy}"));
         }
         if !(cx.is_finite() && cy.is_finite()) {
             return invalid(format!("principal point is not finite: ({cx}, {cy})"));
@@ -124,15 +112,7 @@ impl Camera {
     /// The mapping keeps triangle winding as seen in the image, but the mesh pipeline does not
     /// cull, so this does not matter for drawing.
     pub fn clip_from_camera(&self) -> Mat4 {
-        let Self {
-            fx,
-            fy,
-            cx,
-            cy,
-            near,
-            far,
-            ..
-        } = *self;
+        let Self { fx, fy, cx, cy, near, far, .. } = *self;
         let (w, h) = (self.width as f32, self.height as f32);
         let depth_scale = far / (far - near);
         Mat4::from_cols(
@@ -184,13 +164,7 @@ pub struct Orbit {
 impl Default for Orbit {
     /// A three-quarter view from slightly above, Y up, 35° vertical field of view.
     fn default() -> Self {
-        Self {
-            yaw: 0.6,
-            pitch: 0.35,
-            up: Vec3::Y,
-            fov_y: 35f32.to_radians(),
-            margin: 1.05,
-        }
+        Self { yaw: 0.6, pitch: 0.35, up: Vec3::Y, fov_y: 35f32.to_radians(), margin: 1.05 }
     }
 }
 
@@ -198,11 +172,7 @@ impl Orbit {
     /// Unit vector from the target towards the eye.
     pub fn eye_direction(&self) -> Vec3 {
         let up = self.up.normalize_or(Vec3::Y);
-        let reference = if up.dot(Vec3::Z).abs() < 0.9 {
-            Vec3::Z
-        } else {
-            Vec3::X
-        };
+        let reference = if up.dot(Vec3::Z).abs() < 0.9 { Vec3::Z } else { Vec3::X };
         let front = (reference - reference.dot(up) * up).normalize();
         let side = up.cross(front);
         let (sin_yaw, cos_yaw) = self.yaw.sin_cos();
@@ -221,16 +191,11 @@ pub fn camera_from_world_looking_at(eye: Vec3, target: Vec3, up: Vec3) -> Affine
     // Right-handed camera frame: right = down × forward, down = forward × right.
     let mut right = down.cross(forward);
     if right.length_squared() < 1e-12 {
-        let fallback = if forward.dot(Vec3::X).abs() < 0.9 {
-            Vec3::X
-        } else {
-            Vec3::Y
-        };
+        let fallback = if forward.dot(Vec3::X).abs() < 0.9 { Vec3::X } else { Vec3::Y };
         right = fallback - fallback.dot(forward) * forward;
     }
     let right = right.normalize();
     let down = forward.cross(right);
-    let world_from_camera =
-        Affine3A::from_mat3_translation(Mat3::from_cols(right, down, forward), eye);
+    let world_from_camera = Affine3A::from_mat3_translation(Mat3::from_cols(right, down, forward), eye);
     world_from_camera.inverse()
 }

@@ -44,9 +44,7 @@ impl RenderContext {
                 Err(error) => last_error = Some(error),
             }
         }
-        Err(last_error.unwrap_or_else(|| RenderError::NoAdapter {
-            backends: format!("{backends:?}"),
-        }))
+        Err(last_error.unwrap_or_else(|| RenderError::NoAdapter { backends: format!("{backends:?}") }))
     }
 
     /// Requests a device from `adapter` with downlevel limits.
@@ -57,28 +55,14 @@ impl RenderContext {
             required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
             ..Default::default()
         };
-        let (device, queue) =
-            pollster::block_on(adapter.request_device(&descriptor)).map_err(|source| {
-                RenderError::RequestDevice {
-                    adapter: adapter_info.name.clone(),
-                    source,
-                }
-            })?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&descriptor))
+            .map_err(|source| RenderError::RequestDevice { adapter: adapter_info.name.clone(), source })?;
         Ok(Self::from_device(device, queue, adapter_info))
     }
 
     /// Wraps a device somebody else created (for example the editor window's).
-    pub fn from_device(
-        device: wgpu::Device,
-        queue: wgpu::Queue,
-        adapter_info: wgpu::AdapterInfo,
-    ) -> Self {
-        Self {
-            device,
-            queue,
-            adapter_info,
-            offscreen_mesh_renderer: OnceLock::new(),
-        }
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Self {
+        Self { device, queue, adapter_info, offscreen_mesh_renderer: OnceLock::new() }
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -96,21 +80,13 @@ impl RenderContext {
 
     /// One line for logs, e.g. `llvmpipe (LLVM 15.0.6, 256 bits) [Vulkan, Cpu, driver llvmpipe]`.
     pub fn adapter_summary(&self) -> String {
-        let wgpu::AdapterInfo {
-            name,
-            backend,
-            device_type,
-            driver,
-            driver_info,
-            ..
-        } = &self.adapter_info;
+        let wgpu::AdapterInfo { name, backend, device_type, driver, driver_info, .. } = &self.adapter_info;
         format!("{name} [{backend:?}, {device_type:?}, driver {driver} {driver_info}]")
     }
 
     /// The mesh pipeline for offscreen targets ([`OFFSCREEN_COLOUR_FORMAT`]), built once.
     pub fn offscreen_mesh_renderer(&self) -> &MeshRenderer {
-        self.offscreen_mesh_renderer
-            .get_or_init(|| MeshRenderer::new(&self.device, OFFSCREEN_COLOUR_FORMAT))
+        self.offscreen_mesh_renderer.get_or_init(|| MeshRenderer::new(&self.device, OFFSCREEN_COLOUR_FORMAT))
     }
 }
 

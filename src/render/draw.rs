@@ -15,10 +15,7 @@ pub struct MeshDraw<'a> {
 impl<'a> MeshDraw<'a> {
     /// `mesh` at the world origin, unrotated.
     pub fn new(mesh: &'a GpuMesh) -> Self {
-        Self {
-            mesh,
-            world_from_object: Affine3A::IDENTITY,
-        }
+        Self { mesh, world_from_object: Affine3A::IDENTITY }
     }
 }
 

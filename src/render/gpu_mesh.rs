@@ -45,32 +45,20 @@ impl CpuMesh {
     /// `mesh` with one colour per vertex (`colours` must have one entry per vertex; checked by
     /// [`Self::sanity_check`]).
     pub fn from_tri_mesh_with_colours(mesh: &TriMesh, colours: Vec<Rgba8>) -> Self {
-        Self {
-            colours,
-            ..Self::from_tri_mesh(mesh, [0; 4])
-        }
+        Self { colours, ..Self::from_tri_mesh(mesh, [0; 4]) }
     }
 
     /// Checks what the upload relies on: triangles exist, attributes have one entry per vertex,
     /// indices are in range and positions and normals are finite.
     pub fn sanity_check(&self) -> Result<(), RenderError> {
-        let Self {
-            positions,
-            normals,
-            colours,
-            triangles,
-        } = self;
+        let Self { positions, normals, colours, triangles } = self;
         let num_vertices = positions.len();
         if triangles.is_empty() {
             return Err(RenderError::EmptyMesh);
         }
         for (attribute, len) in [("normals", normals.len()), ("colours", colours.len())] {
             if len != num_vertices {
-                return Err(RenderError::AttributeLength {
-                    attribute,
-                    len,
-                    num_vertices,
-                });
+                return Err(RenderError::AttributeLength { attribute, len, num_vertices });
             }
         }
         if let Some(index) =
@@ -80,11 +68,7 @@ impl CpuMesh {
         }
         for (triangle, tri) in triangles.iter().enumerate() {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= num_vertices) {
-                return Err(RenderError::IndexOutOfBounds {
-                    triangle,
-                    index,
-                    num_vertices,
-                });
+                return Err(RenderError::IndexOutOfBounds { triangle, index, num_vertices });
             }
         }
         Ok(())
@@ -143,14 +127,8 @@ impl GpuMesh {
             contents: bytemuck::cast_slice(&mesh.triangles),
             usage: wgpu::BufferUsages::INDEX,
         });
-        let aabb =
-            Aabb::from_points(mesh.positions.iter().copied()).ok_or(RenderError::EmptyMesh)?;
-        Ok(Self {
-            vertex_buffer,
-            index_buffer,
-            index_count: 3 * mesh.triangles.len() as u32,
-            aabb,
-        })
+        let aabb = Aabb::from_points(mesh.positions.iter().copied()).ok_or(RenderError::EmptyMesh)?;
+        Ok(Self { vertex_buffer, index_buffer, index_count: 3 * mesh.triangles.len() as u32, aabb })
     }
 
     /// Box around the vertices, object frame.

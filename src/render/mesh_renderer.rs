@@ -127,13 +127,7 @@ impl MeshRenderer {
         });
         let alignment = u64::from(device.limits().min_uniform_buffer_offset_alignment);
         let draw_stride = (size_of::<DrawUniform>() as u64).next_multiple_of(alignment);
-        Self {
-            pipeline,
-            frame_layout,
-            draw_layout,
-            colour_format,
-            draw_stride,
-        }
+        Self { pipeline, frame_layout, draw_layout, colour_format, draw_stride }
     }
 
     /// The colour format of targets this pipeline can draw into.
@@ -150,18 +144,10 @@ impl MeshRenderer {
         draws: &[MeshDraw<'_>],
     ) -> Result<PreparedMeshes, RenderError> {
         camera.validate()?;
-        let Lighting {
-            ambient,
-            key,
-            to_key_light_in_camera,
-            headlight,
-        } = *lighting;
+        let Lighting { ambient, key, to_key_light_in_camera, headlight } = *lighting;
         let frame = FrameUniform {
             clip_from_camera: camera.clip_from_camera().to_cols_array_2d(),
-            to_key_light_in_camera: to_key_light_in_camera
-                .normalize_or_zero()
-                .extend(0.0)
-                .to_array(),
+            to_key_light_in_camera: to_key_light_in_camera.normalize_or_zero().extend(0.0).to_array(),
             light_strengths: [ambient, key, headlight, 0.0],
         };
         let frame_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -197,10 +183,7 @@ impl MeshRenderer {
         let frame_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("mesh frame"),
             layout: &self.frame_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: frame_buffer.as_entire_binding(),
-            }],
+            entries: &[wgpu::BindGroupEntry { binding: 0, resource: frame_buffer.as_entire_binding() }],
         });
         let draw_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("mesh draws"),
@@ -224,11 +207,7 @@ impl MeshRenderer {
                 uniform_offset: (i * stride) as u32,
             })
             .collect();
-        Ok(PreparedMeshes {
-            frame_bind_group,
-            draw_bind_group,
-            draws,
-        })
+        Ok(PreparedMeshes { frame_bind_group, draw_bind_group, draws })
     }
 
     /// Records the draws of `prepared` into `pass`, whose colour target must have

@@ -23,9 +23,9 @@
 //! [`render_mesh_to_image`] strings all of it together for one mesh.
 //!
 //! ```text
-//! TriMesh ─► CpuMesh ─► GpuMesh ─┐
-//!                 Camera, Lighting ─► MeshRenderer::prepare ─► paint (render pass)
-//!                                                  OffscreenTarget ─► readback ─► RgbaImage
+//! TriMesh ─► CpuMesh ─► GpuMesh ─► MeshDraw ─┐
+//!                     Camera, Lighting ──────┴─► MeshRenderer::prepare ─► PreparedMeshes
+//! OffscreenTarget::render: clear, MeshRenderer::paint(PreparedMeshes) ─► read_rgba ─► RgbaImage
 //! ```
 
 pub mod camera;

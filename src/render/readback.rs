@@ -13,16 +13,12 @@ pub fn read_rgba8_texture(
     texture: &wgpu::Texture,
 ) -> Result<image::RgbaImage, RenderError> {
     let format = texture.format();
-    if !matches!(
-        format,
-        wgpu::TextureFormat::Rgba8Unorm | wgpu::TextureFormat::Rgba8UnormSrgb
-    ) {
+    if !matches!(format, wgpu::TextureFormat::Rgba8Unorm | wgpu::TextureFormat::Rgba8UnormSrgb) {
         return Err(RenderError::UnsupportedReadbackFormat { format });
     }
     let (width, height) = (texture.width(), texture.height());
     let unpadded_bytes_per_row = 4 * width;
-    let padded_bytes_per_row =
-        unpadded_bytes_per_row.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+    let padded_bytes_per_row = unpadded_bytes_per_row.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
     let device = ctx.device();
     let buffer = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("readback"),
@@ -30,9 +26,8 @@ pub fn read_rgba8_texture(
         usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
         mapped_at_creation: false,
     });
-    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-        label: Some("readback"),
-    });
+    let mut encoder =
+        device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
     encoder.copy_texture_to_buffer(
         texture.as_image_copy(),
         wgpu::TexelCopyBufferInfo {
@@ -43,11 +38,7 @@ pub fn read_rgba8_texture(
                 rows_per_image: Some(height),
             },
         },
-        wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
-        },
+        wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
     );
     ctx.queue().submit([encoder.finish()]);
 
@@ -58,9 +49,7 @@ pub fn read_rgba8_texture(
         let _ = sender.send(result);
     });
     device.poll(wgpu::PollType::wait_indefinitely())?;
-    receiver
-        .recv()
-        .map_err(|_| RenderError::BufferMap(wgpu::BufferAsyncError))??;
+    receiver.recv().map_err(|_| RenderError::BufferMap(wgpu::BufferAsyncError))??;
 
     let mut pixels = Vec::with_capacity((unpadded_bytes_per_row * height) as usize);
     {

@@ -34,17 +34,9 @@ impl OffscreenTarget {
     ) -> Result<Self, RenderError> {
         let max_side = ctx.device().limits().max_texture_dimension_2d;
         if width == 0 || height == 0 || width > max_side || height > max_side {
-            return Err(RenderError::InvalidTargetSize {
-                width,
-                height,
-                max_side,
-            });
+            return Err(RenderError::InvalidTargetSize { width, height, max_side });
         }
-        let size = wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
-        };
+        let size = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
         let texture = |label, format, usage| {
             ctx.device().create_texture(&wgpu::TextureDescriptor {
                 label: Some(label),
@@ -64,19 +56,10 @@ impl OffscreenTarget {
                 | wgpu::TextureUsages::COPY_SRC
                 | wgpu::TextureUsages::TEXTURE_BINDING,
         );
-        let depth = texture(
-            "offscreen depth",
-            DEPTH_FORMAT,
-            wgpu::TextureUsages::RENDER_ATTACHMENT,
-        );
+        let depth = texture("offscreen depth", DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT);
         let colour_view = colour.create_view(&Default::default());
         let depth_view = depth.create_view(&Default::default());
-        Ok(Self {
-            colour,
-            colour_view,
-            depth_view,
-            clear_colour,
-        })
+        Ok(Self { colour, colour_view, depth_view, clear_colour })
     }
 
     pub fn width(&self) -> u32 {
@@ -120,9 +103,8 @@ impl OffscreenTarget {
         let device = ctx.device();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let prepared = renderer.prepare(device, camera, lighting, draws)?;
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("offscreen"),
-        });
+        let mut encoder =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("offscreen") });
         {
             let [r, g, b, a] = self.clear_colour.map(|c| f64::from(c) / 255.0);
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {

@@ -27,17 +27,12 @@ fn ctx() -> &'static RenderContext {
 }
 
 fn asset(relative: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(relative)
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets").join(relative)
 }
 
 /// Pixels that differ from the background colour.
 fn covered_pixels(image: &RgbaImage) -> impl Iterator<Item = (u32, u32)> + '_ {
-    image
-        .enumerate_pixels()
-        .filter(|(_, _, p)| p.0 != DEFAULT_CLEAR_COLOUR)
-        .map(|(x, y, _)| (x, y))
+    image.enumerate_pixels().filter(|(_, _, p)| p.0 != DEFAULT_CLEAR_COLOUR).map(|(x, y, _)| (x, y))
 }
 
 /// Mean pixel centre of the covered pixels, `None` if nothing was drawn.
@@ -55,36 +50,27 @@ fn covered_centroid(image: &RgbaImage) -> Option<(f32, f32)> {
 fn headless_context_finds_an_adapter() {
     let start = Instant::now();
     let ctx = RenderContext::new_headless().expect(NO_ADAPTER_HELP);
-    eprintln!(
-        "adapter: {} (device init {:.0?})",
-        ctx.adapter_summary(),
-        start.elapsed()
-    );
-    assert!(
-        !ctx.adapter_info().name.is_empty(),
-        "the adapter has no name"
-    );
+    eprintln!("adapter: {} (device init {:.0?})", ctx.adapter_summary(), start.elapsed());
+    assert!(!ctx.adapter_info().name.is_empty(), "the adapter has no name");
 }
 
 #[test]
 fn hand_lit_matches_golden() {
-    let hand = load_mesh(
-        asset("makehuman_cc0/makehuman_hand_right.glb"),
-        LoadOptions::default(),
-    )
-    .expect("load hand");
+    let hand = load_mesh(asset("makehuman_cc0/makehuman_hand_right.glb"), LoadOptions::default())
+        .expect("load hand");
     let (width, height) = (240, 180);
-    let camera = Camera::framing_aabb(
-        &hand.aabb().expect("hand has vertices"),
-        width,
-        height,
-        &Orbit::default(),
-    );
+    // Fingers hang along −y in the asset; this yaw looks at the back of the hand.
+    let orbit = Orbit { yaw: 1.6, ..Orbit::default() };
+    let camera = Camera::framing_aabb(&hand.aabb().expect("hand has vertices"), width, height, &orbit);
     let ctx = ctx();
+    let start = Instant::now();
+    ctx.offscreen_mesh_renderer();
+    let pipeline_time = start.elapsed();
     let start = Instant::now();
     let image = render_mesh_to_image(ctx, &hand, SKIN, &camera).expect("render the hand");
     eprintln!(
-        "hand: {} triangles, {width}x{height}, render + readback {:.0?} on {}",
+        "hand: {} triangles, {width}x{height}, pipeline {pipeline_time:.0?} (0 if built already), \
+         upload + render + readback {:.0?} on {}",
         hand.num_triangles(),
         start.elapsed(),
         ctx.adapter_summary()
@@ -92,42 +78,22 @@ fn hand_lit_matches_golden() {
 
     // Checks that hold whatever the golden says.
     assert_eq!(image.dimensions(), (width, height));
-    for (x, y) in [
-        (0, 0),
-        (width - 1, 0),
-        (0, height - 1),
-        (width - 1, height - 1),
-    ] {
-        assert_eq!(
-            image.get_pixel(x, y).0,
-            DEFAULT_CLEAR_COLOUR,
-            "corner ({x}, {y}) is not background"
-        );
+    for (x, y) in [(0, 0), (width - 1, 0), (0, height - 1), (width - 1, height - 1)] {
+        assert_eq!(image.get_pixel(x, y).0, DEFAULT_CLEAR_COLOUR, "corner ({x}, {y}) is not background");
     }
     let coverage = covered_pixels(&image).count() as f64 / f64::from(width * height);
-    assert!(
-        (0.08..0.7).contains(&coverage),
-        "the hand covers {:.1} % of the image",
-        100.0 * coverage
-    );
+    assert!((0.08..0.7).contains(&coverage), "the hand covers {:.1} % of the image", 100.0 * coverage);
     // The box centre projects to the image centre; a 3×3 block there hits the palm.
     let lit = (-1..=1)
         .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
         .map(|(dx, dy)| {
-            *image.get_pixel(
-                (width / 2).saturating_add_signed(dx),
-                (height / 2).saturating_add_signed(dy),
-            )
+            *image.get_pixel((width / 2).saturating_add_signed(dx), (height / 2).saturating_add_signed(dy))
         })
         .filter(|p| p.0 != DEFAULT_CLEAR_COLOUR)
         .max_by_key(|p| p.0[0]);
     let lit = lit.expect("the centre of the image shows the hand, not background");
     // Ambient alone gives 0.2 × albedo; direct light must add visibly to it.
-    assert!(
-        f32::from(lit.0[0]) > 0.4 * f32::from(SKIN[0]),
-        "the centre is too dark to be lit: {:?}",
-        lit.0
-    );
+    assert!(f32::from(lit.0[0]) > 0.4 * f32::from(SKIN[0]), "the centre is too dark to be lit: {:?}", lit.0);
 
     assert_image_matches("render_hand_lit", &image, &Tolerance::RENDER_3D);
 }
@@ -154,101 +120,58 @@ fn render_meshes(camera: &Camera, meshes: &[TriMesh]) -> RgbaImage {
         .map(|m| GpuMesh::new(ctx.device(), &CpuMesh::from_tri_mesh(m, SKIN)).expect("upload"))
         .collect();
     let draws: Vec<MeshDraw<'_>> = gpu.iter().map(MeshDraw::new).collect();
-    let target = OffscreenTarget::new(ctx, camera.width, camera.height, DEFAULT_CLEAR_COLOUR)
-        .expect("target");
-    target
-        .render(
-            ctx,
-            ctx.offscreen_mesh_renderer(),
-            camera,
-            &Lighting::default(),
-            &draws,
-        )
-        .expect("render");
+    let target =
+        OffscreenTarget::new(ctx, camera.width, camera.height, DEFAULT_CLEAR_COLOUR).expect("target");
+    target.render(ctx, ctx.offscreen_mesh_renderer(), camera, &Lighting::default(), &draws).expect("render");
     target.read_rgba(ctx).expect("readback")
 }
 
 #[test]
 fn camera_space_left_and_down_appear_left_and_low_in_the_image() {
     let camera = test_camera(160, 120);
-    for (name, centre) in [
-        ("left (−x)", Vec3::new(-0.15, 0.0, 1.0)),
-        ("down (+y)", Vec3::new(0.0, 0.12, 1.0)),
-    ] {
-        let sphere = TriMesh::icosphere(centre, 0.04, 3);
-        let image = render_meshes(&camera, &[sphere]);
-        let (x, y) =
-            covered_centroid(&image).unwrap_or_else(|| panic!("the {name} sphere is not visible"));
+    let (mid_x, mid_y) = (0.5 * camera.width as f32, 0.5 * camera.height as f32);
+    let left = Vec3::new(-0.15, 0.0, 1.0);
+    let down = Vec3::new(0.0, 0.12, 1.0);
+    for (name, centre) in [("left (−x)", left), ("down (+y)", down)] {
+        let image = render_meshes(&camera, &[TriMesh::icosphere(centre, 0.04, 3)]);
+        let (x, y) = covered_centroid(&image).unwrap_or_else(|| panic!("the {name} sphere is not visible"));
+        // The conventions spelled out: −x is drawn in the left half, +y in the lower half.
+        if centre == left {
+            assert!(x < mid_x && (y - mid_y).abs() < 0.2 * mid_y, "{name} sphere drawn at ({x}, {y})");
+        } else {
+            assert!(y > mid_y && (x - mid_x).abs() < 0.2 * mid_x, "{name} sphere drawn at ({x}, {y})");
+        }
+        // And exactly where the pinhole model puts it, (fx·x/z + cx, fy·y/z + cy): a small sphere's
+        // image is centred on its centre's projection to well under a pixel here.
         let expected = camera.pixel_from_camera(centre).expect("in front");
-        eprintln!(
-            "{name}: centroid ({x:.2}, {y:.2}), pinhole ({:.2}, {:.2})",
-            expected.x, expected.y
-        );
-        // fx·x/z + cx and fy·y/z + cy; a sphere's image is centred on its centre's projection to
-        // well under a pixel at this size and distance.
         assert!(
             (x - expected.x).abs() < 1.0 && (y - expected.y).abs() < 1.0,
-            "{name}: centroid ({x}, {y}), expected {expected}"
+            "{name}: sphere drawn at ({x}, {y}), the pinhole model says {expected}"
         );
     }
-    // The conventions spelled out, independently of the pinhole helper.
-    let left = covered_centroid(&render_meshes(
-        &camera,
-        &[TriMesh::icosphere(Vec3::new(-0.15, 0.0, 1.0), 0.04, 3)],
-    ))
-    .unwrap();
-    assert!(
-        left.0 < 0.5 * camera.width as f32,
-        "a camera-space −x point is drawn right of centre"
-    );
-    let down = covered_centroid(&render_meshes(
-        &camera,
-        &[TriMesh::icosphere(Vec3::new(0.0, 0.12, 1.0), 0.04, 3)],
-    ))
-    .unwrap();
-    assert!(
-        down.1 > 0.5 * camera.height as f32,
-        "a camera-space +y point is drawn above centre (+y must be down)"
-    );
 }
 
 #[test]
 fn nearer_mesh_hides_farther_one() {
-    // A large far quad and a small near one; the near one is drawn first, so only depth testing
-    // keeps it visible.
-    let camera = test_camera(160, 120);
-    let quad = |half: f32, z: f32| {
-        TriMesh::cuboid(Vec3::new(-half, -half, z), Vec3::new(half, half, z + 0.01))
-    };
-    let near_quad = quad(0.05, 0.8);
-    let far_quad = quad(0.5, 1.5);
-    let mut near_colour = CpuMesh::from_tri_mesh(&near_quad, [40, 200, 40, 255]);
-    near_colour.colours.fill([40, 200, 40, 255]);
+    // A small near slab drawn before a large far one: only depth testing keeps it visible.
     let ctx = ctx();
-    let near_gpu = GpuMesh::new(ctx.device(), &near_colour).unwrap();
-    let far_gpu = GpuMesh::new(
-        ctx.device(),
-        &CpuMesh::from_tri_mesh(&far_quad, [200, 40, 40, 255]),
-    )
-    .unwrap();
-    let target = OffscreenTarget::new(ctx, 160, 120, DEFAULT_CLEAR_COLOUR).unwrap();
-    let draws = [MeshDraw::new(&near_gpu), MeshDraw::new(&far_gpu)];
-    target
-        .render(
-            ctx,
-            ctx.offscreen_mesh_renderer(),
-            &camera,
-            &Lighting::default(),
-            &draws,
-        )
-        .unwrap();
+    let camera = test_camera(160, 120);
+    let slab = |half: f32, z: f32, colour: Rgba8| {
+        let mesh = TriMesh::cuboid(Vec3::new(-half, -half, z), Vec3::new(half, half, z + 0.01));
+        GpuMesh::new(ctx.device(), &CpuMesh::from_tri_mesh(&mesh, colour)).expect("upload")
+    };
+    let near_green = slab(0.05, 0.8, [40, 200, 40, 255]);
+    let far_red = slab(0.5, 1.5, [200, 40, 40, 255]);
+    let target = OffscreenTarget::new(ctx, camera.width, camera.height, DEFAULT_CLEAR_COLOUR).unwrap();
+    let draws = [MeshDraw::new(&near_green), MeshDraw::new(&far_red)];
+    target.render(ctx, ctx.offscreen_mesh_renderer(), &camera, &Lighting::default(), &draws).unwrap();
     let image = target.read_rgba(ctx).unwrap();
-    let centre = camera.pixel_from_camera(Vec3::new(0.0, 0.0, 1.0)).unwrap();
-    let p = image.get_pixel(centre.x as u32, centre.y as u32).0;
-    assert!(
-        p[1] > p[0],
-        "the far red quad covers the near green one at the centre: {p:?}"
-    );
+    let on_axis = camera.pixel_from_camera(Vec3::Z).unwrap();
+    let p = image.get_pixel(on_axis.x as u32, on_axis.y as u32).0;
+    assert!(p[1] > 2 * p[0], "the far red slab covers the near green one: {p:?}");
+    let beside = camera.pixel_from_camera(Vec3::new(0.3, 0.3, 1.5)).unwrap();
+    let p = image.get_pixel(beside.x as u32, beside.y as u32).0;
+    assert!(p[0] > 2 * p[1], "the far red slab is missing around the near one: {p:?}");
 }
 
 #[test]
@@ -262,22 +185,11 @@ fn readback_removes_row_padding() {
     let image = render_meshes(&camera, &[wall]);
     assert_eq!(image.dimensions(), (width, height));
     for y in 0..height {
-        assert_eq!(
-            image.get_pixel(5, y).0,
-            DEFAULT_CLEAR_COLOUR,
-            "row {y}: left is not background"
-        );
-        assert_ne!(
-            image.get_pixel(30, y).0,
-            DEFAULT_CLEAR_COLOUR,
-            "row {y}: right is background"
-        );
+        assert_eq!(image.get_pixel(5, y).0, DEFAULT_CLEAR_COLOUR, "row {y}: left is not background");
+        assert_ne!(image.get_pixel(30, y).0, DEFAULT_CLEAR_COLOUR, "row {y}: right is background");
     }
     let empty = render_meshes(&camera, &[]);
-    assert!(
-        empty.pixels().all(|p| p.0 == DEFAULT_CLEAR_COLOUR),
-        "an empty frame is not all background"
-    );
+    assert!(empty.pixels().all(|p| p.0 == DEFAULT_CLEAR_COLOUR), "an empty frame is not all background");
 }
 
 #[test]
@@ -288,26 +200,10 @@ fn clip_from_camera_follows_the_documented_formulas() {
     let close = |a: Vec3, b: Vec3| (a - b).abs().max_element() < 1e-5;
     // The camera-space point seen at pixel (u, v) with depth z.
     let at_pixel = |u: f32, v: f32, z: f32| {
-        Vec3::new(
-            (u - camera.cx) / camera.fx * z,
-            (v - camera.cy) / camera.fy * z,
-            z,
-        )
+        Vec3::new((u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z)
     };
-    assert!(
-        close(
-            ndc(at_pixel(0.0, 0.0, camera.near)),
-            Vec3::new(-1.0, 1.0, 0.0)
-        ),
-        "top-left at near"
-    );
-    assert!(
-        close(
-            ndc(at_pixel(160.0, 120.0, camera.far)),
-            Vec3::new(1.0, -1.0, 1.0)
-        ),
-        "bottom-right at far"
-    );
+    assert!(close(ndc(at_pixel(0.0, 0.0, camera.near)), Vec3::new(-1.0, 1.0, 0.0)), "top-left at near");
+    assert!(close(ndc(at_pixel(160.0, 120.0, camera.far)), Vec3::new(1.0, -1.0, 1.0)), "bottom-right at far");
     let mid = ndc(at_pixel(40.0, 90.0, 2.0));
     assert!(close(
         mid.truncate().extend(0.0),
@@ -317,33 +213,19 @@ fn clip_from_camera_follows_the_documented_formulas() {
 
 #[test]
 fn framed_box_is_entirely_in_view() {
-    let hand = load_mesh(
-        asset("makehuman_cc0/makehuman_hand_right.glb"),
-        LoadOptions::default(),
-    )
-    .expect("load hand");
+    let hand = load_mesh(asset("makehuman_cc0/makehuman_hand_right.glb"), LoadOptions::default())
+        .expect("load hand");
     let aabb = hand.aabb().unwrap();
     for orbit in [
         Orbit::default(),
-        Orbit {
-            yaw: 2.5,
-            pitch: -0.8,
-            ..Orbit::default()
-        },
-        Orbit {
-            up: Vec3::Z,
-            pitch: 1.5,
-            ..Orbit::default()
-        },
+        Orbit { yaw: 2.5, pitch: -0.8, ..Orbit::default() },
+        Orbit { up: Vec3::Z, pitch: 1.5, ..Orbit::default() },
     ] {
         let camera = Camera::framing_aabb(&aabb, 200, 100, &orbit);
         camera.validate().unwrap();
         for i in 0..8 {
-            let corner = Vec3::select(
-                glam::BVec3::new(i & 1 != 0, i & 2 != 0, i & 4 != 0),
-                aabb.max,
-                aabb.min,
-            );
+            let corner =
+                Vec3::select(glam::BVec3::new(i & 1 != 0, i & 2 != 0, i & 4 != 0), aabb.max, aabb.min);
             let p_in_camera = camera.camera_from_world.transform_point3(corner);
             assert!(
                 camera.near < p_in_camera.z && p_in_camera.z < camera.far,
@@ -357,10 +239,7 @@ fn framed_box_is_entirely_in_view() {
         }
         // The world up direction points up (camera −y) in the image.
         let up_in_camera = camera.camera_from_world.transform_vector3(orbit.up);
-        assert!(
-            up_in_camera.y < 0.0 || orbit.pitch.abs() > 1.4,
-            "{orbit:?}: up is drawn downwards"
-        );
+        assert!(up_in_camera.y < 0.0 || orbit.pitch.abs() > 1.4, "{orbit:?}: up is drawn downwards");
     }
 }
 
@@ -369,54 +248,19 @@ fn bad_inputs_are_errors_not_panics() {
     let ctx = ctx();
     let tri = TriMesh::new(vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 3]]);
     let result = GpuMesh::new(ctx.device(), &CpuMesh::from_tri_mesh(&tri, SKIN));
-    assert!(
-        matches!(result, Err(RenderError::IndexOutOfBounds { index: 3, .. })),
-        "{result:?}"
-    );
+    assert!(matches!(result, Err(RenderError::IndexOutOfBounds { index: 3, .. })), "{result:?}");
     let empty = GpuMesh::new(ctx.device(), &CpuMesh::default());
     assert!(matches!(empty, Err(RenderError::EmptyMesh)), "{empty:?}");
 
     let target = OffscreenTarget::new(ctx, 32, 32, DEFAULT_CLEAR_COLOUR).unwrap();
     let camera = test_camera(64, 32);
-    let mismatch = target.render(
-        ctx,
-        ctx.offscreen_mesh_renderer(),
-        &camera,
-        &Lighting::default(),
-        &[],
-    );
-    assert!(
-        matches!(mismatch, Err(RenderError::CameraTargetMismatch { .. })),
-        "{mismatch:?}"
-    );
-    let bad_camera = Camera {
-        near: 0.0,
-        ..test_camera(32, 32)
-    };
-    let invalid = target.render(
-        ctx,
-        ctx.offscreen_mesh_renderer(),
-        &bad_camera,
-        &Lighting::default(),
-        &[],
-    );
-    assert!(
-        matches!(invalid, Err(RenderError::InvalidCamera { .. })),
-        "{invalid:?}"
-    );
+    let mismatch = target.render(ctx, ctx.offscreen_mesh_renderer(), &camera, &Lighting::default(), &[]);
+    assert!(matches!(mismatch, Err(RenderError::CameraTargetMismatch { .. })), "{mismatch:?}");
+    let bad_camera = Camera { near: 0.0, ..test_camera(32, 32) };
+    let invalid = target.render(ctx, ctx.offscreen_mesh_renderer(), &bad_camera, &Lighting::default(), &[]);
+    assert!(matches!(invalid, Err(RenderError::InvalidCamera { .. })), "{invalid:?}");
     assert!(matches!(
         OffscreenTarget::new(ctx, 0, 8, DEFAULT_CLEAR_COLOUR),
         Err(RenderError::InvalidTargetSize { .. })
     ));
-}
-
-#[test]
-fn tmp_explore_views() {
-    let hand = load_mesh(asset("makehuman_cc0/makehuman_hand_right.glb"), LoadOptions::default()).unwrap();
-    eprintln!("aabb {:?}", hand.aabb());
-    for (i, yaw) in [0.0f32, 0.8, 1.6, 2.4, 3.2, 4.0, 4.8, 5.6].into_iter().enumerate() {
-        let camera = Camera::framing_aabb(&hand.aabb().unwrap(), 240, 180, &Orbit { yaw, ..Orbit::default() });
-        let image = render_mesh_to_image(ctx(), &hand, SKIN, &camera).unwrap();
-        image.save(format!("/tmp/hand_{i}.png")).unwrap();
-    }
 }

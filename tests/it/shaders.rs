@@ -21,22 +21,15 @@ fn validate_wgsl(path: &Path, source: &str) -> Option<String> {
     let module = match naga::front::wgsl::parse_str(source) {
         Ok(module) => module,
         Err(e) => {
-            return Some(format!(
-                "parse error:\n{}",
-                e.emit_to_string_with_path(source, &shown)
-            ));
+            return Some(format!("parse error:\n{}", e.emit_to_string_with_path(source, &shown)));
         }
     };
-    let mut validator = naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::all(),
-    );
-    validator.validate(&module).err().map(|e| {
-        format!(
-            "validation error:\n{}",
-            e.emit_to_string_with_path(source, &shown)
-        )
-    })
+    let mut validator =
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all());
+    validator
+        .validate(&module)
+        .err()
+        .map(|e| format!("validation error:\n{}", e.emit_to_string_with_path(source, &shown)))
 }
 
 #[test]
@@ -65,8 +58,5 @@ fn validator_rejects_a_broken_shader() {
     // Guards the test above against passing vacuously: a type error must be reported.
     let broken = "@fragment fn fs_main() -> @location(0) vec4<f32> { return vec3<f32>(1.0); }";
     let error = validate_wgsl(Path::new("broken.wgsl"), broken);
-    assert!(
-        error.is_some(),
-        "a shader returning the wrong type was accepted"
-    );
+    assert!(error.is_some(), "a shader returning the wrong type was accepted");
 }

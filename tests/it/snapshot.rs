@@ -42,9 +42,7 @@ impl Tolerance {
 }
 
 pub(crate) fn snapshot_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests")
-        .join("snapshots")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests").join("snapshots")
 }
 
 fn update_requested() -> bool {
@@ -73,11 +71,7 @@ fn compare(expected: &RgbaImage, actual: &RgbaImage, max_channel_difference: u8)
             Rgba([grey, grey, grey, 255])
         }
     });
-    Comparison {
-        num_differing,
-        largest_difference,
-        diff,
-    }
+    Comparison { num_differing, largest_difference, diff }
 }
 
 /// Compares `actual` with the golden `tests/snapshots/{name}.png` under `tolerance`, panicking
@@ -91,9 +85,7 @@ pub(crate) fn assert_image_matches(name: &str, actual: &RgbaImage, tolerance: &T
     let update = update_requested();
     let write_golden = || {
         std::fs::create_dir_all(&dir).expect("create tests/snapshots");
-        actual
-            .save(&golden_path)
-            .unwrap_or_else(|e| panic!("cannot write {}: {e}", golden_path.display()));
+        actual.save(&golden_path).unwrap_or_else(|e| panic!("cannot write {}: {e}", golden_path.display()));
         remove_if_present(&new_path);
         remove_if_present(&diff_path);
         eprintln!("snapshot {name}: wrote golden {}", golden_path.display());
@@ -104,9 +96,7 @@ pub(crate) fn assert_image_matches(name: &str, actual: &RgbaImage, tolerance: &T
             write_golden();
             return;
         }
-        actual
-            .save(&new_path)
-            .unwrap_or_else(|e| panic!("cannot write {}: {e}", new_path.display()));
+        actual.save(&new_path).unwrap_or_else(|e| panic!("cannot write {}: {e}", new_path.display()));
         panic!(
             "snapshot {name}: no golden at {}; the rendered image is at {}. Look at it, then create \
              the golden with `UPDATE_SNAPSHOTS=1 cargo test` (and commit the PNG)",
@@ -119,11 +109,7 @@ pub(crate) fn assert_image_matches(name: &str, actual: &RgbaImage, tolerance: &T
         .unwrap_or_else(|e| panic!("cannot read golden {}: {e}", golden_path.display()))
         .to_rgba8();
     let failure = if expected.dimensions() != actual.dimensions() {
-        Some(format!(
-            "size {:?} differs from the golden's {:?}",
-            actual.dimensions(),
-            expected.dimensions()
-        ))
+        Some(format!("size {:?} differs from the golden's {:?}", actual.dimensions(), expected.dimensions()))
     } else {
         let comparison = compare(&expected, actual, tolerance.max_channel_difference);
         let num_pixels = (expected.width() * expected.height()) as usize;
@@ -144,6 +130,10 @@ pub(crate) fn assert_image_matches(name: &str, actual: &RgbaImage, tolerance: &T
                 diff_path.display(),
             ))
         } else {
+            eprintln!(
+                "snapshot {name}: matches ({} pixels over the threshold, largest difference {})",
+                comparison.num_differing, comparison.largest_difference
+            );
             None
         }
     };
@@ -155,9 +145,7 @@ pub(crate) fn assert_image_matches(name: &str, actual: &RgbaImage, tolerance: &T
         }
         Some(_) if update => write_golden(),
         Some(message) => {
-            actual
-                .save(&new_path)
-                .unwrap_or_else(|e| panic!("cannot write {}: {e}", new_path.display()));
+            actual.save(&new_path).unwrap_or_else(|e| panic!("cannot write {}: {e}", new_path.display()));
             panic!(
                 "snapshot {name} does not match {}: {message}; the new image is at {}. If the change \
                  is intended, rerun with `UPDATE_SNAPSHOTS=1`",
@@ -183,10 +171,7 @@ fn compare_counts_pixels_over_the_threshold() {
     actual.put_pixel(0, 0, Rgba([100 + MAX_CHANNEL_DIFFERENCE_3D, 100, 100, 255]));
     actual.put_pixel(1, 0, Rgba([100, 100, 101 + MAX_CHANNEL_DIFFERENCE_3D, 255]));
     let comparison = compare(&expected, &actual, MAX_CHANNEL_DIFFERENCE_3D);
-    assert_eq!(
-        comparison.num_differing, 1,
-        "only the pixel over the threshold counts"
-    );
+    assert_eq!(comparison.num_differing, 1, "only the pixel over the threshold counts");
     assert_eq!(comparison.largest_difference, MAX_CHANNEL_DIFFERENCE_3D + 1);
     assert_eq!(*comparison.diff.get_pixel(1, 0), Rgba([255, 0, 0, 255]));
 }
