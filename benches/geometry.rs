@@ -48,7 +48,7 @@ fn winding(c: &mut Criterion) {
     g.throughput(Throughput::Elements(N as u64));
     for (name, mesh) in meshes() {
         let points = query_points(&mesh, N);
-        for beta in [2.0, WindingNumber::DEFAULT_BETA, 3.0] {
+        for beta in [2.0f32, 2.5, 3.0] {
             let wn = WindingNumber::with_accuracy(&mesh, beta);
             g.bench_with_input(BenchmarkId::new(format!("{name}/beta{beta}"), mesh.num_triangles()), &points, |b, pts| {
                 b.iter(|| pts.iter().map(|&p| wn.query(black_box(p))).sum::<f64>())

@@ -8,6 +8,7 @@
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
 //! - [`metrics`]: the paper's hand–object and shape metrics, pure functions over meshes.
+//! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
 //! - [`cli`]: the command line, built on everything above.
 
@@ -16,3 +17,4 @@ pub mod geometry;
 pub mod math;
 pub mod metrics;
 pub mod render;
+pub mod viz;

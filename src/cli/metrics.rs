@@ -1,14 +1,29 @@
 //! `grasphoi metrics HAND_MESH OBJECT_MESH [--offset X Y Z] [--json]`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use glam::Vec3;
 
-use crate::geometry::{LoadOptions, load_mesh};
+use crate::geometry::{LoadOptions, TriMesh, load_mesh};
 use crate::metrics::hand_object_report;
+use crate::render::{Camera, CpuMesh, GpuMesh, Lighting, MeshDraw, OffscreenTarget, Orbit, RenderContext};
+use crate::viz::signed_distance_colour;
 
-pub fn run(hand_path: &Path, object_path: &Path, offset: Vec3, json: bool) -> anyhow::Result<()> {
+/// Where and how to render the picture of a pair.
+pub struct PngRequest {
+    pub path: PathBuf,
+    pub yaw_deg: f32,
+    pub pitch_deg: f32,
+}
+
+pub fn run(
+    hand_path: &Path,
+    object_path: &Path,
+    offset: Vec3,
+    json: bool,
+    png: Option<&PngRequest>,
+) -> anyhow::Result<()> {
     if !offset.is_finite() {
         anyhow::bail!("--offset must be three finite numbers (metres), got {offset}");
     }
@@ -17,6 +32,11 @@ pub fn run(hand_path: &Path, object_path: &Path, offset: Vec3, json: bool) -> an
     let report = hand_object_report(&hand, &object).with_context(|| {
         format!("cannot measure {} against {}", hand_path.display(), object_path.display())
     })?;
+    if let Some(req) = png {
+        let colours = report.contact_detail.signed_distances_mm.iter().map(|&d| signed_distance_colour(d));
+        render_pair_png(&hand, colours.collect(), &object, req)
+            .with_context(|| format!("cannot render {}", req.path.display()))?;
+    }
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
@@ -38,5 +58,42 @@ pub fn run(hand_path: &Path, object_path: &Path, offset: Vec3, json: bool) -> an
     for (name, value, unit) in rows {
         println!("{name:<22} {value:>12} {unit}");
     }
+    Ok(())
+}
+
+/// Two views side by side from the same camera: the hand alone in its heat-map colours, and the
+/// hand with the object. Written atomically (temporary file, then rename).
+fn render_pair_png(
+    hand: &TriMesh,
+    hand_colours: Vec<[u8; 4]>,
+    object: &TriMesh,
+    req: &PngRequest,
+) -> anyhow::Result<()> {
+    const OBJECT_COLOUR: [u8; 4] = [196, 180, 120, 255];
+    let (width, height) = (480, 360);
+    let ctx = RenderContext::new_headless()?;
+    let bounds = match (hand.aabb(), object.aabb()) {
+        (Some(a), Some(b)) => a.union(&b),
+        _ => anyhow::bail!("nothing to render"),
+    };
+    let orbit =
+        Orbit { yaw: req.yaw_deg.to_radians(), pitch: req.pitch_deg.to_radians(), ..Orbit::default() };
+    let camera = Camera::framing_aabb(&bounds, width, height, &orbit);
+    let hand_gpu = GpuMesh::new(ctx.device(), &CpuMesh::from_tri_mesh_with_colours(hand, hand_colours))?;
+    let object_gpu = GpuMesh::new(ctx.device(), &CpuMesh::from_tri_mesh(object, OBJECT_COLOUR))?;
+    let target = OffscreenTarget::new(&ctx, width, height, crate::render::DEFAULT_CLEAR_COLOUR)?;
+    let mut out = image::RgbaImage::new(2 * width, height);
+    for (panel, draws) in
+        [vec![MeshDraw::new(&hand_gpu)], vec![MeshDraw::new(&hand_gpu), MeshDraw::new(&object_gpu)]]
+            .into_iter()
+            .enumerate()
+    {
+        target.render(&ctx, ctx.offscreen_mesh_renderer(), &camera, &Lighting::default(), &draws)?;
+        let img = target.read_rgba(&ctx)?;
+        image::imageops::replace(&mut out, &img, i64::from(width) * panel as i64, 0);
+    }
+    let tmp = req.path.with_extension("png.tmp");
+    out.save_with_format(&tmp, image::ImageFormat::Png)?;
+    std::fs::rename(&tmp, &req.path)?;
     Ok(())
 }

@@ -31,6 +31,16 @@ pub enum Command {
         /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Also render a PNG: the hand coloured by signed distance to the object (red inside,
+        /// white at the surface, blue up to 10 mm away, grey beyond) alone and with the object.
+        #[arg(long, value_name = "PNG")]
+        png: Option<PathBuf>,
+        /// View direction of the PNG: rotation about the up axis (+Y), degrees.
+        #[arg(long, default_value_t = 35.0, allow_negative_numbers = true)]
+        yaw: f32,
+        /// View direction of the PNG: elevation, degrees.
+        #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
+        pitch: f32,
     },
 }
 
@@ -49,9 +59,10 @@ pub fn main() -> ExitCode {
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Metrics { hand_mesh, object_mesh, offset, json } => {
+        Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch } => {
             let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));
-            metrics::run(&hand_mesh, &object_mesh, offset, json)
+            let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch });
+            metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
     }
 }

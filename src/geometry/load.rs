@@ -125,7 +125,7 @@ fn append_primitives(
             Some(ix) => ix.into_u32().collect(),
             None => (0..n).collect(),
         };
-        if indices.len() % 3 != 0 {
+        if !indices.len().is_multiple_of(3) {
             return Err(format!("mesh {:?}: {} indices is not a multiple of 3", mesh.name(), indices.len()));
         }
         let part = TriMesh::new(
@@ -146,7 +146,6 @@ fn load_obj(path: &Path) -> Result<TriMesh, LoadError> {
         single_index: false,
         ignore_points: true,
         ignore_lines: true,
-        ..Default::default()
     };
     // Materials load separately and their errors (missing .mtl or textures) are ignored.
     let (models, _materials) = tobj::load_obj(path, &options)

@@ -23,7 +23,7 @@ pub fn sample_surface(mesh: &TriMesh, count: usize, seed: u64) -> Vec<SurfaceSam
         total += f64::from(a);
         cumulative.push(total);
     }
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return Vec::new();
     }
     let mut rng = Rng::new(seed);

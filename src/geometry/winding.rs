@@ -513,3 +513,35 @@ mod tests {
         assert_eq!(WindingNumber::with_accuracy(&sphere, 0.3).beta(), 1.0);
     }
 }
+#[cfg(test)]
+mod dbg {
+    use super::*;
+    use crate::math::Rng;
+    impl WindingNumber {
+        fn counts(&self, p: Vec3) -> (usize, usize, usize) {
+            let (mut far, mut tri, mut inner) = (0, 0, 0);
+            let mut stack = vec![0u32];
+            while let Some(i) = stack.pop() {
+                let node = &self.clusters[i as usize];
+                let r2 = (node.center - p).length_squared();
+                if r2 > self.beta2 * node.radius2 { far += 1; }
+                else if node.count > 0 { tri += node.count as usize; }
+                else { inner += 1; stack.push(node.index); stack.push(i + 1); }
+            }
+            (far, tri, inner)
+        }
+    }
+    #[test]
+    fn dbg_counts() {
+        let sphere = TriMesh::icosphere(Vec3::ZERO, 1.0, 5);
+        let mut rng = Rng::new(1);
+        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(-1.5,1.5) as f32, rng.uniform(-1.5,1.5) as f32, rng.uniform(-1.5,1.5) as f32)).collect();
+        for beta in [2.0f32, 2.5, 3.0] {
+            let wn = WindingNumber::with_accuracy(&sphere, beta);
+            let mut s = (0, 0, 0);
+            for &p in &pts { let c = wn.counts(p); s.0 += c.0; s.1 += c.1; s.2 += c.2; }
+            let n = pts.len() as f64;
+            println!("beta {beta} far {} tri {} inner {}", s.0 as f64 / n, s.1 as f64 / n, s.2 as f64 / n);
+        }
+    }
+}

@@ -13,7 +13,7 @@
 
 use std::collections::BTreeSet;
 
-use glam::{IVec3, Vec3};
+use glam::IVec3;
 
 use crate::geometry::{Aabb, TriMesh, WindingNumber};
 
@@ -91,6 +91,7 @@ pub fn intersection_volume_obman_cm3(hand: &TriMesh, object: &TriMesh, pitch_m: 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Vec3;
     use std::f64::consts::PI;
 
     #[test]

@@ -77,3 +77,29 @@ fn bad_files_give_a_clear_error_naming_the_file() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn metrics_png_shows_penetration_in_red_only_when_there_is_some() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-png-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let red_pixels = |offset_x: &str| {
+        let png = dir.join(format!("pair{offset_x}.png"));
+        let out = grasphoi()
+            .args(["metrics", "--yaw", "-60", "--pitch", "10", "--offset", offset_x, "-0.09", "0", "--png"])
+            .arg(&png)
+            .arg(asset("makehuman_cc0/makehuman_hand_right.glb"))
+            .arg(asset("robosuite_objects/lemon.obj"))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let img = image::open(&png).unwrap().to_rgba8();
+        assert_eq!(img.dimensions(), (960, 360), "two 480×360 panels");
+        // Strongly red pixels in the left panel (hand alone): penetrating vertices.
+        img.enumerate_pixels()
+            .filter(|&(x, _, p)| x < 480 && p[0] > 150 && p[1] < 90 && p[2] < 90)
+            .count()
+    };
+    assert!(red_pixels("-0.02") > 50, "the lemon pushed into the palm shows red");
+    assert_eq!(red_pixels("-0.2"), 0, "a lemon 20 cm away shows no red");
+    std::fs::remove_dir_all(&dir).ok();
+}
