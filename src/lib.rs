@@ -6,15 +6,21 @@
 //!
 //! Layers, lowest first (see `ARCHITECTURE.md`):
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
+//! - [`raster`]: binary masks and metric depth maps.
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
+//! - [`body`]: skinned body models on the SMPL-H joint layout (built-in MakeHuman, glTF skins), MANO transfer, pose derivatives.
+//! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
 //! - [`metrics`]: the paper's hand–object and shape metrics, pure functions over meshes.
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
 //! - [`cli`]: the command line, built on everything above.
 
+pub mod body;
 pub mod cli;
 pub mod geometry;
+pub mod io;
 pub mod math;
 pub mod metrics;
+pub mod raster;
 pub mod render;
 pub mod viz;

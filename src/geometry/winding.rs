@@ -28,7 +28,7 @@
 //! within 1e-4 of the surface (the leaves there are exact, so being near the surface does not
 //! make it worse). Larger `β` is more accurate and slower; `β = ∞` is exact.
 
-use glam::{DMat3, DVec3, Mat3, Vec3};
+use glam::{DMat3, DVec3, Vec3};
 
 use super::bvh::Bvh;
 use super::mesh::TriMesh;
@@ -64,14 +64,15 @@ struct Cluster {
     radius2: f32,
     /// `Σ A_t n_t / 4π`.
     dipole: Vec3,
-    /// `M / 4π`: column `j` holds `Σ_t A_t n_t (c_t - c)_j / 4π`.
-    second: Mat3,
-    /// `T_i / 4π` for `i = x, y, z`, with `T_i = Σ_t A_t (n_t)_i Q_t` and `Q_t` the triangle's
-    /// normalised second moment about the centre (see the module docs). Symmetric.
-    third: [Mat3; 3],
-    /// `(2u + v) / 4π` with `u_k = Σ_i (T_i)_ik` and `v_i = tr T_i`: the contractions of
-    /// `third` the query needs, precomputed.
-    third_contracted: Vec3,
+    /// `tr M / 4π`.
+    trace_m: f32,
+    /// `rᵀ M r / 4π` as a polynomial in `r`: coefficients of x², y², z², xy, xz, yz.
+    quadratic: [f32; 6],
+    /// `(2u + v) / 4π` with `u_k = Σ_i T_iik` and `v_i = Σ_j T_ijj`.
+    linear3: Vec3,
+    /// `Σ_ijk T_ijk r_i r_j r_k / 4π` as a polynomial in `r`: coefficients of x³, y³, z³, x²y,
+    /// x²z, y²x, y²z, z²x, z²y, xyz.
+    cubic: [f32; 10],
     /// Leaf: first triangle slot. Inner node: index of the second child (the first is next).
     index: u32,
     /// Leaf: number of triangles. Inner node: zero.
@@ -162,12 +163,22 @@ impl WindingNumber {
                         *t += q * an[i];
                     }
                 }
-                let u = DVec3::new(
-                    third[0].x_axis.x + third[1].x_axis.y + third[2].x_axis.z,
-                    third[0].y_axis.x + third[1].y_axis.y + third[2].y_axis.z,
-                    third[0].z_axis.x + third[1].z_axis.y + third[2].z_axis.z,
-                );
-                let v = DVec3::new(trace(&third[0]), trace(&third[1]), trace(&third[2]));
+                // T_ijk = third[i].col(k)[j]; u_k = Σ_i T_iik, v_i = Σ_j T_ijj.
+                let t = |i: usize, j: usize, k: usize| third[i].col(k)[j];
+                let u = DVec3::from_array(std::array::from_fn(|k| (0..3).map(|i| t(i, i, k)).sum()));
+                let v = DVec3::from_array(std::array::from_fn(|i| (0..3).map(|j| t(i, j, j)).sum()));
+                // Fold the tensors into polynomial coefficients of r.
+                let m = |i: usize, j: usize| cols[j][i];
+                let quadratic = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+                    .map(|(i, j)| if i == j { m(i, i) } else { m(i, j) + m(j, i) });
+                let mut cubic = [0.0_f64; 10];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        for k in 0..3 {
+                            cubic[cubic_slot(i, j, k)] += t(i, j, k);
+                        }
+                    }
+                }
                 let radius2 = bvh.corners[lo as usize..hi as usize]
                     .iter()
                     .flatten()
@@ -181,13 +192,10 @@ impl WindingNumber {
                     center: center32,
                     radius2: (radius * (1.0 + 1e-6)).powi(2) as f32,
                     dipole: (dipole * inv4pi).as_vec3(),
-                    second: Mat3::from_cols(
-                        (cols[0] * inv4pi).as_vec3(),
-                        (cols[1] * inv4pi).as_vec3(),
-                        (cols[2] * inv4pi).as_vec3(),
-                    ),
-                    third: third.map(|t| (t * inv4pi).as_mat3()),
-                    third_contracted: ((2.0 * u + v) * inv4pi).as_vec3(),
+                    trace_m: ((cols[0].x + cols[1].y + cols[2].z) * inv4pi) as f32,
+                    quadratic: quadratic.map(|c| (c * inv4pi) as f32),
+                    linear3: ((2.0 * u + v) * inv4pi).as_vec3(),
+                    cubic: cubic.map(|c| (c * inv4pi) as f32),
                     index: node.index,
                     count: node.count,
                 }
@@ -271,29 +279,49 @@ impl WindingNumber {
     }
 }
 
+/// Index of the monomial `r_i r_j r_k` in [`Cluster::cubic`].
+fn cubic_slot(i: usize, j: usize, k: usize) -> usize {
+    let mut c = [0usize; 3];
+    for a in [i, j, k] {
+        c[a] += 1;
+    }
+    match c {
+        [3, 0, 0] => 0,
+        [0, 3, 0] => 1,
+        [0, 0, 3] => 2,
+        [2, 1, 0] => 3,
+        [2, 0, 1] => 4,
+        [1, 2, 0] => 5,
+        [0, 2, 1] => 6,
+        [1, 0, 2] => 7,
+        [0, 1, 2] => 8,
+        _ => 9,
+    }
+}
+
 /// The cluster's expansion at offset `r = center - q` (see the module docs).
 #[inline]
 fn far_field(node: &Cluster, r: DVec3) -> f64 {
-    let r2 = r.length_squared();
+    let (x, y, z) = (r.x, r.y, r.z);
+    let (xx, yy, zz) = (x * x, y * y, z * z);
+    let r2 = xx + yy + zz;
     let inv_r2 = 1.0 / r2;
     let inv_r3 = inv_r2.sqrt() * inv_r2;
-    let n = node.dipole.as_dvec3();
-    let m = node.second.as_dmat3();
+    let f = |c: f32| f64::from(c);
+    let q = &node.quadratic;
+    let rmr = f(q[0]) * xx + f(q[1]) * yy + f(q[2]) * zz
+        + f(q[3]) * (x * y) + f(q[4]) * (x * z) + f(q[5]) * (y * z);
+    let c = &node.cubic;
+    let cubic = xx * (f(c[0]) * x + f(c[3]) * y + f(c[4]) * z)
+        + yy * (f(c[1]) * y + f(c[5]) * x + f(c[6]) * z)
+        + zz * (f(c[2]) * z + f(c[7]) * x + f(c[8]) * y)
+        + f(c[9]) * (x * y * z);
+    let first = node.dipole.as_dvec3().dot(r);
     // Second order: tr M/|r|³ - 3 rᵀ M r/|r|⁵.
-    let second = (trace(&m) - 3.0 * r.dot(m * r) * inv_r2) * inv_r3;
-    // Third order: ½ (-3 (2u + v)·r/|r|⁵ + 15 Σ_i r_i rᵀ T_i r/|r|⁷).
-    let [t0, t1, t2] = node.third.map(|t| t.as_dmat3());
-    let cubic = r.x * r.dot(t0 * r) + r.y * r.dot(t1 * r) + r.z * r.dot(t2 * r);
-    let third = 0.5
-        * inv_r3
-        * inv_r2
-        * (-3.0 * node.third_contracted.as_dvec3().dot(r) + 15.0 * cubic * inv_r2);
-    n.dot(r) * inv_r3 + second + third
-}
-
-#[inline]
-fn trace(m: &DMat3) -> f64 {
-    m.x_axis.x + m.y_axis.y + m.z_axis.z
+    let second = f(node.trace_m) - 3.0 * rmr * inv_r2;
+    // Third order: ½ (-3 (2u + v)·r/|r|⁵ + 15 Σ T_ijk r_i r_j r_k/|r|⁷).
+    let third = inv_r2 * (-1.5 * node.linear3.as_dvec3().dot(r) + 7.5 * cubic * inv_r2);
+    (first + second + third) * inv_r3
 }
 
 #[inline]

@@ -1,56 +1,6 @@
 //! Image-space metrics: visible-object 2D IoU and projected-hand coverage.
 
-/// A binary image mask, row-major, `width × height`.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Mask {
-    pub width: u32,
-    pub height: u32,
-    /// One entry per pixel, row by row from the top-left.
-    pub data: Vec<bool>,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum MaskError {
-    #[error("mask data has {len} pixels but {width}×{height} needs {expected}")]
-    WrongLength { width: u32, height: u32, len: usize, expected: usize },
-    #[error("masks differ in size: {a_width}×{a_height} and {b_width}×{b_height}")]
-    SizeMismatch { a_width: u32, a_height: u32, b_width: u32, b_height: u32 },
-}
-
-impl Mask {
-    pub fn new(width: u32, height: u32, data: Vec<bool>) -> Result<Self, MaskError> {
-        let expected = width as usize * height as usize;
-        if data.len() != expected {
-            return Err(MaskError::WrongLength { width, height, len: data.len(), expected });
-        }
-        Ok(Self { width, height, data })
-    }
-
-    pub fn empty(width: u32, height: u32) -> Self {
-        Self { width, height, data: vec![false; width as usize * height as usize] }
-    }
-
-    pub fn count(&self) -> usize {
-        self.data.iter().filter(|&&b| b).count()
-    }
-
-    fn check_same_size(&self, other: &Self) -> Result<(), MaskError> {
-        if (self.width, self.height) == (other.width, other.height) {
-            Ok(())
-        } else {
-            Err(MaskError::SizeMismatch {
-                a_width: self.width,
-                a_height: self.height,
-                b_width: other.width,
-                b_height: other.height,
-            })
-        }
-    }
-
-    fn overlap(&self, other: &Self) -> usize {
-        self.data.iter().zip(&other.data).filter(|&(&a, &b)| a && b).count()
-    }
-}
+pub use crate::raster::{Mask, MaskError};
 
 /// |A ∩ B| / |A ∪ B|; 1 when both masks are empty (they agree exactly).
 pub fn mask_iou(a: &Mask, b: &Mask) -> Result<f64, MaskError> {

@@ -95,9 +95,7 @@ fn metrics_png_shows_penetration_in_red_only_when_there_is_some() {
         let img = image::open(&png).unwrap().to_rgba8();
         assert_eq!(img.dimensions(), (960, 360), "two 480×360 panels");
         // Strongly red pixels in the left panel (hand alone): penetrating vertices.
-        img.enumerate_pixels()
-            .filter(|&(x, _, p)| x < 480 && p[0] > 150 && p[1] < 90 && p[2] < 90)
-            .count()
+        img.enumerate_pixels().filter(|&(x, _, p)| x < 480 && p[0] > 150 && p[1] < 90 && p[2] < 90).count()
     };
     assert!(red_pixels("-0.02") > 50, "the lemon pushed into the palm shows red");
     assert_eq!(red_pixels("-0.2"), 0, "a lemon 20 cm away shows no red");

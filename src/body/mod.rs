@@ -1,0 +1,35 @@
+//! Skinned body models: one linear-blend-skinning type for every body, on the SMPL-H layout.
+//!
+//! - [`layout`]: SMPL-H's 52 joints as types ([`Joint`], [`Side`], [`Finger`], [`HandJoint`]),
+//!   MANO and OpenPose hand orders.
+//! - [`model`]: [`BodyModel`] (rest mesh, joint tree, top-4 skinning weights, optional shape and
+//!   pose blend shapes, the SMPL-H map) with its sanity check and the hand region.
+//! - [`pose`]: [`BodyPose`] (axis-angle per joint, translation, betas), forward kinematics
+//!   ([`PosedSkeleton`]), skinning, posed meshes and hand keypoints.
+//! - [`gltf_skin`]: any glTF skin mapped onto SMPL-H by names; [`makehuman`]: the built-in CC0
+//!   body ([`BodyModel::builtin_makehuman`]).
+//! - [`mano`]: MANO hand pose onto the body (the paper's Eq. 1).
+//! - [`derivatives`]: Jacobians and vector-Jacobian products of posed points with respect to
+//!   joint rotations.
+//! - [`so3`]: exponential map, logarithm and left Jacobian of rotations.
+
+pub mod derivatives;
+pub mod error;
+pub mod gltf_skin;
+pub mod layout;
+pub mod makehuman;
+pub mod mano;
+pub mod model;
+pub mod pose;
+pub mod so3;
+
+#[cfg(test)]
+mod tests;
+
+pub use derivatives::{PoseGradient, PoseJacobian, VjpScratch};
+pub use error::BodyError;
+pub use gltf_skin::{SkinNameMap, SkinReport, gltf_skin_from_slice, load_gltf_skin};
+pub use layout::{Finger, HandJoint, HandKeypoint, Joint, Side};
+pub use makehuman::makehuman_name_map;
+pub use model::{BodyModel, Influences, ModelError, PoseBlend, ShapeBlend, SkinnedPoint, SmplhMap};
+pub use pose::{BodyPose, PosedSkeleton};
