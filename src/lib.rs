@@ -8,9 +8,10 @@
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
 //! - [`raster`]: binary masks and metric depth maps.
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
-//! - [`body`]: skinned body models on the SMPL-H joint layout (built-in MakeHuman, glTF skins), MANO transfer, pose derivatives.
+//! - [`body`]: skinned body models on the SMPL-H layout (MakeHuman, glTF), MANO transfer, derivatives.
 //! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
 //! - [`metrics`]: the paper's hand–object and shape metrics, pure functions over meshes.
+//! - [`synth`]: synthetic scenes with exact ground truth (CPU rasterizer: image, masks, depth).
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
 //! - [`cli`]: the command line, built on everything above.
@@ -23,4 +24,5 @@ pub mod math;
 pub mod metrics;
 pub mod raster;
 pub mod render;
+pub mod synth;
 pub mod viz;

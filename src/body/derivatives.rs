@@ -75,7 +75,16 @@ impl BodyModel {
         joints: &[usize],
     ) -> PoseGradient {
         let mut out = PoseGradient::default();
-        self.pose_vjp_with(skel, vertices, d_vertices, points, d_points, joints, &mut VjpScratch::default(), &mut out);
+        self.pose_vjp_with(
+            skel,
+            vertices,
+            d_vertices,
+            points,
+            d_points,
+            joints,
+            &mut VjpScratch::default(),
+            &mut out,
+        );
         out
     }
 
@@ -110,17 +119,33 @@ impl BodyModel {
 
         let ctx = VertexContext { skel, centre, joints, plain, blend };
         for (&v, g) in vertices.iter().zip(d_vertices) {
-            self.accumulate_vertex(&ctx, v as usize, Vec3A::from(*g), torque, force, &mut scratch.pose_feature_grad);
+            self.accumulate_vertex(
+                &ctx,
+                v as usize,
+                Vec3A::from(*g),
+                torque,
+                force,
+                &mut scratch.pose_feature_grad,
+            );
         }
         for (p, g) in points.iter().zip(d_points) {
             let g = Vec3A::from(*g);
             let (k, x) = match *p {
                 SkinnedPoint::Vertex(v) => {
-                    self.accumulate_vertex(&ctx, v as usize, g, torque, force, &mut scratch.pose_feature_grad);
+                    self.accumulate_vertex(
+                        &ctx,
+                        v as usize,
+                        g,
+                        torque,
+                        force,
+                        &mut scratch.pose_feature_grad,
+                    );
                     continue;
                 }
                 SkinnedPoint::Joint(j) => (j, skel.world_from_joint[j].translation),
-                SkinnedPoint::Rigid { joint, rest } => (joint, skel.world_from_rest[joint].transform_point3a(rest.into())),
+                SkinnedPoint::Rigid { joint, rest } => {
+                    (joint, skel.world_from_rest[joint].transform_point3a(rest.into()))
+                }
             };
             torque[k] += (x - centre).cross(g);
             force[k] += g;
@@ -144,7 +169,8 @@ impl BodyModel {
                 let q = &scratch.pose_feature_grad[i];
                 let q = Mat3A::from(Mat3::from_cols_array(q).transpose());
                 let a = q * skel.local_rotations[j].transpose();
-                d_omega += Vec3A::new(a.y_axis.z - a.z_axis.y, a.z_axis.x - a.x_axis.z, a.x_axis.y - a.y_axis.x);
+                d_omega +=
+                    Vec3A::new(a.y_axis.z - a.z_axis.y, a.z_axis.x - a.x_axis.z, a.x_axis.y - a.y_axis.x);
             }
             out.rotations.push(Vec3::from(so3::left_jacobian(skel.axis_angles[j]).transpose() * d_omega));
         }
@@ -163,7 +189,8 @@ impl BodyModel {
         feature_grad: &mut [[f32; 9]],
     ) {
         let skel = ctx.skel;
-        let rest = Vec3A::from(if ctx.plain { self.rest_vertices[v] } else { self.corrected_rest_vertex(skel, v) });
+        let rest =
+            Vec3A::from(if ctx.plain { self.rest_vertices[v] } else { self.corrected_rest_vertex(skel, v) });
         let mut blend_m = Mat3A::ZERO;
         for (k, w) in self.weights[v].iter() {
             let a = &skel.world_from_rest[k];
@@ -213,7 +240,8 @@ impl BodyModel {
             .iter()
             .map(|&j| {
                 let jl = so3::left_jacobian(skel.axis_angles[j]);
-                let parent_rot = self.parents[j].map_or(Mat3A::IDENTITY, |p| skel.world_from_joint[p].matrix3);
+                let parent_rot =
+                    self.parents[j].map_or(Mat3A::IDENTITY, |p| skel.world_from_joint[p].matrix3);
                 let local = [jl.x_axis, jl.y_axis, jl.z_axis];
                 (local.map(|w| parent_rot * w), local)
             })
@@ -223,9 +251,11 @@ impl BodyModel {
         let mut row = 0;
         for &v in vertices {
             let v = v as usize;
-            let rest = Vec3A::from(if plain { self.rest_vertices[v] } else { self.corrected_rest_vertex(skel, v) });
+            let rest =
+                Vec3A::from(if plain { self.rest_vertices[v] } else { self.corrected_rest_vertex(skel, v) });
             let inf = &self.weights[v];
-            let blend_m: Mat3A = inf.iter().map(|(k, w)| skel.world_from_rest[k].matrix3 * w).fold(Mat3A::ZERO, |a, b| a + b);
+            let blend_m: Mat3A =
+                inf.iter().map(|(k, w)| skel.world_from_rest[k].matrix3 * w).fold(Mat3A::ZERO, |a, b| a + b);
             for (p, &j) in joints.iter().enumerate() {
                 let gj = skel.world_from_joint[j].translation;
                 let mut r = Vec3A::ZERO;
@@ -264,7 +294,9 @@ impl BodyModel {
                     continue;
                 }
                 SkinnedPoint::Joint(j) => (j, skel.world_from_joint[j].translation),
-                SkinnedPoint::Rigid { joint, rest } => (joint, skel.world_from_rest[joint].transform_point3a(rest.into())),
+                SkinnedPoint::Rigid { joint, rest } => {
+                    (joint, skel.world_from_rest[joint].transform_point3a(rest.into()))
+                }
             };
             for (p, &j) in joints.iter().enumerate() {
                 if !in_subtree[p][k] {

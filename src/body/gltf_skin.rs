@@ -22,6 +22,9 @@ use super::layout::{Finger, Joint, NUM_SMPLH_JOINTS, Side};
 use super::mano::rest_hand_alignment;
 use super::model::{BodyModel, Influences, SkinnedPoint, SmplhMap};
 
+/// One JOINTS_n / WEIGHTS_n attribute pair.
+type JointsAndWeights = (Vec<[u16; 4]>, Vec<[f32; 4]>);
+
 /// Largest accepted deviation of a vertex's file weights from a sum of 1.
 pub const WEIGHT_SUM_TOLERANCE: f32 = 0.02;
 
@@ -50,7 +53,10 @@ pub struct SkinReport {
 }
 
 /// Loads a body model from a `.glb` / `.gltf` file.
-pub fn load_gltf_skin(path: impl AsRef<Path>, map: &SkinNameMap) -> Result<(BodyModel, SkinReport), BodyError> {
+pub fn load_gltf_skin(
+    path: impl AsRef<Path>,
+    map: &SkinNameMap,
+) -> Result<(BodyModel, SkinReport), BodyError> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
     gltf_skin_from_slice(&bytes, path, path.parent(), map)
@@ -67,7 +73,8 @@ pub fn gltf_skin_from_slice(
     let gerr = |message: String| BodyError::Gltf { path: path.to_owned(), message };
     let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
     let doc = &gltf.document;
-    let buffers = gltf::import_buffers(doc, base, gltf.blob.clone()).map_err(|e| gerr(format!("buffers: {e}")))?;
+    let buffers =
+        gltf::import_buffers(doc, base, gltf.blob.clone()).map_err(|e| gerr(format!("buffers: {e}")))?;
     let get = |b: gltf::Buffer<'_>| buffers.get(b.index()).map(|d| &d.0[..]);
 
     // Node tree and world transforms.
@@ -104,6 +111,9 @@ pub fn gltf_skin_from_slice(
     let nj = skin_nodes.len();
     if nj == 0 {
         return Err(BodyError::MissingSkin { path: path.to_owned() });
+    }
+    if nj > usize::from(u16::MAX) {
+        return Err(gerr(format!("the skin has {nj} joints, more than {}", u16::MAX)));
     }
     let ibms: Vec<Mat4> = match skin.reader(get).read_inverse_bind_matrices() {
         Some(it) => it.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
@@ -163,7 +173,8 @@ pub fn gltf_skin_from_slice(
     for (m, &s) in order.iter().enumerate() {
         model_of_skin[s] = m;
     }
-    let parents: Vec<Option<usize>> = order.iter().map(|&s| skin_parent[s].map(|p| model_of_skin[p])).collect();
+    let parents: Vec<Option<usize>> =
+        order.iter().map(|&s| skin_parent[s].map(|p| model_of_skin[p])).collect();
     let joint_names: Vec<String> = order.iter().map(|&s| node_name(skin_nodes[s])).collect();
     let joint_world: Vec<Mat4> = order.iter().map(|&s| world(skin_nodes[s])).collect::<Result<_, _>>()?;
     let rest_joints: Vec<Vec3> = joint_world.iter().map(|m| m.w_axis.truncate()).collect();
@@ -174,8 +185,11 @@ pub fn gltf_skin_from_slice(
 
     // Vertices, weights, triangles.
     let mesh_name = mesh.name().unwrap_or("").to_owned();
-    let missing =
-        |attribute: &'static str| BodyError::MissingAttribute { mesh: mesh_name.clone(), attribute, path: path.to_owned() };
+    let missing = |attribute: &'static str| BodyError::MissingAttribute {
+        mesh: mesh_name.clone(),
+        attribute,
+        path: path.to_owned(),
+    };
     let mut rest_vertices = Vec::new();
     let mut weights = Vec::new();
     let mut triangles = Vec::new();
@@ -186,8 +200,9 @@ pub fn gltf_skin_from_slice(
         }
         let reader = prim.reader(get);
         let base_vertex = rest_vertices.len();
-        let positions: Vec<Vec3> = reader.read_positions().ok_or_else(|| missing("POSITION"))?.map(Vec3::from).collect();
-        let mut sets: Vec<(Vec<[u16; 4]>, Vec<[f32; 4]>)> = Vec::new();
+        let positions: Vec<Vec3> =
+            reader.read_positions().ok_or_else(|| missing("POSITION"))?.map(Vec3::from).collect();
+        let mut sets: Vec<JointsAndWeights> = Vec::new();
         for set in 0..2 {
             match (reader.read_joints(set), reader.read_weights(set)) {
                 (Some(j), Some(w)) => sets.push((j.into_u16().collect(), w.into_f32().collect())),
@@ -206,7 +221,11 @@ pub fn gltf_skin_from_slice(
             for (js, ws) in &sets {
                 for (&j, &w) in js[i].iter().zip(&ws[i]) {
                     if !w.is_finite() || w < 0.0 {
-                        return Err(BodyError::WeightsNotNormalised { vertex, sum: w, path: path.to_owned() });
+                        return Err(BodyError::WeightsNotNormalised {
+                            vertex,
+                            sum: w,
+                            path: path.to_owned(),
+                        });
                     }
                     if w == 0.0 {
                         continue;
@@ -244,7 +263,10 @@ pub fn gltf_skin_from_slice(
             None => (0..n).collect(),
         };
         if !indices.len().is_multiple_of(3) {
-            return Err(gerr(format!("mesh {mesh_name:?}: {} indices is not a multiple of 3", indices.len())));
+            return Err(gerr(format!(
+                "mesh {mesh_name:?}: {} indices is not a multiple of 3",
+                indices.len()
+            )));
         }
         if let Some(&bad) = indices.iter().find(|&&i| i >= n) {
             return Err(gerr(format!("mesh {mesh_name:?}: index {bad} is past its {n} vertices")));
@@ -340,18 +362,23 @@ pub fn gltf_skin_from_slice(
     }
     for side in Side::BOTH {
         for finger in Finger::MANO_ORDER {
-            model.fingertips[side.index()][finger.mano_index()] = match tips[side.index()][finger.mano_index()] {
-                Some(p) => p,
-                None => fallback_tip(&model, side, finger),
-            };
+            model.fingertips[side.index()][finger.mano_index()] =
+                match tips[side.index()][finger.mano_index()] {
+                    Some(p) => p,
+                    None => fallback_tip(&model, side, finger),
+                };
         }
     }
     for side in Side::BOTH {
         model.mano_from_rest_hand[side.index()] = rest_hand_alignment(&model, side);
     }
     model.sanity_check().map_err(|source| BodyError::Invalid { source, path: path.to_owned() })?;
-    let report =
-        SkinReport { joint_names, unmapped_joints, max_dropped_weight: max_dropped, folded_root_weight: folded };
+    let report = SkinReport {
+        joint_names,
+        unmapped_joints,
+        max_dropped_weight: max_dropped,
+        folded_root_weight: folded,
+    };
     Ok((model, report))
 }
 

@@ -135,7 +135,8 @@ pub enum Finger {
 
 impl Finger {
     /// All fingers in MANO order.
-    pub const MANO_ORDER: [Finger; 5] = [Finger::Index, Finger::Middle, Finger::Pinky, Finger::Ring, Finger::Thumb];
+    pub const MANO_ORDER: [Finger; 5] =
+        [Finger::Index, Finger::Middle, Finger::Pinky, Finger::Ring, Finger::Thumb];
     /// All fingers in OpenPose order (thumb first, pinky last).
     pub const OPENPOSE_ORDER: [Finger; 5] =
         [Finger::Thumb, Finger::Index, Finger::Middle, Finger::Ring, Finger::Pinky];

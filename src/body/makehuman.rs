@@ -59,7 +59,10 @@ pub fn makehuman_name_map() -> SkinNameMap {
         put(format!("hand_{s}"), Joint::Wrist(side));
         for finger in Finger::MANO_ORDER {
             for level in 1..=3u8 {
-                put(format!("{}_0{level}_{s}", finger.name()), Joint::Hand(HandJoint { side, finger, level }));
+                put(
+                    format!("{}_0{level}_{s}", finger.name()),
+                    Joint::Hand(HandJoint { side, finger, level }),
+                );
             }
             fingertips.insert(format!("{}_tip_{s}", finger.name()), (side, finger));
         }
@@ -76,7 +79,8 @@ impl BodyModel {
     /// [`Self::builtin_makehuman`] with the loader's report.
     pub fn builtin_makehuman_with_report() -> Result<(BodyModel, SkinReport), BodyError> {
         let path = builtin_path("makehuman");
-        let (mut model, report) = gltf_skin_from_slice(MAKEHUMAN_BODY_GLB, &path, None, &makehuman_name_map())?;
+        let (mut model, report) =
+            gltf_skin_from_slice(MAKEHUMAN_BODY_GLB, &path, None, &makehuman_name_map())?;
         if model.num_vertices() != MAKEHUMAN_NUM_VERTICES {
             return Err(BodyError::VertexCount {
                 found: model.num_vertices(),

@@ -72,7 +72,13 @@ impl BodyModel {
     /// joints and the wrist rotation from Eq. 1, so that the hand's world orientation is
     /// `global_orient` (axis-angle, MANO's rest hand → the body's world frame). The rest of the
     /// pose is read, not changed.
-    pub fn apply_mano(&self, pose: &mut BodyPose, side: Side, global_orient: Vec3, hand_pose: &[Vec3; NUM_HAND_JOINTS]) {
+    pub fn apply_mano(
+        &self,
+        pose: &mut BodyPose,
+        side: Side,
+        global_orient: Vec3,
+        hand_pose: &[Vec3; NUM_HAND_JOINTS],
+    ) {
         let c = self.mano_from_rest(side);
         for (joint, theta) in Joint::hand(side).zip(hand_pose) {
             pose.set(self, joint, c.transpose() * *theta);

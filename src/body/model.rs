@@ -23,22 +23,22 @@ impl Influences {
         let mut best: [(u16, f32); MAX_INFLUENCES] = [(0, 0.0); MAX_INFLUENCES];
         let mut total = 0.0f32;
         for (j, w) in pairs {
-            if !(w > 0.0) {
+            if w.is_nan() || w <= 0.0 {
                 continue;
             }
             total += w;
             // Merge repeated joints.
             if let Some(slot) = best.iter_mut().find(|(bj, bw)| *bj == j && *bw > 0.0) {
                 slot.1 += w;
-            } else if let Some(slot) = best.iter_mut().min_by(|a, b| a.1.total_cmp(&b.1)) {
-                if w > slot.1 {
-                    *slot = (j, w);
-                }
+            } else if let Some(slot) = best.iter_mut().min_by(|a, b| a.1.total_cmp(&b.1))
+                && w > slot.1
+            {
+                *slot = (j, w);
             }
             best.sort_by(|a, b| b.1.total_cmp(&a.1));
         }
         let kept: f32 = best.iter().map(|p| p.1).sum();
-        if !(kept > 0.0) {
+        if kept.is_nan() || kept <= 0.0 {
             return None;
         }
         let mut out = Influences::default();
@@ -173,7 +173,9 @@ pub enum ModelError {
     SemanticOutOfRange { joint: &'static str, index: usize, num_joints: usize },
     #[error("SMPL-H joints {first} and {second} map to the same model joint {index}")]
     SemanticDuplicate { first: &'static str, second: &'static str, index: usize },
-    #[error("SMPL-H joint {parent} (model joint {parent_index}) is not an ancestor of {joint} (model joint {index})")]
+    #[error(
+        "SMPL-H joint {parent} (model joint {parent_index}) is not an ancestor of {joint} (model joint {index})"
+    )]
     SemanticTree { joint: &'static str, index: usize, parent: &'static str, parent_index: usize },
     #[error("the {side} {finger} fingertip refers to {what} {index}, which does not exist")]
     FingertipOutOfRange { side: &'static str, finger: &'static str, what: &'static str, index: usize },
@@ -303,7 +305,11 @@ impl BodyModel {
                     return Err(ModelError::BadWeight { vertex, weight: *w });
                 }
                 if *w > 0.0 && *j as usize >= nj {
-                    return Err(ModelError::WeightJointOutOfRange { vertex, joint: *j as usize, num_joints: nj });
+                    return Err(ModelError::WeightJointOutOfRange {
+                        vertex,
+                        joint: *j as usize,
+                        num_joints: nj,
+                    });
                 }
             }
             let sum = inf.sum();
@@ -325,7 +331,11 @@ impl BodyModel {
         if let Some(p) = &self.pose_blend {
             let expected = nv * 3 * 9 * (nj - 1);
             if p.dirs.len() != expected {
-                return Err(ModelError::LengthMismatch { what: "pose_blend.dirs", found: p.dirs.len(), expected });
+                return Err(ModelError::LengthMismatch {
+                    what: "pose_blend.dirs",
+                    found: p.dirs.len(),
+                    expected,
+                });
             }
         }
         let mut owner: Vec<Option<Joint>> = vec![None; nj];
@@ -335,7 +345,11 @@ impl BodyModel {
                 return Err(ModelError::SemanticOutOfRange { joint: joint.name(), index, num_joints: nj });
             }
             if let Some(first) = owner[index] {
-                return Err(ModelError::SemanticDuplicate { first: first.name(), second: joint.name(), index });
+                return Err(ModelError::SemanticDuplicate {
+                    first: first.name(),
+                    second: joint.name(),
+                    index,
+                });
             }
             owner[index] = Some(joint);
         }

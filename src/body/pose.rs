@@ -169,11 +169,14 @@ impl BodyModel {
         let world_from_rest = world_from_joint
             .iter()
             .zip(&rest_joints)
-            .map(|(a, r)| Affine3A { matrix3: a.matrix3, translation: a.translation - a.matrix3 * Vec3A::from(*r) })
+            .map(|(a, r)| Affine3A {
+                matrix3: a.matrix3,
+                translation: a.translation - a.matrix3 * Vec3A::from(*r),
+            })
             .collect();
         let pose_feature = if self.pose_blend.is_some() {
             let mut f = Vec::with_capacity(9 * nj.saturating_sub(1));
-            for r in &local_rotations[1..] {
+            for r in local_rotations.iter().skip(1) {
                 let m = Mat3::from(*r) - Mat3::IDENTITY;
                 // Row-major R − I.
                 f.extend_from_slice(&m.transpose().to_cols_array());
@@ -182,7 +185,15 @@ impl BodyModel {
         } else {
             Vec::new()
         };
-        PosedSkeleton { axis_angles, local_rotations, world_from_joint, world_from_rest, rest_joints, betas, pose_feature }
+        PosedSkeleton {
+            axis_angles,
+            local_rotations,
+            world_from_joint,
+            world_from_rest,
+            rest_joints,
+            betas,
+            pose_feature,
+        }
     }
 
     /// Rest vertex `v` after the shape and pose blend shapes of `skel`.

@@ -49,11 +49,15 @@ mod tests {
 
     #[test]
     fn exp_and_log_invert_each_other() {
-        for theta in [Vec3::ZERO, Vec3::new(0.3, -0.2, 0.9), Vec3::new(0.0, 3.0, 0.1), Vec3::new(1e-5, 0.0, 0.0)] {
+        for theta in
+            [Vec3::ZERO, Vec3::new(0.3, -0.2, 0.9), Vec3::new(0.0, 3.0, 0.1), Vec3::new(1e-5, 0.0, 0.0)]
+        {
             let r = exp(theta);
             let back = log(Mat3::from(r));
             assert!((back - theta).length() < 1e-5, "{theta} -> {back}");
-            assert!((Mat3::from(r) * Mat3::from(r).transpose() - Mat3::IDENTITY).abs_diff_eq(Mat3::ZERO, 1e-6));
+            assert!(
+                (Mat3::from(r) * Mat3::from(r).transpose() - Mat3::IDENTITY).abs_diff_eq(Mat3::ZERO, 1e-6)
+            );
         }
     }
 

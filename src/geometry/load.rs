@@ -53,6 +53,22 @@ pub fn load_mesh(path: impl AsRef<Path>, options: LoadOptions) -> Result<TriMesh
         "obj" => load_obj(path)?,
         _ => return Err(LoadError::UnsupportedFormat { path: path.to_owned(), extension }),
     };
+    finish(mesh, path, options)
+}
+
+/// Loads a mesh held in memory (a built-in asset); `path` is only used for its extension and in
+/// error messages. GLB must be self-contained.
+pub fn load_mesh_bytes(bytes: &[u8], path: &Path, options: LoadOptions) -> Result<TriMesh, LoadError> {
+    let extension = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    let mesh = match extension.as_str() {
+        "glb" | "gltf" => gltf_from_bytes(bytes, path, None)?,
+        "obj" => obj_from_reader(&mut std::io::Cursor::new(bytes), path)?,
+        _ => return Err(LoadError::UnsupportedFormat { path: path.to_owned(), extension }),
+    };
+    finish(mesh, path, options)
+}
+
+fn finish(mesh: TriMesh, path: &Path, options: LoadOptions) -> Result<TriMesh, LoadError> {
     let mesh = if options.weld { mesh.welded().0 } else { mesh };
     if mesh.triangles.is_empty() {
         return Err(LoadError::Empty { path: path.to_owned() });
@@ -62,11 +78,15 @@ pub fn load_mesh(path: impl AsRef<Path>, options: LoadOptions) -> Result<TriMesh
 }
 
 fn load_gltf(path: &Path) -> Result<TriMesh, LoadError> {
-    let err = |message: String| LoadError::Gltf { path: path.to_owned(), message };
     let bytes = std::fs::read(path).map_err(|source| LoadError::Io { path: path.to_owned(), source })?;
-    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| err(e.to_string()))?;
+    gltf_from_bytes(&bytes, path, path.parent())
+}
+
+fn gltf_from_bytes(bytes: &[u8], path: &Path, base: Option<&Path>) -> Result<TriMesh, LoadError> {
+    let err = |message: String| LoadError::Gltf { path: path.to_owned(), message };
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| err(e.to_string()))?;
     // Buffers only: images (textures) are not needed and may be missing.
-    let buffers = gltf::import_buffers(&gltf.document, path.parent(), gltf.blob.clone())
+    let buffers = gltf::import_buffers(&gltf.document, base, gltf.blob.clone())
         .map_err(|e| err(format!("buffers: {e}")))?;
     let mut mesh = TriMesh::default();
     let scene = gltf.document.default_scene().or_else(|| gltf.document.scenes().next());
@@ -140,16 +160,26 @@ fn append_primitives(
     Ok(())
 }
 
+fn obj_options() -> tobj::LoadOptions {
+    tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true }
+}
+
 fn load_obj(path: &Path) -> Result<TriMesh, LoadError> {
-    let options = tobj::LoadOptions {
-        triangulate: true,
-        single_index: false,
-        ignore_points: true,
-        ignore_lines: true,
-    };
+    let options = obj_options();
     // Materials load separately and their errors (missing .mtl or textures) are ignored.
     let (models, _materials) = tobj::load_obj(path, &options)
         .map_err(|e| LoadError::Obj { path: path.to_owned(), message: e.to_string() })?;
+    Ok(obj_models_to_mesh(models))
+}
+
+fn obj_from_reader(reader: &mut impl std::io::BufRead, path: &Path) -> Result<TriMesh, LoadError> {
+    // Materials of in-memory OBJ files are not loaded at all.
+    let (models, _materials) = tobj::load_obj_buf(reader, &obj_options(), |_| Err(tobj::LoadError::OpenFileFailed))
+        .map_err(|e| LoadError::Obj { path: path.to_owned(), message: e.to_string() })?;
+    Ok(obj_models_to_mesh(models))
+}
+
+fn obj_models_to_mesh(models: Vec<tobj::Model>) -> TriMesh {
     let mut mesh = TriMesh::default();
     for model in models {
         let m = model.mesh;
@@ -157,7 +187,7 @@ fn load_obj(path: &Path) -> Result<TriMesh, LoadError> {
         let triangles = m.indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
         mesh.append(&TriMesh::new(positions, triangles));
     }
-    Ok(mesh)
+    mesh
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 //!
 //! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
 //! - [`load`]: GLB/glTF and OBJ loaders.
+//! - [`save`]: OBJ writer and atomic file writes.
 //! - [`sample`]: area-uniform, seeded surface sampling.
 //! - [`query`]: BVH queries through parry3d: closest point on a mesh, all hits along a ray.
 //! - [`winding`]: generalized winding numbers, exact and hierarchical.
@@ -12,10 +13,11 @@ pub mod load;
 pub mod mesh;
 pub mod query;
 pub mod sample;
+pub mod save;
 pub mod sdf;
 pub mod winding;
 
-pub use load::{LoadError, LoadOptions, load_mesh};
+pub use load::{LoadError, LoadOptions, load_mesh, load_mesh_bytes};
 pub use mesh::{Aabb, MeshError, TriMesh};
 pub use query::{ClosestPoint, MeshBvh, RayHit};
 pub use sample::{SurfaceSample, sample_surface};

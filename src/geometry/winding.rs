@@ -561,15 +561,70 @@ mod dbg {
     }
     #[test]
     fn dbg_counts() {
-        let sphere = TriMesh::icosphere(Vec3::ZERO, 1.0, 5);
+        let sphere = crate::geometry::load_mesh(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/ycb_gelatin_box/009_gelatin_box.obj"), Default::default()).unwrap();
+        let b = sphere.aabb().unwrap();
+        let pad = 0.25 * b.extent().max_element();
+        let (lo, hi) = (b.min - pad, b.max + pad);
         let mut rng = Rng::new(1);
-        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(-1.5,1.5) as f32, rng.uniform(-1.5,1.5) as f32, rng.uniform(-1.5,1.5) as f32)).collect();
-        for beta in [2.0f32, 2.5, 3.0] {
+        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
+        let exact: Vec<f64> = pts.iter().map(|&p| winding_number_exact(&sphere, p)).collect();
+        for beta in [2.0f32, 2.5, 3.0, 3.5] {
             let wn = WindingNumber::with_accuracy(&sphere, beta);
             let mut s = (0, 0, 0);
             for &p in &pts { let c = wn.counts(p); s.0 += c.0; s.1 += c.1; s.2 += c.2; }
             let n = pts.len() as f64;
-            println!("beta {beta} far {} tri {} inner {}", s.0 as f64 / n, s.1 as f64 / n, s.2 as f64 / n);
+            let err = pts.iter().zip(&exact).map(|(&p, e)| (wn.query(p) - e).abs()).fold(0.0, f64::max);
+            let bvh = crate::geometry::MeshBvh::new(&sphere).unwrap();
+            let size = b.extent().max_element();
+            for frac in [0.003f32, 0.01, 0.03, 0.1] {
+                let e = pts.iter().zip(&exact).filter(|(p, _)| bvh.closest_point(**p).distance > frac * size).map(|(&p, e)| (wn.query(p) - e).abs()).fold(0.0, f64::max);
+                println!("   beyond {frac} of size: max err {e:e}");
+            }
+            println!("beta {beta} far {} tri {} inner {} maxerr {err:e}", s.0 as f64 / n, s.1 as f64 / n, s.2 as f64 / n);
         }
+    }
+}
+#[cfg(test)]
+mod dbg2 {
+    use super::*;
+    use crate::math::Rng;
+    #[test]
+    fn dbg_levels() {
+        let mesh = crate::geometry::load_mesh(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/ycb_gelatin_box/009_gelatin_box.obj"), Default::default()).unwrap();
+        let b = mesh.aabb().unwrap();
+        let pad = 0.25 * b.extent().max_element();
+        let (lo, hi) = (b.min - pad, b.max + pad);
+        let mut rng = Rng::new(1);
+        let pts: Vec<Vec3> = (0..300).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
+        let wn = WindingNumber::with_accuracy(&mesh, 2.0);
+        // per-node subtree triangle range
+        let n = wn.clusters.len();
+        let mut ranges = vec![(0usize, 0usize); n];
+        let mut depth = vec![0usize; n];
+        for i in 0..n { let c = &wn.clusters[i]; if c.count == 0 { depth[i+1] = depth[i]+1; depth[c.index as usize] = depth[i]+1; } }
+        for i in (0..n).rev() { let c = &wn.clusters[i]; ranges[i] = if c.count > 0 { (c.index as usize, (c.index + c.count) as usize) } else { (ranges[i+1].0, ranges[c.index as usize].1) }; }
+        let mut err_by_size = vec![0.0f64; 20];
+        let mut abs_by_size = vec![0.0f64; 20];
+        let mut cnt_by_size = vec![0usize; 20];
+        for &p in &pts {
+            let q = p.as_dvec3();
+            let mut stack = vec![0u32];
+            let mut errs = vec![0.0f64; 20];
+            while let Some(i) = stack.pop() {
+                let node = &wn.clusters[i as usize];
+                let r2 = (node.center - p).length_squared();
+                if r2 > wn.beta2 * node.radius2 {
+                    let approx = far_field(node, node.center.as_dvec3() - q);
+                    let (a, bb) = ranges[i as usize];
+                    let exact: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| triangle_winding(q, x.as_dvec3(), y.as_dvec3(), z.as_dvec3())).sum();
+                    let l = ((bb - a) as f64).log2() as usize;
+                    errs[l] += approx - exact;
+                    abs_by_size[l] += (approx - exact).abs();
+                    cnt_by_size[l] += 1;
+                } else if node.count == 0 { stack.push(node.index); stack.push(i + 1); }
+            }
+            for l in 0..20 { err_by_size[l] = f64::max(err_by_size[l], errs[l].abs()); }
+        }
+        for l in 0..16 { println!("log2size {l}: count/pt {:.2} max |sum err| {:e} mean abs {:e}", cnt_by_size[l] as f64 / 300.0, err_by_size[l], abs_by_size[l] / 300.0); }
     }
 }
