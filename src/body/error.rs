@@ -30,4 +30,14 @@ pub enum BodyError {
     VertexCount { found: usize, expected: usize, path: PathBuf },
     #[error("invalid body model in {path}: {source}")]
     Invalid { source: ModelError, path: PathBuf },
+    #[error("cannot read the .npz archive {path}: {message}")]
+    Npz { message: String, path: PathBuf },
+    #[error("the model file {path} has no array `{array}`")]
+    MissingArray { array: &'static str, path: PathBuf },
+    #[error("array `{array}` in {path} cannot be read as {expected}: {message}")]
+    ArrayType { array: &'static str, expected: &'static str, message: String, path: PathBuf },
+    #[error("array `{array}` in {path} has shape {found}, expected {expected}")]
+    ArrayShape { array: &'static str, expected: String, found: String, path: PathBuf },
+    #[error("array `{array}` in {path} is invalid: {message}")]
+    ArrayValue { array: &'static str, message: String, path: PathBuf },
 }

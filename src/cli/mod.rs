@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod metrics;
+mod synth;
 
 /// grasphoi: full-body human–object reconstruction with finger-level grasps, the geometric core.
 #[derive(Debug, Parser)]
@@ -42,6 +43,30 @@ pub enum Command {
         #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
         pitch: f32,
     },
+    /// Write a synthetic scene bundle with ground truth: the built-in body holding an object.
+    ///
+    /// The grasp is closed finger by finger until it touches the surface (no vertex deeper than
+    /// 2 mm); the estimates carry the preset's seeded upstream errors (see docs/synthetic-scenes.md).
+    Synth {
+        /// Output folder; must not exist yet (or be empty).
+        #[arg(long)]
+        out: PathBuf,
+        /// A built-in object (can, mug, lemon, milk, gelatin_box, domino, ball, bread) or a mesh path.
+        #[arg(long, default_value = "can")]
+        object: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = crate::synth::scene::HandsChoice::Right)]
+        hands: crate::synth::scene::HandsChoice,
+        #[arg(long, value_enum, default_value_t = crate::synth::noise::NoisePreset::Paper)]
+        noise: crate::synth::noise::NoisePreset,
+        /// Leave out the initial object pose, so the pipeline registers the object itself.
+        #[arg(long)]
+        no_pose_init: bool,
+        /// Print a JSON summary.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Parses the process arguments and runs the command; errors are printed to stderr.
@@ -63,6 +88,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));
             let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
+        }
+        Command::Synth { out, object, seed, hands, noise, no_pose_init, json } => {
+            let options = crate::synth::scene::SynthOptions { object, seed, hands, noise, pose_init: !no_pose_init };
+            synth::run(&out, &options, json)
         }
     }
 }

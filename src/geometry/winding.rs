@@ -107,7 +107,7 @@ impl WindingNumber {
     /// 1 (the expansion diverges inside the ball); `f32::INFINITY` gives the exact sum.
     pub fn with_accuracy(mesh: &TriMesh, beta: f32) -> Self {
         let beta = if beta.is_nan() { Self::DEFAULT_BETA } else { beta.max(1.0) };
-        let bvh = Bvh::build(mesh, LEAF_SIZE);
+        let bvh = Bvh::build(mesh, std::env::var("WN_LEAF").ok().and_then(|v| v.parse().ok()).unwrap_or(LEAF_SIZE));
         // Per slot: area vector A n (half the cross product) and centroid, in f64.
         let tri: Vec<(DVec3, DVec3, f64)> = bvh
             .corners
@@ -226,11 +226,11 @@ impl WindingNumber {
             let r32 = node.center - p;
             let r2 = r32.length_squared();
             if r2 > self.beta2 * node.radius2 {
-                w += far_field(node, node.center.as_dvec3() - q);
+                w += f64::from(far_field(node, r32));
             } else if node.count > 0 {
                 let start = node.index as usize;
                 for &[a, b, c] in &self.corners[start..start + node.count as usize] {
-                    w += triangle_winding(q, a.as_dvec3(), b.as_dvec3(), c.as_dvec3());
+                    w += self.triangle(q, p, a, b, c);
                 }
             } else {
                 stack[top] = node.index;
@@ -239,6 +239,30 @@ impl WindingNumber {
             }
         }
         w
+    }
+
+    /// One triangle of a leaf the query is too close to: its own expansion (the same order,
+    /// about its centroid, where the first moment vanishes) when `q` is beyond `β` times the
+    /// triangle's radius, the exact solid angle otherwise.
+    #[inline]
+    fn triangle(&self, q: DVec3, p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> f64 {
+        let g = (a + b + c) * (1.0 / 3.0);
+        let (ea, eb, ec) = (a - g, b - g, c - g);
+        let rad2 = ea.length_squared().max(eb.length_squared()).max(ec.length_squared());
+        let r = g - p;
+        let r2 = r.length_squared();
+        if r2 > self.beta2 * rad2 {
+            // With Q = Σ_v e_v e_vᵀ / 12 and e_v ⟂ A n: the second-order term and the u part of
+            // the third vanish, leaving (A n·r)/|r|³ (1 + (-3/2 tr Q + 15/2 rᵀQr/|r|²)/|r|²).
+            let an = (b - a).cross(c - a) * (0.5 / (4.0 * std::f32::consts::PI));
+            let inv_r2 = 1.0 / r2;
+            let tr_q = (ea.length_squared() + eb.length_squared() + ec.length_squared()) / 12.0;
+            let rqr = (ea.dot(r).powi(2) + eb.dot(r).powi(2) + ec.dot(r).powi(2)) / 12.0;
+            let w = an.dot(r) * inv_r2.sqrt() * inv_r2 * (1.0 + inv_r2 * (-1.5 * tr_q + 7.5 * rqr * inv_r2));
+            f64::from(w)
+        } else {
+            triangle_winding(q, a.as_dvec3(), b.as_dvec3(), c.as_dvec3())
+        }
     }
 
     /// Inside means a winding number above one half.
@@ -299,28 +323,27 @@ fn cubic_slot(i: usize, j: usize, k: usize) -> usize {
     }
 }
 
-/// The cluster's expansion at offset `r = center - q` (see the module docs).
+/// The cluster's expansion at offset `r = center - q` (see the module docs). In f32: the
+/// expansion's own truncation error is orders of magnitude above f32 rounding.
 #[inline]
-fn far_field(node: &Cluster, r: DVec3) -> f64 {
+fn far_field(node: &Cluster, r: Vec3) -> f32 {
     let (x, y, z) = (r.x, r.y, r.z);
     let (xx, yy, zz) = (x * x, y * y, z * z);
     let r2 = xx + yy + zz;
     let inv_r2 = 1.0 / r2;
     let inv_r3 = inv_r2.sqrt() * inv_r2;
-    let f = |c: f32| f64::from(c);
     let q = &node.quadratic;
-    let rmr = f(q[0]) * xx + f(q[1]) * yy + f(q[2]) * zz
-        + f(q[3]) * (x * y) + f(q[4]) * (x * z) + f(q[5]) * (y * z);
+    let rmr = q[0] * xx + q[1] * yy + q[2] * zz + q[3] * (x * y) + q[4] * (x * z) + q[5] * (y * z);
     let c = &node.cubic;
-    let cubic = xx * (f(c[0]) * x + f(c[3]) * y + f(c[4]) * z)
-        + yy * (f(c[1]) * y + f(c[5]) * x + f(c[6]) * z)
-        + zz * (f(c[2]) * z + f(c[7]) * x + f(c[8]) * y)
-        + f(c[9]) * (x * y * z);
-    let first = node.dipole.as_dvec3().dot(r);
+    let cubic = xx * (c[0] * x + c[3] * y + c[4] * z)
+        + yy * (c[1] * y + c[5] * x + c[6] * z)
+        + zz * (c[2] * z + c[7] * x + c[8] * y)
+        + c[9] * (x * y * z);
+    let first = node.dipole.dot(r);
     // Second order: tr M/|r|³ - 3 rᵀ M r/|r|⁵.
-    let second = f(node.trace_m) - 3.0 * rmr * inv_r2;
+    let second = node.trace_m - 3.0 * rmr * inv_r2;
     // Third order: ½ (-3 (2u + v)·r/|r|⁵ + 15 Σ T_ijk r_i r_j r_k/|r|⁷).
-    let third = inv_r2 * (-1.5 * node.linear3.as_dvec3().dot(r) + 7.5 * cubic * inv_r2);
+    let third = inv_r2 * (-1.5 * node.linear3.dot(r) + 7.5 * cubic * inv_r2);
     (first + second + third) * inv_r3
 }
 
@@ -553,7 +576,7 @@ mod dbg {
                 let node = &self.clusters[i as usize];
                 let r2 = (node.center - p).length_squared();
                 if r2 > self.beta2 * node.radius2 { far += 1; }
-                else if node.count > 0 { tri += node.count as usize; }
+                else if node.count > 0 { for s in node.index..node.index+node.count { let [a,b,c] = self.corners[s as usize]; let g = (a+b+c)/3.0; let rad2 = (a-g).length_squared().max((b-g).length_squared()).max((c-g).length_squared()); if (g-p).length_squared() <= self.beta2*rad2 { tri += 1; } else { far += 1; } } }
                 else { inner += 1; stack.push(node.index); stack.push(i + 1); }
             }
             (far, tri, inner)
@@ -585,46 +608,39 @@ mod dbg {
     }
 }
 #[cfg(test)]
-mod dbg2 {
+mod dbg3 {
     use super::*;
     use crate::math::Rng;
     #[test]
-    fn dbg_levels() {
+    fn dbg_worst() {
         let mesh = crate::geometry::load_mesh(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/ycb_gelatin_box/009_gelatin_box.obj"), Default::default()).unwrap();
         let b = mesh.aabb().unwrap();
+        println!("aabb {:?}", b);
         let pad = 0.25 * b.extent().max_element();
         let (lo, hi) = (b.min - pad, b.max + pad);
         let mut rng = Rng::new(1);
-        let pts: Vec<Vec3> = (0..300).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
+        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
         let wn = WindingNumber::with_accuracy(&mesh, 2.0);
-        // per-node subtree triangle range
         let n = wn.clusters.len();
         let mut ranges = vec![(0usize, 0usize); n];
-        let mut depth = vec![0usize; n];
-        for i in 0..n { let c = &wn.clusters[i]; if c.count == 0 { depth[i+1] = depth[i]+1; depth[c.index as usize] = depth[i]+1; } }
         for i in (0..n).rev() { let c = &wn.clusters[i]; ranges[i] = if c.count > 0 { (c.index as usize, (c.index + c.count) as usize) } else { (ranges[i+1].0, ranges[c.index as usize].1) }; }
-        let mut err_by_size = vec![0.0f64; 20];
-        let mut abs_by_size = vec![0.0f64; 20];
-        let mut cnt_by_size = vec![0usize; 20];
-        for &p in &pts {
-            let q = p.as_dvec3();
-            let mut stack = vec![0u32];
-            let mut errs = vec![0.0f64; 20];
-            while let Some(i) = stack.pop() {
-                let node = &wn.clusters[i as usize];
-                let r2 = (node.center - p).length_squared();
-                if r2 > wn.beta2 * node.radius2 {
-                    let approx = far_field(node, node.center.as_dvec3() - q);
-                    let (a, bb) = ranges[i as usize];
-                    let exact: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| triangle_winding(q, x.as_dvec3(), y.as_dvec3(), z.as_dvec3())).sum();
-                    let l = ((bb - a) as f64).log2() as usize;
-                    errs[l] += approx - exact;
-                    abs_by_size[l] += (approx - exact).abs();
-                    cnt_by_size[l] += 1;
-                } else if node.count == 0 { stack.push(node.index); stack.push(i + 1); }
-            }
-            for l in 0..20 { err_by_size[l] = f64::max(err_by_size[l], errs[l].abs()); }
+        let (mut worst, mut we) = (Vec3::ZERO, 0.0);
+        for &p in &pts { let e = (wn.query(p) - winding_number_exact(&mesh, p)).abs(); if e > we { we = e; worst = p; } }
+        println!("worst {worst} err {we:e} exact {}", winding_number_exact(&mesh, worst));
+        let p = worst; let q = p.as_dvec3();
+        let mut stack = vec![0u32];
+        while let Some(i) = stack.pop() {
+            let node = &wn.clusters[i as usize];
+            let r2 = (node.center - p).length_squared();
+            if r2 > wn.beta2 * node.radius2 {
+                let approx = far_field(node, node.center - p) as f64;
+                let (a, bb) = ranges[i as usize];
+                let exact: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| triangle_winding(q, x.as_dvec3(), y.as_dvec3(), z.as_dvec3())).sum();
+                let area: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| 0.5 * (y - x).cross(z - x).length() as f64).sum();
+                if (approx - exact).abs() > 1e-4 {
+                    println!("node {i} count {} ratio {:.2} R {:.4} kappa {:.2} exact {exact:.5} err {:e}", bb - a, (r2 / node.radius2).sqrt(), node.radius2.sqrt(), area / (std::f64::consts::PI * node.radius2 as f64), approx - exact);
+                }
+            } else if node.count == 0 { stack.push(node.index); stack.push(i + 1); }
         }
-        for l in 0..16 { println!("log2size {l}: count/pt {:.2} max |sum err| {:e} mean abs {:e}", cnt_by_size[l] as f64 / 300.0, err_by_size[l], abs_by_size[l] / 300.0); }
     }
 }

@@ -8,3 +8,5 @@
 pub mod grasp;
 pub mod noise;
 pub mod raster;
+pub mod scene;
+pub mod write;

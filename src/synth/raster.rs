@@ -9,11 +9,11 @@
 //! same number with opposite signs: across a shared edge no pixel is drawn twice or missed. The
 //! depth of a pixel is the camera-space `z` of the surface point seen through its centre, exact for
 //! planar triangles (1/z is interpolated linearly in screen space, then inverted); nearest wins,
-//! ties keep the mesh drawn first. Triangles are not back-face culled. Triangles crossing the near
-//! plane `z = near_m` are clipped against it (the intersection points are computed from the
-//! in-front endpoint, so neighbours agree on them) and only the part in front is drawn; triangles
-//! wholly behind it or with a non-finite corner are skipped. Everything is single-threaded plain
-//! arithmetic: the same scene gives bit-identical outputs.
+//! and on equal depth the triangle drawn first stays. Triangles are not back-face culled.
+//! Triangles crossing the near plane `z = near_m` are clipped against it (the intersection points
+//! are computed from the in-front endpoint, so neighbours agree on them) and only the part in front
+//! is drawn; triangles wholly behind it or with a non-finite corner are skipped. Everything runs
+//! single-threaded in a fixed order: the same scene gives identical outputs every run.
 
 use image::{Rgb, RgbImage};
 
@@ -307,25 +307,44 @@ pub fn background(width: u32, height: u32, bg: &Background) -> Vec<Vec3> {
     let mut rng = Rng::new(bg.seed);
     let cells = bg.pattern_cells.max(1);
     let rows = ((f64::from(cells) * f64::from(height) / f64::from(width.max(1))).round() as u32).max(1);
-    let octaves = [
-        (ValueNoise::new(cells, rows, &mut rng), 1.0f32, random_tint(&mut rng)),
-        (ValueNoise::new(2 * cells, 2 * rows, &mut rng), 0.5, random_tint(&mut rng)),
-    ];
     let norm = bg.pattern_amplitude / 1.5;
+    let octaves = [
+        (ValueNoise::new(cells, rows, &mut rng), norm * random_tint(&mut rng)),
+        (ValueNoise::new(2 * cells, 2 * rows, &mut rng), 0.5 * norm * random_tint(&mut rng)),
+    ];
+    // Cell and smoothstep weight of every column, per octave.
+    let columns: Vec<Vec<(usize, f32)>> = octaves
+        .iter()
+        .map(|(noise, _)| {
+            (0..width).map(|i| cell_of((f64::from(i) + 0.5) / f64::from(width), noise.cells_x)).collect()
+        })
+        .collect();
+    let mut along_row: Vec<Vec<f32>> = octaves.iter().map(|(noise, _)| vec![0.0; noise.stride()]).collect();
     let mut out = Vec::with_capacity(width as usize * height as usize);
     for j in 0..height {
         let y = (f64::from(j) + 0.5) / f64::from(height);
         let base = bg.top.lerp(bg.bottom, y as f32);
-        for i in 0..width {
-            let x = (f64::from(i) + 0.5) / f64::from(width);
+        for ((noise, _), row) in octaves.iter().zip(&mut along_row) {
+            noise.row_at(y, row);
+        }
+        for i in 0..width as usize {
             let mut c = base;
-            for (noise, weight, tint) in &octaves {
-                c += norm * weight * noise.at(x, y) * *tint;
+            for (((_, tint), row), cols) in octaves.iter().zip(&along_row).zip(&columns) {
+                let (cx, sx) = cols[i];
+                c += (row[cx] + sx * (row[cx + 1] - row[cx])) * *tint;
             }
             out.push(c);
         }
     }
     out
+}
+
+/// The grid cell holding `t` in `[0, 1]` of `cells` cells, and the smoothstep weight within it.
+fn cell_of(t: f64, cells: u32) -> (usize, f32) {
+    let g = t * f64::from(cells);
+    let c = (g.floor().max(0.0) as u32).min(cells - 1);
+    let f = (g - f64::from(c)) as f32;
+    (c as usize, f * f * (3.0 - 2.0 * f))
 }
 
 fn random_tint(rng: &mut Rng) -> Vec3 {
@@ -350,21 +369,18 @@ impl ValueNoise {
         Self { cells_x, cells_y, values: (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect() }
     }
 
-    /// The noise at `(x, y)` in `[0, 1]²`.
-    fn at(&self, x: f64, y: f64) -> f32 {
-        let cell = |t: f64, cells: u32| {
-            let g = t * f64::from(cells);
-            let c = (g.floor().max(0.0) as u32).min(cells - 1);
-            let f = (g - f64::from(c)) as f32;
-            (c as usize, f * f * (3.0 - 2.0 * f))
-        };
-        let (cx, sx) = cell(x, self.cells_x);
-        let (cy, sy) = cell(y, self.cells_y);
-        let stride = self.cells_x as usize + 1;
-        let v = |a: usize, b: usize| self.values[(cy + b) * stride + cx + a];
-        let top = v(0, 0) + sx * (v(1, 0) - v(0, 0));
-        let bottom = v(0, 1) + sx * (v(1, 1) - v(0, 1));
-        top + sy * (bottom - top)
+    fn stride(&self) -> usize {
+        self.cells_x as usize + 1
+    }
+
+    /// The grid values interpolated to height `y` in `[0, 1]`, one per grid column, into `row`.
+    fn row_at(&self, y: f64, row: &mut [f32]) {
+        let (cy, sy) = cell_of(y, self.cells_y);
+        let stride = self.stride();
+        let (upper, lower) = (&self.values[cy * stride..], &self.values[(cy + 1) * stride..]);
+        for (k, r) in row.iter_mut().enumerate() {
+            *r = upper[k] + sy * (lower[k] - upper[k]);
+        }
     }
 }
 
@@ -372,7 +388,7 @@ impl ValueNoise {
 /// clamped to the triangle; `face` is `(b − a) × (c − a)`.
 fn barycentric(a: DVec3, b: DVec3, c: DVec3, face: DVec3, p: DVec3) -> [f64; 3] {
     let nn = face.length_squared();
-    if !(nn > 0.0) {
+    if nn.is_nan() || nn <= 0.0 {
         return [1.0 / 3.0; 3];
     }
     let la = ((b - p).cross(c - p).dot(face) / nn).max(0.0);
@@ -684,7 +700,7 @@ mod tests {
                         if (gi + gj) % 2 == 0 { [[a, b, c], [a, c, d]] } else { [[a, b, d], [b, c, d]] };
                     for [p, q, r] in tris {
                         id += 1;
-                        let t = if id % 2 == 0 { triangle(p, q, r) } else { triangle(p, r, q) };
+                        let t = if id.is_multiple_of(2) { triangle(p, q, r) } else { triangle(p, r, q) };
                         scene.push(RasterMesh::uniform(t, GREY, id));
                     }
                 }
@@ -880,11 +896,13 @@ mod tests {
             let (i, j) = (k % 64, k / 64);
             assert!(c <= 1, "pixel ({i}, {j}) drawn {c} times");
             assert_eq!(single.id[k] == 1, c == 1, "pixel ({i}, {j})");
-            if let Some((x, z)) = floor_hit(&cam, i, j, floor_y) {
-                if x.abs() < 1.0 - 1e-6 && z > near * (1.0 + 1e-9) && z < 3.0 - 1e-6 {
-                    assert_eq!(c, 1, "pixel ({i}, {j}) at ({x}, {z}) is a hole");
-                    covered += 1;
-                }
+            if let Some((x, z)) = floor_hit(&cam, i, j, floor_y)
+                && x.abs() < 1.0 - 1e-6
+                && z > near * (1.0 + 1e-9)
+                && z < 3.0 - 1e-6
+            {
+                assert_eq!(c, 1, "pixel ({i}, {j}) at ({x}, {z}) is a hole");
+                covered += 1;
             }
         }
         assert!(covered > 500, "{covered}");
@@ -972,12 +990,12 @@ mod tests {
     fn timing_body_and_object_at_640x480() {
         let body = TriMesh::uv_sphere(Vec3::ZERO, 1.0, 101, 130).transformed(
             &Affine3A::from_scale_rotation_translation(
-                Vec3::new(0.25, 0.8, 0.15),
+                Vec3::new(0.3, 0.9, 0.2),
                 crate::math::Quat::IDENTITY,
-                Vec3::new(0.0, 0.1, 2.5),
+                Vec3::new(0.0, 0.1, 1.6),
             ),
         );
-        let object = TriMesh::icosphere(Vec3::new(0.1, 0.0, 2.2), 0.08, 4);
+        let object = TriMesh::icosphere(Vec3::new(0.1, 0.0, 1.3), 0.08, 4);
         let (nb, no) = (body.num_triangles(), object.num_triangles());
         let scene = RasterScene::new(camera(600.0, 320.0, 240.0, 640, 480))
             .with_mesh(RasterMesh::uniform(body, Vec3::new(0.8, 0.6, 0.5), 1))
