@@ -8,6 +8,7 @@
 //!   ([`PosedSkeleton`]), skinning, posed meshes and hand keypoints.
 //! - [`gltf_skin`]: any glTF skin mapped onto SMPL-H by names; [`makehuman`]: the built-in CC0
 //!   body ([`BodyModel::builtin_makehuman`]).
+//! - [`smplh_npz`]: the user's own SMPL-H `.npz` model file ([`BodyModel::load_smplh_npz`]).
 //! - [`mano`]: MANO hand pose onto the body (the paper's Eq. 1).
 //! - [`derivatives`]: Jacobians and vector-Jacobian products of posed points with respect to
 //!   joint rotations.
@@ -21,6 +22,7 @@ pub mod makehuman;
 pub mod mano;
 pub mod model;
 pub mod pose;
+pub mod smplh_npz;
 pub mod so3;
 
 #[cfg(test)]
@@ -33,3 +35,4 @@ pub use layout::{Finger, HandJoint, HandKeypoint, Joint, Side};
 pub use makehuman::makehuman_name_map;
 pub use model::{BodyModel, Influences, ModelError, PoseBlend, ShapeBlend, SkinnedPoint, SmplhMap};
 pub use pose::{BodyPose, PosedSkeleton};
+pub use smplh_npz::{SMPLH_FINGERTIP_VERTICES, SMPLH_NPZ_ARRAYS, SMPLH_NUM_VERTICES};

@@ -90,7 +90,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
         Command::Synth { out, object, seed, hands, noise, no_pose_init, json } => {
-            let options = crate::synth::scene::SynthOptions { object, seed, hands, noise, pose_init: !no_pose_init };
+            let options =
+                crate::synth::scene::SynthOptions { object, seed, hands, noise, pose_init: !no_pose_init };
             synth::run(&out, &options, json)
         }
     }

@@ -49,7 +49,12 @@ pub fn run(out: &Path, options: &SynthOptions, json: bool) -> anyhow::Result<()>
         options.noise,
         elapsed.as_secs_f64()
     );
-    println!("object: {} visible pixels, mesh scale factor {:.3}, depth bias {:+.1} %", scene.object_mask.count(), scene.object_scale_factor, 100.0 * scene.depth_bias);
+    println!(
+        "object: {} visible pixels, mesh scale factor {:.3}, depth bias {:+.1} %",
+        scene.object_mask.count(),
+        scene.object_scale_factor,
+        100.0 * scene.depth_bias
+    );
     for h in &scene.hands {
         println!(
             "true grasp, {:?} hand: CPP {:.1} %, PD max {:.2} mm, IV {:.2} cm³",

@@ -174,8 +174,9 @@ fn load_obj(path: &Path) -> Result<TriMesh, LoadError> {
 
 fn obj_from_reader(reader: &mut impl std::io::BufRead, path: &Path) -> Result<TriMesh, LoadError> {
     // Materials of in-memory OBJ files are not loaded at all.
-    let (models, _materials) = tobj::load_obj_buf(reader, &obj_options(), |_| Err(tobj::LoadError::OpenFileFailed))
-        .map_err(|e| LoadError::Obj { path: path.to_owned(), message: e.to_string() })?;
+    let (models, _materials) =
+        tobj::load_obj_buf(reader, &obj_options(), |_| Err(tobj::LoadError::OpenFileFailed))
+            .map_err(|e| LoadError::Obj { path: path.to_owned(), message: e.to_string() })?;
     Ok(obj_models_to_mesh(models))
 }
 

@@ -55,38 +55,46 @@ pub fn winding_number_exact(mesh: &TriMesh, p: Vec3) -> f64 {
         .sum()
 }
 
-/// The far-field data of one hierarchy node, with the node's topology.
+/// What a query needs to decide about a node: where it is, how far is far, and its children.
 #[derive(Clone, Copy, Debug)]
-struct Cluster {
+struct Node {
     /// Expansion centre: the area-weighted centroid of the node's triangles.
     center: Vec3,
-    /// Squared radius of a ball about `center` holding every triangle of the node.
-    radius2: f32,
-    /// `Σ A_t n_t / 4π`.
-    dipole: Vec3,
-    /// `tr M / 4π`.
-    trace_m: f32,
-    /// `rᵀ M r / 4π` as a polynomial in `r`: coefficients of x², y², z², xy, xz, yz.
-    quadratic: [f32; 6],
-    /// `(2u + v) / 4π` with `u_k = Σ_i T_iik` and `v_i = Σ_j T_ijj`.
-    linear3: Vec3,
-    /// `Σ_ijk T_ijk r_i r_j r_k / 4π` as a polynomial in `r`: coefficients of x³, y³, z³, x²y,
-    /// x²z, y²x, y²z, z²x, z²y, xyz.
-    cubic: [f32; 10],
+    /// `(β R)²`, with `R` the radius of a ball about `center` holding every triangle of the node:
+    /// the expansion is used beyond this squared distance.
+    far2: f32,
     /// Leaf: first triangle slot. Inner node: index of the second child (the first is next).
     index: u32,
     /// Leaf: number of triangles. Inner node: zero.
     count: u32,
 }
 
+/// The far-field expansion of one node about its centre, divided by 4π (see the module docs).
+#[derive(Clone, Copy, Debug)]
+struct Expansion {
+    /// `Σ A_t n_t`.
+    dipole: Vec3,
+    /// `tr M`.
+    trace_m: f32,
+    /// `rᵀ M r` as a polynomial in `r`: coefficients of x², y², z², xy, xz, yz.
+    quadratic: [f32; 6],
+    /// `2u + v` with `u_k = Σ_i T_iik` and `v_i = Σ_j T_ijj`.
+    linear3: Vec3,
+    /// `Σ_ijk T_ijk r_i r_j r_k` as a polynomial in `r`: coefficients of x³, y³, z³, x²y, x²z,
+    /// y²x, y²z, z²x, z²y, xyz.
+    cubic: [f32; 10],
+}
+
 /// Maximum triangles per leaf of the winding-number hierarchy.
-const LEAF_SIZE: usize = 8;
+const LEAF_SIZE: usize = 4;
 
 /// Hierarchical (fast) winding-number queries on one mesh; see the module docs for the scheme
 /// and its accuracy. Works on any triangle soup: open, non-manifold or self-intersecting.
 #[derive(Clone, Debug)]
 pub struct WindingNumber {
-    clusters: Vec<Cluster>,
+    nodes: Vec<Node>,
+    /// One per node.
+    expansions: Vec<Expansion>,
     /// Triangle corners in leaf order.
     corners: Vec<[Vec3; 3]>,
     /// Squared accuracy parameter `β²`.
@@ -129,7 +137,8 @@ impl WindingNumber {
             };
         }
         let inv4pi = 1.0 / (4.0 * std::f64::consts::PI);
-        let clusters = bvh
+        let beta2 = f64::from(beta).powi(2);
+        let (nodes, expansions) = bvh
             .nodes
             .iter()
             .zip(&ranges)
@@ -188,20 +197,19 @@ impl WindingNumber {
                 // The ball must hold the triangles about the stored (rounded) centre too.
                 let slack = (center32.as_dvec3() - center).length();
                 let radius = radius2.sqrt() + slack;
-                Cluster {
-                    center: center32,
-                    radius2: (radius * (1.0 + 1e-6)).powi(2) as f32,
+                let far2 = (beta2 * (radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
+                let node = Node { center: center32, far2: far2 as f32, index: node.index, count: node.count };
+                let expansion = Expansion {
                     dipole: (dipole * inv4pi).as_vec3(),
                     trace_m: ((cols[0].x + cols[1].y + cols[2].z) * inv4pi) as f32,
                     quadratic: quadratic.map(|c| (c * inv4pi) as f32),
                     linear3: ((2.0 * u + v) * inv4pi).as_vec3(),
                     cubic: cubic.map(|c| (c * inv4pi) as f32),
-                    index: node.index,
-                    count: node.count,
-                }
+                };
+                (node, expansion)
             })
-            .collect();
-        Self { clusters, corners: bvh.corners, beta2: beta * beta }
+            .unzip();
+        Self { nodes, expansions, corners: bvh.corners, beta2: beta * beta }
     }
 
     /// The accuracy parameter `β` in use.
@@ -211,31 +219,38 @@ impl WindingNumber {
 
     /// The winding number at `p`.
     pub fn query(&self, p: Vec3) -> f64 {
-        if self.clusters.is_empty() {
+        let Some(root) = self.nodes.first() else {
             return 0.0;
-        }
+        };
         let q = p.as_dvec3();
         let mut w = 0.0_f64;
-        // Depth-first; the median-split tree is at most ~32 levels deep, so 64 entries suffice.
+        if (root.center - p).length_squared() > root.far2 {
+            return f64::from(far_field(&self.expansions[0], root.center - p));
+        }
+        // Depth first over nodes already known to be near; the median-split tree is at most
+        // ~32 levels deep, so 64 entries suffice.
         let mut stack = [0u32; 64];
         let mut top = 1usize;
         while top > 0 {
             top -= 1;
             let i = stack[top];
-            let node = &self.clusters[i as usize];
-            let r32 = node.center - p;
-            let r2 = r32.length_squared();
-            if r2 > self.beta2 * node.radius2 {
-                w += f64::from(far_field(node, r32));
-            } else if node.count > 0 {
+            let node = &self.nodes[i as usize];
+            if node.count > 0 {
                 let start = node.index as usize;
                 for &[a, b, c] in &self.corners[start..start + node.count as usize] {
                     w += self.triangle(q, p, a, b, c);
                 }
-            } else {
-                stack[top] = node.index;
-                stack[top + 1] = i + 1;
-                top += 2;
+                continue;
+            }
+            for child in [i + 1, node.index] {
+                let n = &self.nodes[child as usize];
+                let r = n.center - p;
+                if r.length_squared() > n.far2 {
+                    w += f64::from(far_field(&self.expansions[child as usize], r));
+                } else {
+                    stack[top] = child;
+                    top += 1;
+                }
             }
         }
         w
@@ -303,7 +318,7 @@ impl WindingNumber {
     }
 }
 
-/// Index of the monomial `r_i r_j r_k` in [`Cluster::cubic`].
+/// Index of the monomial `r_i r_j r_k` in [`Expansion::cubic`].
 fn cubic_slot(i: usize, j: usize, k: usize) -> usize {
     let mut c = [0usize; 3];
     for a in [i, j, k] {
@@ -326,7 +341,7 @@ fn cubic_slot(i: usize, j: usize, k: usize) -> usize {
 /// The cluster's expansion at offset `r = center - q` (see the module docs). In f32: the
 /// expansion's own truncation error is orders of magnitude above f32 rounding.
 #[inline]
-fn far_field(node: &Cluster, r: Vec3) -> f32 {
+fn far_field(node: &Expansion, r: Vec3) -> f32 {
     let (x, y, z) = (r.x, r.y, r.z);
     let (xx, yy, zz) = (x * x, y * y, z * z);
     let r2 = xx + yy + zz;
@@ -568,79 +583,23 @@ mod tests {
 mod dbg {
     use super::*;
     use crate::math::Rng;
-    impl WindingNumber {
-        fn counts(&self, p: Vec3) -> (usize, usize, usize) {
-            let (mut far, mut tri, mut inner) = (0, 0, 0);
-            let mut stack = vec![0u32];
-            while let Some(i) = stack.pop() {
-                let node = &self.clusters[i as usize];
-                let r2 = (node.center - p).length_squared();
-                if r2 > self.beta2 * node.radius2 { far += 1; }
-                else if node.count > 0 { for s in node.index..node.index+node.count { let [a,b,c] = self.corners[s as usize]; let g = (a+b+c)/3.0; let rad2 = (a-g).length_squared().max((b-g).length_squared()).max((c-g).length_squared()); if (g-p).length_squared() <= self.beta2*rad2 { tri += 1; } else { far += 1; } } }
-                else { inner += 1; stack.push(node.index); stack.push(i + 1); }
-            }
-            (far, tri, inner)
-        }
-    }
     #[test]
-    fn dbg_counts() {
-        let sphere = crate::geometry::load_mesh(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/ycb_gelatin_box/009_gelatin_box.obj"), Default::default()).unwrap();
-        let b = sphere.aabb().unwrap();
-        let pad = 0.25 * b.extent().max_element();
-        let (lo, hi) = (b.min - pad, b.max + pad);
-        let mut rng = Rng::new(1);
-        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
-        let exact: Vec<f64> = pts.iter().map(|&p| winding_number_exact(&sphere, p)).collect();
-        for beta in [2.0f32, 2.5, 3.0, 3.5] {
-            let wn = WindingNumber::with_accuracy(&sphere, beta);
-            let mut s = (0, 0, 0);
-            for &p in &pts { let c = wn.counts(p); s.0 += c.0; s.1 += c.1; s.2 += c.2; }
-            let n = pts.len() as f64;
-            let err = pts.iter().zip(&exact).map(|(&p, e)| (wn.query(p) - e).abs()).fold(0.0, f64::max);
-            let bvh = crate::geometry::MeshBvh::new(&sphere).unwrap();
-            let size = b.extent().max_element();
-            for frac in [0.003f32, 0.01, 0.03, 0.1] {
-                let e = pts.iter().zip(&exact).filter(|(p, _)| bvh.closest_point(**p).distance > frac * size).map(|(&p, e)| (wn.query(p) - e).abs()).fold(0.0, f64::max);
-                println!("   beyond {frac} of size: max err {e:e}");
+    fn dbg_stats() {
+        let load = |r: &str| crate::geometry::load_mesh(format!("{}/assets/{r}", env!("CARGO_MANIFEST_DIR")), Default::default()).unwrap();
+        for (name, mesh) in [("gelatin", load("ycb_gelatin_box/009_gelatin_box.obj")), ("soccer", load("pybullet_objects/soccerball.obj")), ("ico", TriMesh::icosphere(Vec3::ZERO, 0.05, 5))] {
+            let b = mesh.aabb().unwrap();
+            let pad = 0.25 * b.extent().max_element();
+            let (lo, hi) = (b.min - pad, b.max + pad);
+            let mut rng = Rng::new(1);
+            let pts: Vec<Vec3> = (0..1500).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
+            let exact: Vec<f64> = pts.iter().map(|&p| winding_number_exact(&mesh, p)).collect();
+            for beta in [2.0f32, 2.5, 3.0] {
+                let wn = WindingNumber::with_accuracy(&mesh, beta);
+                let mut e: Vec<f64> = pts.iter().zip(&exact).map(|(&p, x)| (wn.query(p) - x).abs()).collect();
+                e.sort_by(f64::total_cmp);
+                let mean = e.iter().sum::<f64>() / e.len() as f64;
+                println!("{name} beta {beta}: mean {mean:.1e} median {:.1e} p99 {:.1e} max {:.1e}", e[e.len()/2], e[e.len()*99/100], e[e.len()-1]);
             }
-            println!("beta {beta} far {} tri {} inner {} maxerr {err:e}", s.0 as f64 / n, s.1 as f64 / n, s.2 as f64 / n);
-        }
-    }
-}
-#[cfg(test)]
-mod dbg3 {
-    use super::*;
-    use crate::math::Rng;
-    #[test]
-    fn dbg_worst() {
-        let mesh = crate::geometry::load_mesh(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/ycb_gelatin_box/009_gelatin_box.obj"), Default::default()).unwrap();
-        let b = mesh.aabb().unwrap();
-        println!("aabb {:?}", b);
-        let pad = 0.25 * b.extent().max_element();
-        let (lo, hi) = (b.min - pad, b.max + pad);
-        let mut rng = Rng::new(1);
-        let pts: Vec<Vec3> = (0..2000).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
-        let wn = WindingNumber::with_accuracy(&mesh, 2.0);
-        let n = wn.clusters.len();
-        let mut ranges = vec![(0usize, 0usize); n];
-        for i in (0..n).rev() { let c = &wn.clusters[i]; ranges[i] = if c.count > 0 { (c.index as usize, (c.index + c.count) as usize) } else { (ranges[i+1].0, ranges[c.index as usize].1) }; }
-        let (mut worst, mut we) = (Vec3::ZERO, 0.0);
-        for &p in &pts { let e = (wn.query(p) - winding_number_exact(&mesh, p)).abs(); if e > we { we = e; worst = p; } }
-        println!("worst {worst} err {we:e} exact {}", winding_number_exact(&mesh, worst));
-        let p = worst; let q = p.as_dvec3();
-        let mut stack = vec![0u32];
-        while let Some(i) = stack.pop() {
-            let node = &wn.clusters[i as usize];
-            let r2 = (node.center - p).length_squared();
-            if r2 > wn.beta2 * node.radius2 {
-                let approx = far_field(node, node.center - p) as f64;
-                let (a, bb) = ranges[i as usize];
-                let exact: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| triangle_winding(q, x.as_dvec3(), y.as_dvec3(), z.as_dvec3())).sum();
-                let area: f64 = wn.corners[a..bb].iter().map(|&[x, y, z]| 0.5 * (y - x).cross(z - x).length() as f64).sum();
-                if (approx - exact).abs() > 1e-4 {
-                    println!("node {i} count {} ratio {:.2} R {:.4} kappa {:.2} exact {exact:.5} err {:e}", bb - a, (r2 / node.radius2).sqrt(), node.radius2.sqrt(), area / (std::f64::consts::PI * node.radius2 as f64), approx - exact);
-                }
-            } else if node.count == 0 { stack.push(node.index); stack.push(i + 1); }
         }
     }
 }

@@ -311,11 +311,20 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         HandsChoice::Left => vec![Side::Left],
         HandsChoice::Both => vec![Side::Right, Side::Left],
     };
-    let mut pose = BodyPose::rest(&model);
-    let first = reach_target(sides[0], &mut rng);
+    let mut pose = BodyPose::rest(model);
+    let mut first = reach_target(sides[0], &mut rng);
     grasp::reach(model, &mut pose, sides[0], &first);
     let (mut object_body, mut rotation, mut translation) =
         grasp::seat_object(model, &pose, sides[0], &object_model)?;
+    if sides.len() == 2 {
+        // Held by both hands: move the first hand until the object sits on the body's midline.
+        for _ in 0..3 {
+            let c = object_body.aabb().map_or(Vec3::ZERO, |b| b.center());
+            first.wrist.x -= c.x;
+            grasp::reach(model, &mut pose, sides[0], &first);
+            (object_body, rotation, translation) = grasp::seat_object(model, &pose, sides[0], &object_model)?;
+        }
+    }
     // A seeded roll about the object's long axis (the thumb side), within ±20°.
     let palm = grasp::palm_frame(model, &model.forward(&pose), sides[0]);
     let roll = Quat::from_axis_angle(palm.thumb_side, rng.uniform(-0.35, 0.35) as f32);

@@ -8,3 +8,4 @@ mod metrics;
 mod render;
 mod shaders;
 mod snapshot;
+mod synth;
