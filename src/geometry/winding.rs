@@ -2,31 +2,51 @@
 //!
 //! [`winding_number_exact`] sums every triangle's signed solid angle and is the reference.
 //! [`WindingNumber`] evaluates the same quantity with a treecode in the manner of Barill et al.
-//! 2018 ("Fast winding numbers for soups and clouds"):
+//! 2018 ("Fast winding numbers for soups and clouds").
 //!
-//! The winding number is the flux of the point-source field through the surface,
-//! `w(q) = Σ_t ∫_t n·F(x) dA`, `F(x) = (x - q) / (4π |x - q|³)`. For a cluster of triangles with
-//! area-weighted centroid `c`, Taylor-expanding `F` about `c` (with `r = c - q`) gives
+//! The winding number is the flux of a point source at `q` through the surface,
+//! `w(q) = Σ_t ∫_t n·F(x) dA` with `F(x) = (x - q) / (4π |x - q|³)`. For a cluster of triangles
+//! with area-weighted centroid `c`, Taylor-expanding `F` about `c` (write `r = c - q`,
+//! `δ = x - c`) and integrating term by term gives
 //!
 //! ```text
-//! w_cluster(q) ≈ N·F(c) + Σ_ij J_ij M_ij,
-//!     N    = Σ_t A_t n_t                      (area-weighted normal: a dipole),
-//!     M_ij = Σ_t A_t (n_t)_i (c_t - c)_j      (first moment of the normals; exact per triangle),
-//!     J    = ∂F/∂x (c) = (I/|r|³ - 3 r rᵀ/|r|⁵) / 4π,
+//! w_cluster(q) ≈ Σ_i N_i F_i + Σ_ij M_ij ∂_j F_i + ½ Σ_ijk T_ijk ∂_j ∂_k F_i        (at x = c)
+//!     N_i   = Σ_t A_t n_ti                     area-weighted normal (dipole)
+//!     M_ij  = Σ_t A_t n_ti (g_t - c)_j          first moment, g_t the triangle centroid
+//!     T_ijk = Σ_t A_t n_ti Q_tjk               second moment, Q_t = ∫_t δ δᵀ dA / A_t
+//!                                              = (Σ_v (v - c)(v - c)ᵀ + 9 (g_t - c)(g_t - c)ᵀ) / 12
+//! 4π F_i       = r_i / |r|³
+//! 4π ∂_j F_i   = δ_ij / |r|³ - 3 r_i r_j / |r|⁵
+//! 4π ∂_jk F_i  = -3 (δ_ij r_k + δ_ik r_j + δ_jk r_i) / |r|⁵ + 15 r_i r_j r_k / |r|⁷
 //! ```
 //!
-//! i.e. `w ≈ (N·r)/(4π|r|³) + (tr M/|r|³ - 3 rᵀ M r/|r|⁵)/4π`; the first-order (dipole) term plus
-//! the second-order term, whose neglected remainder falls off as `(R/|r|)²` relative to the
-//! dipole term. Each node of a bounding-volume hierarchy (median split on centroids, leaves of
-//! at most 8 triangles) stores `N`, `M`, `c` and the radius `R` of a ball about `c` holding all
-//! its triangles. A query descends from the root and uses a node's expansion as soon as
-//! `|q - c| > β R`; leaves closer than that are summed exactly with [`triangle_winding`].
-//! Everything is accumulated in f64; the per-node data are stored in f32.
+//! (all three orders; Barill et al.'s "second order"). Contracted, this is
+//! `4π w ≈ N·r/|r|³ + (tr M - 3 rᵀMr/|r|²)/|r|³ + ½ (-3 (2u + v)·r/|r|² + 15 T[r,r,r]/|r|⁴)/|r|³`
+//! with `u_k = Σ_i T_iik`, `v_i = Σ_j T_ijj`; each node stores these as polynomial coefficients in
+//! `r` (23 floats). The neglected remainder falls off as `(R/|r|)³` relative to the dipole term.
 //!
-//! Accuracy at the default `β = 2` (measured by the tests below against the exact sum):
-//! absolute error about 1e-4 typical and below 1e-3 at every tested point, including points
-//! within 1e-4 of the surface (the leaves there are exact, so being near the surface does not
-//! make it worse). Larger `β` is more accurate and slower; `β = ∞` is exact.
+//! The hierarchy is [`super::bvh::Bvh`] (median splits on triangle centroids, at most 4 triangles
+//! per leaf). Each node also stores the radius `R` of a ball about `c` holding its triangles. A
+//! query descends from the root and uses a node's expansion as soon as `|q - c| > β R`. In a leaf
+//! that is too close, each triangle uses its own expansion (about its centroid, where `M`
+//! vanishes) when `q` is beyond `β` times the triangle's radius, and the exact solid angle
+//! ([`triangle_winding`], f64) otherwise. Values are accumulated in f64. Node data are stored
+//! in f32, and the expansions are evaluated in f32, whose rounding lies far below their
+//! truncation error.
+//!
+//! Measured accuracy: absolute error against the exact sum, at 1,500 random points in the
+//! bounding box padded by a quarter of its size on each side:
+//!
+//! | mesh (faces)            | β = 2: mean / max | β = 2.5: mean / max | β = 3: mean / max |
+//! |-------------------------|-------------------|---------------------|-------------------|
+//! | YCB gelatin box (16k)   | 1.2e-3 / 8.7e-3   | 5.1e-4 / 2.8e-3     | 2.3e-4 / 9.9e-4   |
+//! | soccer ball (9k)        | 8.1e-4 / 4.1e-3   | 2.9e-4 / 1.7e-3     | 1.1e-4 / 7.2e-4   |
+//! | icosphere, level 5 (20k)| 8.6e-4 / 6.4e-3   | 3.0e-4 / 2.1e-3     | 1.2e-4 / 9.3e-4   |
+//!
+//! The largest errors come from big clusters seen from about `2R`, not from points near the
+//! surface, because the near field is exact. So [`WindingNumber::DEFAULT_BETA`] is 3, which
+//! keeps the error within 1e-3. Larger `β` is more accurate and slower, and `β = ∞` gives the
+//! exact sum. Throughput is in `benches/geometry.rs`.
 
 use glam::{DMat3, DVec3, Vec3};
 
@@ -103,9 +123,9 @@ pub struct WindingNumber {
 
 impl WindingNumber {
     /// The default accuracy parameter `β`.
-    pub const DEFAULT_BETA: f32 = 2.0;
+    pub const DEFAULT_BETA: f32 = 3.0;
 
-    /// Builds the hierarchy with the default accuracy `β = 2`.
+    /// Builds the hierarchy with the default accuracy [`Self::DEFAULT_BETA`].
     pub fn new(mesh: &TriMesh) -> Self {
         Self::with_accuracy(mesh, Self::DEFAULT_BETA)
     }
@@ -115,7 +135,7 @@ impl WindingNumber {
     /// 1 (the expansion diverges inside the ball); `f32::INFINITY` gives the exact sum.
     pub fn with_accuracy(mesh: &TriMesh, beta: f32) -> Self {
         let beta = if beta.is_nan() { Self::DEFAULT_BETA } else { beta.max(1.0) };
-        let bvh = Bvh::build(mesh, std::env::var("WN_LEAF").ok().and_then(|v| v.parse().ok()).unwrap_or(LEAF_SIZE));
+        let bvh = Bvh::build(mesh, LEAF_SIZE);
         // Per slot: area vector A n (half the cross product) and centroid, in f64.
         let tri: Vec<(DVec3, DVec3, f64)> = bvh
             .corners
@@ -197,7 +217,10 @@ impl WindingNumber {
                 // The ball must hold the triangles about the stored (rounded) centre too.
                 let slack = (center32.as_dvec3() - center).length();
                 let radius = radius2.sqrt() + slack;
-                let far2 = (beta2 * (radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
+                let bigf: f64 = std::env::var("WN_BIG").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+                let bign: u32 = std::env::var("WN_BIGN").ok().and_then(|v| v.parse().ok()).unwrap_or(64);
+                let f = if hi - lo > bign { bigf } else { 1.0 };
+                let far2 = (beta2 * (f * radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
                 let node = Node { center: center32, far2: far2 as f32, index: node.index, count: node.count };
                 let expansion = Expansion {
                     dipole: (dipole * inv4pi).as_vec3(),
@@ -593,12 +616,13 @@ mod dbg {
             let mut rng = Rng::new(1);
             let pts: Vec<Vec3> = (0..1500).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
             let exact: Vec<f64> = pts.iter().map(|&p| winding_number_exact(&mesh, p)).collect();
-            for beta in [2.0f32, 2.5, 3.0] {
+            for beta in [2.5f32, 3.0] {
                 let wn = WindingNumber::with_accuracy(&mesh, beta);
+                let t = std::time::Instant::now(); let mut acc = 0.0; for _ in 0..3 { for &p in &pts { acc += wn.query(p); } } let us = t.elapsed().as_secs_f64() / 4500.0 * 1e6 + acc * 0.0;
                 let mut e: Vec<f64> = pts.iter().zip(&exact).map(|(&p, x)| (wn.query(p) - x).abs()).collect();
                 e.sort_by(f64::total_cmp);
                 let mean = e.iter().sum::<f64>() / e.len() as f64;
-                println!("{name} beta {beta}: mean {mean:.1e} median {:.1e} p99 {:.1e} max {:.1e}", e[e.len()/2], e[e.len()*99/100], e[e.len()-1]);
+                println!("{name} beta {beta}: mean {mean:.1e} median {:.1e} p99 {:.1e} max {:.1e} us {us:.2}", e[e.len()/2], e[e.len()*99/100], e[e.len()-1]);
             }
         }
     }

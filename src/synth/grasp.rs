@@ -165,11 +165,20 @@ fn solve9(mut a: [[f64; 9]; 9], mut b: [f64; 9]) -> Option<[f64; 9]> {
 }
 
 /// The rotation taking the object's bounding-box axes (longest, middle, shortest) onto
-/// (`thumb_side`, `fingers`, `normal`) of the palm.
-pub fn grasp_orientation(object: &TriMesh, palm: &PalmFrame) -> Quat {
+/// (`thumb_side`, `fingers`, `normal`) of the palm. With `up_axis` (an object axis, such as a
+/// mug's), that axis goes along the thumb side instead of the longest one.
+pub fn grasp_orientation(object: &TriMesh, palm: &PalmFrame, up_axis: Option<Vec3>) -> Quat {
     let ext = object.aabb().map_or(Vec3::ONE, |b| b.extent());
     let mut axes = [(ext.x, Vec3::X), (ext.y, Vec3::Y), (ext.z, Vec3::Z)];
     axes.sort_by(|a, b| b.0.total_cmp(&a.0));
+    if let Some(up) = up_axis
+        && let Some(k) = axes.iter().position(|a| a.1.dot(up).abs() > 0.99)
+    {
+        let up_entry = axes[k];
+        let mut rest: Vec<(f32, Vec3)> = axes.iter().copied().filter(|a| a.1 != up_entry.1).collect();
+        rest.sort_by(|a, b| b.0.total_cmp(&a.0));
+        axes = [up_entry, rest[0], rest[1]];
+    }
     let from = Mat3::from_cols(axes[0].1, axes[1].1, axes[0].1.cross(axes[1].1));
     let to = Mat3::from_cols(palm.thumb_side, palm.fingers, palm.thumb_side.cross(palm.fingers));
     Quat::from_mat3(&(to * from.transpose())).normalize()
@@ -195,10 +204,11 @@ pub fn seat_object(
     pose: &BodyPose,
     side: Side,
     object: &TriMesh,
+    up_axis: Option<Vec3>,
 ) -> Result<(TriMesh, Quat, Vec3), MeshError> {
     let skel = model.forward(pose);
     let palm = palm_frame(model, &skel, side);
-    let rotation = grasp_orientation(object, &palm);
+    let rotation = grasp_orientation(object, &palm, up_axis);
     let centre = object.aabb().map_or(Vec3::ZERO, |b| b.center());
     let oriented =
         object.transformed(&glam::Affine3A::from_rotation_translation(rotation, -(rotation * centre)));

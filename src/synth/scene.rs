@@ -33,16 +33,23 @@ pub struct BuiltinObject {
     pub scale: f32,
     /// Albedo of the rendering, RGB in [0, 1].
     pub colour: [f32; 3],
+    /// The object's own up axis when its longest axis is not the one to hold along (a mug's
+    /// handle makes it longest across).
+    pub up_axis: Option<Vec3>,
 }
 
 macro_rules! builtin {
     ($name:literal, $asset:literal, $scale:expr, $colour:expr) => {
+        builtin!($name, $asset, $scale, $colour, None)
+    };
+    ($name:literal, $asset:literal, $scale:expr, $colour:expr, $up:expr) => {
         BuiltinObject {
             name: $name,
             asset: $asset,
             bytes: include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/", $asset)),
             scale: $scale,
             colour: $colour,
+            up_axis: $up,
         }
     };
 }
@@ -50,7 +57,7 @@ macro_rules! builtin {
 /// The everyday objects of `assets/`, each with its licence beside it there.
 pub const BUILTIN_OBJECTS: [BuiltinObject; 8] = [
     builtin!("can", "robosuite_objects/can.obj", 1.0, [0.75, 0.12, 0.12]),
-    builtin!("mug", "pybullet_objects/mug_capped.obj", 1.0, [0.85, 0.85, 0.8]),
+    builtin!("mug", "pybullet_objects/mug_capped.obj", 1.0, [0.85, 0.85, 0.8], Some(Vec3::Z)),
     builtin!("lemon", "robosuite_objects/lemon.obj", 1.0, [0.95, 0.85, 0.2]),
     builtin!("milk", "robosuite_objects/milk.obj", 1.0, [0.9, 0.92, 0.95]),
     builtin!("gelatin_box", "ycb_gelatin_box/009_gelatin_box.obj", 1.0, [0.8, 0.2, 0.3]),
@@ -194,11 +201,11 @@ pub struct SynthScene {
     pub hands: Vec<SynthHand>,
 }
 
-fn load_object(name_or_path: &str) -> Result<(String, TriMesh, [f32; 3]), SynthError> {
+fn load_object(name_or_path: &str) -> Result<(String, TriMesh, [f32; 3], Option<Vec3>), SynthError> {
     if let Some(b) = BUILTIN_OBJECTS.iter().find(|o| o.name == name_or_path) {
         let mesh = load_mesh_bytes(b.bytes, &PathBuf::from("assets").join(b.asset), LoadOptions::default())?;
         let mesh = mesh.transformed(&Affine3A::from_scale(Vec3::splat(b.scale)));
-        return Ok((b.name.to_owned(), mesh, b.colour));
+        return Ok((b.name.to_owned(), mesh, b.colour, b.up_axis));
     }
     let path = PathBuf::from(name_or_path);
     let has_mesh_ext = path
@@ -210,7 +217,7 @@ fn load_object(name_or_path: &str) -> Result<(String, TriMesh, [f32; 3]), SynthE
     }
     let mesh = load_mesh(&path, LoadOptions::default())?;
     let name = path.file_stem().map_or_else(|| "object".to_owned(), |s| s.to_string_lossy().into_owned());
-    Ok((name, mesh, [0.3, 0.55, 0.8]))
+    Ok((name, mesh, [0.3, 0.55, 0.8], None))
 }
 
 /// The reach target of one hand holding an object in front of the torso, in the model frame
@@ -300,7 +307,7 @@ fn mask_box(mask: &Mask) -> [f64; 4] {
 pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene, SynthError> {
     let mut rng = Rng::new(options.seed);
     let levels: NoiseLevels = options.noise.levels();
-    let (object_name, raw_object, colour) = load_object(&options.object)?;
+    let (object_name, raw_object, colour, up_axis) = load_object(&options.object)?;
     raw_object.sanity_check()?;
     let centre = raw_object.aabb().map_or(Vec3::ZERO, |b| b.center());
     let object_model = raw_object.translated(-centre);
@@ -312,17 +319,28 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         HandsChoice::Both => vec![Side::Right, Side::Left],
     };
     let mut pose = BodyPose::rest(model);
+    // A free arm hangs relaxed at the side instead of the rest pose's A-pose.
+    for free in [Side::Right, Side::Left].into_iter().filter(|s| !sides.contains(s)) {
+        let x = match free {
+            Side::Right => -0.24,
+            Side::Left => 0.24,
+        };
+        let hang =
+            ReachTarget { wrist: Vec3::new(x, -0.02, 0.06), fingers: Vec3::NEG_Y, thumb_side: Vec3::Z };
+        grasp::reach(model, &mut pose, free, &hang);
+    }
     let mut first = reach_target(sides[0], &mut rng);
     grasp::reach(model, &mut pose, sides[0], &first);
     let (mut object_body, mut rotation, mut translation) =
-        grasp::seat_object(model, &pose, sides[0], &object_model)?;
+        grasp::seat_object(model, &pose, sides[0], &object_model, up_axis)?;
     if sides.len() == 2 {
         // Held by both hands: move the first hand until the object sits on the body's midline.
         for _ in 0..3 {
             let c = object_body.aabb().map_or(Vec3::ZERO, |b| b.center());
             first.wrist.x -= c.x;
             grasp::reach(model, &mut pose, sides[0], &first);
-            (object_body, rotation, translation) = grasp::seat_object(model, &pose, sides[0], &object_model)?;
+            (object_body, rotation, translation) =
+                grasp::seat_object(model, &pose, sides[0], &object_model, up_axis)?;
         }
     }
     // A seeded roll about the object's long axis (the thumb side), within ±20°.
