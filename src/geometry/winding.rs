@@ -217,10 +217,7 @@ impl WindingNumber {
                 // The ball must hold the triangles about the stored (rounded) centre too.
                 let slack = (center32.as_dvec3() - center).length();
                 let radius = radius2.sqrt() + slack;
-                let bigf: f64 = std::env::var("WN_BIG").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
-                let bign: u32 = std::env::var("WN_BIGN").ok().and_then(|v| v.parse().ok()).unwrap_or(64);
-                let f = if hi - lo > bign { bigf } else { 1.0 };
-                let far2 = (beta2 * (f * radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
+                let far2 = (beta2 * (radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
                 let node = Node { center: center32, far2: far2 as f32, index: node.index, count: node.count };
                 let expansion = Expansion {
                     dipole: (dipole * inv4pi).as_vec3(),
@@ -600,30 +597,5 @@ mod tests {
         assert!(fine < coarse, "beta 4: {fine}, beta 1.2: {coarse}");
         assert!(exact < 1e-9, "beta = infinity is the exact sum: {exact}");
         assert_eq!(WindingNumber::with_accuracy(&sphere, 0.3).beta(), 1.0);
-    }
-}
-#[cfg(test)]
-mod dbg {
-    use super::*;
-    use crate::math::Rng;
-    #[test]
-    fn dbg_stats() {
-        let load = |r: &str| crate::geometry::load_mesh(format!("{}/assets/{r}", env!("CARGO_MANIFEST_DIR")), Default::default()).unwrap();
-        for (name, mesh) in [("gelatin", load("ycb_gelatin_box/009_gelatin_box.obj")), ("soccer", load("pybullet_objects/soccerball.obj")), ("ico", TriMesh::icosphere(Vec3::ZERO, 0.05, 5))] {
-            let b = mesh.aabb().unwrap();
-            let pad = 0.25 * b.extent().max_element();
-            let (lo, hi) = (b.min - pad, b.max + pad);
-            let mut rng = Rng::new(1);
-            let pts: Vec<Vec3> = (0..1500).map(|_| Vec3::new(rng.uniform(lo.x as f64,hi.x as f64) as f32, rng.uniform(lo.y as f64,hi.y as f64) as f32, rng.uniform(lo.z as f64,hi.z as f64) as f32)).collect();
-            let exact: Vec<f64> = pts.iter().map(|&p| winding_number_exact(&mesh, p)).collect();
-            for beta in [2.5f32, 3.0] {
-                let wn = WindingNumber::with_accuracy(&mesh, beta);
-                let t = std::time::Instant::now(); let mut acc = 0.0; for _ in 0..3 { for &p in &pts { acc += wn.query(p); } } let us = t.elapsed().as_secs_f64() / 4500.0 * 1e6 + acc * 0.0;
-                let mut e: Vec<f64> = pts.iter().zip(&exact).map(|(&p, x)| (wn.query(p) - x).abs()).collect();
-                e.sort_by(f64::total_cmp);
-                let mean = e.iter().sum::<f64>() / e.len() as f64;
-                println!("{name} beta {beta}: mean {mean:.1e} median {:.1e} p99 {:.1e} max {:.1e} us {us:.2}", e[e.len()/2], e[e.len()*99/100], e[e.len()-1]);
-            }
-        }
     }
 }
