@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use glam::Vec3;
-use grasphoi::geometry::{LoadOptions, TriMesh, WindingNumber, load_mesh};
+use grasphoi::geometry::{LoadOptions, SdfGrid, SdfGridOptions, TriMesh, WindingNumber, load_mesh};
 use grasphoi::math::Rng;
 
 /// The meshes benchmarked: two real assets and the level-5 icosphere (20,480 faces).
@@ -58,5 +58,16 @@ fn winding(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, winding);
+fn sdf_grid(c: &mut Criterion) {
+    let mut g = c.benchmark_group("sdf_grid_build_64");
+    g.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(3));
+    for (name, mesh) in meshes() {
+        g.bench_with_input(BenchmarkId::new(name, mesh.num_triangles()), &mesh, |b, m| {
+            b.iter(|| SdfGrid::build(black_box(m), SdfGridOptions::default()).expect("valid mesh"))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, winding, sdf_grid);
 criterion_main!(benches);

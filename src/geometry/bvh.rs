@@ -4,7 +4,7 @@
 //! Built top-down by splitting each node's triangles at the median centroid along the longest
 //! axis of the centroid bounds; deterministic for a given mesh. Nodes are stored depth first:
 //! an inner node's first child directly follows it, its second child is at `Node::index`.
-//! Triangles are copied into leaf order so a leaf's triangles are contiguous in memory.
+//! Triangles are copied into leaf order (slots) so a leaf's triangles are contiguous in memory.
 
 use glam::Vec3;
 
@@ -45,8 +45,6 @@ impl Node {
 #[derive(Clone, Debug)]
 pub(crate) struct Bvh {
     pub(crate) nodes: Vec<Node>,
-    /// Face index in the source mesh of each triangle slot.
-    pub(crate) faces: Vec<u32>,
     /// Corners of each triangle slot.
     pub(crate) corners: Vec<[Vec3; 3]>,
 }
@@ -64,7 +62,7 @@ impl Bvh {
             split(&mut nodes, &mut faces, 0, &tris, &centroids, leaf_size.max(1));
         }
         let corners = faces.iter().map(|&f| tris[f as usize]).collect();
-        Self { nodes, faces, corners }
+        Self { nodes, corners }
     }
 
     /// The triangle slot closest to `p` and its squared distance, searching only for triangles
@@ -267,7 +265,7 @@ mod tests {
     fn bvh_closest_matches_brute_force() {
         let m = TriMesh::icosphere(Vec3::new(0.1, 0.0, -0.2), 0.5, 3);
         let bvh = Bvh::build(&m, 4);
-        assert_eq!(bvh.faces.len(), m.num_triangles());
+        assert_eq!(bvh.corners.len(), m.num_triangles());
         let mut rng = Rng::new(5);
         for _ in 0..300 {
             let p = Vec3::new(rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32);

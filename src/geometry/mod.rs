@@ -21,5 +21,5 @@ pub use load::{LoadError, LoadOptions, load_mesh, load_mesh_bytes};
 pub use mesh::{Aabb, MeshError, TriMesh};
 pub use query::{ClosestPoint, MeshBvh, RayHit};
 pub use sample::{SurfaceSample, sample_surface};
-pub use sdf::{MeshSdf, SignedDistance};
+pub use sdf::{MeshSdf, ScaledSdf, SdfGrid, SdfGridOptions, SignedDistance};
 pub use winding::WindingNumber;

@@ -5,6 +5,7 @@ mod bundle;
 mod cli;
 mod geometry;
 mod metrics;
+mod pipeline;
 mod render;
 mod shaders;
 mod snapshot;
