@@ -67,19 +67,27 @@ impl Bvh {
 
     /// The triangle slot closest to `p` and its squared distance, searching only for triangles
     /// closer than `bound` (a known upper bound, e.g. the distance to a neighbour's closest
-    /// triangle; `f32::INFINITY` for none). Subtrees that cannot improve the best distance found
-    /// by more than `tolerance` are skipped, so the returned distance exceeds the true one by at
-    /// most `tolerance` (zero gives the exact closest triangle). `None` when no triangle is closer
-    /// than `bound`.
-    pub(crate) fn closest_slot(&self, p: Vec3, bound: f32, tolerance: f32) -> Option<(u32, f32)> {
+    /// triangle; `f32::INFINITY` for none). `None` when no triangle is closer than `bound`.
+    ///
+    /// With `slack > 0`, subtrees that cannot improve the best distance found so far by more
+    /// than `slack` are skipped while that distance exceeds `band`. The answer then exceeds the
+    /// true distance `d` by at most `slack`, and is exact whenever it is at most `band`: every
+    /// skipped subtree lies at least `max(best - slack, min(best, band))` away. `slack = 0`
+    /// gives the exact closest triangle.
+    pub(crate) fn closest_slot(
+        &self,
+        p: Vec3,
+        bound: f32,
+        slack: f32,
+        band: f32,
+    ) -> Option<(u32, f32)> {
         if self.nodes.is_empty() {
             return None;
         }
         let mut best: Option<(u32, f32)> = None;
         let mut best_d = bound;
-        // Visit a box only if it may hold a triangle closer than `best_d - tolerance`.
         let threshold = |best_d: f32| {
-            let t = best_d - tolerance;
+            let t = (best_d - slack).max(best_d.min(band));
             if t > 0.0 { t * t } else { 0.0 }
         };
         let mut limit = if bound.is_finite() { threshold(best_d) } else { f32::INFINITY };
@@ -270,16 +278,21 @@ mod tests {
         for _ in 0..300 {
             let p = Vec3::new(rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32);
             let exact = brute_closest(&m, p);
-            let (slot, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0).unwrap();
+            let (slot, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0, 0.0).unwrap();
             assert!((d2.sqrt() - exact).abs() < 1e-6, "{p}: {} vs {exact}", d2.sqrt());
             assert!((bvh.slot_distance_squared(p, slot) - d2).abs() < 1e-9);
             // A bound just above the answer finds the same distance; one below finds nothing.
-            let (_, d2b) = bvh.closest_slot(p, exact * 1.001 + 1e-6, 0.0).unwrap();
+            let (_, d2b) = bvh.closest_slot(p, exact * 1.001 + 1e-6, 0.0, 0.0).unwrap();
             assert!((d2b.sqrt() - exact).abs() < 1e-6);
-            assert!(bvh.closest_slot(p, exact * 0.999, 0.0).is_none());
-            // A tolerance loosens the answer by at most that much.
-            let (_, d2t) = bvh.closest_slot(p, f32::INFINITY, 0.05).unwrap();
+            assert!(bvh.closest_slot(p, exact * 0.999, 0.0, 0.0).is_none());
+            // Slack loosens the answer by at most that much, and not at all within the band.
+            let (_, d2t) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.0).unwrap();
             assert!(d2t.sqrt() >= exact - 1e-6 && d2t.sqrt() <= exact + 0.05 + 1e-6);
+            let (_, d2b) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.3).unwrap();
+            if d2b.sqrt() <= 0.3 {
+                assert!((d2b.sqrt() - exact).abs() < 1e-6, "exact within the band");
+            }
+            assert!(d2b.sqrt() <= exact + 0.05 + 1e-6);
         }
     }
 }

@@ -1,6 +1,7 @@
 //! Geometry core: triangle meshes and the queries every stage and metric stands on.
 //!
 //! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
+//! - [`kdtree`]: a static 3-D kd-tree: nearest and k-nearest distances between point sets.
 //! - [`load`]: GLB/glTF and OBJ loaders.
 //! - [`save`]: OBJ writer and atomic file writes.
 //! - [`sample`]: area-uniform, seeded surface sampling.
@@ -9,6 +10,7 @@
 //! - [`sdf`]: signed distance (closest point + winding sign) and the object SDF grid.
 
 mod bvh;
+pub mod kdtree;
 pub mod load;
 pub mod mesh;
 pub mod query;

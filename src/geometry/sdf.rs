@@ -142,10 +142,17 @@ impl SdfGrid {
     ) -> Result<Self, MeshError> {
         mesh.sanity_check()?;
         let (origin, cell, dims) = layout(mesh, options);
+        let t0 = std::time::Instant::now();
         let bvh = Bvh::build(mesh, 4);
+        let t1 = t0.elapsed();
         let mut values = unsigned_distances(&bvh, origin, cell, dims, threads.max(1));
-        let inside = if is_closed(mesh) {
-            inside_closed(mesh, &values, origin, cell, dims)
+        let t2 = t0.elapsed();
+        let closed = is_closed(mesh);
+        let t3 = t0.elapsed();
+        let inside = if closed {
+            let r = inside_closed(mesh, &values, origin, cell, dims);
+            if std::env::var("SDF_T").is_ok() { eprintln!("bvh {t1:?} dist {t2:?} closed {t3:?} sign {:?}", t0.elapsed()); }
+            r
         } else {
             let wn = WindingNumber::new(mesh);
             let points: Vec<Vec3> = (0..values.len()).map(|n| node_position(origin, cell, dims, n)).collect();
@@ -330,7 +337,9 @@ fn unsigned_distances(bvh: &Bvh, origin: Vec3, cell: f32, dims: [u32; 3], thread
             let mut prev = row_start;
             for i in 0..nx {
                 let p = origin + cell * Vec3::new(i as f32, j as f32, k as f32);
-                let (slot, d) = closest(bvh, p, prev);
+                let slack: f32 = std::env::var("SDF_SLACK").ok().and_then(|v| v.parse().ok()).unwrap_or(0.0) * cell;
+                let band: f32 = std::env::var("SDF_BAND").ok().and_then(|v| v.parse().ok()).unwrap_or(2.0) * cell;
+                let (slot, d) = closest(bvh, p, prev, slack, band);
                 dst[i + nx * j] = d;
                 prev = Some(slot);
                 if i == 0 {
@@ -367,15 +376,15 @@ fn unsigned_distances(bvh: &Bvh, origin: Vec3, cell: f32, dims: [u32; 3], thread
 /// The closest triangle slot to `p` and its distance, starting from the bound that `hint`
 /// (a neighbour's closest triangle) gives.
 #[inline]
-fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>) -> (u32, f32) {
+fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>, slack: f32, band: f32) -> (u32, f32) {
     if let Some(h) = hint {
         let bound = bvh.slot_distance_squared(p, h).sqrt();
-        match bvh.closest_slot(p, bound, 0.0) {
+        match bvh.closest_slot(p, bound, slack, band) {
             Some((s, d2)) => (s, d2.sqrt()),
             None => (h, bound),
         }
     } else {
-        let (s, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0).expect("mesh has triangles");
+        let (s, d2) = bvh.closest_slot(p, f32::INFINITY, slack, band).expect("mesh has triangles");
         (s, d2.sqrt())
     }
 }
@@ -451,6 +460,7 @@ fn inside_closed(mesh: &TriMesh, dist: &[f32], origin: Vec3, cell: f32, dims: [u
     let points: Vec<Vec3> =
         roots.iter().map(|&r| node_position(origin, cell, dims, rep[r as usize] as usize)).collect();
     let wn = WindingNumber::new(mesh);
+    if std::env::var("SDF_T").is_ok() { eprintln!("components {}", points.len()); }
     let w = wn.query_many(&points);
     let mut inside_root = vec![false; n];
     for (&r, w) in roots.iter().zip(w) {

@@ -23,7 +23,6 @@ pub mod report;
 pub mod shape;
 pub mod volume;
 
-mod kdtree;
 
 pub use contact::{ContactMetrics, SignedDistanceToMesh, contact_metrics};
 pub use mask::{Mask, MaskError, mask_iou, projected_coverage};

@@ -8,7 +8,7 @@
 
 use glam::Vec3;
 
-use super::kdtree::KdTree;
+use crate::geometry::kdtree::KdTree;
 use crate::geometry::TriMesh;
 use crate::geometry::sample::sample_surface_points;
 

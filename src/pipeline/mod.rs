@@ -5,9 +5,11 @@
 //! ([`StageId`]), the configuration (every number of the paper as a named default) and the
 //! stages written so far.
 
+pub mod amodal;
 pub mod config;
 pub mod depth;
 
+pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
 
