@@ -12,6 +12,7 @@
 //! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
 //! - [`metrics`]: the paper's hand–object and shape metrics, pure functions over meshes.
 //! - [`synth`]: synthetic scenes with exact ground truth (CPU rasterizer: image, masks, depth).
+//! - [`optim`]: Adam, the soft silhouette and contour with gradients, the object silhouette fit.
 //! - [`pipeline`]: the eleven stages (stage list, paper-default config, stages so far).
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
@@ -23,6 +24,7 @@ pub mod geometry;
 pub mod io;
 pub mod math;
 pub mod metrics;
+pub mod optim;
 pub mod pipeline;
 pub mod raster;
 pub mod render;

@@ -331,14 +331,14 @@ fn node_position(origin: Vec3, cell: f32, [nx, ny, _]: [u32; 3], n: usize) -> Ve
 fn unsigned_distances(bvh: &Bvh, origin: Vec3, cell: f32, dims: [u32; 3], threads: usize) -> Vec<f32> {
     let [nx, ny, nz] = dims.map(|d| d as usize);
     let mut out = vec![0.0_f32; nx * ny * nz];
+    let slack: f32 = std::env::var("SDF_SLACK").ok().and_then(|v| v.parse().ok()).unwrap_or(0.0) * cell;
+    let band: f32 = std::env::var("SDF_BAND").ok().and_then(|v| v.parse().ok()).unwrap_or(2.0) * cell;
     let slice = |k: usize, dst: &mut [f32]| {
         let mut row_start: Option<u32> = None;
         for j in 0..ny {
             let mut prev = row_start;
             for i in 0..nx {
                 let p = origin + cell * Vec3::new(i as f32, j as f32, k as f32);
-                let slack: f32 = std::env::var("SDF_SLACK").ok().and_then(|v| v.parse().ok()).unwrap_or(0.0) * cell;
-                let band: f32 = std::env::var("SDF_BAND").ok().and_then(|v| v.parse().ok()).unwrap_or(2.0) * cell;
                 let (slot, d) = closest(bvh, p, prev, slack, band);
                 dst[i + nx * j] = d;
                 prev = Some(slot);

@@ -8,10 +8,12 @@
 pub mod amodal;
 pub mod config;
 pub mod depth;
+pub mod scale;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
+pub use scale::{ScaleOutput, metric_scale};
 
 /// The stages in order, named as on the command line and in `result.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]

@@ -43,3 +43,89 @@ fn depth_gauge_rejects_unusable_input_with_a_clear_error() {
     let behind = s.body_mesh.translated(grasphoi::math::Vec3::new(0.0, 0.0, -10.0));
     assert!(depth_gauge(&behind, &s.camera, &s.depth_true).is_err());
 }
+
+#[test]
+fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
+    use grasphoi::pipeline::{PipelineConfig, metric_scale};
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let config = PipelineConfig::default();
+    let mut ratios = Vec::new();
+    // (object, seed, noise, accepted range of s_sph × the estimate's wrong scale factor)
+    let cases = [
+        ("can", 1, NoisePreset::None, 0.45..=1.45),
+        ("milk", 2, NoisePreset::None, 0.45..=1.45),
+        ("ball", 5, NoisePreset::None, 0.45..=1.45),
+        ("mug", 3, NoisePreset::Paper, 0.5..=1.7),
+        ("gelatin_box", 4, NoisePreset::Paper, 0.5..=1.7),
+        ("ball", 5, NoisePreset::Paper, 0.5..=1.7),
+    ];
+    for (object, seed, noise, range) in cases {
+        let opts =
+            SynthOptions { object: object.into(), seed, hands: HandsChoice::Right, noise, pose_init: true };
+        let s = generate(&model, &opts).unwrap();
+        let g = depth_gauge(&s.body_mesh, &s.camera, &s.depth_estimate).unwrap();
+        let depth = apply_gauge(&s.depth_estimate, g.gamma);
+        let mut warnings = Vec::new();
+        let out = metric_scale(
+            &s.object_estimate,
+            &s.camera,
+            &depth,
+            &s.object_mask,
+            &s.object_mask,
+            &config.scale,
+            &mut warnings,
+        )
+        .unwrap();
+        assert!(!out.fallback && warnings.is_empty(), "{object}: {warnings:?}");
+        // The right answer undoes the estimate's wrong scale factor.
+        let ratio = out.s_sph * s.object_scale_factor;
+        ratios.push((object, ratio));
+        // Without noise only the visible front is seen, so the sphere statistic can under-read
+        // (occluded parts) or over-read (a visible cap's median lies on its surface, √2 R from
+        // the rim);
+        // 1 % per-pixel depth noise (≈ 17 mm at 1.7 m) spreads the cloud and over-reads small
+        // objects. Either way it must land where the silhouette stage can finish the job.
+        assert!(
+            range.contains(&ratio),
+            "{object} {noise:?}: s_sph × factor = {ratio}, {} points",
+            out.cloud.len()
+        );
+        assert!(out.cloud.len() >= 30);
+    }
+    eprintln!("s_sph × scale factor: {ratios:?}");
+
+    // No valid depth in S_vis: the mask-extent fallback, flagged; no depth anywhere: an error.
+    let s = generate(&model, &SynthOptions::default()).unwrap();
+    let mut holed = s.depth_true.clone();
+    for (k, on) in s.object_mask.data.iter().enumerate() {
+        if *on {
+            holed.values_m[k] = 0.0;
+        }
+    }
+    let amodal = s.object_amodal_mask.clone();
+    let mut warnings = Vec::new();
+    let out = metric_scale(
+        &s.object_estimate,
+        &s.camera,
+        &holed,
+        &s.object_mask,
+        &amodal,
+        &config.scale,
+        &mut warnings,
+    )
+    .unwrap();
+    assert!(out.fallback && warnings.iter().any(|w| w.message.contains("amodal mask")));
+    let ratio = out.s_sph * s.object_scale_factor;
+    assert!((0.5..=1.5).contains(&ratio), "fallback scale ratio {ratio}");
+    let none = DepthMap { values_m: vec![0.0; holed.values_m.len()], ..holed };
+    let e = metric_scale(
+        &s.object_estimate,
+        &s.camera,
+        &none,
+        &s.object_mask,
+        &amodal,
+        &config.scale,
+        &mut Vec::new(),
+    );
+    assert!(e.unwrap_err().to_string().contains("cannot be estimated"));
+}

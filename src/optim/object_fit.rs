@@ -1,0 +1,1 @@
+//! Object silhouette fit (placeholder while the module is written).

@@ -1,0 +1,900 @@
+//! A soft silhouette and soft contour of a triangle mesh in a mask-centred crop camera, with the
+//! backward pass to the camera-space vertices.
+//!
+//! # Crop camera
+//! The refinement runs in a square crop centred on the target mask box `[x0, x1] × [y0, y1]`
+//! (full-image pixels, edges of the outermost mask pixels), resized to `N × N`:
+//! side `a = margin · max(x1 − x0, y1 − y0)`, origin `o = (bx − a/2, by − a/2)` with
+//! `(bx, by)` the box centre, and scale `k = N / a`. A full-image point `u` lands at
+//! `u' = k (u − o)`, so the crop intrinsics are `fx' = k fx`, `fy' = k fy`, `cx' = k (cx − ox)`,
+//! `cy' = k (cy − oy)`, and projection stays `u' = fx' x/z + cx'`, `v' = fy' y/z + cy'` (OpenCV
+//! camera, pixel `(i, j)` centred at `(i + ½, j + ½)`).
+//!
+//! # Soft silhouette
+//! For each pixel centre `p` and projected triangle `f`, `d_f(p)` is the 2D distance from `p` to
+//! the triangle's boundary, `δ_f = +1` inside and `−1` outside, and (SoftRas)
+//! `D_f(p) = sigmoid(δ_f d_f(p)² / σ)`, `Ŝ(p) = 1 − Π_f (1 − D_f(p))`.
+//! `σ` is in squared pixels; the default `σ = 0.5 px²` makes `D` fall from 0.5 on the edge to
+//! 0.12 one pixel outside (0.88 one pixel inside): an edge blur of about one pixel at 384².
+//! Every face counts, front or back (the silhouette of a closed mesh is the union of its projected
+//! triangles), so nothing is culled.
+//!
+//! Locality: `D_f` is cut off where it drops below `τ = 10⁻⁴`, i.e. beyond the distance
+//! `r_c = √(σ ln((1 − τ)/τ))` (2.15 px at the default `σ`), and symmetrically saturates to 1 deeper
+//! than `r_c` inside. To keep the rendering continuous at both cut-offs the aggregated value is the
+//! rescaled and clamped `D̃_f = clamp((D_f − τ)/(1 − 2τ), 0, 1)`, which differs from `D_f` by at most
+//! `τ`. Each face therefore only touches the pixels of its row spans dilated by `r_c`, and a pixel
+//! deep inside any face is exactly 1 with zero gradient.
+//!
+//! # Soft contour
+//! `C_m(p) = (4 Ŝ(p) (1 − Ŝ(p)))^k` with [`CONTOUR_POWER`] `k = 4`: 1 where `Ŝ = ½` (on the
+//! projected outline) and 0 where `Ŝ` is 0 or 1. The power keeps the contour of a closed mesh free
+//! of its interior: where two front faces share an edge each gives `D = ½` on it, so `Ŝ` dips to
+//! about 0.94–0.99 along interior edges (the back faces cover most of the dip); `4Ŝ(1 − Ŝ)` would
+//! light those seams up at 0.05–0.2 over the whole interior, the fourth power leaves `< 0.003`.
+//!
+//! # Backward
+//! With `P(p) = Π_f (1 − D̃_f(p))` kept from the forward pass, `∂Ŝ/∂D̃_f = P / (1 − D̃_f)` (never
+//! divided where a factor is clamped: there the derivative is zero). `∂d_f²/∂a = −2 (p − c)(1 − t)`
+//! and `∂d_f²/∂b = −2 (p − c) t` for the closest point `c = a + t (b − a)` on the nearest edge `ab`
+//! (envelope theorem; `t` is clamped to `[0, 1]` outside, unclamped inside where `d_f` is the
+//! distance to the edge's line), then through the pinhole projection to camera space. Vertices at
+//! or behind the near plane are not projected: faces using them are skipped and they get zero
+//! gradient.
+
+use glam::{DVec2, DVec3};
+
+use crate::io::manifest::CameraIntrinsics;
+use crate::raster::Mask;
+
+/// Cut-off of a face's soft coverage: pixels where `D_f < τ` are not touched.
+pub const CUTOFF: f64 = 1e-4;
+
+/// Default `σ` of [`SoftRasterParams`], squared pixels.
+pub const DEFAULT_SIGMA_PX2: f64 = 0.5;
+
+/// Default near plane of [`SoftRasterParams`], metres.
+pub const DEFAULT_NEAR_M: f64 = 0.01;
+
+/// The exponent `k` of the soft contour `C_m = (4 Ŝ (1 − Ŝ))^k`.
+pub const CONTOUR_POWER: i32 = 4;
+
+/// An axis-aligned box in continuous pixel coordinates (`x0 ≤ x1`, `y0 ≤ y1`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelBox {
+    pub x0: f64,
+    pub y0: f64,
+    pub x1: f64,
+    pub y1: f64,
+}
+
+impl PixelBox {
+    /// The box around every set pixel of `mask`, from the left/top edge of the first pixel to the
+    /// right/bottom edge of the last; `None` for an empty mask.
+    pub fn of_mask(mask: &Mask) -> Option<Self> {
+        let w = mask.width as usize;
+        if w == 0 || mask.data.len() != w * mask.height as usize {
+            return None;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for (k, _) in mask.data.iter().enumerate().filter(|&(_, &b)| b) {
+            let (i, j) = (k % w, k / w);
+            x0 = x0.min(i);
+            y0 = y0.min(j);
+            x1 = x1.max(i + 1);
+            y1 = y1.max(j + 1);
+        }
+        (x0 != usize::MAX).then_some(Self { x0: x0 as f64, y0: y0 as f64, x1: x1 as f64, y1: y1 as f64 })
+    }
+
+    pub fn width(&self) -> f64 {
+        self.x1 - self.x0
+    }
+
+    pub fn height(&self) -> f64 {
+        self.y1 - self.y0
+    }
+
+    pub fn center(&self) -> DVec2 {
+        DVec2::new(0.5 * (self.x0 + self.x1), 0.5 * (self.y0 + self.y1))
+    }
+
+    pub fn diagonal(&self) -> f64 {
+        self.width().hypot(self.height())
+    }
+}
+
+/// Pinhole intrinsics of a crop (see the module docs), in the crop's own pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CropCamera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl CropCamera {
+    /// The square `size × size` crop centred on `target_box` with side
+    /// `margin · max(box width, box height)` full-image pixels. `None` when the intrinsics or the
+    /// box are not finite, the box is empty, `margin` is not positive or `size` is 0.
+    pub fn around_box(full: &CameraIntrinsics, target_box: &PixelBox, margin: f64, size: u32) -> Option<Self> {
+        let finite = [full.fx, full.fy, full.cx, full.cy, target_box.x0, target_box.x1, target_box.y0]
+            .iter()
+            .chain([&target_box.y1, &margin])
+            .all(|v| v.is_finite());
+        let side = margin * target_box.width().max(target_box.height());
+        if !finite || size == 0 || !(margin > 0.0) || !(side > 0.0) || full.fx == 0.0 || full.fy == 0.0 {
+            return None;
+        }
+        let k = f64::from(size) / side;
+        let c = target_box.center();
+        let (ox, oy) = (c.x - 0.5 * side, c.y - 0.5 * side);
+        Some(Self {
+            fx: k * full.fx,
+            fy: k * full.fy,
+            cx: k * (full.cx - ox),
+            cy: k * (full.cy - oy),
+            width: size,
+            height: size,
+        })
+    }
+
+    /// The crop as plain intrinsics (e.g. for the exact rasterizer).
+    pub fn intrinsics(&self) -> CameraIntrinsics {
+        CameraIntrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width, height: self.height }
+    }
+
+    /// Pixel position of a camera-space point (no check of `z`).
+    pub fn project(&self, p: DVec3) -> DVec2 {
+        DVec2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy)
+    }
+
+    /// Number of pixels.
+    pub fn num_pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Where the crop point `p` lies in the image of `full`, the intrinsics this crop was made from.
+    pub fn to_full(&self, full: &CameraIntrinsics, p: DVec2) -> DVec2 {
+        DVec2::new((p.x - self.cx) * full.fx / self.fx + full.cx, (p.y - self.cy) * full.fy / self.fy + full.cy)
+    }
+}
+
+/// `mask` (an image of `full`) seen by the crop: per crop pixel the mean of bilinear samples of the
+/// 0/1 mask on an `m × m` grid over the pixel's footprint, `m = ⌈footprint width⌉` full pixels (1
+/// when the crop magnifies). Values in `[0, 1]`, row-major, 0 outside the image. An empty vector
+/// when `mask` does not have `full`'s size.
+pub fn resample_mask(mask: &Mask, full: &CameraIntrinsics, crop: &CropCamera) -> Vec<f64> {
+    let (w, h) = (mask.width as usize, mask.height as usize);
+    if (mask.width, mask.height) != (full.width, full.height) || mask.data.len() != w * h {
+        return Vec::new();
+    }
+    let at = |i: isize, j: isize| -> f64 {
+        if i < 0 || j < 0 || i >= w as isize || j >= h as isize {
+            0.0
+        } else if mask.data[j as usize * w + i as usize] {
+            1.0
+        } else {
+            0.0
+        }
+    };
+    // Bilinear between pixel centres: the value at (x, y) of pixel centres (i + ½, j + ½).
+    let bilinear = |x: f64, y: f64| -> f64 {
+        let (xs, ys) = (x - 0.5, y - 0.5);
+        let (fx, fy) = (xs.floor(), ys.floor());
+        let (ax, ay) = (xs - fx, ys - fy);
+        let (i, j) = (fx as isize, fy as isize);
+        (1.0 - ay) * ((1.0 - ax) * at(i, j) + ax * at(i + 1, j))
+            + ay * ((1.0 - ax) * at(i, j + 1) + ax * at(i + 1, j + 1))
+    };
+    let footprint = DVec2::new(full.fx / crop.fx, full.fy / crop.fy).abs();
+    let m = footprint.x.max(footprint.y).ceil().clamp(1.0, 64.0) as usize;
+    let inv_m = 1.0 / m as f64;
+    let mut out = Vec::with_capacity(crop.num_pixels());
+    for j in 0..crop.height {
+        for i in 0..crop.width {
+            let mut acc = 0.0;
+            for b in 0..m {
+                for a in 0..m {
+                    let p = DVec2::new(
+                        f64::from(i) + (a as f64 + 0.5) * inv_m,
+                        f64::from(j) + (b as f64 + 0.5) * inv_m,
+                    );
+                    let q = crop.to_full(full, p);
+                    acc += bilinear(q.x, q.y);
+                }
+            }
+            out.push(acc * inv_m * inv_m);
+        }
+    }
+    out
+}
+
+/// Settings of the soft rasterizer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SoftRasterParams {
+    /// `σ` of `D_f = sigmoid(±d²/σ)`, squared pixels.
+    pub sigma_px2: f64,
+    /// Vertices with `z` at or below this (metres) are not projected.
+    pub near_m: f64,
+}
+
+impl Default for SoftRasterParams {
+    fn default() -> Self {
+        Self { sigma_px2: DEFAULT_SIGMA_PX2, near_m: DEFAULT_NEAR_M }
+    }
+}
+
+/// Why a soft rendering could not be made.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SoftRasterError {
+    #[error("face {face} refers to vertex {index}, but there are {num_vertices} vertices")]
+    IndexOutOfRange { face: usize, index: u32, num_vertices: usize },
+    #[error("σ must be positive and finite, got {0}")]
+    BadSigma(f64),
+    #[error("the near plane must be positive and finite, got {0}")]
+    BadNear(f64),
+    #[error("the crop camera is not usable (zero or non-finite intrinsics, or no pixels)")]
+    BadCamera,
+    #[error("gradient buffers have {got} entries, expected {expected}")]
+    BufferSize { got: usize, expected: usize },
+}
+
+/// One projected face, ready for the pixel loops.
+#[derive(Clone, Copy, Debug)]
+struct FaceSetup {
+    v: [u32; 3],
+    p: [DVec2; 3],
+    /// Inward unit normal `n_k` and offset `c_k` of edge `k` (from `p[k]` to `p[k + 1]`):
+    /// `e_k(q) = n_k · q + c_k` is the signed distance to its line, positive inside.
+    n: [DVec2; 3],
+    c: [f64; 3],
+    /// `1 / |p[k + 1] − p[k]|²`, 0 for a zero-length edge.
+    inv_len2: [f64; 3],
+    /// No interior (zero area or a zero-length edge): only distances to its segments count.
+    degenerate: bool,
+    /// Inclusive pixel row range and the dilated x extent.
+    j0: i32,
+    j1: i32,
+    x_lo: f64,
+    x_hi: f64,
+}
+
+/// Where a pixel centre lies relative to one face.
+enum Hit {
+    /// Farther than the cut-off outside: `D̃ = 0`.
+    Skip,
+    /// Deeper than the cut-off inside: `D̃ = 1`.
+    Saturated,
+    /// In the soft band: squared distance `d2`, inside or not, nearest edge `k`, closest point
+    /// parameter `t` on it.
+    Soft { inside: bool, d2: f64, k: usize, t: f64 },
+}
+
+/// The soft rasterizer with its buffers (reused from one rendering to the next).
+#[derive(Clone, Debug)]
+pub struct SoftRasterizer {
+    camera: CropCamera,
+    params: SoftRasterParams,
+    r_c: f64,
+    inv_sigma: f64,
+    /// `P(p) = Π_f (1 − D̃_f(p))`.
+    transmittance: Vec<f64>,
+    silhouette: Vec<f64>,
+    contour: Vec<f64>,
+    /// Per-pixel `∂L/∂Ŝ` including the contour's chain rule (scratch of the backward pass).
+    d_total: Vec<f64>,
+    vertices: Vec<DVec3>,
+    screen: Vec<DVec2>,
+    valid: Vec<bool>,
+    faces: Vec<FaceSetup>,
+}
+
+impl SoftRasterizer {
+    pub fn new(camera: CropCamera, params: SoftRasterParams) -> Result<Self, SoftRasterError> {
+        if !(params.sigma_px2.is_finite() && params.sigma_px2 > 0.0) {
+            return Err(SoftRasterError::BadSigma(params.sigma_px2));
+        }
+        if !(params.near_m.is_finite() && params.near_m > 0.0) {
+            return Err(SoftRasterError::BadNear(params.near_m));
+        }
+        let cam_ok = [camera.fx, camera.fy, camera.cx, camera.cy].iter().all(|v| v.is_finite())
+            && camera.fx != 0.0
+            && camera.fy != 0.0
+            && camera.num_pixels() > 0
+            && camera.width <= i32::MAX as u32
+            && camera.height <= i32::MAX as u32;
+        if !cam_ok {
+            return Err(SoftRasterError::BadCamera);
+        }
+        let n = camera.num_pixels();
+        let u_c = ((1.0 - CUTOFF) / CUTOFF).ln();
+        Ok(Self {
+            camera,
+            params,
+            r_c: (params.sigma_px2 * u_c).sqrt(),
+            inv_sigma: 1.0 / params.sigma_px2,
+            transmittance: vec![1.0; n],
+            silhouette: vec![0.0; n],
+            contour: vec![0.0; n],
+            d_total: vec![0.0; n],
+            vertices: Vec::new(),
+            screen: Vec::new(),
+            valid: Vec::new(),
+            faces: Vec::new(),
+        })
+    }
+
+    pub fn camera(&self) -> &CropCamera {
+        &self.camera
+    }
+
+    pub fn params(&self) -> &SoftRasterParams {
+        &self.params
+    }
+
+    /// The cut-off distance `r_c` in pixels.
+    pub fn cutoff_distance(&self) -> f64 {
+        self.r_c
+    }
+
+    /// `Ŝ` of the last rendering, row-major.
+    pub fn silhouette(&self) -> &[f64] {
+        &self.silhouette
+    }
+
+    /// `C_m` of the last rendering, row-major.
+    pub fn contour(&self) -> &[f64] {
+        &self.contour
+    }
+
+    /// Pixel positions of the last rendering's vertices; meaningful where [`Self::is_projected`].
+    pub fn screen_positions(&self) -> &[DVec2] {
+        &self.screen
+    }
+
+    /// Whether vertex `v` of the last rendering was in front of the near plane (and finite).
+    pub fn is_projected(&self, v: usize) -> bool {
+        self.valid.get(v).copied().unwrap_or(false)
+    }
+
+    /// Number of faces the last rendering drew (all corners projected, footprint in the crop).
+    pub fn num_drawn_faces(&self) -> usize {
+        self.faces.len()
+    }
+
+    /// Renders `Ŝ` and `C_m` of the camera-space mesh `(vertices, triangles)`.
+    pub fn render(&mut self, vertices: &[DVec3], triangles: &[[u32; 3]]) -> Result<(), SoftRasterError> {
+        let nv = vertices.len();
+        for (face, tri) in triangles.iter().enumerate() {
+            if let Some(&index) = tri.iter().find(|&&i| i as usize >= nv) {
+                return Err(SoftRasterError::IndexOutOfRange { face, index, num_vertices: nv });
+            }
+        }
+        self.vertices.clear();
+        self.vertices.extend_from_slice(vertices);
+        self.screen.clear();
+        self.valid.clear();
+        for &p in vertices {
+            let ok = p.is_finite() && p.z > self.params.near_m;
+            self.valid.push(ok);
+            self.screen.push(if ok { self.camera.project(p) } else { DVec2::ZERO });
+        }
+        self.faces.clear();
+        for tri in triangles {
+            if let Some(f) = self.setup_face(*tri) {
+                self.faces.push(f);
+            }
+        }
+
+        self.transmittance.fill(1.0);
+        self.saturate_interiors();
+        let w = self.camera.width as usize;
+        for f in &self.faces {
+            for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                let Some((i0, i1)) = self.row_span(f, y) else { continue };
+                let row = j as usize * w;
+                for i in i0..=i1 {
+                    let idx = row + i as usize;
+                    if self.transmittance[idx] == 0.0 {
+                        continue;
+                    }
+                    let q = DVec2::new(f64::from(i) + 0.5, y);
+                    match classify(f, q, self.r_c) {
+                        Hit::Skip => {}
+                        Hit::Saturated => self.transmittance[idx] = 0.0,
+                        Hit::Soft { inside, d2, .. } => {
+                            let u = if inside { d2 * self.inv_sigma } else { -d2 * self.inv_sigma };
+                            self.transmittance[idx] *= one_minus_dtilde(u).0;
+                        }
+                    }
+                }
+            }
+        }
+        for ((s, c), &p) in self.silhouette.iter_mut().zip(&mut self.contour).zip(&self.transmittance) {
+            *s = 1.0 - p;
+            *c = (4.0 * *s * p).powi(CONTOUR_POWER);
+        }
+        Ok(())
+    }
+
+    /// Accumulates into `grad_screen` (one entry per vertex, pixels) the gradient of a loss `L`
+    /// with respect to the projected vertex positions, given `∂L/∂Ŝ` and `∂L/∂C_m` per pixel of
+    /// the last rendering.
+    pub fn backward_screen(
+        &mut self,
+        d_silhouette: &[f64],
+        d_contour: &[f64],
+        grad_screen: &mut [DVec2],
+    ) -> Result<(), SoftRasterError> {
+        let n = self.camera.num_pixels();
+        for len in [d_silhouette.len(), d_contour.len()] {
+            if len != n {
+                return Err(SoftRasterError::BufferSize { got: len, expected: n });
+            }
+        }
+        if grad_screen.len() != self.vertices.len() {
+            return Err(SoftRasterError::BufferSize { got: grad_screen.len(), expected: self.vertices.len() });
+        }
+        // ∂C/∂Ŝ = k (4Ŝ(1−Ŝ))^(k−1) · 4(1 − 2Ŝ).
+        for (k, g) in self.d_total.iter_mut().enumerate() {
+            let s = self.silhouette[k];
+            let b = 4.0 * s * (1.0 - s);
+            let dc = f64::from(CONTOUR_POWER) * b.powi(CONTOUR_POWER - 1) * 4.0 * (1.0 - 2.0 * s);
+            *g = d_silhouette[k] + d_contour[k] * dc;
+        }
+        let w = self.camera.width as usize;
+        let scale = 1.0 / (1.0 - 2.0 * CUTOFF);
+        for f in &self.faces {
+            let mut g = [DVec2::ZERO; 3];
+            for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                let Some((i0, i1)) = self.row_span(f, y) else { continue };
+                let row = j as usize * w;
+                for i in i0..=i1 {
+                    let idx = row + i as usize;
+                    let p_all = self.transmittance[idx];
+                    let dl = self.d_total[idx];
+                    if p_all == 0.0 || dl == 0.0 {
+                        continue;
+                    }
+                    let q = DVec2::new(f64::from(i) + 0.5, y);
+                    let Hit::Soft { inside, d2, k, t } = classify(f, q, self.r_c) else { continue };
+                    let u = if inside { d2 * self.inv_sigma } else { -d2 * self.inv_sigma };
+                    let (fac, one_minus_d) = one_minus_dtilde(u);
+                    if !(fac > 0.0 && fac < 1.0) {
+                        continue;
+                    }
+                    // dŜ/du = P/(1 − D̃) · D(1 − D)/(1 − 2τ); du/d(d²) = ±1/σ.
+                    let ds_du = p_all / fac * one_minus_d * (1.0 - one_minus_d) * scale;
+                    let du_dd2 = if inside { self.inv_sigma } else { -self.inv_sigma };
+                    let wgt = dl * ds_du * du_dd2;
+                    let a = f.p[k];
+                    let b = f.p[(k + 1) % 3];
+                    let diff = q - (a + t * (b - a));
+                    let gd = diff * (-2.0 * wgt);
+                    g[k] += gd * (1.0 - t);
+                    g[(k + 1) % 3] += gd * t;
+                }
+            }
+            for c in 0..3 {
+                grad_screen[f.v[c] as usize] += g[c];
+            }
+        }
+        Ok(())
+    }
+
+    /// Chains screen-space vertex gradients through the projection: adds `Jᵀ g` to
+    /// `grad_vertices` for every projected vertex (others get nothing).
+    pub fn screen_to_camera(
+        &self,
+        grad_screen: &[DVec2],
+        grad_vertices: &mut [DVec3],
+    ) -> Result<(), SoftRasterError> {
+        let nv = self.vertices.len();
+        for len in [grad_screen.len(), grad_vertices.len()] {
+            if len != nv {
+                return Err(SoftRasterError::BufferSize { got: len, expected: nv });
+            }
+        }
+        for v in 0..nv {
+            if !self.valid[v] {
+                continue;
+            }
+            let p = self.vertices[v];
+            let g = grad_screen[v];
+            let iz = 1.0 / p.z;
+            let (gu, gv) = (g.x * self.camera.fx * iz, g.y * self.camera.fy * iz);
+            grad_vertices[v] += DVec3::new(gu, gv, -(gu * p.x + gv * p.y) * iz);
+        }
+        Ok(())
+    }
+
+    /// [`Self::backward_screen`] then [`Self::screen_to_camera`]: adds `∂L/∂(vertex)` to
+    /// `grad_vertices`.
+    pub fn backward(
+        &mut self,
+        d_silhouette: &[f64],
+        d_contour: &[f64],
+        grad_vertices: &mut [DVec3],
+    ) -> Result<(), SoftRasterError> {
+        let mut gs = vec![DVec2::ZERO; self.vertices.len()];
+        self.backward_screen(d_silhouette, d_contour, &mut gs)?;
+        self.screen_to_camera(&gs, grad_vertices)
+    }
+
+    fn setup_face(&self, v: [u32; 3]) -> Option<FaceSetup> {
+        if v.iter().any(|&i| !self.valid[i as usize]) {
+            return None;
+        }
+        let p = v.map(|i| self.screen[i as usize]);
+        let r = self.r_c;
+        let x_lo = p[0].x.min(p[1].x).min(p[2].x) - r;
+        let x_hi = p[0].x.max(p[1].x).max(p[2].x) + r;
+        let y_lo = p[0].y.min(p[1].y).min(p[2].y) - r;
+        let y_hi = p[0].y.max(p[1].y).max(p[2].y) + r;
+        let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
+        if !(x_hi > 0.0 && y_hi > 0.0 && x_lo < w && y_lo < h) {
+            return None;
+        }
+        // Pixel rows whose centre j + ½ lies in [y_lo, y_hi].
+        let j0 = (y_lo - 0.5).ceil().max(0.0) as i32;
+        let j1 = (y_hi - 0.5).floor().min(h - 1.0) as i32;
+        if j1 < j0 {
+            return None;
+        }
+        let area2 = (p[1] - p[0]).perp_dot(p[2] - p[0]);
+        let mut n = [DVec2::ZERO; 3];
+        let mut c = [0.0; 3];
+        let mut inv_len2 = [0.0; 3];
+        let mut degenerate = !(area2.abs() > 1e-12);
+        for k in 0..3 {
+            let (a, b) = (p[k], p[(k + 1) % 3]);
+            let e = b - a;
+            let l2 = e.length_squared();
+            if !(l2 > 1e-24) {
+                degenerate = true;
+                continue;
+            }
+            inv_len2[k] = 1.0 / l2;
+            // Left normal of a→b points inside for a positive (x-right, y-down: clockwise on
+            // screen) orientation; flip for the other.
+            let nk = DVec2::new(-e.y, e.x) / l2.sqrt() * area2.signum();
+            n[k] = nk;
+            c[k] = -nk.dot(a);
+        }
+        Some(FaceSetup { v, p, n, c, inv_len2, degenerate, j0, j1, x_lo, x_hi })
+    }
+
+    /// The inclusive pixel columns of row centre `y` that may lie within `r_c` of face `f`:
+    /// the row clipped by the three edge half-planes moved out by `r_c` (a superset of the
+    /// triangle dilated by `r_c`) and by the dilated bounding box.
+    fn row_span(&self, f: &FaceSetup, y: f64) -> Option<(i32, i32)> {
+        let (mut lo, mut hi) = (f.x_lo, f.x_hi);
+        if !f.degenerate {
+            // n_x x + (n_y y + c) ≥ −r_c, with a little slack for rounding.
+            let slack = self.r_c + 1e-9;
+            for k in 0..3 {
+                let rhs = -slack - f.n[k].y * y - f.c[k];
+                let nx = f.n[k].x;
+                if nx > 1e-12 {
+                    lo = lo.max(rhs / nx);
+                } else if nx < -1e-12 {
+                    hi = hi.min(rhs / nx);
+                } else if rhs > 0.0 {
+                    return None;
+                }
+            }
+        }
+        let i0 = (lo - 0.5).ceil().max(0.0);
+        let i1 = (hi - 0.5).floor().min(f64::from(self.camera.width) - 1.0);
+        (i1 >= i0).then_some((i0 as i32, i1 as i32))
+    }
+
+    /// Drops every pixel centre deeper than `r_c` inside some face to `P = 0` before the soft
+    /// pass, so the soft pass can skip it for every other face.
+    fn saturate_interiors(&mut self) {
+        let w = self.camera.width as usize;
+        let r = self.r_c;
+        for f in &self.faces {
+            if f.degenerate {
+                continue;
+            }
+            for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                // n_x x + n_y y + c ≥ r_c on all three edges.
+                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+                let mut empty = false;
+                for k in 0..3 {
+                    let rhs = r - f.n[k].y * y - f.c[k];
+                    let nx = f.n[k].x;
+                    if nx > 1e-12 {
+                        lo = lo.max(rhs / nx);
+                    } else if nx < -1e-12 {
+                        hi = hi.min(rhs / nx);
+                    } else if rhs > 0.0 {
+                        empty = true;
+                    }
+                }
+                if empty || !(hi > lo) {
+                    continue;
+                }
+                // Strictly inside the shrunk triangle, pulled in by rounding slack so that every
+                // pixel marked here is classified `Saturated` by `classify` as well.
+                let i0 = (lo + 1e-9 - 0.5).ceil().max(0.0);
+                let i1 = (hi - 1e-9 - 0.5).floor().min(f64::from(self.camera.width) - 1.0);
+                if i1 < i0 {
+                    continue;
+                }
+                let row = j as usize * w;
+                for i in i0 as usize..=i1 as usize {
+                    let q = DVec2::new(i as f64 + 0.5, y);
+                    // Confirm with the very same arithmetic as the soft pass.
+                    if matches!(classify(f, q, r), Hit::Saturated) {
+                        self.transmittance[row + i] = 0.0;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `(1 − D̃, 1 − D)` for `u = ±d²/σ`: `1 − D = sigmoid(−u)`, and `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ))`.
+#[inline]
+fn one_minus_dtilde(u: f64) -> (f64, f64) {
+    let one_minus_d = 1.0 / (1.0 + u.exp());
+    (((one_minus_d - CUTOFF) / (1.0 - 2.0 * CUTOFF)).clamp(0.0, 1.0), one_minus_d)
+}
+
+/// Classifies pixel centre `q` against face `f` (see [`Hit`]).
+#[inline]
+fn classify(f: &FaceSetup, q: DVec2, r_c: f64) -> Hit {
+    if !f.degenerate {
+        let e = [f.n[0].dot(q) + f.c[0], f.n[1].dot(q) + f.c[1], f.n[2].dot(q) + f.c[2]];
+        let (k, m) = if e[0] <= e[1] && e[0] <= e[2] {
+            (0, e[0])
+        } else if e[1] <= e[2] {
+            (1, e[1])
+        } else {
+            (2, e[2])
+        };
+        if m >= r_c {
+            return Hit::Saturated;
+        }
+        if m <= -r_c {
+            return Hit::Skip;
+        }
+        if m > 0.0 {
+            // Inside: the nearest boundary point is the foot on the nearest edge's line.
+            let a = f.p[k];
+            let t = (q - a).dot(f.p[(k + 1) % 3] - a) * f.inv_len2[k];
+            return Hit::Soft { inside: true, d2: m * m, k, t };
+        }
+        // Outside: the nearest point lies on an edge whose line separates q from the interior.
+        let mut best = (f64::INFINITY, 0, 0.0);
+        for (k, &ek) in e.iter().enumerate() {
+            if ek <= 0.0 {
+                let s = segment_distance2(f, k, q);
+                if s.0 < best.0 {
+                    best = (s.0, k, s.1);
+                }
+            }
+        }
+        return soft_outside(best, r_c);
+    }
+    let mut best = (f64::INFINITY, 0, 0.0);
+    for k in 0..3 {
+        let s = segment_distance2(f, k, q);
+        if s.0 < best.0 {
+            best = (s.0, k, s.1);
+        }
+    }
+    soft_outside(best, r_c)
+}
+
+#[inline]
+fn soft_outside(best: (f64, usize, f64), r_c: f64) -> Hit {
+    if best.0 < r_c * r_c { Hit::Soft { inside: false, d2: best.0, k: best.1, t: best.2 } } else { Hit::Skip }
+}
+
+/// Squared distance from `q` to edge `k` of `f` and the clamped parameter of the closest point.
+#[inline]
+fn segment_distance2(f: &FaceSetup, k: usize, q: DVec2) -> (f64, f64) {
+    let a = f.p[k];
+    let e = f.p[(k + 1) % 3] - a;
+    let t = ((q - a).dot(e) * f.inv_len2[k]).clamp(0.0, 1.0);
+    ((q - a - t * e).length_squared(), t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::TriMesh;
+    use crate::math::Vec3;
+    use crate::synth::raster::{RasterMesh, RasterScene, full_mask};
+
+    fn camera(size: u32, f: f64) -> CropCamera {
+        let c = f64::from(size) / 2.0;
+        CropCamera { fx: f, fy: f, cx: c, cy: c, width: size, height: size }
+    }
+
+    fn dverts(mesh: &TriMesh) -> Vec<DVec3> {
+        mesh.positions.iter().map(|p| p.as_dvec3()).collect()
+    }
+
+    #[test]
+    fn crop_camera_maps_the_box_onto_the_centred_square() {
+        let full = CameraIntrinsics { fx: 600.0, fy: 610.0, cx: 320.0, cy: 240.0, width: 640, height: 480 };
+        let b = PixelBox { x0: 100.0, y0: 200.0, x1: 180.0, y1: 240.0 };
+        let crop = CropCamera::around_box(&full, &b, 1.25, 384).unwrap();
+        // Side 100 px centred on (140, 220): the box corners land at 384·(0.1, 0.3) and 384·(0.9, 0.7).
+        let p = DVec3::new(0.1, -0.05, 0.8);
+        let uf = DVec2::new(full.fx * p.x / p.z + full.cx, full.fy * p.y / p.z + full.cy);
+        let uc = crop.project(p);
+        let k = 384.0 / 100.0;
+        assert!((uc - (uf - DVec2::new(90.0, 170.0)) * k).length() < 1e-9);
+        assert!((crop.to_full(&full, uc) - uf).length() < 1e-9);
+        assert!(CropCamera::around_box(&full, &b, 0.0, 384).is_none());
+        assert!(CropCamera::around_box(&full, &PixelBox { x1: 100.0, y1: 200.0, ..b }, 1.2, 384).is_none());
+    }
+
+    #[test]
+    fn resampled_mask_matches_the_box() {
+        let full = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 32.0, cy: 24.0, width: 64, height: 48 };
+        let mut mask = Mask::empty(64, 48);
+        for j in 10..30 {
+            for i in 20..36 {
+                mask.data[j * 64 + i] = true;
+            }
+        }
+        let b = PixelBox::of_mask(&mask).unwrap();
+        assert_eq!(b, PixelBox { x0: 20.0, y0: 10.0, x1: 36.0, y1: 30.0 });
+        for size in [48, 16] {
+            let crop = CropCamera::around_box(&full, &b, 1.0, size).unwrap();
+            let s = resample_mask(&mask, &full, &crop);
+            let area: f64 = s.iter().sum();
+            let k = f64::from(size) / 20.0;
+            let expect = 16.0 * 20.0 * k * k;
+            assert!((area - expect).abs() < 0.06 * expect, "size {size}: area {area} vs {expect}");
+            assert!(s.iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+    }
+
+    #[test]
+    fn sphere_silhouette_area_is_pi_r_squared() {
+        let size = 384;
+        let cam = camera(size, 1000.0);
+        let (r, z) = (0.05, 0.35);
+        let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, z), r, 4);
+        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
+        ras.render(&dverts(&mesh), &mesh.triangles).unwrap();
+        let hard = ras.silhouette().iter().filter(|&&s| s > 0.5).count() as f64;
+        let soft: f64 = ras.silhouette().iter().sum();
+        // The silhouette of a sphere seen on axis is a circle of radius f r / √(z² − r²).
+        let r_px = cam.fx * f64::from(r) / (f64::from(z * z - r * r)).sqrt();
+        let expect = std::f64::consts::PI * r_px * r_px;
+        eprintln!("r_px {r_px} hard {hard} soft {soft} expect {expect}");
+        assert!((hard - expect).abs() < 0.02 * expect, "hard area {hard} vs {expect}");
+        assert!((soft - expect).abs() < 0.02 * expect, "soft area {soft} vs {expect}");
+        assert!(ras.silhouette().iter().all(|s| s.is_finite() && (0.0..=1.0).contains(s)));
+        // The contour lives on the outline: its mass is about the perimeter, and the interior
+        // (seams between faces) carries next to none of it.
+        let (w, c) = (size as usize, f64::from(size) / 2.0);
+        let mut interior = 0.0;
+        let mut total = 0.0;
+        for (k, &v) in ras.contour().iter().enumerate() {
+            let (x, y) = ((k % w) as f64 + 0.5 - c, (k / w) as f64 + 0.5 - c);
+            total += v;
+            if x.hypot(y) < r_px - 3.0 {
+                interior += v;
+            }
+        }
+        let perimeter = std::f64::consts::TAU * r_px;
+        for kk in 1..=4 {
+            let (mut tot, mut int, mut near) = (0.0, 0.0, 0.0);
+            for (k, &sv) in ras.silhouette().iter().enumerate() {
+                let v = (4.0 * sv * (1.0 - sv)).powi(kk);
+                let (x, y) = ((k % w) as f64 + 0.5 - c, (k / w) as f64 + 0.5 - c);
+                tot += v;
+                if x.hypot(y) < r_px - 3.0 { int += v; }
+                if (x.hypot(y) - r_px).abs() < 0.5 { near += v; }
+            }
+            let cnt = ras.silhouette().iter().enumerate().filter(|(k, _)| { let (x, y) = ((k % w) as f64 + 0.5 - c, (k / w) as f64 + 0.5 - c); (x.hypot(y) - r_px).abs() < 0.5 }).count();
+            eprintln!("k {kk}: total {tot} interior {int} near-mean {}", near / cnt as f64);
+        }
+        assert!(total > 0.5 * perimeter && total < 2.0 * perimeter, "contour mass {total}, perimeter {perimeter}");
+        assert!(interior < 0.02 * total, "interior contour mass {interior} of {total}");
+    }
+
+    #[test]
+    fn small_sigma_gives_the_exact_hard_rasterisation() {
+        let size = 64;
+        let cam = camera(size, 120.0);
+        let mesh = TriMesh::cuboid(Vec3::new(-0.05, -0.04, -0.03), Vec3::new(0.06, 0.05, 0.04));
+        let rot = glam::Affine3A::from_rotation_translation(
+            glam::Quat::from_scaled_axis(Vec3::new(0.4, -0.7, 0.3)),
+            Vec3::new(0.01, -0.02, 0.5),
+        );
+        let mesh = mesh.transformed(&rot);
+        let params = SoftRasterParams { sigma_px2: 1e-8, ..Default::default() };
+        let mut ras = SoftRasterizer::new(cam, params).unwrap();
+        ras.render(&dverts(&mesh), &mesh.triangles).unwrap();
+        let scene = RasterScene::new(cam.intrinsics()).with_near(0.01).with_mesh(RasterMesh::uniform(
+            mesh.clone(),
+            Vec3::ONE,
+            1,
+        ));
+        let hard = full_mask(&scene, 1);
+        assert!(hard.count() > 500);
+        let differ = hard.data.iter().zip(ras.silhouette()).filter(|&(&h, &s)| h != (s > 0.5)).count();
+        assert_eq!(differ, 0, "soft (σ → 0) and exact rasterisations differ in {differ} pixels");
+        // And away from edges the values are exactly 0 or 1.
+        let fuzzy = ras.silhouette().iter().filter(|&&s| s > 1e-9 && s < 1.0 - 1e-9).count();
+        assert!(fuzzy < 8, "{fuzzy} pixels neither 0 nor 1");
+    }
+
+    #[test]
+    fn vertex_gradients_match_finite_differences() {
+        let size = 40;
+        let cam = camera(size, 90.0);
+        let mesh = TriMesh::icosphere(Vec3::ZERO, 0.06, 1);
+        let rot = glam::Quat::from_scaled_axis(Vec3::new(0.3, 0.2, -0.4));
+        let verts: Vec<DVec3> =
+            mesh.positions.iter().map(|&p| (rot * p).as_dvec3() + DVec3::new(0.01, 0.005, 0.3)).collect();
+        let params = SoftRasterParams { sigma_px2: 1.5, ..Default::default() };
+        let mut ras = SoftRasterizer::new(cam, params).unwrap();
+        // L = Σ w_S Ŝ + Σ w_C C with fixed pseudo-random weights.
+        let n = cam.num_pixels();
+        let ws: Vec<f64> = (0..n).map(|k| ((k * 7919) % 101) as f64 / 101.0 - 0.3).collect();
+        let wc: Vec<f64> = (0..n).map(|k| ((k * 104_729) % 97) as f64 / 97.0 - 0.5).collect();
+        let mut loss = |ras: &mut SoftRasterizer, v: &[DVec3]| -> f64 {
+            ras.render(v, &mesh.triangles).unwrap();
+            ras.silhouette().iter().zip(&ws).map(|(a, b)| a * b).sum::<f64>()
+                + ras.contour().iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>()
+        };
+        loss(&mut ras, &verts);
+        let mut grad = vec![DVec3::ZERO; verts.len()];
+        ras.backward(&ws, &wc, &mut grad).unwrap();
+        let h = 1e-7;
+        let mut worst: f64 = 0.0;
+        let scale = grad.iter().map(|g| g.abs().max_element()).fold(0.0, f64::max);
+        for v in 0..verts.len() {
+            for c in 0..3 {
+                let mut vp = verts.clone();
+                vp[v][c] += h;
+                let lp = loss(&mut ras, &vp);
+                vp[v][c] -= 2.0 * h;
+                let lm = loss(&mut ras, &vp);
+                let fd = (lp - lm) / (2.0 * h);
+                worst = worst.max((fd - grad[v][c]).abs() / scale);
+            }
+        }
+        assert!(scale > 0.0);
+        assert!(worst < 1e-4, "worst error relative to the largest component {worst:e}");
+    }
+
+    #[test]
+    fn vertices_behind_the_camera_are_skipped_without_nan() {
+        let cam = camera(32, 50.0);
+        let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, 0.0), 0.3, 1);
+        let verts = dverts(&mesh);
+        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
+        ras.render(&verts, &mesh.triangles).unwrap();
+        assert!(ras.silhouette().iter().all(|s| s.is_finite()));
+        let ones = vec![1.0; cam.num_pixels()];
+        let mut grad = vec![DVec3::ZERO; verts.len()];
+        ras.backward(&ones, &ones, &mut grad).unwrap();
+        assert!(grad.iter().all(|g| g.is_finite()));
+        let bad = [[0, 1, 99]];
+        assert!(matches!(ras.render(&verts, &bad), Err(SoftRasterError::IndexOutOfRange { face: 0, index: 99, .. })));
+        // Zero-area projection: a triangle seen edge-on.
+        let edge_on = [DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, 0.0, 2.0), DVec3::new(0.1, 0.0, 1.0)];
+        ras.render(&edge_on, &[[0, 1, 2]]).unwrap();
+        let mut grad = vec![DVec3::ZERO; 3];
+        ras.backward(&ones, &ones, &mut grad).unwrap();
+        assert!(ras.silhouette().iter().all(|s| s.is_finite()) && grad.iter().all(|g| g.is_finite()));
+    }
+}
