@@ -296,3 +296,53 @@ mod tests {
         }
     }
 }
+#[cfg(test)]
+mod dbg {
+    use super::*;
+    impl Bvh {
+        pub(crate) fn count_visits(&self, p: Vec3, bound: f32, slack: f32, band: f32) -> (usize, usize) {
+            let mut best_d = bound;
+            let threshold = |best_d: f32| { let t = (best_d - slack).max(best_d.min(band)); if t > 0.0 { t * t } else { 0.0 } };
+            let mut limit = if bound.is_finite() { threshold(best_d) } else { f32::INFINITY };
+            let mut stack = vec![(0u32, self.nodes[0].box_distance_squared(p))];
+            let (mut nodes, mut tris) = (0, 0);
+            while let Some((i, d2)) = stack.pop() {
+                if d2 >= limit { continue; }
+                nodes += 1;
+                let node = &self.nodes[i as usize];
+                if node.is_leaf() {
+                    for s in node.slots() { tris += 1; let [a, b, c] = self.corners[s]; let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared(); if e2 < best_d * best_d { best_d = e2.sqrt(); limit = threshold(best_d); } }
+                } else {
+                    let (l, r) = (i + 1, node.index);
+                    let dl = self.nodes[l as usize].box_distance_squared(p);
+                    let dr = self.nodes[r as usize].box_distance_squared(p);
+                    let (near, far) = if dl <= dr { ((l, dl), (r, dr)) } else { ((r, dr), (l, dl)) };
+                    if far.1 < limit { stack.push(far); }
+                    if near.1 < limit { stack.push(near); }
+                }
+            }
+            (nodes, tris)
+        }
+    }
+    #[test]
+    fn dbg_visits() {
+        let m = TriMesh::icosphere(Vec3::ZERO, 0.05, 5);
+        for leaf in [2usize, 4, 8] {
+        println!("leaf {leaf}");
+        let bvh = Bvh::build(&m, leaf);
+        let cell = 0.15 / 64.0;
+        for slack in [0.0f32, 0.5] {
+            let (mut ni, mut ti, mut cnt_i, mut no, mut to, mut cnt_o) = (0, 0, 0, 0, 0, 0);
+            for k in (0..65).step_by(4) { for j in (0..65).step_by(4) { let mut prev: Option<u32> = None; for i in 0..65 {
+                let p = Vec3::new(-0.075, -0.075, -0.075) + cell * Vec3::new(i as f32, j as f32, k as f32);
+                let bound = prev.map_or(f32::INFINITY, |h| bvh.slot_distance_squared(p, h).sqrt());
+                let (n, t) = bvh.count_visits(p, bound, slack * cell, 2.0 * cell);
+                let r = bvh.closest_slot(p, bound, slack * cell, 2.0 * cell);
+                if let Some((s, _)) = r { prev = Some(s); }
+                if p.length() < 0.05 { ni += n; ti += t; cnt_i += 1; } else { no += n; to += t; cnt_o += 1; }
+            }}}
+            println!("slack {slack}: inside nodes {:.0} tris {:.0} | outside nodes {:.0} tris {:.0} ({cnt_i} / {cnt_o})", ni as f64 / cnt_i as f64, ti as f64 / cnt_i as f64, no as f64 / cnt_o as f64, to as f64 / cnt_o as f64);
+        }
+        }
+    }
+}

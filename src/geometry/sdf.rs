@@ -132,6 +132,7 @@ impl SdfGrid {
     /// Samples the signed distance to `mesh` on a grid laid out by `options`.
     pub fn build(mesh: &TriMesh, options: SdfGridOptions) -> Result<Self, MeshError> {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = std::env::var("SDF_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(threads);
         Self::build_with_threads(mesh, options, threads)
     }
 

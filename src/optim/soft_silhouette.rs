@@ -27,11 +27,15 @@
 //! deep inside any face is exactly 1 with zero gradient.
 //!
 //! # Soft contour
-//! `C_m(p) = (4 Ŝ(p) (1 − Ŝ(p)))^k` with [`CONTOUR_POWER`] `k = 4`: 1 where `Ŝ = ½` (on the
-//! projected outline) and 0 where `Ŝ` is 0 or 1. The power keeps the contour of a closed mesh free
-//! of its interior: where two front faces share an edge each gives `D = ½` on it, so `Ŝ` dips to
-//! about 0.94–0.99 along interior edges (the back faces cover most of the dip); `4Ŝ(1 − Ŝ)` would
-//! light those seams up at 0.05–0.2 over the whole interior, the fourth power leaves `< 0.003`.
+//! The soft analogue of the target's contour pixels (mask pixels with a 4-neighbour outside):
+//! `C_m(p) = H(p) · max_{q ∈ N₄(p)} (1 − H(q))`, with `H = h(Ŝ)` a sharpened silhouette, `h` the
+//! smoothstep rising from 0 at `Ŝ = 0.1` to 1 at `Ŝ = 0.9` ([`CONTOUR_WINDOW`]) and neighbours
+//! outside the crop counting as `H = 0`. For a hard silhouette this is exactly the inner-boundary
+//! indicator; it is continuous, and differentiable except where the minimising neighbour changes
+//! (the argmin carries the gradient). The window matters: where two front faces share an edge each
+//! gives `D = ½` on it, so `Ŝ` dips along interior edges (to ≥ 0.94 on a closed mesh, whose back
+//! faces cover the dip); `4Ŝ(1 − Ŝ)` would light those seams up over the whole interior, while
+//! `h` maps them to exactly 1 and the interior carries no contour at all.
 //!
 //! # Backward
 //! With `P(p) = Π_f (1 − D̃_f(p))` kept from the forward pass, `∂Ŝ/∂D̃_f = P / (1 − D̃_f)` (never
@@ -56,8 +60,8 @@ pub const DEFAULT_SIGMA_PX2: f64 = 0.5;
 /// Default near plane of [`SoftRasterParams`], metres.
 pub const DEFAULT_NEAR_M: f64 = 0.01;
 
-/// The exponent `k` of the soft contour `C_m = (4 Ŝ (1 − Ŝ))^k`.
-pub const CONTOUR_POWER: i32 = 4;
+/// The window `[lo, hi]` of `Ŝ` over which the contour's sharpened silhouette `H` rises from 0 to 1.
+pub const CONTOUR_WINDOW: (f64, f64) = (0.1, 0.9);
 
 /// An axis-aligned box in continuous pixel coordinates (`x0 ≤ x1`, `y0 ≤ y1`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -284,6 +288,11 @@ pub struct SoftRasterizer {
     transmittance: Vec<f64>,
     silhouette: Vec<f64>,
     contour: Vec<f64>,
+    /// `H(Ŝ)` and `H'(Ŝ)` per pixel.
+    sharp: Vec<(f64, f64)>,
+    /// The 4-neighbour of each pixel with the smallest `H` (the contour's argmax), `u32::MAX` for a
+    /// neighbour outside the crop (`H = 0` there, a constant).
+    contour_arg: Vec<u32>,
     /// Per-pixel `∂L/∂Ŝ` including the contour's chain rule (scratch of the backward pass).
     d_total: Vec<f64>,
     vertices: Vec<DVec3>,
@@ -319,6 +328,8 @@ impl SoftRasterizer {
             transmittance: vec![1.0; n],
             silhouette: vec![0.0; n],
             contour: vec![0.0; n],
+            sharp: vec![(0.0, 0.0); n],
+            contour_arg: vec![u32::MAX; n],
             d_total: vec![0.0; n],
             vertices: Vec::new(),
             screen: Vec::new(),
@@ -414,10 +425,11 @@ impl SoftRasterizer {
                 }
             }
         }
-        for ((s, c), &p) in self.silhouette.iter_mut().zip(&mut self.contour).zip(&self.transmittance) {
+        for ((s, h), &p) in self.silhouette.iter_mut().zip(&mut self.sharp).zip(&self.transmittance) {
             *s = 1.0 - p;
-            *c = (4.0 * *s * p).powi(CONTOUR_POWER);
+            *h = sharpen(*s);
         }
+        self.inner_boundary();
         Ok(())
     }
 
@@ -439,12 +451,19 @@ impl SoftRasterizer {
         if grad_screen.len() != self.vertices.len() {
             return Err(SoftRasterError::BufferSize { got: grad_screen.len(), expected: self.vertices.len() });
         }
-        // ∂C/∂Ŝ = k (4Ŝ(1−Ŝ))^(k−1) · 4(1 − 2Ŝ).
-        for (k, g) in self.d_total.iter_mut().enumerate() {
-            let s = self.silhouette[k];
-            let b = 4.0 * s * (1.0 - s);
-            let dc = f64::from(CONTOUR_POWER) * b.powi(CONTOUR_POWER - 1) * 4.0 * (1.0 - 2.0 * s);
-            *g = d_silhouette[k] + d_contour[k] * dc;
+        // C(p) = H(p) (1 − H(q*)) with q* the argmax neighbour.
+        self.d_total.copy_from_slice(d_silhouette);
+        for (k, &dc) in d_contour.iter().enumerate() {
+            if dc == 0.0 {
+                continue;
+            }
+            let (h, dh) = self.sharp[k];
+            let q = self.contour_arg[k];
+            let (hq, dhq) = if q == u32::MAX { (0.0, 0.0) } else { self.sharp[q as usize] };
+            self.d_total[k] += dc * dh * (1.0 - hq);
+            if q != u32::MAX {
+                self.d_total[q as usize] -= dc * h * dhq;
+            }
         }
         let w = self.camera.width as usize;
         let scale = 1.0 / (1.0 - 2.0 * CUTOFF);
@@ -594,6 +613,35 @@ impl SoftRasterizer {
         (i1 >= i0).then_some((i0 as i32, i1 as i32))
     }
 
+    /// `C_m(p) = H(p) · max over the 4-neighbours q of (1 − H(q))`, a neighbour outside the crop
+    /// counting as `H = 0`; the first neighbour (left, right, up, down) wins ties.
+    fn inner_boundary(&mut self) {
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
+        for j in 0..h {
+            for i in 0..w {
+                let k = j * w + i;
+                let hp = self.sharp[k].0;
+                if hp == 0.0 {
+                    self.contour[k] = 0.0;
+                    self.contour_arg[k] = u32::MAX;
+                    continue;
+                }
+                let (mut best, mut arg) = (f64::INFINITY, u32::MAX);
+                if i == 0 || j == 0 || i + 1 == w || j + 1 == h {
+                    best = 0.0;
+                }
+                for (ok, q) in [(i > 0, k.wrapping_sub(1)), (i + 1 < w, k + 1), (j > 0, k.wrapping_sub(w)), (j + 1 < h, k + w)] {
+                    if ok && self.sharp[q].0 < best {
+                        best = self.sharp[q].0;
+                        arg = q as u32;
+                    }
+                }
+                self.contour[k] = hp * (1.0 - best);
+                self.contour_arg[k] = arg;
+            }
+        }
+    }
+
     /// Drops every pixel centre deeper than `r_c` inside some face to `P = 0` before the soft
     /// pass, so the soft pass can skip it for every other face.
     fn saturate_interiors(&mut self) {
@@ -639,6 +687,20 @@ impl SoftRasterizer {
                 }
             }
         }
+    }
+}
+
+/// `(H, H')` at `Ŝ = s`: the smoothstep `3y² − 2y³` of `y = (s − lo)/(hi − lo)` clamped to `[0, 1]`.
+#[inline]
+pub fn sharpen(s: f64) -> (f64, f64) {
+    let (lo, hi) = CONTOUR_WINDOW;
+    let y = (s - lo) / (hi - lo);
+    if y <= 0.0 {
+        (0.0, 0.0)
+    } else if y >= 1.0 {
+        (1.0, 0.0)
+    } else {
+        (y * y * (3.0 - 2.0 * y), 6.0 * y * (1.0 - y) / (hi - lo))
     }
 }
 
@@ -793,18 +855,7 @@ mod tests {
             }
         }
         let perimeter = std::f64::consts::TAU * r_px;
-        for kk in 1..=4 {
-            let (mut tot, mut int, mut near) = (0.0, 0.0, 0.0);
-            for (k, &sv) in ras.silhouette().iter().enumerate() {
-                let v = (4.0 * sv * (1.0 - sv)).powi(kk);
-                let (x, y) = ((k % w) as f64 + 0.5 - c, (k / w) as f64 + 0.5 - c);
-                tot += v;
-                if x.hypot(y) < r_px - 3.0 { int += v; }
-                if (x.hypot(y) - r_px).abs() < 0.5 { near += v; }
-            }
-            let cnt = ras.silhouette().iter().enumerate().filter(|(k, _)| { let (x, y) = ((k % w) as f64 + 0.5 - c, (k / w) as f64 + 0.5 - c); (x.hypot(y) - r_px).abs() < 0.5 }).count();
-            eprintln!("k {kk}: total {tot} interior {int} near-mean {}", near / cnt as f64);
-        }
+        eprintln!("total {total} interior {interior} perimeter {perimeter}");
         assert!(total > 0.5 * perimeter && total < 2.0 * perimeter, "contour mass {total}, perimeter {perimeter}");
         assert!(interior < 0.02 * total, "interior contour mass {interior} of {total}");
     }

@@ -129,3 +129,88 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
     );
     assert!(e.unwrap_err().to_string().contains("cannot be estimated"));
 }
+
+#[test]
+fn hand_assembly_gradient_matches_finite_differences() {
+    use grasphoi::body::{Joint, Side, SkinnedPoint};
+    use grasphoi::math::{Vec2, Vec3};
+    use grasphoi::pipeline::hands::{FINGER_JOINT_KEYPOINTS, reprojection_loss_and_grad};
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let s = generate(&model, &SynthOptions::default()).unwrap();
+    let mut pose = s.body_estimate.clone();
+    let all = model.hand_keypoint_points(Side::Right);
+    let points: Vec<SkinnedPoint> = FINGER_JOINT_KEYPOINTS.iter().map(|&i| all[i]).collect();
+    let targets: Vec<(Vec2, f32)> = FINGER_JOINT_KEYPOINTS
+        .iter()
+        .map(|&i| (s.hands[0].est_keypoints[i] + Vec2::new(4.0, -3.0), 0.8))
+        .collect();
+    for joint in [Joint::Elbow(Side::Right), Joint::Wrist(Side::Right), Joint::Shoulder(Side::Right)] {
+        let j = model.joint(joint);
+        let skel = model.forward(&pose);
+        let (_, grad) = reprojection_loss_and_grad(&model, &skel, &s.camera, &points, &targets, j);
+        let base = pose.rotations[j];
+        let h = 1e-3_f32;
+        for c in 0..3 {
+            let mut e = Vec3::ZERO;
+            e[c] = h;
+            let mut eval = |theta: Vec3| {
+                pose.set_model_joint(j, theta);
+                reprojection_loss_and_grad(&model, &model.forward(&pose), &s.camera, &points, &targets, j).0
+            };
+            let fd = (eval(base + e) - eval(base - e)) / (2.0 * f64::from(h));
+            pose.set_model_joint(j, base);
+            let an = f64::from(grad[c]);
+            assert!(
+                (an - fd).abs() <= 2e-3 * fd.abs().max(an.abs()) + 1e-2,
+                "{joint:?}[{c}]: analytic {an} vs finite difference {fd}"
+            );
+        }
+    }
+}
+
+#[test]
+fn hand_assembly_fits_wrists_and_fingers_to_the_keypoints() {
+    use grasphoi::pipeline::{PipelineConfig, assemble_hands};
+    use grasphoi::synth::write::manifest;
+    let model = BodyModel::builtin_makehuman().unwrap();
+    for (seed, hands) in [(1, HandsChoice::Right), (2, HandsChoice::Both)] {
+        let opts =
+            SynthOptions { object: "can".into(), seed, hands, noise: NoisePreset::Paper, pose_init: true };
+        let s = generate(&model, &opts).unwrap();
+        let m = manifest(&s, &model);
+        let mut warnings = Vec::new();
+        let out = assemble_hands(
+            &model,
+            &s.body_estimate,
+            &s.camera,
+            &m.hands,
+            &PipelineConfig::default().hands,
+            &mut warnings,
+        )
+        .unwrap();
+        assert!(warnings.is_empty(), "{warnings:?}");
+        assert_eq!(out.hands.len(), m.hands.len());
+        for h in &out.hands {
+            eprintln!(
+                "seed {seed} {:?}: wrist {:?} px, fingers RMS {:?} px, box IoU {:.2}",
+                h.side, h.wrist_error_px, h.finger_rms_px, h.box_iou
+            );
+            assert_eq!(
+                grasphoi::synth::scene::hand_side(h.side),
+                m.hands[h.entry].side,
+                "assigned by overlap"
+            );
+            assert!(
+                h.wrist_error_px[1] <= h.wrist_error_px[0] && h.wrist_error_px[1] < 6.0,
+                "seed {seed}: wrist {:?}",
+                h.wrist_error_px
+            );
+            assert!(
+                h.finger_rms_px[1] <= h.finger_rms_px[0] && h.finger_rms_px[1] < 12.0,
+                "seed {seed}: fingers {:?}",
+                h.finger_rms_px
+            );
+            assert!(h.box_iou > 0.3, "the assembled hand lands on its box: IoU {}", h.box_iou);
+        }
+    }
+}
