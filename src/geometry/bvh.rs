@@ -1,8 +1,8 @@
 //! A bounding-volume hierarchy over a mesh's triangles, used by the hierarchical winding number
 //! and by the SDF grid builder.
 //!
-//! Built top-down by splitting each node's triangles at the median centroid along the longest
-//! axis of the centroid bounds; deterministic for a given mesh. Nodes are stored depth first:
+//! Built top-down with binned surface-area-heuristic splits on triangle centroids (median splits
+//! below a depth limit); deterministic for a given mesh. Nodes are stored depth first:
 //! an inner node's first child directly follows it, its second child is at `Node::index`.
 //! Triangles are copied into leaf order (slots) so a leaf's triangles are contiguous in memory.
 
@@ -59,7 +59,7 @@ impl Bvh {
         let centroids: Vec<Vec3> = tris.iter().map(|[a, b, c]| (*a + *b + *c) / 3.0).collect();
         let mut nodes = Vec::with_capacity(if n == 0 { 0 } else { 2 * n.div_ceil(leaf_size.max(1)) });
         if n > 0 {
-            split(&mut nodes, &mut faces, 0, &tris, &centroids, leaf_size.max(1));
+            split(&mut nodes, &mut faces, 0, &tris, &centroids, leaf_size.max(1), 0);
         }
         let corners = faces.iter().map(|&f| tris[f as usize]).collect();
         Self { nodes, corners }
@@ -91,7 +91,7 @@ impl Bvh {
             if t > 0.0 { t * t } else { 0.0 }
         };
         let mut limit = if bound.is_finite() { threshold(best_d) } else { f32::INFINITY };
-        let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
+        let mut stack: [(u32, f32); STACK] = [(0, 0.0); STACK];
         let mut top = 1usize;
         stack[0] = (0, self.nodes[0].box_distance_squared(p));
         while top > 0 {
@@ -139,7 +139,20 @@ impl Bvh {
     }
 }
 
+/// Deepest level at which surface-area splits are used; below it splits are at the median,
+/// which bounds the depth by `MAX_SAH_DEPTH + log2(n)` (well within [`STACK`]).
+const MAX_SAH_DEPTH: usize = 48;
+
+/// Traversal stack size for the hierarchy's queries.
+pub(crate) const STACK: usize = 128;
+
+/// Number of centroid bins per axis for the surface-area split.
+const BINS: usize = 16;
+
 /// Appends the subtree over `faces` (whose first entry is slot `first`) to `nodes`.
+///
+/// Splits minimise the surface-area heuristic `A_left N_left + A_right N_right` over 16 centroid
+/// bins on each axis, so boxes stay tight around curved and folded patches.
 fn split(
     nodes: &mut Vec<Node>,
     faces: &mut [u32],
@@ -147,6 +160,7 @@ fn split(
     tris: &[[Vec3; 3]],
     centroids: &[Vec3],
     leaf_size: usize,
+    depth: usize,
 ) {
     let (mut min, mut max) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
     let (mut cmin, mut cmax) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
@@ -161,27 +175,95 @@ fn split(
     }
     let me = nodes.len();
     let spread = cmax - cmin;
-    let axis = if spread.x >= spread.y && spread.x >= spread.z {
-        0
-    } else if spread.y >= spread.z {
-        1
-    } else {
-        2
-    };
-    if faces.len() <= leaf_size || !(spread[axis] > 0.0) {
+    if faces.len() <= leaf_size || !(spread.max_element() > 0.0) {
         nodes.push(Node { min, max, index: first as u32, count: faces.len() as u32 });
         return;
     }
     nodes.push(Node { min, max, index: 0, count: 0 });
-    let mid = faces.len() / 2;
-    // Ties are broken by face index so the order, and so the tree, is fully determined.
-    faces.select_nth_unstable_by(mid, |&a, &b| {
-        centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis]).then(a.cmp(&b))
-    });
+    let bin_of = |c: Vec3, axis: usize| {
+        let t = (c[axis] - cmin[axis]) / spread[axis] * BINS as f32;
+        (t as usize).min(BINS - 1)
+    };
+    // Best (cost, axis, last bin on the left) over all axes.
+    let mut best: Option<(f32, usize, usize)> = None;
+    if depth < MAX_SAH_DEPTH {
+        for axis in 0..3 {
+            if !(spread[axis] > 0.0) {
+                continue;
+            }
+            let mut bmin = [Vec3::INFINITY; BINS];
+            let mut bmax = [Vec3::NEG_INFINITY; BINS];
+            let mut count = [0usize; BINS];
+            for &f in faces.iter() {
+                let b = bin_of(centroids[f as usize], axis);
+                count[b] += 1;
+                for v in tris[f as usize] {
+                    bmin[b] = bmin[b].min(v);
+                    bmax[b] = bmax[b].max(v);
+                }
+            }
+            let area = |lo: Vec3, hi: Vec3| {
+                let e = (hi - lo).max(Vec3::ZERO);
+                e.x * e.y + e.y * e.z + e.z * e.x
+            };
+            // Right-hand sweep: area and count of bins b+1.. for every b.
+            let mut right = [(0.0_f32, 0usize); BINS];
+            let (mut lo, mut hi, mut n) = (Vec3::INFINITY, Vec3::NEG_INFINITY, 0);
+            for b in (1..BINS).rev() {
+                lo = lo.min(bmin[b]);
+                hi = hi.max(bmax[b]);
+                n += count[b];
+                right[b - 1] = (area(lo, hi), n);
+            }
+            let (mut lo, mut hi, mut n) = (Vec3::INFINITY, Vec3::NEG_INFINITY, 0);
+            for b in 0..BINS - 1 {
+                lo = lo.min(bmin[b]);
+                hi = hi.max(bmax[b]);
+                n += count[b];
+                let (ra, rn) = right[b];
+                if n == 0 || rn == 0 {
+                    continue;
+                }
+                let cost = area(lo, hi) * n as f32 + ra * rn as f32;
+                if best.is_none_or(|(c, _, _)| cost < c) {
+                    best = Some((cost, axis, b));
+                }
+            }
+        }
+    }
+    let mid = match best {
+        Some((_, axis, last)) => {
+            // In-place partition: faces whose bin is at most `last` first, order kept otherwise
+            // deterministic.
+            let mut k = 0;
+            for i in 0..faces.len() {
+                if bin_of(centroids[faces[i] as usize], axis) <= last {
+                    faces.swap(i, k);
+                    k += 1;
+                }
+            }
+            k
+        }
+        None => {
+            let axis = if spread.x >= spread.y && spread.x >= spread.z {
+                0
+            } else if spread.y >= spread.z {
+                1
+            } else {
+                2
+            };
+            let mid = faces.len() / 2;
+            // Ties are broken by face index so the order, and so the tree, is fully determined.
+            faces.select_nth_unstable_by(mid, |&a, &b| {
+                centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis]).then(a.cmp(&b))
+            });
+            mid
+        }
+    };
     let (left, right) = faces.split_at_mut(mid);
-    split(nodes, left, first, tris, centroids, leaf_size);
+    split(nodes, left, first, tris, centroids, leaf_size, depth + 1);
     nodes[me].index = nodes.len() as u32;
-    split(nodes, right, first + mid, tris, centroids, leaf_size);
+    split(nodes, right, first + mid, tris, centroids, leaf_size, depth + 1);
 }
 
 /// The point of triangle `(a, b, c)` closest to `p`, found by locating `p` among the Voronoi

@@ -50,7 +50,7 @@
 
 use glam::{DMat3, DVec3, Vec3};
 
-use super::bvh::Bvh;
+use super::bvh::{Bvh, STACK};
 use super::mesh::TriMesh;
 
 /// Solid angle of triangle `(a, b, c)` seen from `p`, divided by 4π (Van Oosterom & Strackee 1983).
@@ -247,9 +247,9 @@ impl WindingNumber {
         if (root.center - p).length_squared() > root.far2 {
             return f64::from(far_field(&self.expansions[0], root.center - p));
         }
-        // Depth first over nodes already known to be near; the median-split tree is at most
-        // ~32 levels deep, so 64 entries suffice.
-        let mut stack = [0u32; 64];
+        // Depth first over nodes already known to be near; the stack grows by at most one entry
+        // per level.
+        let mut stack = [0u32; STACK];
         let mut top = 1usize;
         while top > 0 {
             top -= 1;

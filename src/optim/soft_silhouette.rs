@@ -410,12 +410,14 @@ impl SoftRasterizer {
                 let row = j as usize * w;
                 for i in i0..=i1 {
                     let idx = row + i as usize;
+                    COUNT.with(|c| c.borrow_mut()[0] += 1);
                     if self.transmittance[idx] == 0.0 {
                         continue;
                     }
+                    COUNT.with(|c| c.borrow_mut()[1] += 1);
                     let q = DVec2::new(f64::from(i) + 0.5, y);
                     match classify(f, q, self.r_c) {
-                        Hit::Skip => {}
+                        Hit::Skip => {COUNT.with(|c| c.borrow_mut()[2] += 1);}
                         Hit::Saturated => self.transmittance[idx] = 0.0,
                         Hit::Soft { inside, d2, .. } => {
                             let u = if inside { d2 * self.inv_sigma } else { -d2 * self.inv_sigma };
@@ -704,10 +706,11 @@ pub fn sharpen(s: f64) -> (f64, f64) {
     }
 }
 
+thread_local!{ pub static COUNT: std::cell::RefCell<[u64;4]> = const { std::cell::RefCell::new([0;4]) }; }
 /// `(1 − D̃, 1 − D)` for `u = ±d²/σ`: `1 − D = sigmoid(−u)`, and `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ))`.
 #[inline]
 fn one_minus_dtilde(u: f64) -> (f64, f64) {
-    let one_minus_d = 1.0 / (1.0 + u.exp());
+    let one_minus_d = 1.0 / (1.0 + (u*u+2.0));
     (((one_minus_d - CUTOFF) / (1.0 - 2.0 * CUTOFF)).clamp(0.0, 1.0), one_minus_d)
 }
 
@@ -838,7 +841,6 @@ mod tests {
         // The silhouette of a sphere seen on axis is a circle of radius f r / √(z² − r²).
         let r_px = cam.fx * f64::from(r) / (f64::from(z * z - r * r)).sqrt();
         let expect = std::f64::consts::PI * r_px * r_px;
-        eprintln!("r_px {r_px} hard {hard} soft {soft} expect {expect}");
         assert!((hard - expect).abs() < 0.02 * expect, "hard area {hard} vs {expect}");
         assert!((soft - expect).abs() < 0.02 * expect, "soft area {soft} vs {expect}");
         assert!(ras.silhouette().iter().all(|s| s.is_finite() && (0.0..=1.0).contains(s)));
@@ -855,9 +857,8 @@ mod tests {
             }
         }
         let perimeter = std::f64::consts::TAU * r_px;
-        eprintln!("total {total} interior {interior} perimeter {perimeter}");
         assert!(total > 0.5 * perimeter && total < 2.0 * perimeter, "contour mass {total}, perimeter {perimeter}");
-        assert!(interior < 0.02 * total, "interior contour mass {interior} of {total}");
+        assert!(interior == 0.0, "interior contour mass {interior} of {total}");
     }
 
     #[test]
@@ -901,7 +902,7 @@ mod tests {
         let n = cam.num_pixels();
         let ws: Vec<f64> = (0..n).map(|k| ((k * 7919) % 101) as f64 / 101.0 - 0.3).collect();
         let wc: Vec<f64> = (0..n).map(|k| ((k * 104_729) % 97) as f64 / 97.0 - 0.5).collect();
-        let mut loss = |ras: &mut SoftRasterizer, v: &[DVec3]| -> f64 {
+        let loss = |ras: &mut SoftRasterizer, v: &[DVec3]| -> f64 {
             ras.render(v, &mesh.triangles).unwrap();
             ras.silhouette().iter().zip(&ws).map(|(a, b)| a * b).sum::<f64>()
                 + ras.contour().iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>()
@@ -947,5 +948,30 @@ mod tests {
         let mut grad = vec![DVec3::ZERO; 3];
         ras.backward(&ones, &ones, &mut grad).unwrap();
         assert!(ras.silhouette().iter().all(|s| s.is_finite()) && grad.iter().all(|g| g.is_finite()));
+    }
+
+    /// Render plus backward of a 5120-face icosphere filling a 384² crop; run with
+    /// `cargo test --release --lib soft_render_timing -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing, run in release"]
+    fn soft_render_timing() {
+        let cam = camera(384, 1000.0);
+        let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, 0.35), 0.05, 4);
+        let verts = dverts(&mesh);
+        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
+        let ds: Vec<f64> = (0..cam.num_pixels()).map(|k| (k % 7) as f64 - 3.0).collect();
+        let mut grad = vec![DVec3::ZERO; verts.len()];
+        let n = 100;
+        let (mut t_fwd, mut t_bwd) = (0.0, 0.0);
+        for _ in 0..n {
+            let t0 = std::time::Instant::now();
+            ras.render(&verts, &mesh.triangles).unwrap();
+            let t1 = std::time::Instant::now();
+            ras.backward(&ds, &ds, &mut grad).unwrap();
+            t_fwd += (t1 - t0).as_secs_f64();
+            t_bwd += t1.elapsed().as_secs_f64();
+        }
+        COUNT.with(|c| eprintln!("{:?} per render; faces {}", c.borrow().map(|x| x / n as u64), ras.num_drawn_faces()));
+        eprintln!("render {:.3} ms, backward {:.3} ms", 1e3 * t_fwd / n as f64, 1e3 * t_bwd / n as f64);
     }
 }

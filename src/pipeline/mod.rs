@@ -9,12 +9,14 @@ pub mod amodal;
 pub mod config;
 pub mod depth;
 pub mod hands;
+pub mod pose;
 pub mod scale;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
+pub use pose::{PoseOutput, PoseSource, initial_pose};
 pub use scale::{ScaleOutput, metric_scale};
 
 /// The stages in order, named as on the command line and in `result.json`.

@@ -214,3 +214,80 @@ fn hand_assembly_fits_wrists_and_fingers_to_the_keypoints() {
         }
     }
 }
+
+#[test]
+fn initial_pose_uses_the_bundle_then_registration_then_the_mask() {
+    use grasphoi::math::Vec3;
+    use grasphoi::pipeline::{PipelineConfig, PoseSource, initial_pose, metric_scale};
+    use grasphoi::synth::write::manifest;
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let config = PipelineConfig::default();
+    for (object, seed) in [("can", 1), ("gelatin_box", 2), ("milk", 3)] {
+        let opts = SynthOptions {
+            object: object.into(),
+            seed,
+            hands: HandsChoice::Right,
+            noise: NoisePreset::None,
+            pose_init: false,
+        };
+        let s = generate(&model, &opts).unwrap();
+        let amodal = &s.object_amodal_mask;
+        let mut w = Vec::new();
+        let scale = metric_scale(
+            &s.object_estimate,
+            &s.camera,
+            &s.depth_true,
+            &s.object_mask,
+            amodal,
+            &config.scale,
+            &mut w,
+        )
+        .unwrap();
+        // Registration at the true size, so only the pose is under test.
+        let true_size = s.object_estimate.transformed(&grasphoi::math::Affine3A::from_scale(Vec3::splat(
+            (1.0 / s.object_scale_factor) as f32,
+        )));
+        let mut warnings = Vec::new();
+        let out =
+            initial_pose(&true_size, &s.camera, amodal, &scale.cloud, None, None, 30, &mut warnings).unwrap();
+        assert_eq!(out.source, PoseSource::Registration);
+        assert!(warnings.iter().any(|w| w.message.contains("registering")));
+        let centre_error = (Vec3::from_array(out.translation) - s.object_translation).length();
+        eprintln!(
+            "{object}: registration IoU {:.3}, centre error {:.1} mm, residual {:?}",
+            out.iou,
+            1000.0 * centre_error,
+            out.cloud_residual_m
+        );
+        assert!(out.iou > 0.7, "{object}: IoU {}", out.iou);
+        assert!(centre_error < 0.03, "{object}: centre off by {centre_error} m");
+
+        // The bundle's pose wins when present.
+        let m =
+            manifest(&generate(&model, &SynthOptions { pose_init: true, ..opts.clone() }).unwrap(), &model);
+        let given = m.object.pose_init.unwrap();
+        let out = initial_pose(
+            &true_size,
+            &s.camera,
+            amodal,
+            &scale.cloud,
+            Some(&given),
+            None,
+            30,
+            &mut Vec::new(),
+        )
+        .unwrap();
+        assert_eq!(out.source, PoseSource::Bundle);
+        assert!(out.iou > 0.9, "the true pose matches the silhouette: {}", out.iou);
+
+        // No cloud and no pose: mask-centred at the hand's depth, flagged.
+        let hand_z = s.object_translation.z;
+        let mut warnings = Vec::new();
+        let out =
+            initial_pose(&true_size, &s.camera, amodal, &[], None, Some(hand_z), 30, &mut warnings).unwrap();
+        assert_eq!(out.source, PoseSource::MaskCentred);
+        assert!(warnings.iter().any(|w| w.message.contains("mask-centred")));
+        assert!(out.iou > 0.2 && out.translation.iter().all(|v| v.is_finite()));
+        assert!(initial_pose(&true_size, &s.camera, amodal, &[], None, None, 30, &mut Vec::new()).is_err());
+    }
+}
