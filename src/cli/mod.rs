@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod metrics;
+mod run;
 mod synth;
 
 /// grasphoi: full-body human–object reconstruction with finger-level grasps, the geometric core.
@@ -42,6 +43,23 @@ pub enum Command {
         /// View direction of the PNG: elevation, degrees.
         #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
         pitch: f32,
+    },
+    /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
+    ///
+    /// Stages run in order: depth, hands, amodal, scale, pose (silhouette, contact, pairs, seat,
+    /// refine and metrics arrive with later work). Results go to OUT (default BUNDLE/results).
+    Run {
+        /// The bundle folder (or its scene.json).
+        bundle: PathBuf,
+        /// Output folder for result.json and the meshes.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Stop after this stage.
+        #[arg(long, default_value = "pose")]
+        to: String,
+        /// Print result.json to stdout instead of a summary.
+        #[arg(long)]
+        json: bool,
     },
     /// Write a synthetic scene bundle with ground truth: the built-in body holding an object.
     ///
@@ -89,6 +107,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
+        Command::Run { bundle, out, to, json } => run::run(&bundle, out.as_deref(), &to, json),
         Command::Synth { out, object, seed, hands, noise, no_pose_init, json } => {
             let options =
                 crate::synth::scene::SynthOptions { object, seed, hands, noise, pose_init: !no_pose_init };

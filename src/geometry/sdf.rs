@@ -146,12 +146,12 @@ impl SdfGrid {
         let t0 = std::time::Instant::now();
         let bvh = Bvh::build(mesh, 4);
         let t1 = t0.elapsed();
-        let mut values = unsigned_distances(&bvh, origin, cell, dims, threads.max(1));
+        let (mut values, errors) = unsigned_distances(&bvh, origin, cell, dims, threads.max(1));
         let t2 = t0.elapsed();
         let closed = is_closed(mesh);
         let t3 = t0.elapsed();
         let inside = if closed {
-            let r = inside_closed(mesh, &values, origin, cell, dims);
+            let r = inside_closed(mesh, &values, &errors, origin, cell, dims);
             if std::env::var("SDF_T").is_ok() { eprintln!("bvh {t1:?} dist {t2:?} closed {t3:?} sign {:?}", t0.elapsed()); }
             r
         } else {
@@ -328,64 +328,190 @@ fn node_position(origin: Vec3, cell: f32, [nx, ny, _]: [u32; 3], n: usize) -> Ve
     origin + cell * Vec3::new(i as f32, j as f32, k as f32)
 }
 
-/// Exact unsigned distance at every node (see the module docs), z slices over `threads`.
-fn unsigned_distances(bvh: &Bvh, origin: Vec3, cell: f32, dims: [u32; 3], threads: usize) -> Vec<f32> {
+/// Levels of the coarse-to-fine distance pass above the finest (see [`unsigned_distances`]).
+const COARSE_LEVELS: u32 = 2;
+
+/// Largest excess over the exact distance accepted for a certified node, in cells.
+pub(crate) const CERTIFY_TOLERANCE: f32 = 0.5;
+
+/// One node's unsigned distance: `d`, its closest (or certifying) triangle slot, and `err`, a
+/// bound on how much `d` may exceed the exact distance (zero when exact).
+#[derive(Clone, Copy, Debug)]
+struct NodeDistance {
+    d: f32,
+    slot: u32,
+    err: f32,
+}
+
+/// Unsigned distance at every node, coarse to fine (see the module docs); returns the distances
+/// and their error bounds.
+///
+/// Level `L` holds the nodes whose indices are all multiples of `2^L` (and not all multiples of
+/// `2^(L+1)`, except on the coarsest level). The coarsest level is searched exactly. A node on a
+/// finer level sits at the centre of an edge, face or cell of the next coarser lattice. Its
+/// `2^m` corners `q` are done, and they bound its distance from both sides:
+/// - above, by the distance to each corner's closest triangle (`u`, a real distance);
+/// - below, by semiconcavity: where the distance to the surface is at least `δ > 0`, it is the
+///   minimum of functions `|x - y|` whose Hessians are at most `I / δ`. So `d - |x|²/(2δ)` is
+///   concave there, and `d(p) ≥ mean(d(q)) - m s²/(2δ)` for the corners' centre `p` (spacing
+///   `s`). Here `δ` is the smallest corner lower bound minus the distance `s √m` to the farthest
+///   point of the box.
+///
+/// If `u` minus the lower bound is within the tolerance, the node takes `u` with that error
+/// bound. Otherwise (near the surface or the medial axis) it is searched exactly, starting from
+/// the bound `u`. Each level's nodes depend only on coarser levels and are processed in z slices
+/// over `threads`, so the result does not depend on the thread count.
+fn unsigned_distances(
+    bvh: &Bvh,
+    origin: Vec3,
+    cell: f32,
+    dims: [u32; 3],
+    threads: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let [nx, ny, nz] = dims.map(|d| d as usize);
-    let mut out = vec![0.0_f32; nx * ny * nz];
-    let slack: f32 = std::env::var("SDF_SLACK").ok().and_then(|v| v.parse().ok()).unwrap_or(0.0) * cell;
-    let band: f32 = std::env::var("SDF_BAND").ok().and_then(|v| v.parse().ok()).unwrap_or(2.0) * cell;
-    let slice = |k: usize, dst: &mut [f32]| {
-        let mut row_start: Option<u32> = None;
-        for j in 0..ny {
-            let mut prev = row_start;
-            for i in 0..nx {
-                let p = origin + cell * Vec3::new(i as f32, j as f32, k as f32);
-                let (slot, d) = closest(bvh, p, prev, slack, band);
-                dst[i + nx * j] = d;
-                prev = Some(slot);
-                if i == 0 {
-                    row_start = Some(slot);
+    let n = nx * ny * nz;
+    let mut nodes = vec![NodeDistance { d: f32::NAN, slot: u32::MAX, err: 0.0 }; n];
+    let tolerance = CERTIFY_TOLERANCE * cell;
+    for level in (0..=COARSE_LEVELS).rev() {
+        let step = 1usize << level;
+        let coarsest = level == COARSE_LEVELS;
+        let done = &nodes;
+        // The nodes of this level in z slice k, computed from coarser levels only.
+        let slice = |k: usize| -> Vec<(usize, NodeDistance)> {
+            let mut out = Vec::new();
+            let k_split = !coarsest && k % (2 * step) != 0;
+            for j in (0..ny).step_by(step) {
+                let j_split = !coarsest && j % (2 * step) != 0;
+                let mut prev: Option<u32> = None;
+                for i in (0..nx).step_by(step) {
+                    let i_split = !coarsest && i % (2 * step) != 0;
+                    if !coarsest && !(i_split || j_split || k_split) {
+                        continue; // A coarser level's node.
+                    }
+                    let index = i + nx * (j + ny * k);
+                    let p = origin + cell * Vec3::new(i as f32, j as f32, k as f32);
+                    let node = if coarsest {
+                        let (slot, d) = closest(bvh, p, prev);
+                        prev = Some(slot);
+                        NodeDistance { d, slot, err: 0.0 }
+                    } else {
+                        certify(bvh, done, p, [i, j, k], [i_split, j_split, k_split], step, cell, dims, tolerance)
+                    };
+                    out.push((index, node));
+                }
+            }
+            out
+        };
+        let ks: Vec<usize> = (0..nz).step_by(step).collect();
+        let results: Vec<Vec<(usize, NodeDistance)>> = if threads <= 1 || ks.len() < 2 {
+            ks.iter().map(|&k| slice(k)).collect()
+        } else {
+            let t = threads.min(ks.len());
+            let mut per_thread: Vec<Vec<Vec<(usize, NodeDistance)>>> = vec![Vec::new(); t];
+            std::thread::scope(|s| {
+                let handles: Vec<_> = (0..t)
+                    .map(|r| {
+                        let (ks, slice) = (&ks, &slice);
+                        // Slices dealt round-robin: neighbouring slices cost about the same.
+                        s.spawn(move || ks.iter().skip(r).step_by(t).map(|&k| slice(k)).collect::<Vec<_>>())
+                    })
+                    .collect();
+                for (r, h) in handles.into_iter().enumerate() {
+                    per_thread[r] = h.join().expect("distance worker panicked");
+                }
+            });
+            per_thread.into_iter().flatten().collect()
+        };
+        if std::env::var("SDF_T").is_ok() {
+            let all: usize = results.iter().map(|r| r.len()).sum();
+            let exact: usize = results.iter().flatten().filter(|r| r.1.err == 0.0).count();
+            eprintln!("level {level}: {all} nodes, {exact} exact");
+        }
+        for (index, node) in results.into_iter().flatten() {
+            nodes[index] = node;
+        }
+    }
+    nodes.into_iter().map(|n| (n.d, n.err)).unzip()
+}
+
+/// A finer-level node from the corners of its coarser cell (see [`unsigned_distances`]).
+#[allow(clippy::too_many_arguments)]
+fn certify(
+    bvh: &Bvh,
+    done: &[NodeDistance],
+    p: Vec3,
+    ijk: [usize; 3],
+    split: [bool; 3],
+    step: usize,
+    cell: f32,
+    dims: [u32; 3],
+    tolerance: f32,
+) -> NodeDistance {
+    let [nx, ny, _] = dims.map(|d| d as usize);
+    // Corner index ranges per axis: the node's own index, or one step either side.
+    let mut lo = ijk;
+    let mut hi = ijk;
+    for a in 0..3 {
+        if split[a] {
+            if ijk[a] + step >= dims[a] as usize {
+                // No coarser cell around it at the upper boundary: search.
+                let (slot, d) = closest(bvh, p, None);
+                return NodeDistance { d, slot, err: 0.0 };
+            }
+            lo[a] = ijk[a] - step;
+            hi[a] = ijk[a] + step;
+        }
+    }
+    let m = split.iter().filter(|&&s| s).count();
+    let (mut sum, mut count, mut lower_min, mut err_max) = (0.0_f32, 0, f32::INFINITY, 0.0_f32);
+    let (mut best_slot, mut best_d2) = (u32::MAX, f32::INFINITY);
+    for k in [lo[2], hi[2]] {
+        for j in [lo[1], hi[1]] {
+            for i in [lo[0], hi[0]] {
+                let c = done[i + nx * (j + ny * k)];
+                sum += c.d;
+                count += 1;
+                lower_min = lower_min.min(c.d - c.err);
+                err_max = err_max.max(c.err);
+                if c.slot != best_slot {
+                    let d2 = bvh.slot_distance_squared(p, c.slot);
+                    if d2 < best_d2 {
+                        best_d2 = d2;
+                        best_slot = c.slot;
+                    }
                 }
             }
         }
-    };
-    let threads = threads.clamp(1, nz);
-    if threads == 1 {
-        for (k, dst) in out.chunks_mut(nx * ny).enumerate() {
-            slice(k, dst);
-        }
-        return out;
     }
-    // Slices dealt round-robin: neighbouring slices cost about the same.
-    let mut work: Vec<Vec<(usize, &mut [f32])>> = (0..threads).map(|_| Vec::new()).collect();
-    for (k, dst) in out.chunks_mut(nx * ny).enumerate() {
-        work[k % threads].push((k, dst));
-    }
-    std::thread::scope(|s| {
-        for mine in work {
-            let slice = &slice;
-            s.spawn(move || {
-                for (k, dst) in mine {
-                    slice(k, dst);
-                }
-            });
+    // Duplicate corners (unsplit axes) are counted alike, so the mean is still the equal-weight
+    // mean over the 2^m distinct corners.
+    let mean = sum / count as f32;
+    let s = step as f32 * cell;
+    let upper = best_d2.sqrt();
+    let delta = lower_min - s * (m as f32).sqrt();
+    if delta > 0.0 {
+        let lower = mean - err_max - m as f32 * s * s / (2.0 * delta);
+        let gap = upper - lower;
+        if gap <= tolerance {
+            return NodeDistance { d: upper, slot: best_slot, err: gap.max(0.0) };
         }
-    });
-    out
+    }
+    let (slot, d) = closest(bvh, p, Some(best_slot));
+    NodeDistance { d, slot, err: 0.0 }
 }
 
 /// The closest triangle slot to `p` and its distance, starting from the bound that `hint`
-/// (a neighbour's closest triangle) gives.
+/// (a nearby node's closest triangle) gives.
 #[inline]
-fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>, slack: f32, band: f32) -> (u32, f32) {
+fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>) -> (u32, f32) {
     if let Some(h) = hint {
         let bound = bvh.slot_distance_squared(p, h).sqrt();
-        match bvh.closest_slot(p, bound, slack, band) {
+        match bvh.closest_slot(p, bound, 0.0, 0.0) {
             Some((s, d2)) => (s, d2.sqrt()),
             None => (h, bound),
         }
     } else {
-        let (s, d2) = bvh.closest_slot(p, f32::INFINITY, slack, band).expect("mesh has triangles");
+        let (s, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0, 0.0).expect("mesh has triangles");
         (s, d2.sqrt())
     }
 }
@@ -408,7 +534,14 @@ fn is_closed(mesh: &TriMesh) -> bool {
 }
 
 /// Inside flags for a closed mesh by component propagation (see the module docs).
-fn inside_closed(mesh: &TriMesh, dist: &[f32], origin: Vec3, cell: f32, dims: [u32; 3]) -> Vec<bool> {
+fn inside_closed(
+    mesh: &TriMesh,
+    dist: &[f32],
+    err: &[f32],
+    origin: Vec3,
+    cell: f32,
+    dims: [u32; 3],
+) -> Vec<bool> {
     let [nx, ny, nz] = dims.map(|d| d as usize);
     let n = dist.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
@@ -420,8 +553,9 @@ fn inside_closed(mesh: &TriMesh, dist: &[f32], origin: Vec3, cell: f32, dims: [u
         }
         a
     }
-    // Overlapping balls, with a margin far above f32 rounding of the distances.
-    let joined = |a: usize, b: usize| dist[a] + dist[b] > cell * (1.0 + 1e-4);
+    // Overlapping balls (radii: lower bounds of the distances), with a margin far above f32
+    // rounding of the distances.
+    let joined = |a: usize, b: usize| (dist[a] - err[a]) + (dist[b] - err[b]) > cell * (1.0 + 1e-4);
     let union = |parent: &mut Vec<u32>, a: usize, b: usize| {
         let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
         if ra != rb {
@@ -531,13 +665,18 @@ mod tests {
                 worst = worst.max(err);
             }
         }
-        // Nodes are exact: a node's value is the distance to the icosphere itself.
+        // Node values: the distance to the icosphere itself, exact near the surface and at most
+        // CERTIFY_TOLERANCE cells too large farther out.
         let bvh = MeshBvh::new(&sphere).unwrap();
-        for n in (0..g.values().len()).step_by(97) {
+        for n in (0..g.values().len()).step_by(7) {
             let p = node_position(g.origin, g.cell, g.dims, n);
             let d = bvh.closest_point(p).distance;
-            let expected = if p.length() < r - 1e-4 { -d } else { d };
-            assert!((g.values()[n] - expected).abs() < 1e-6, "node {n} at {p}");
+            let v = g.values()[n];
+            assert_eq!(v < 0.0, p.length() < r - 1e-4, "sign of node {n} at {p}");
+            assert!(v.abs() >= d - 1e-6 && v.abs() <= d + CERTIFY_TOLERANCE * h + 1e-6, "node {n} at {p}: {v} vs {d}");
+            if d < 2.0 * h {
+                assert!((v.abs() - d).abs() < 1e-6, "exact near the surface: node {n} at {p}: {v} vs {d}");
+            }
         }
         assert!(worst < 0.1 * h, "worst interpolation error {worst} vs cell {h}");
     }
@@ -651,7 +790,9 @@ mod tests {
             for (n, &v) in g.values().iter().enumerate() {
                 let p = node_position(g.origin, g.cell, g.dims, n);
                 let e = exact.query(p);
-                assert!((v.abs() - e.closest.distance).abs() < 1e-6, "{name}: node {p}: {v} vs {e:?}");
+                let d = e.closest.distance;
+                let tol = CERTIFY_TOLERANCE * g.cell + 1e-6;
+                assert!(v.abs() >= d - 1e-6 && v.abs() <= d + tol, "{name}: node {p}: {v} vs {e:?}");
                 if (v < 0.0) != (e.distance < 0.0) && e.closest.distance > 1e-6 {
                     flips += 1;
                 }

@@ -246,19 +246,23 @@ pub enum SoftRasterError {
     BufferSize { got: usize, expected: usize },
 }
 
-/// One projected face, ready for the pixel loops.
+/// One projected face, ready for the pixel loops (edge `k` runs from corner `k` to `k + 1`).
 #[derive(Clone, Copy, Debug)]
 struct FaceSetup {
     v: [u32; 3],
-    p: [DVec2; 3],
-    /// Inward unit normal `n_k` and offset `c_k` of edge `k` (from `p[k]` to `p[k + 1]`):
-    /// `e_k(q) = n_k · q + c_k` is the signed distance to its line, positive inside.
-    n: [DVec2; 3],
-    c: [f64; 3],
-    /// `1 / |p[k + 1] − p[k]|²`, 0 for a zero-length edge.
-    inv_len2: [f64; 3],
-    /// No interior (zero area or a zero-length edge): only distances to its segments count.
-    degenerate: bool,
+    /// Corner `k` and edge vector `e_k = p[k + 1] − p[k]`.
+    ax: [f64; 3],
+    ay: [f64; 3],
+    ex: [f64; 3],
+    ey: [f64; 3],
+    /// `1 / |e_k|²`, 0 for a zero-length edge.
+    il2: [f64; 3],
+    /// Inward unit normal and offset: `n_k · q + c_k` is the signed distance of `q` to the line of
+    /// edge `k`, positive inside. A face without interior (zero area or a zero-length edge) gets
+    /// `n = 0, c = −1`: every point is outside it and only its segments count.
+    nx: [f64; 3],
+    ny: [f64; 3],
+    nc: [f64; 3],
     /// Inclusive pixel row range and the dilated x extent.
     j0: i32,
     j1: i32,
@@ -266,15 +270,57 @@ struct FaceSetup {
     x_hi: f64,
 }
 
-/// Where a pixel centre lies relative to one face.
-enum Hit {
-    /// Farther than the cut-off outside: `D̃ = 0`.
-    Skip,
-    /// Deeper than the cut-off inside: `D̃ = 1`.
-    Saturated,
-    /// In the soft band: squared distance `d2`, inside or not, nearest edge `k`, closest point
-    /// parameter `t` on it.
-    Soft { inside: bool, d2: f64, k: usize, t: f64 },
+/// A face's quantities that are constant along one pixel row `y`.
+#[derive(Clone, Copy)]
+struct RowSetup {
+    ax: [f64; 3],
+    ex: [f64; 3],
+    ey: [f64; 3],
+    il2: [f64; 3],
+    /// `y − a_y` and `(y − a_y) e_y` per edge.
+    wy: [f64; 3],
+    dot_y: [f64; 3],
+    nx: [f64; 3],
+    /// `n_y y + c` per edge.
+    e_row: [f64; 3],
+}
+
+impl RowSetup {
+    #[inline(always)]
+    fn new(f: &FaceSetup, y: f64) -> Self {
+        let wy = [y - f.ay[0], y - f.ay[1], y - f.ay[2]];
+        Self {
+            ax: f.ax,
+            ex: f.ex,
+            ey: f.ey,
+            il2: f.il2,
+            wy,
+            dot_y: [wy[0] * f.ey[0], wy[1] * f.ey[1], wy[2] * f.ey[2]],
+            nx: f.nx,
+            e_row: [f.ny[0] * y + f.nc[0], f.ny[1] * y + f.nc[1], f.ny[2] * y + f.nc[2]],
+        }
+    }
+
+    /// At pixel centre `(x, y)`: `u = ±d²/σ` (clamped to the band just beyond the cut-offs), the
+    /// nearest edge `k` (as 0, 1, 2 in an f64), the closest point's parameter `t` on it and
+    /// `q − c`. Branch-free so that the pixel loops vectorise.
+    #[inline(always)]
+    fn eval(&self, x: f64, inv_sigma: f64, u_max: f64) -> (f64, f64, f64, f64, f64) {
+        let mut best = (f64::INFINITY, 0.0, 0.0, 0.0, 0.0);
+        let mut inside = f64::INFINITY;
+        for k in 0..3 {
+            let wx = x - self.ax[k];
+            let t = ((wx * self.ex[k] + self.dot_y[k]) * self.il2[k]).clamp(0.0, 1.0);
+            let rx = wx - t * self.ex[k];
+            let ry = self.wy[k] - t * self.ey[k];
+            let d2 = rx * rx + ry * ry;
+            let closer = d2 < best.0;
+            best = if closer { (d2, k as f64, t, rx, ry) } else { best };
+            inside = inside.min(self.nx[k] * x + self.e_row[k]);
+        }
+        let u = if inside > 0.0 { best.0 * inv_sigma } else { -best.0 * inv_sigma };
+        (u.clamp(-u_max, u_max), best.1, best.2, best.3, best.4)
+    }
 }
 
 /// The soft rasterizer with its buffers (reused from one rendering to the next).
@@ -284,6 +330,8 @@ pub struct SoftRasterizer {
     params: SoftRasterParams,
     r_c: f64,
     inv_sigma: f64,
+    /// `|u|` is clamped here, a little beyond the cut-off value `ln((1 − τ)/τ)`.
+    u_max: f64,
     /// `P(p) = Π_f (1 − D̃_f(p))`.
     transmittance: Vec<f64>,
     silhouette: Vec<f64>,
@@ -299,6 +347,8 @@ pub struct SoftRasterizer {
     screen: Vec<DVec2>,
     valid: Vec<bool>,
     faces: Vec<FaceSetup>,
+    /// Per-pixel gradient weights of one row (scratch of the backward pass).
+    row_scratch: Vec<[f64; 6]>,
 }
 
 impl SoftRasterizer {
@@ -325,6 +375,7 @@ impl SoftRasterizer {
             params,
             r_c: (params.sigma_px2 * u_c).sqrt(),
             inv_sigma: 1.0 / params.sigma_px2,
+            u_max: u_c + 1.0,
             transmittance: vec![1.0; n],
             silhouette: vec![0.0; n],
             contour: vec![0.0; n],
@@ -335,6 +386,7 @@ impl SoftRasterizer {
             screen: Vec::new(),
             valid: Vec::new(),
             faces: Vec::new(),
+            row_scratch: Vec::new(),
         })
     }
 
@@ -401,29 +453,19 @@ impl SoftRasterizer {
         }
 
         self.transmittance.fill(1.0);
-        self.saturate_interiors();
         let w = self.camera.width as usize;
+        let (inv_sigma, u_max) = (self.inv_sigma, self.u_max);
         for f in &self.faces {
             for j in f.j0..=f.j1 {
                 let y = f64::from(j) + 0.5;
-                let Some((i0, i1)) = self.row_span(f, y) else { continue };
-                let row = j as usize * w;
-                for i in i0..=i1 {
-                    let idx = row + i as usize;
-                    COUNT.with(|c| c.borrow_mut()[0] += 1);
-                    if self.transmittance[idx] == 0.0 {
-                        continue;
-                    }
-                    COUNT.with(|c| c.borrow_mut()[1] += 1);
-                    let q = DVec2::new(f64::from(i) + 0.5, y);
-                    match classify(f, q, self.r_c) {
-                        Hit::Skip => {COUNT.with(|c| c.borrow_mut()[2] += 1);}
-                        Hit::Saturated => self.transmittance[idx] = 0.0,
-                        Hit::Soft { inside, d2, .. } => {
-                            let u = if inside { d2 * self.inv_sigma } else { -d2 * self.inv_sigma };
-                            self.transmittance[idx] *= one_minus_dtilde(u).0;
-                        }
-                    }
+                let Some((i0, i1)) = row_span(f, y, self.r_c, self.camera.width) else { continue };
+                let rs = RowSetup::new(f, y);
+                let x0 = f64::from(i0) + 0.5;
+                let start = j as usize * w + i0 as usize;
+                let row = &mut self.transmittance[start..=start + (i1 - i0) as usize];
+                for (n, p) in (0i32..).zip(row.iter_mut()) {
+                    let (u, ..) = rs.eval(x0 + f64::from(n), inv_sigma, u_max);
+                    *p *= one_minus_dtilde(u).0;
                 }
             }
         }
@@ -467,44 +509,51 @@ impl SoftRasterizer {
                 self.d_total[q as usize] -= dc * h * dhq;
             }
         }
+        // From here on `d_total` holds g(p) P(p): the factor every face's term shares.
+        for (g, &p) in self.d_total.iter_mut().zip(&self.transmittance) {
+            *g *= p;
+        }
         let w = self.camera.width as usize;
-        let scale = 1.0 / (1.0 - 2.0 * CUTOFF);
+        let (inv_sigma, u_max) = (self.inv_sigma, self.u_max);
+        // −2/(1 − 2τ) · 1/σ: the constant part of ∂(1 − D̃)/∂(d²) up to the sign δ.
+        let scale = -2.0 * inv_sigma / (1.0 - 2.0 * CUTOFF);
+        let mut scratch = std::mem::take(&mut self.row_scratch);
         for f in &self.faces {
-            let mut g = [DVec2::ZERO; 3];
+            let mut g = [0.0f64; 6];
             for j in f.j0..=f.j1 {
                 let y = f64::from(j) + 0.5;
-                let Some((i0, i1)) = self.row_span(f, y) else { continue };
-                let row = j as usize * w;
-                for i in i0..=i1 {
-                    let idx = row + i as usize;
-                    let p_all = self.transmittance[idx];
-                    let dl = self.d_total[idx];
-                    if p_all == 0.0 || dl == 0.0 {
-                        continue;
+                let Some((i0, i1)) = row_span(f, y, self.r_c, self.camera.width) else { continue };
+                let rs = RowSetup::new(f, y);
+                let x0 = f64::from(i0) + 0.5;
+                let start = j as usize * w + i0 as usize;
+                let gp = &self.d_total[start..=start + (i1 - i0) as usize];
+                scratch.clear();
+                scratch.resize(gp.len(), [0.0; 6]);
+                for ((n, &gpv), out) in (0i32..).zip(gp).zip(scratch.iter_mut()) {
+                    let (u, k, t, rx, ry) = rs.eval(x0 + f64::from(n), inv_sigma, u_max);
+                    let (fac, om) = one_minus_dtilde(u);
+                    // ∂Ŝ/∂(d²) = P/(1 − D̃) · D(1 − D)/(1 − 2τ) · δ/σ, zero where D̃ is clamped.
+                    let live = fac > 0.0 && fac < 1.0;
+                    let sign = if u > 0.0 { 1.0 } else { -1.0 };
+                    let coef = if live { gpv / fac * om * (1.0 - om) * scale * sign } else { 0.0 };
+                    // ∂d²/∂a = −2 (q − c)(1 − t) and ∂d²/∂b = −2 (q − c) t for edge k = (a, b).
+                    let (wa, wb) = (coef * (1.0 - t), coef * t);
+                    let w0 = if k == 0.0 { wa } else if k == 2.0 { wb } else { 0.0 };
+                    let w1 = if k == 1.0 { wa } else if k == 0.0 { wb } else { 0.0 };
+                    let w2 = if k == 2.0 { wa } else if k == 1.0 { wb } else { 0.0 };
+                    *out = [w0 * rx, w0 * ry, w1 * rx, w1 * ry, w2 * rx, w2 * ry];
+                }
+                for s in &scratch {
+                    for c in 0..6 {
+                        g[c] += s[c];
                     }
-                    let q = DVec2::new(f64::from(i) + 0.5, y);
-                    let Hit::Soft { inside, d2, k, t } = classify(f, q, self.r_c) else { continue };
-                    let u = if inside { d2 * self.inv_sigma } else { -d2 * self.inv_sigma };
-                    let (fac, one_minus_d) = one_minus_dtilde(u);
-                    if !(fac > 0.0 && fac < 1.0) {
-                        continue;
-                    }
-                    // dŜ/du = P/(1 − D̃) · D(1 − D)/(1 − 2τ); du/d(d²) = ±1/σ.
-                    let ds_du = p_all / fac * one_minus_d * (1.0 - one_minus_d) * scale;
-                    let du_dd2 = if inside { self.inv_sigma } else { -self.inv_sigma };
-                    let wgt = dl * ds_du * du_dd2;
-                    let a = f.p[k];
-                    let b = f.p[(k + 1) % 3];
-                    let diff = q - (a + t * (b - a));
-                    let gd = diff * (-2.0 * wgt);
-                    g[k] += gd * (1.0 - t);
-                    g[(k + 1) % 3] += gd * t;
                 }
             }
             for c in 0..3 {
-                grad_screen[f.v[c] as usize] += g[c];
+                grad_screen[f.v[c] as usize] += DVec2::new(g[2 * c], g[2 * c + 1]);
             }
         }
+        self.row_scratch = scratch;
         Ok(())
     }
 
@@ -568,51 +617,40 @@ impl SoftRasterizer {
             return None;
         }
         let area2 = (p[1] - p[0]).perp_dot(p[2] - p[0]);
-        let mut n = [DVec2::ZERO; 3];
-        let mut c = [0.0; 3];
-        let mut inv_len2 = [0.0; 3];
+        let mut f = FaceSetup {
+            v,
+            ax: [0.0; 3],
+            ay: [0.0; 3],
+            ex: [0.0; 3],
+            ey: [0.0; 3],
+            il2: [0.0; 3],
+            nx: [0.0; 3],
+            ny: [0.0; 3],
+            nc: [-1.0; 3],
+            j0,
+            j1,
+            x_lo,
+            x_hi,
+        };
         let mut degenerate = !(area2.abs() > 1e-12);
         for k in 0..3 {
             let (a, b) = (p[k], p[(k + 1) % 3]);
             let e = b - a;
             let l2 = e.length_squared();
-            if !(l2 > 1e-24) {
+            (f.ax[k], f.ay[k], f.ex[k], f.ey[k]) = (a.x, a.y, e.x, e.y);
+            if l2 > 1e-24 {
+                f.il2[k] = 1.0 / l2;
+                // The left normal of a → b points inside when the corners turn positively.
+                let n = DVec2::new(-e.y, e.x) / l2.sqrt() * area2.signum();
+                (f.nx[k], f.ny[k], f.nc[k]) = (n.x, n.y, -n.dot(a));
+            } else {
                 degenerate = true;
-                continue;
-            }
-            inv_len2[k] = 1.0 / l2;
-            // Left normal of a→b points inside for a positive (x-right, y-down: clockwise on
-            // screen) orientation; flip for the other.
-            let nk = DVec2::new(-e.y, e.x) / l2.sqrt() * area2.signum();
-            n[k] = nk;
-            c[k] = -nk.dot(a);
-        }
-        Some(FaceSetup { v, p, n, c, inv_len2, degenerate, j0, j1, x_lo, x_hi })
-    }
-
-    /// The inclusive pixel columns of row centre `y` that may lie within `r_c` of face `f`:
-    /// the row clipped by the three edge half-planes moved out by `r_c` (a superset of the
-    /// triangle dilated by `r_c`) and by the dilated bounding box.
-    fn row_span(&self, f: &FaceSetup, y: f64) -> Option<(i32, i32)> {
-        let (mut lo, mut hi) = (f.x_lo, f.x_hi);
-        if !f.degenerate {
-            // n_x x + (n_y y + c) ≥ −r_c, with a little slack for rounding.
-            let slack = self.r_c + 1e-9;
-            for k in 0..3 {
-                let rhs = -slack - f.n[k].y * y - f.c[k];
-                let nx = f.n[k].x;
-                if nx > 1e-12 {
-                    lo = lo.max(rhs / nx);
-                } else if nx < -1e-12 {
-                    hi = hi.min(rhs / nx);
-                } else if rhs > 0.0 {
-                    return None;
-                }
             }
         }
-        let i0 = (lo - 0.5).ceil().max(0.0);
-        let i1 = (hi - 0.5).floor().min(f64::from(self.camera.width) - 1.0);
-        (i1 >= i0).then_some((i0 as i32, i1 as i32))
+        if degenerate {
+            (f.nx, f.ny, f.nc) = ([0.0; 3], [0.0; 3], [-1.0; 3]);
+        }
+        Some(f)
     }
 
     /// `C_m(p) = H(p) · max over the 4-neighbours q of (1 − H(q))`, a neighbour outside the crop
@@ -632,7 +670,9 @@ impl SoftRasterizer {
                 if i == 0 || j == 0 || i + 1 == w || j + 1 == h {
                     best = 0.0;
                 }
-                for (ok, q) in [(i > 0, k.wrapping_sub(1)), (i + 1 < w, k + 1), (j > 0, k.wrapping_sub(w)), (j + 1 < h, k + w)] {
+                let neighbours =
+                    [(i > 0, k.wrapping_sub(1)), (i + 1 < w, k + 1), (j > 0, k.wrapping_sub(w)), (j + 1 < h, k + w)];
+                for (ok, q) in neighbours {
                     if ok && self.sharp[q].0 < best {
                         best = self.sharp[q].0;
                         arg = q as u32;
@@ -643,53 +683,30 @@ impl SoftRasterizer {
             }
         }
     }
+}
 
-    /// Drops every pixel centre deeper than `r_c` inside some face to `P = 0` before the soft
-    /// pass, so the soft pass can skip it for every other face.
-    fn saturate_interiors(&mut self) {
-        let w = self.camera.width as usize;
-        let r = self.r_c;
-        for f in &self.faces {
-            if f.degenerate {
-                continue;
-            }
-            for j in f.j0..=f.j1 {
-                let y = f64::from(j) + 0.5;
-                // n_x x + n_y y + c ≥ r_c on all three edges.
-                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-                let mut empty = false;
-                for k in 0..3 {
-                    let rhs = r - f.n[k].y * y - f.c[k];
-                    let nx = f.n[k].x;
-                    if nx > 1e-12 {
-                        lo = lo.max(rhs / nx);
-                    } else if nx < -1e-12 {
-                        hi = hi.min(rhs / nx);
-                    } else if rhs > 0.0 {
-                        empty = true;
-                    }
-                }
-                if empty || !(hi > lo) {
-                    continue;
-                }
-                // Strictly inside the shrunk triangle, pulled in by rounding slack so that every
-                // pixel marked here is classified `Saturated` by `classify` as well.
-                let i0 = (lo + 1e-9 - 0.5).ceil().max(0.0);
-                let i1 = (hi - 1e-9 - 0.5).floor().min(f64::from(self.camera.width) - 1.0);
-                if i1 < i0 {
-                    continue;
-                }
-                let row = j as usize * w;
-                for i in i0 as usize..=i1 as usize {
-                    let q = DVec2::new(i as f64 + 0.5, y);
-                    // Confirm with the very same arithmetic as the soft pass.
-                    if matches!(classify(f, q, r), Hit::Saturated) {
-                        self.transmittance[row + i] = 0.0;
-                    }
-                }
-            }
+/// The inclusive pixel columns of row centre `y` that may lie within `r_c` of face `f`: the row
+/// clipped by the three edge half-planes moved out by `r_c` (a superset of the triangle dilated
+/// by `r_c`) and by the dilated bounding box.
+fn row_span(f: &FaceSetup, y: f64, r_c: f64, width: u32) -> Option<(i32, i32)> {
+    let (mut lo, mut hi) = (f.x_lo, f.x_hi);
+    // n_x x + (n_y y + c) ≥ −r_c, with a little slack for rounding; a face without interior has
+    // n = 0 and c = −1 and is clipped by its box only.
+    let slack = r_c + 1e-9;
+    for k in 0..3 {
+        let nx = f.nx[k];
+        let rhs = -slack - f.ny[k] * y - f.nc[k];
+        if nx > 1e-12 {
+            lo = lo.max(rhs / nx);
+        } else if nx < -1e-12 {
+            hi = hi.min(rhs / nx);
+        } else if rhs > 0.0 && f.nc[k] != -1.0 {
+            return None;
         }
     }
+    let i0 = (lo - 0.5).ceil().max(0.0);
+    let i1 = (hi - 0.5).floor().min(f64::from(width) - 1.0);
+    (i1 >= i0).then_some((i0 as i32, i1 as i32))
 }
 
 /// `(H, H')` at `Ŝ = s`: the smoothstep `3y² − 2y³` of `y = (s − lo)/(hi − lo)` clamped to `[0, 1]`.
@@ -706,72 +723,32 @@ pub fn sharpen(s: f64) -> (f64, f64) {
     }
 }
 
-thread_local!{ pub static COUNT: std::cell::RefCell<[u64;4]> = const { std::cell::RefCell::new([0;4]) }; }
-/// `(1 − D̃, 1 − D)` for `u = ±d²/σ`: `1 − D = sigmoid(−u)`, and `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ))`.
-#[inline]
+/// `(1 − D̃, 1 − D)` for `u = ±d²/σ`: `1 − D = sigmoid(−u) = 1/(1 + eᵘ)` and
+/// `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ), 0, 1)`.
+#[inline(always)]
 fn one_minus_dtilde(u: f64) -> (f64, f64) {
-    let one_minus_d = 1.0 / (1.0 + (u*u+2.0));
+    let one_minus_d = 1.0 / (1.0 + exp_small(u));
     (((one_minus_d - CUTOFF) / (1.0 - 2.0 * CUTOFF)).clamp(0.0, 1.0), one_minus_d)
 }
 
-/// Classifies pixel centre `q` against face `f` (see [`Hit`]).
-#[inline]
-fn classify(f: &FaceSetup, q: DVec2, r_c: f64) -> Hit {
-    if !f.degenerate {
-        let e = [f.n[0].dot(q) + f.c[0], f.n[1].dot(q) + f.c[1], f.n[2].dot(q) + f.c[2]];
-        let (k, m) = if e[0] <= e[1] && e[0] <= e[2] {
-            (0, e[0])
-        } else if e[1] <= e[2] {
-            (1, e[1])
-        } else {
-            (2, e[2])
-        };
-        if m >= r_c {
-            return Hit::Saturated;
-        }
-        if m <= -r_c {
-            return Hit::Skip;
-        }
-        if m > 0.0 {
-            // Inside: the nearest boundary point is the foot on the nearest edge's line.
-            let a = f.p[k];
-            let t = (q - a).dot(f.p[(k + 1) % 3] - a) * f.inv_len2[k];
-            return Hit::Soft { inside: true, d2: m * m, k, t };
-        }
-        // Outside: the nearest point lies on an edge whose line separates q from the interior.
-        let mut best = (f64::INFINITY, 0, 0.0);
-        for (k, &ek) in e.iter().enumerate() {
-            if ek <= 0.0 {
-                let s = segment_distance2(f, k, q);
-                if s.0 < best.0 {
-                    best = (s.0, k, s.1);
-                }
-            }
-        }
-        return soft_outside(best, r_c);
+/// `eᵘ` for `|u| ≤ 700`, branch-free (so that it vectorises): `u = k ln 2 + r` with `k` the
+/// nearest integer to `u / ln 2` and `|r| ≤ ln 2 / 2`, `eʳ` by its Taylor polynomial of degree 11
+/// (relative error below 10⁻¹⁴), `2ᵏ` assembled in the exponent bits.
+#[inline(always)]
+fn exp_small(u: f64) -> f64 {
+    // Adding 1.5·2⁵² rounds to an integer and leaves it in the low mantissa bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    let shifted = u * std::f64::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let r = (u - k * LN2_HI) - k * LN2_LO;
+    let mut p = 1.0 / 39_916_800.0;
+    for c in [3_628_800.0, 362_880.0, 40_320.0, 5_040.0, 720.0, 120.0, 24.0, 6.0, 2.0, 1.0, 1.0] {
+        p = p * r + 1.0 / c;
     }
-    let mut best = (f64::INFINITY, 0, 0.0);
-    for k in 0..3 {
-        let s = segment_distance2(f, k, q);
-        if s.0 < best.0 {
-            best = (s.0, k, s.1);
-        }
-    }
-    soft_outside(best, r_c)
-}
-
-#[inline]
-fn soft_outside(best: (f64, usize, f64), r_c: f64) -> Hit {
-    if best.0 < r_c * r_c { Hit::Soft { inside: false, d2: best.0, k: best.1, t: best.2 } } else { Hit::Skip }
-}
-
-/// Squared distance from `q` to edge `k` of `f` and the clamped parameter of the closest point.
-#[inline]
-fn segment_distance2(f: &FaceSetup, k: usize, q: DVec2) -> (f64, f64) {
-    let a = f.p[k];
-    let e = f.p[(k + 1) % 3] - a;
-    let t = ((q - a).dot(e) * f.inv_len2[k]).clamp(0.0, 1.0);
-    ((q - a - t * e).length_squared(), t)
+    let bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(1023) << 52;
+    p * f64::from_bits(bits)
 }
 
 #[cfg(test)]
@@ -971,7 +948,6 @@ mod tests {
             t_fwd += (t1 - t0).as_secs_f64();
             t_bwd += t1.elapsed().as_secs_f64();
         }
-        COUNT.with(|c| eprintln!("{:?} per render; faces {}", c.borrow().map(|x| x / n as u64), ras.num_drawn_faces()));
         eprintln!("render {:.3} ms, backward {:.3} ms", 1e3 * t_fwd / n as f64, 1e3 * t_bwd / n as f64);
     }
 }

@@ -10,6 +10,7 @@ pub mod config;
 pub mod depth;
 pub mod hands;
 pub mod pose;
+pub mod run;
 pub mod scale;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
@@ -17,6 +18,7 @@ pub use config::{ConfigError, PipelineConfig};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
 pub use pose::{PoseOutput, PoseSource, initial_pose};
+pub use run::{IMPLEMENTED, PipelineRun, StageRecord, run_pipeline};
 pub use scale::{ScaleOutput, metric_scale};
 
 /// The stages in order, named as on the command line and in `result.json`.

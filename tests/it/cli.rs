@@ -101,3 +101,42 @@ fn metrics_png_shows_penetration_in_red_only_when_there_is_some() {
     assert_eq!(red_pixels("-0.2"), 0, "a lemon 20 cm away shows no red");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-run-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = dir.join("scene");
+    let synth = grasphoi().args(["synth", "--seed", "3", "--out"]).arg(&scene).output().unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let out = grasphoi().args(["run", "--json"]).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let stages: Vec<&str> =
+        v["stages"].as_array().unwrap().iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    assert_eq!(stages, ["depth", "hands", "amodal", "scale", "pose"]);
+    let gamma = v["stages"][0]["output"]["gamma"].as_f64().unwrap();
+    assert!(gamma > 0.8 && gamma < 1.25, "γ {gamma}");
+    assert!(
+        v["stages"][2]["warnings"][0].as_str().unwrap().contains("falls back"),
+        "the S_a fallback is flagged"
+    );
+    for f in ["results/result.json", "results/object.obj", "results/hand_right.obj"] {
+        assert!(scene.join(f).is_file(), "missing {f}");
+    }
+    // A second run replaces its own result; --to stops early.
+    let early = grasphoi().args(["run", "--json", "--to", "amodal"]).arg(&scene).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&early.stdout).unwrap();
+    assert_eq!(v["stages"].as_array().unwrap().len(), 3);
+    let bad = grasphoi().args(["run", "--to", "teleport"]).arg(&scene).output().unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown stage"));
+    // A result.json that is not ours is never overwritten.
+    let foreign = dir.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("result.json"), "{\"mine\": true}").unwrap();
+    let refused = grasphoi().args(["run", "--out"]).arg(&foreign).arg(&scene).output().unwrap();
+    assert_eq!(refused.status.code(), Some(1));
+    assert_eq!(std::fs::read_to_string(foreign.join("result.json")).unwrap(), "{\"mine\": true}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,141 @@
+//! `grasphoi run BUNDLE [--out DIR] [--to STAGE] [--json]`.
+
+use std::io::Write as _;
+use std::path::Path;
+
+use anyhow::Context as _;
+
+use crate::geometry::save::{write_atomic, write_obj};
+use crate::io::SceneBundle;
+use crate::pipeline::run::{load_body_model, run_pipeline};
+use crate::pipeline::{PipelineConfig, StageId};
+
+/// Marks result files as written by this tool, so a later run may replace them.
+const GENERATOR: &str = "grasphoi";
+
+pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyhow::Result<()> {
+    let to = StageId::from_name(to).ok_or_else(|| {
+        anyhow::anyhow!("unknown stage {to:?}: one of {}", StageId::ALL.map(StageId::name).join(", "))
+    })?;
+    let bundle = SceneBundle::load(bundle_path)?;
+    let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
+        .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
+    let model = load_body_model(&bundle)?;
+    let out_dir = out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let result_path = out_dir.join("result.json");
+    if result_path.exists() {
+        let old = std::fs::read_to_string(&result_path).unwrap_or_default();
+        let ours = serde_json::from_str::<serde_json::Value>(&old)
+            .is_ok_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
+        if !ours {
+            anyhow::bail!(
+                "{} exists and was not written by grasphoi: choose another --out",
+                result_path.display()
+            );
+        }
+    }
+    let start = std::time::Instant::now();
+    let run = run_pipeline(&bundle, &model, &config, to, |stage| {
+        if !json {
+            eprint!("{stage}… ");
+            std::io::stderr().flush().ok();
+        }
+    })?;
+    if !json {
+        eprintln!("done in {:.2} s", start.elapsed().as_secs_f64());
+    }
+
+    // Ground-truth errors, when the bundle has them.
+    let mut truth = serde_json::Map::new();
+    if let (Some(gt), Some(placed)) =
+        (bundle.manifest.ground_truth.as_ref().and_then(|g| g.object.as_ref()), &run.object_camera)
+        && let Some(b) = placed.aabb()
+    {
+        let t = glam::DVec3::from_array(gt.pose.translation).as_vec3();
+        let gt_mesh =
+            crate::geometry::load_mesh(bundle.root.join(&gt.mesh), crate::geometry::LoadOptions::default());
+        truth.insert("object_centre_error_m".into(), ((b.center() - t).length()).into());
+        if let (Ok(gt_mesh), Some(placed_box)) = (gt_mesh, placed.aabb())
+            && let Some(gt_box) = gt_mesh.aabb()
+        {
+            let ratio = f64::from(placed_box.extent().length())
+                / f64::from(gt_box.extent().length() * gt.pose.scale as f32);
+            truth.insert("object_size_ratio".into(), ratio.into());
+        }
+    }
+    let result = serde_json::json!({
+        "generator": GENERATOR,
+        "version": env!("CARGO_PKG_VERSION"),
+        "bundle": bundle.root.display().to_string(),
+        "to": to,
+        "stages": run.records,
+        "ground_truth_errors": truth,
+    });
+    let text = serde_json::to_string_pretty(&result)? + "\n";
+    write_atomic(&result_path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", result_path.display()))?;
+    if let Some(obj) = &run.object_camera {
+        write_obj(obj, &out_dir.join("object.obj"), "grasphoi: placed object, camera space, metres")?;
+    }
+    if let (Some(hands), Some(body)) = (&run.hands, &run.body_mesh) {
+        for h in &hands.hands {
+            let name = match h.side {
+                crate::body::Side::Right => "hand_right.obj",
+                crate::body::Side::Left => "hand_left.obj",
+            };
+            let region = crate::synth::scene::region_submesh(body, &model.hand_region(h.side));
+            write_obj(&region, &out_dir.join(name), "grasphoi: hand region, camera space, metres")?;
+        }
+    }
+    if json {
+        print!("{text}");
+        return Ok(());
+    }
+    for r in &run.records {
+        println!("{:<11} {:>7.3} s  {}", r.stage.name(), r.seconds, summary(r.stage, &r.output));
+        for w in &r.warnings {
+            println!("{:<11}          warning: {w}", "");
+        }
+    }
+    for (k, v) in &truth {
+        println!("ground truth: {k} = {v}");
+    }
+    println!("wrote {}", result_path.display());
+    Ok(())
+}
+
+fn summary(stage: StageId, v: &serde_json::Value) -> String {
+    let f = |k: &str| v.get(k).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
+    match stage {
+        StageId::Depth => format!("γ = {:.4} from {} vertices", f("gamma"), v["samples"]),
+        StageId::Hands => v
+            .as_array()
+            .map(|hs| {
+                hs.iter()
+                    .map(|h| {
+                        format!(
+                            "{}: wrist {:.1} px, fingers {:.1} px",
+                            h["side"].as_str().unwrap_or("?"),
+                            h["wrist_error_px"][1].as_f64().unwrap_or(f64::NAN),
+                            h["finger_rms_px"][1].as_f64().unwrap_or(f64::NAN)
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            })
+            .unwrap_or_default(),
+        StageId::Amodal => format!(
+            "S_occ {} px, S_a {} px (cutout: {})",
+            v["occluder_pixels"], v["amodal_pixels"], v["from_cutout"]
+        ),
+        StageId::Scale => format!(
+            "s_sph = {:.4} from {} points (fallback: {})",
+            f("s_sph"),
+            v["points_backprojected"],
+            v["fallback"]
+        ),
+        StageId::Pose => format!("{} pose, IoU {:.3}", v["source"].as_str().unwrap_or("?"), f("iou")),
+        _ => String::new(),
+    }
+}
