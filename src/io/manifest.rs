@@ -41,6 +41,25 @@ pub struct CameraIntrinsics {
     pub height: u32,
 }
 
+impl CameraIntrinsics {
+    /// The image point of a camera-space point, `None` behind (or on) the camera plane.
+    pub fn project(&self, p: glam::Vec3) -> Option<glam::Vec2> {
+        (p.z > 1e-6).then(|| {
+            glam::Vec2::new(
+                (self.fx * f64::from(p.x) / f64::from(p.z) + self.cx) as f32,
+                (self.fy * f64::from(p.y) / f64::from(p.z) + self.cy) as f32,
+            )
+        })
+    }
+
+    /// The pixel a camera-space point projects into, `None` outside the image or behind.
+    pub fn pixel_of(&self, p: glam::Vec3) -> Option<(u32, u32)> {
+        let q = self.project(p)?;
+        (q.x >= 0.0 && q.y >= 0.0 && q.x < self.width as f32 && q.y < self.height as f32)
+            .then(|| (q.x.floor() as u32, q.y.floor() as u32))
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObjectEntry {
     /// Noun for the object ("mug"), used in the inpainting prompt.

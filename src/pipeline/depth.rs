@@ -5,8 +5,6 @@
 //! projects onto the near side's depth and would bias γ by the body's thickness (about 5 % at 2 m).
 //! The pixel of a vertex is the one containing its projection (nearest pixel centre).
 
-use glam::Vec3;
-
 use super::{StageError, StageId};
 use crate::geometry::TriMesh;
 use crate::io::manifest::CameraIntrinsics;
@@ -46,7 +44,7 @@ pub fn depth_gauge(
         .zip(&normals)
         .filter(|(v, n)| v.z > 0.0 && n.dot(-**v) > 0.0)
         .filter_map(|(v, _)| {
-            let (u, w) = project(camera, *v)?;
+            let (u, w) = camera.pixel_of(*v)?;
             let d = depth.at(u, w)?;
             Some(f64::from(v.z) / f64::from(d))
         })
@@ -62,13 +60,6 @@ pub fn depth_gauge(
     let mut deviations: Vec<f64> = ratios.iter().map(|r| (r - gamma).abs()).collect();
     let relative_spread = median(&mut deviations) / gamma;
     Ok(DepthGauge { gamma, samples: ratios.len(), relative_spread })
-}
-
-fn project(camera: &CameraIntrinsics, v: Vec3) -> Option<(u32, u32)> {
-    let x = camera.fx * f64::from(v.x) / f64::from(v.z) + camera.cx;
-    let y = camera.fy * f64::from(v.y) / f64::from(v.z) + camera.cy;
-    (x >= 0.0 && y >= 0.0 && x < f64::from(camera.width) && y < f64::from(camera.height))
-        .then(|| (x.floor() as u32, y.floor() as u32))
 }
 
 /// The median of `values` (the upper middle for an even count); reorders them.

@@ -46,18 +46,9 @@ pub struct HandsOutput {
     pub hands: Vec<AssembledHand>,
 }
 
-pub(crate) fn project(camera: &CameraIntrinsics, p: Vec3) -> Option<Vec2> {
-    (p.z > 1e-6).then(|| {
-        Vec2::new(
-            (camera.fx * f64::from(p.x) / f64::from(p.z) + camera.cx) as f32,
-            (camera.fy * f64::from(p.y) / f64::from(p.z) + camera.cy) as f32,
-        )
-    })
-}
-
 /// `∂L/∂p` for `L = w ‖π(p) − k‖²`, and the loss; zero behind the camera.
 fn reprojection_grad(camera: &CameraIntrinsics, p: Vec3, k: Vec2, w: f32) -> (f32, Vec3) {
-    let Some(q) = project(camera, p) else { return (0.0, Vec3::ZERO) };
+    let Some(q) = camera.project(p) else { return (0.0, Vec3::ZERO) };
     let r = q - k;
     let (fx, fy, z) = (camera.fx as f32, camera.fy as f32, p.z);
     // ∂u/∂p = (fx/z, 0, −fx x/z²), ∂v/∂p = (0, fy/z, −fy y/z²).
@@ -134,7 +125,7 @@ fn projected_hand_box(
     model.posed_vertices_of(skel, &model.hand_region(side), &mut pts);
     let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
     for p in pts {
-        let q = project(camera, p)?;
+        let q = camera.project(p)?;
         (lo, hi) = (lo.min(q), hi.max(q));
     }
     lo.is_finite().then(|| [f64::from(lo.x), f64::from(lo.y), f64::from(hi.x), f64::from(hi.y)])

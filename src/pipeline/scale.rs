@@ -137,7 +137,7 @@ pub fn coordinate_median(points: &[DVec3]) -> DVec3 {
     if points.is_empty() {
         return DVec3::ZERO;
     }
-    let mut axis = |f: fn(&DVec3) -> f64| {
+    let axis = |f: fn(&DVec3) -> f64| {
         let mut v: Vec<f64> = points.iter().map(f).collect();
         median(&mut v)
     };

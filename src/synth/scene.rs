@@ -284,13 +284,6 @@ fn split_body(body: &TriMesh, regions: &[(Side, Vec<u32>)]) -> Vec<(u16, TriMesh
     parts
 }
 
-fn project(p: Vec3) -> Vec2 {
-    Vec2::new(
-        (CAMERA.fx * f64::from(p.x) / f64::from(p.z) + CAMERA.cx) as f32,
-        (CAMERA.fy * f64::from(p.y) / f64::from(p.z) + CAMERA.cy) as f32,
-    )
-}
-
 fn mask_box(mask: &Mask) -> [f64; 4] {
     let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
     for (k, &on) in mask.data.iter().enumerate() {
@@ -466,13 +459,13 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
             )
         });
         let kp3 = model.hand_keypoints(&skel, side);
-        let true_keypoints = kp3.map(project);
+        let true_keypoints = kp3.map(|p| CAMERA.project(p).unwrap_or(Vec2::NAN));
         let est_keypoints = true_keypoints.map(|k| {
             k + levels.keypoint_sigma_px as f32 * Vec2::new(rng.normal() as f32, rng.normal() as f32)
         });
         let (mut lo, mut hi) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
         for &p in &region_mesh.positions {
-            let q = project(p);
+            let Some(q) = CAMERA.project(p) else { continue };
             (lo, hi) = (lo.min(q), hi.max(q));
         }
         let pad = 0.05 * (hi - lo);
