@@ -25,7 +25,15 @@ pub struct Adam {
 impl Adam {
     /// Adam for `num_params` parameters with the usual constants (β1 0.9, β2 0.999, ε 1e-8).
     pub fn new(num_params: usize, lr: f64) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, m: vec![0.0; num_params], v: vec![0.0; num_params], t: 0 }
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            m: vec![0.0; num_params],
+            v: vec![0.0; num_params],
+            t: 0,
+        }
     }
 
     /// Number of parameters this optimiser was made for.

@@ -23,28 +23,38 @@
 //! `r_c = √(σ ln((1 − τ)/τ))` (2.15 px at the default `σ`), and symmetrically saturates to 1 deeper
 //! than `r_c` inside. To keep the rendering continuous at both cut-offs the aggregated value is the
 //! rescaled and clamped `D̃_f = clamp((D_f − τ)/(1 − 2τ), 0, 1)`, which differs from `D_f` by at most
-//! `τ`. Each face therefore only touches the pixels of its row spans dilated by `r_c`, and a pixel
-//! deep inside any face is exactly 1 with zero gradient.
+//! `τ`. Each face only touches, row by row, the pixels between its three edge lines moved out by
+//! `r_c` (a superset of the triangle dilated by `r_c`, inside its dilated bounding box). A first,
+//! exponential-free pass sets `P = 0` at pixels deeper than `r_c` inside any face; the pixel
+//! kernels skip chunks of such pixels (exactly: there the factor is 0 anyway).
+//!
+//! Kernels: the per-pixel work (squared distance to the nearest of the three segments, `D̃`, and in
+//! the backward pass the gradient sums) is branch-free over chunks of pixels so that it vectorises,
+//! in `f64` or `f32` ([`Real`]); everything else is `f64`. The exponential is a short polynomial
+//! with exponent-bit scaling, accurate to 10⁻¹⁴ in `f64`.
 //!
 //! # Soft contour
 //! The soft analogue of the target's contour pixels (mask pixels with a 4-neighbour outside):
 //! `C_m(p) = H(p) · max_{q ∈ N₄(p)} (1 − H(q))`, with `H = h(Ŝ)` a sharpened silhouette, `h` the
-//! smoothstep rising from 0 at `Ŝ = 0.1` to 1 at `Ŝ = 0.9` ([`CONTOUR_WINDOW`]) and neighbours
+//! smoothstep rising from 0 at `Ŝ = 0.6` to 1 at `Ŝ = 0.9` ([`CONTOUR_WINDOW`]) and neighbours
 //! outside the crop counting as `H = 0`. For a hard silhouette this is exactly the inner-boundary
 //! indicator; it is continuous, and differentiable except where the minimising neighbour changes
-//! (the argmin carries the gradient). The window matters: where two front faces share an edge each
-//! gives `D = ½` on it, so `Ŝ` dips along interior edges (to ≥ 0.94 on a closed mesh, whose back
-//! faces cover the dip); `4Ŝ(1 − Ŝ)` would light those seams up over the whole interior, while
-//! `h` maps them to exactly 1 and the interior carries no contour at all.
+//! (the argmin carries the gradient). The window is chosen for two reasons. Where two front faces
+//! share an edge each gives `D = ½` on it, so `Ŝ` dips along interior edges (to ≥ 0.94 on a closed
+//! mesh, whose back faces cover the dip): `4Ŝ(1 − Ŝ)` would light those seams up over the whole
+//! interior, while `h` maps them to exactly 1. And on the outline itself at least two faces meet
+//! (a front and a back one), so there `Ŝ ≈ 1 − ¼ = 0.75` rather than ½; a window centred near 0.75
+//! puts `C_m`'s inner boundary on the pixels inside the true outline, like the target's `C_a`.
 //!
 //! # Backward
-//! With `P(p) = Π_f (1 − D̃_f(p))` kept from the forward pass, `∂Ŝ/∂D̃_f = P / (1 − D̃_f)` (never
-//! divided where a factor is clamped: there the derivative is zero). `∂d_f²/∂a = −2 (p − c)(1 − t)`
-//! and `∂d_f²/∂b = −2 (p − c) t` for the closest point `c = a + t (b − a)` on the nearest edge `ab`
-//! (envelope theorem; `t` is clamped to `[0, 1]` outside, unclamped inside where `d_f` is the
-//! distance to the edge's line), then through the pinhole projection to camera space. Vertices at
-//! or behind the near plane are not projected: faces using them are skipped and they get zero
-//! gradient.
+//! With `P(p) = Π_f (1 − D̃_f(p))` kept from the forward pass, `∂Ŝ/∂(1 − D̃_f) = −P / (1 − D̃_f)`
+//! (never divided where a factor is clamped: there the derivative is zero). For the closest point
+//! `c = a + t (b − a)` on the nearest edge `ab` (`t ∈ [0, 1]`), `∂d_f²/∂a = −2 (p − c)(1 − t)` and
+//! `∂d_f²/∂b = −2 (p − c) t` (envelope theorem), with `p − c = e n + σ_t t̂` split along the edge's
+//! inward normal `n` and direction `t̂`; per face the kernels sum `c (e (1 − t), e t, σ_t (1 − t),
+//! σ_t t)` per edge, which the face's `n`, `t̂` turn into corner gradients. Then through the
+//! pinhole projection to camera space. Vertices at or behind the near plane are not projected:
+//! faces using them are skipped and they get zero gradient.
 
 use glam::{DVec2, DVec3};
 
@@ -61,7 +71,7 @@ pub const DEFAULT_SIGMA_PX2: f64 = 0.5;
 pub const DEFAULT_NEAR_M: f64 = 0.01;
 
 /// The window `[lo, hi]` of `Ŝ` over which the contour's sharpened silhouette `H` rises from 0 to 1.
-pub const CONTOUR_WINDOW: (f64, f64) = (0.1, 0.9);
+pub const CONTOUR_WINDOW: (f64, f64) = (0.6, 0.9);
 
 /// An axis-aligned box in continuous pixel coordinates (`x0 ≤ x1`, `y0 ≤ y1`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -123,13 +133,25 @@ impl CropCamera {
     /// The square `size × size` crop centred on `target_box` with side
     /// `margin · max(box width, box height)` full-image pixels. `None` when the intrinsics or the
     /// box are not finite, the box is empty, `margin` is not positive or `size` is 0.
-    pub fn around_box(full: &CameraIntrinsics, target_box: &PixelBox, margin: f64, size: u32) -> Option<Self> {
+    pub fn around_box(
+        full: &CameraIntrinsics,
+        target_box: &PixelBox,
+        margin: f64,
+        size: u32,
+    ) -> Option<Self> {
         let finite = [full.fx, full.fy, full.cx, full.cy, target_box.x0, target_box.x1, target_box.y0]
             .iter()
             .chain([&target_box.y1, &margin])
             .all(|v| v.is_finite());
         let side = margin * target_box.width().max(target_box.height());
-        if !finite || size == 0 || !(margin > 0.0) || !(side > 0.0) || full.fx == 0.0 || full.fy == 0.0 {
+        if !finite
+            || size == 0
+            || margin <= 0.0
+            || side.is_nan()
+            || side <= 0.0
+            || full.fx == 0.0
+            || full.fy == 0.0
+        {
             return None;
         }
         let k = f64::from(size) / side;
@@ -147,7 +169,14 @@ impl CropCamera {
 
     /// The crop as plain intrinsics (e.g. for the exact rasterizer).
     pub fn intrinsics(&self) -> CameraIntrinsics {
-        CameraIntrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width, height: self.height }
+        CameraIntrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            width: self.width,
+            height: self.height,
+        }
     }
 
     /// Pixel position of a camera-space point (no check of `z`).
@@ -162,7 +191,10 @@ impl CropCamera {
 
     /// Where the crop point `p` lies in the image of `full`, the intrinsics this crop was made from.
     pub fn to_full(&self, full: &CameraIntrinsics, p: DVec2) -> DVec2 {
-        DVec2::new((p.x - self.cx) * full.fx / self.fx + full.cx, (p.y - self.cy) * full.fy / self.fy + full.cy)
+        DVec2::new(
+            (p.x - self.cx) * full.fx / self.fx + full.cx,
+            (p.y - self.cy) * full.fy / self.fy + full.cy,
+        )
     }
 }
 
@@ -246,23 +278,153 @@ pub enum SoftRasterError {
     BufferSize { got: usize, expected: usize },
 }
 
-/// One projected face, ready for the pixel loops (edge `k` runs from corner `k` to `k + 1`).
+/// The floating-point type of the pixel kernels: `f64` (exact to rounding, what the gradient
+/// tests check) or `f32` (twice the lanes per vector instruction, for speed). Everything outside
+/// the per-pixel loops is `f64` either way.
+pub trait Real:
+    Copy
+    + PartialOrd
+    + std::fmt::Debug
+    + Default
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+    + std::ops::Neg<Output = Self>
+    + sealed::Sealed
+    + 'static
+{
+    const ZERO: Self;
+    const ONE: Self;
+    fn from_f64(v: f64) -> Self;
+    fn to_f64(self) -> f64;
+    fn from_i32(v: i32) -> Self;
+    /// `eᵘ` for moderate `|u|`, branch-free.
+    fn exp_small(self) -> Self;
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn from_i32(v: i32) -> Self {
+        f64::from(v)
+    }
+    /// `u = k ln 2 + r`, `k` the nearest integer to `u / ln 2`, `|r| ≤ ln 2 / 2`; `eʳ` by its
+    /// Taylor polynomial of degree 11 (relative error below 10⁻¹⁴) in Estrin's scheme (a short
+    /// dependency chain), `2ᵏ` built in the exponent bits. Valid for `|u| < 700`.
+    #[inline(always)]
+    fn exp_small(self) -> Self {
+        // Adding 1.5·2⁵² rounds to an integer and leaves it in the low mantissa bits.
+        const ROUND: f64 = 6_755_399_441_055_744.0;
+        const LN2_HI: f64 = 0.693_147_180_369_123_8;
+        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+        let shifted = self * std::f64::consts::LOG2_E + ROUND;
+        let k = shifted - ROUND;
+        let r = (self - k * LN2_HI) - k * LN2_LO;
+        const C: [f64; 12] = [
+            1.0,
+            1.0,
+            1.0 / 2.0,
+            1.0 / 6.0,
+            1.0 / 24.0,
+            1.0 / 120.0,
+            1.0 / 720.0,
+            1.0 / 5_040.0,
+            1.0 / 40_320.0,
+            1.0 / 362_880.0,
+            1.0 / 3_628_800.0,
+            1.0 / 39_916_800.0,
+        ];
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let r8 = r4 * r4;
+        let q0 = (C[0] + C[1] * r) + r2 * (C[2] + C[3] * r);
+        let q1 = (C[4] + C[5] * r) + r2 * (C[6] + C[7] * r);
+        let q2 = (C[8] + C[9] * r) + r2 * (C[10] + C[11] * r);
+        let p = (q0 + r4 * q1) + r8 * q2;
+        let bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(1023) << 52;
+        p * f64::from_bits(bits)
+    }
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+    #[inline(always)]
+    fn from_i32(v: i32) -> Self {
+        v as f32
+    }
+    /// As for `f64` with a degree-7 polynomial (relative error below 10⁻⁸). Valid for `|u| < 80`.
+    #[inline(always)]
+    fn exp_small(self) -> Self {
+        const ROUND: f32 = 12_582_912.0;
+        const LN2_HI: f32 = 0.693_145_75;
+        const LN2_LO: f32 = 1.428_606_8e-6;
+        let shifted = self * std::f32::consts::LOG2_E + ROUND;
+        let k = shifted - ROUND;
+        let r = (self - k * LN2_HI) - k * LN2_LO;
+        const C: [f32; 8] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5_040.0];
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let p =
+            ((C[0] + C[1] * r) + r2 * (C[2] + C[3] * r)) + r4 * ((C[4] + C[5] * r) + r2 * (C[6] + C[7] * r));
+        let bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127) << 23;
+        p * f32::from_bits(bits)
+    }
+}
+
+#[inline(always)]
+fn min<T: Real>(a: T, b: T) -> T {
+    if a < b { a } else { b }
+}
+
+#[inline(always)]
+fn max<T: Real>(a: T, b: T) -> T {
+    if a > b { a } else { b }
+}
+
+/// One projected face, ready for the pixel loops. Edge `k` runs from corner `a_k` to `a_{k+1}`
+/// with unit direction `t_k`, length `L_k` and unit normal `n_k` pointing inside: a point `q` has
+/// `e_k = n_k · (q − a_k)` (signed distance to the edge's line) and `s_k = t_k · (q − a_k)`
+/// (position along it), and its squared distance to the segment is `e_k² + o_k²` with
+/// `o_k = max(−s_k, s_k − L_k, 0)`.
 #[derive(Clone, Copy, Debug)]
 struct FaceSetup {
     v: [u32; 3],
-    /// Corner `k` and edge vector `e_k = p[k + 1] − p[k]`.
-    ax: [f64; 3],
-    ay: [f64; 3],
-    ex: [f64; 3],
-    ey: [f64; 3],
-    /// `1 / |e_k|²`, 0 for a zero-length edge.
-    il2: [f64; 3],
-    /// Inward unit normal and offset: `n_k · q + c_k` is the signed distance of `q` to the line of
-    /// edge `k`, positive inside. A face without interior (zero area or a zero-length edge) gets
-    /// `n = 0, c = −1`: every point is outside it and only its segments count.
-    nx: [f64; 3],
-    ny: [f64; 3],
-    nc: [f64; 3],
+    a: [DVec2; 3],
+    n: [DVec2; 3],
+    t: [DVec2; 3],
+    len: [f64; 3],
+    /// `1 / L_k`, 0 for a zero-length edge.
+    inv_len: [f64; 3],
+    /// `1 / n_k.x` (unused where `n_k.x` is 0).
+    inv_nx: [f64; 3],
+    /// No interior (zero area or a zero-length edge): every point counts as outside, and only the
+    /// distances to its segments matter.
+    degenerate: bool,
     /// Inclusive pixel row range and the dilated x extent.
     j0: i32,
     j1: i32,
@@ -270,62 +432,234 @@ struct FaceSetup {
     x_hi: f64,
 }
 
-/// A face's quantities that are constant along one pixel row `y`.
+/// A face along one pixel row, in coordinates local to the row span: pixel `m` of the span has
+/// `e_k = nx_k m + e0_k` and `s_k = tx_k m + s0_k` (small numbers, so `f32` stays accurate).
 #[derive(Clone, Copy)]
-struct RowSetup {
-    ax: [f64; 3],
-    ex: [f64; 3],
-    ey: [f64; 3],
-    il2: [f64; 3],
-    /// `y − a_y` and `(y − a_y) e_y` per edge.
-    wy: [f64; 3],
-    dot_y: [f64; 3],
-    nx: [f64; 3],
-    /// `n_y y + c` per edge.
-    e_row: [f64; 3],
+struct RowSetup<T> {
+    nx: [T; 3],
+    e0: [T; 3],
+    tx: [T; 3],
+    s0: [T; 3],
+    len: [T; 3],
+    inv_len: [T; 3],
+    /// 0, or −∞ for a face without interior (so nothing is inside it).
+    inside_bias: T,
 }
 
-impl RowSetup {
+impl<T: Real> RowSetup<T> {
     #[inline(always)]
-    fn new(f: &FaceSetup, y: f64) -> Self {
-        let wy = [y - f.ay[0], y - f.ay[1], y - f.ay[2]];
-        Self {
-            ax: f.ax,
-            ex: f.ex,
-            ey: f.ey,
-            il2: f.il2,
-            wy,
-            dot_y: [wy[0] * f.ey[0], wy[1] * f.ey[1], wy[2] * f.ey[2]],
-            nx: f.nx,
-            e_row: [f.ny[0] * y + f.nc[0], f.ny[1] * y + f.nc[1], f.ny[2] * y + f.nc[2]],
-        }
-    }
-
-    /// At pixel centre `(x, y)`: `u = ±d²/σ` (clamped to the band just beyond the cut-offs), the
-    /// nearest edge `k` (as 0, 1, 2 in an f64), the closest point's parameter `t` on it and
-    /// `q − c`. Branch-free so that the pixel loops vectorise.
-    #[inline(always)]
-    fn eval(&self, x: f64, inv_sigma: f64, u_max: f64) -> (f64, f64, f64, f64, f64) {
-        let mut best = (f64::INFINITY, 0.0, 0.0, 0.0, 0.0);
-        let mut inside = f64::INFINITY;
+    fn new(f: &FaceSetup, x_start: f64, y: f64) -> Self {
+        let q = DVec2::new(x_start, y);
+        let mut r = Self {
+            nx: [T::ZERO; 3],
+            e0: [T::ZERO; 3],
+            tx: [T::ZERO; 3],
+            s0: [T::ZERO; 3],
+            len: [T::ZERO; 3],
+            inv_len: [T::ZERO; 3],
+            inside_bias: T::from_f64(if f.degenerate { f64::NEG_INFINITY } else { 0.0 }),
+        };
         for k in 0..3 {
-            let wx = x - self.ax[k];
-            let t = ((wx * self.ex[k] + self.dot_y[k]) * self.il2[k]).clamp(0.0, 1.0);
-            let rx = wx - t * self.ex[k];
-            let ry = self.wy[k] - t * self.ey[k];
-            let d2 = rx * rx + ry * ry;
-            let closer = d2 < best.0;
-            best = if closer { (d2, k as f64, t, rx, ry) } else { best };
-            inside = inside.min(self.nx[k] * x + self.e_row[k]);
+            let w = q - f.a[k];
+            r.nx[k] = T::from_f64(f.n[k].x);
+            r.e0[k] = T::from_f64(f.n[k].dot(w));
+            r.tx[k] = T::from_f64(f.t[k].x);
+            r.s0[k] = T::from_f64(f.t[k].dot(w));
+            r.len[k] = T::from_f64(f.len[k]);
+            r.inv_len[k] = T::from_f64(f.inv_len[k]);
         }
-        let u = if inside > 0.0 { best.0 * inv_sigma } else { -best.0 * inv_sigma };
-        (u.clamp(-u_max, u_max), best.1, best.2, best.3, best.4)
+        r
+    }
+
+    /// `(e_k, s_k, o_k², d², inside)` at span pixel `m`: `d²` the squared distance to the boundary
+    /// (the nearest segment), `inside` positive for points inside the triangle.
+    #[inline(always)]
+    fn geometry(&self, m: T) -> ([T; 3], [T; 3], [T; 3], T) {
+        let mut e = [T::ZERO; 3];
+        let mut s = [T::ZERO; 3];
+        let mut d2 = [T::ZERO; 3];
+        for k in 0..3 {
+            e[k] = self.nx[k] * m + self.e0[k];
+            s[k] = self.tx[k] * m + self.s0[k];
+            let o = max(max(-s[k], s[k] - self.len[k]), T::ZERO);
+            d2[k] = e[k] * e[k] + o * o;
+        }
+        let inside = min(min(e[0], e[1]), e[2]) + self.inside_bias;
+        (e, s, d2, inside)
     }
 }
 
-/// The soft rasterizer with its buffers (reused from one rendering to the next).
+/// Per-kernel constants.
+#[derive(Clone, Copy)]
+struct KernelConsts<T> {
+    inv_sigma: T,
+    u_max: T,
+    cutoff: T,
+    inv_one_minus_2cutoff: T,
+}
+
+impl<T: Real> KernelConsts<T> {
+    fn new(inv_sigma: f64, u_max: f64) -> Self {
+        Self {
+            inv_sigma: T::from_f64(inv_sigma),
+            u_max: T::from_f64(u_max),
+            cutoff: T::from_f64(CUTOFF),
+            inv_one_minus_2cutoff: T::from_f64(1.0 / (1.0 - 2.0 * CUTOFF)),
+        }
+    }
+
+    /// `u = ±d²/σ` clamped to `[−u_max, u_max]` (beyond the cut-offs `D̃` is 0 or 1 anyway).
+    #[inline(always)]
+    fn u(&self, d2: T, inside: T) -> T {
+        let u = if inside > T::ZERO { d2 * self.inv_sigma } else { -(d2 * self.inv_sigma) };
+        min(max(u, -self.u_max), self.u_max)
+    }
+
+    /// `(1 − D̃, 1 − D)`: `1 − D = sigmoid(−u) = 1/(1 + eᵘ)`, `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ))`.
+    #[inline(always)]
+    fn factor(&self, u: T) -> (T, T) {
+        let om = T::ONE / (T::ONE + u.exp_small());
+        (min(max((om - self.cutoff) * self.inv_one_minus_2cutoff, T::ZERO), T::ONE), om)
+    }
+}
+
+/// Multiplies `P` by the face's `1 − D̃` over all its row spans (`buf` is the whole image).
+#[inline(never)]
+fn forward_face<T: Real>(f: &FaceSetup, kc: &KernelConsts<T>, r_c: f64, width: u32, buf: &mut [T]) {
+    let w = width as usize;
+    for j in f.j0..=f.j1 {
+        let y = f64::from(j) + 0.5;
+        let Some((i0, i1)) = row_span(f, y, r_c, width) else { continue };
+        let rs = RowSetup::<T>::new(f, f64::from(i0) + 0.5, y);
+        let start = j as usize * w + i0 as usize;
+        let row = &mut buf[start..=start + (i1 - i0) as usize];
+        let mut chunks = row.chunks_exact_mut(CHUNK);
+        let mut base = 0i32;
+        for chunk in &mut chunks {
+            // Pixels already at P = 0 (deep inside some face) stay there: skip all-zero chunks.
+            if chunk.iter().any(|&p| p != T::ZERO) {
+                forward_chunk(&rs, kc, base, chunk.try_into().expect("chunk of CHUNK pixels"));
+            }
+            base += CHUNK as i32;
+        }
+        let rest = chunks.into_remainder();
+        if !rest.is_empty() {
+            let mut pad = [T::ONE; CHUNK];
+            forward_chunk(&rs, kc, base, &mut pad);
+            for (p, f) in rest.iter_mut().zip(pad) {
+                *p = f * *p;
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn forward_chunk<T: Real>(rs: &RowSetup<T>, kc: &KernelConsts<T>, base: i32, chunk: &mut [T; CHUNK]) {
+    for (l, p) in chunk.iter_mut().enumerate() {
+        let (_, _, d2, inside) = rs.geometry(T::from_i32(base + l as i32));
+        *p = *p * kc.factor(kc.u(min(min(d2[0], d2[1]), d2[2]), inside)).0;
+    }
+}
+
+/// Pixels per chunk of the pixel kernels.
+const CHUNK: usize = 4;
+
+/// Per-lane sums of the backward kernel: `[edge][term][lane]`.
+type LaneSums<T> = [[[T; CHUNK]; 4]; 3];
+
+/// Accumulates, over a row span with per-pixel `G = ∂L/∂Ŝ · P`, the face's sums
+/// `Σ c (e_k (1 − t), e_k t, σ_k (1 − t), σ_k t)` over the pixels whose nearest edge is `k`, where
+/// `c = ∂L/∂(d²)` of the pair, `t = clamp(s_k, 0, L_k)/L_k` and `σ_k = s_k − clamp(s_k, 0, L_k)`
+/// (so that `q − c_k = e_k n_k + σ_k t_k`). Chunks of [`CHUNK`] pixels with per-lane sums, so that
+/// the loop vectorises without reassociating any sum.
+/// The face's [`LaneSums`] over all its row spans, given `G` for the whole image.
+#[inline(never)]
+fn backward_face<T: Real>(
+    f: &FaceSetup,
+    kc: &KernelConsts<T>,
+    scale: T,
+    r_c: f64,
+    width: u32,
+    g_all: &[T],
+) -> LaneSums<T> {
+    let mut acc: LaneSums<T> = [[[T::ZERO; CHUNK]; 4]; 3];
+    let w = width as usize;
+    for j in f.j0..=f.j1 {
+        let y = f64::from(j) + 0.5;
+        let Some((i0, i1)) = row_span(f, y, r_c, width) else { continue };
+        let rs = RowSetup::<T>::new(f, f64::from(i0) + 0.5, y);
+        let start = j as usize * w + i0 as usize;
+        let g_row = &g_all[start..=start + (i1 - i0) as usize];
+        let mut chunks = g_row.chunks_exact(CHUNK);
+        let mut base = 0i32;
+        for chunk in &mut chunks {
+            // G = 0 (P = 0 or ∂L/∂Ŝ = 0) contributes nothing.
+            if chunk.iter().any(|&g| g != T::ZERO) {
+                backward_chunk(
+                    &rs,
+                    kc,
+                    scale,
+                    base,
+                    chunk.try_into().expect("chunk of CHUNK pixels"),
+                    &mut acc,
+                );
+            }
+            base += CHUNK as i32;
+        }
+        let rest = chunks.remainder();
+        if !rest.is_empty() {
+            // Padding lanes get G = 0 and so contribute nothing.
+            let mut pad = [T::ZERO; CHUNK];
+            pad[..rest.len()].copy_from_slice(rest);
+            backward_chunk(&rs, kc, scale, base, &pad, &mut acc);
+        }
+    }
+    acc
+}
+
+#[inline(always)]
+fn backward_chunk<T: Real>(
+    rs: &RowSetup<T>,
+    kc: &KernelConsts<T>,
+    scale: T,
+    base: i32,
+    g: &[T; CHUNK],
+    acc: &mut LaneSums<T>,
+) {
+    // Selections are written as 0/1 factors so that nothing branches and the lanes vectorise.
+    let one_if = |c: bool| if c { T::ONE } else { T::ZERO };
+    for l in 0..CHUNK {
+        let (e, s, d2, inside) = rs.geometry(T::from_i32(base + l as i32));
+        let m0 = one_if(d2[0] <= d2[1]) * one_if(d2[0] <= d2[2]);
+        let m1 = (T::ONE - m0) * one_if(d2[1] <= d2[2]);
+        let mask = [m0, m1, T::ONE - m0 - m1];
+        let u = kc.u(min(min(d2[0], d2[1]), d2[2]), inside);
+        let (fac, om) = kc.factor(u);
+        // Zero where D̃ is clamped; there `safe` only keeps the division finite.
+        let live = one_if(fac > T::ZERO) * one_if(fac < T::ONE);
+        let safe = fac + (T::ONE - live);
+        // ∂L/∂(d²) = G/(1 − D̃) · D(1 − D)/(1 − 2τ) · δ/σ · (−2), with −2/((1 − 2τ)σ) in `scale`.
+        let signed = if inside > T::ZERO { scale } else { -scale };
+        let c = g[l] / safe * om * (T::ONE - om) * signed * live;
+        for k in 0..3 {
+            let ck = c * mask[k];
+            let sc = min(max(s[k], T::ZERO), rs.len[k]);
+            let t = sc * rs.inv_len[k];
+            let sig = s[k] - sc;
+            let ce = ck * e[k];
+            let cs = ck * sig;
+            acc[k][0][l] = acc[k][0][l] + (ce - ce * t);
+            acc[k][1][l] = acc[k][1][l] + ce * t;
+            acc[k][2][l] = acc[k][2][l] + (cs - cs * t);
+            acc[k][3][l] = acc[k][3][l] + cs * t;
+        }
+    }
+}
+
+/// The soft rasterizer with its buffers (reused from one rendering to the next), its pixel
+/// kernels in `T` (see [`Real`]).
 #[derive(Clone, Debug)]
-pub struct SoftRasterizer {
+pub struct SoftRasterizer<T: Real = f64> {
     camera: CropCamera,
     params: SoftRasterParams,
     r_c: f64,
@@ -333,7 +667,7 @@ pub struct SoftRasterizer {
     /// `|u|` is clamped here, a little beyond the cut-off value `ln((1 − τ)/τ)`.
     u_max: f64,
     /// `P(p) = Π_f (1 − D̃_f(p))`.
-    transmittance: Vec<f64>,
+    transmittance: Vec<T>,
     silhouette: Vec<f64>,
     contour: Vec<f64>,
     /// `H(Ŝ)` and `H'(Ŝ)` per pixel.
@@ -343,15 +677,15 @@ pub struct SoftRasterizer {
     contour_arg: Vec<u32>,
     /// Per-pixel `∂L/∂Ŝ` including the contour's chain rule (scratch of the backward pass).
     d_total: Vec<f64>,
+    /// `∂L/∂Ŝ · P` per pixel in the kernel type.
+    d_kernel: Vec<T>,
     vertices: Vec<DVec3>,
     screen: Vec<DVec2>,
     valid: Vec<bool>,
     faces: Vec<FaceSetup>,
-    /// Per-pixel gradient weights of one row (scratch of the backward pass).
-    row_scratch: Vec<[f64; 6]>,
 }
 
-impl SoftRasterizer {
+impl<T: Real> SoftRasterizer<T> {
     pub fn new(camera: CropCamera, params: SoftRasterParams) -> Result<Self, SoftRasterError> {
         if !(params.sigma_px2.is_finite() && params.sigma_px2 > 0.0) {
             return Err(SoftRasterError::BadSigma(params.sigma_px2));
@@ -376,17 +710,17 @@ impl SoftRasterizer {
             r_c: (params.sigma_px2 * u_c).sqrt(),
             inv_sigma: 1.0 / params.sigma_px2,
             u_max: u_c + 1.0,
-            transmittance: vec![1.0; n],
+            transmittance: vec![T::ONE; n],
             silhouette: vec![0.0; n],
             contour: vec![0.0; n],
             sharp: vec![(0.0, 0.0); n],
             contour_arg: vec![u32::MAX; n],
             d_total: vec![0.0; n],
+            d_kernel: vec![T::ZERO; n],
             vertices: Vec::new(),
             screen: Vec::new(),
             valid: Vec::new(),
             faces: Vec::new(),
-            row_scratch: Vec::new(),
         })
     }
 
@@ -452,26 +786,18 @@ impl SoftRasterizer {
             }
         }
 
-        self.transmittance.fill(1.0);
-        let w = self.camera.width as usize;
-        let (inv_sigma, u_max) = (self.inv_sigma, self.u_max);
+        self.transmittance.fill(T::ONE);
+        self.saturate_interiors();
+        let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
         for f in &self.faces {
-            for j in f.j0..=f.j1 {
-                let y = f64::from(j) + 0.5;
-                let Some((i0, i1)) = row_span(f, y, self.r_c, self.camera.width) else { continue };
-                let rs = RowSetup::new(f, y);
-                let x0 = f64::from(i0) + 0.5;
-                let start = j as usize * w + i0 as usize;
-                let row = &mut self.transmittance[start..=start + (i1 - i0) as usize];
-                for (n, p) in (0i32..).zip(row.iter_mut()) {
-                    let (u, ..) = rs.eval(x0 + f64::from(n), inv_sigma, u_max);
-                    *p *= one_minus_dtilde(u).0;
-                }
-            }
+            forward_face(f, &kc, self.r_c, self.camera.width, &mut self.transmittance);
         }
-        for ((s, h), &p) in self.silhouette.iter_mut().zip(&mut self.sharp).zip(&self.transmittance) {
-            *s = 1.0 - p;
+        for (((s, h), &p), c) in
+            self.silhouette.iter_mut().zip(&mut self.sharp).zip(&self.transmittance).zip(&mut self.contour)
+        {
+            *s = 1.0 - p.to_f64();
             *h = sharpen(*s);
+            *c = 0.0;
         }
         self.inner_boundary();
         Ok(())
@@ -493,67 +819,41 @@ impl SoftRasterizer {
             }
         }
         if grad_screen.len() != self.vertices.len() {
-            return Err(SoftRasterError::BufferSize { got: grad_screen.len(), expected: self.vertices.len() });
+            return Err(SoftRasterError::BufferSize {
+                got: grad_screen.len(),
+                expected: self.vertices.len(),
+            });
         }
         // C(p) = H(p) (1 − H(q*)) with q* the argmax neighbour.
         self.d_total.copy_from_slice(d_silhouette);
         for (k, &dc) in d_contour.iter().enumerate() {
-            if dc == 0.0 {
-                continue;
-            }
             let (h, dh) = self.sharp[k];
             let q = self.contour_arg[k];
             let (hq, dhq) = if q == u32::MAX { (0.0, 0.0) } else { self.sharp[q as usize] };
+            // Outside the window (Ŝ ≤ 0.6 or ≥ 0.9 at p and at q*) C_m has no gradient.
+            if dc == 0.0 || (dh == 0.0 && dhq == 0.0) {
+                continue;
+            }
             self.d_total[k] += dc * dh * (1.0 - hq);
             if q != u32::MAX {
                 self.d_total[q as usize] -= dc * h * dhq;
             }
         }
-        // From here on `d_total` holds g(p) P(p): the factor every face's term shares.
-        for (g, &p) in self.d_total.iter_mut().zip(&self.transmittance) {
-            *g *= p;
+        // ∂Ŝ/∂(1 − D̃_f) = −P/(1 − D̃_f): the kernels get G = ∂L/∂Ŝ · P, shared by every face.
+        for ((g, &d), &p) in self.d_kernel.iter_mut().zip(&self.d_total).zip(&self.transmittance) {
+            *g = T::from_f64(d * p.to_f64());
         }
-        let w = self.camera.width as usize;
-        let (inv_sigma, u_max) = (self.inv_sigma, self.u_max);
-        // −2/(1 − 2τ) · 1/σ: the constant part of ∂(1 − D̃)/∂(d²) up to the sign δ.
-        let scale = -2.0 * inv_sigma / (1.0 - 2.0 * CUTOFF);
-        let mut scratch = std::mem::take(&mut self.row_scratch);
+        let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
+        let scale = T::from_f64(-2.0 * self.inv_sigma / (1.0 - 2.0 * CUTOFF));
         for f in &self.faces {
-            let mut g = [0.0f64; 6];
-            for j in f.j0..=f.j1 {
-                let y = f64::from(j) + 0.5;
-                let Some((i0, i1)) = row_span(f, y, self.r_c, self.camera.width) else { continue };
-                let rs = RowSetup::new(f, y);
-                let x0 = f64::from(i0) + 0.5;
-                let start = j as usize * w + i0 as usize;
-                let gp = &self.d_total[start..=start + (i1 - i0) as usize];
-                scratch.clear();
-                scratch.resize(gp.len(), [0.0; 6]);
-                for ((n, &gpv), out) in (0i32..).zip(gp).zip(scratch.iter_mut()) {
-                    let (u, k, t, rx, ry) = rs.eval(x0 + f64::from(n), inv_sigma, u_max);
-                    let (fac, om) = one_minus_dtilde(u);
-                    // ∂Ŝ/∂(d²) = P/(1 − D̃) · D(1 − D)/(1 − 2τ) · δ/σ, zero where D̃ is clamped.
-                    let live = fac > 0.0 && fac < 1.0;
-                    let sign = if u > 0.0 { 1.0 } else { -1.0 };
-                    let coef = if live { gpv / fac * om * (1.0 - om) * scale * sign } else { 0.0 };
-                    // ∂d²/∂a = −2 (q − c)(1 − t) and ∂d²/∂b = −2 (q − c) t for edge k = (a, b).
-                    let (wa, wb) = (coef * (1.0 - t), coef * t);
-                    let w0 = if k == 0.0 { wa } else if k == 2.0 { wb } else { 0.0 };
-                    let w1 = if k == 1.0 { wa } else if k == 0.0 { wb } else { 0.0 };
-                    let w2 = if k == 2.0 { wa } else if k == 1.0 { wb } else { 0.0 };
-                    *out = [w0 * rx, w0 * ry, w1 * rx, w1 * ry, w2 * rx, w2 * ry];
-                }
-                for s in &scratch {
-                    for c in 0..6 {
-                        g[c] += s[c];
-                    }
-                }
-            }
-            for c in 0..3 {
-                grad_screen[f.v[c] as usize] += DVec2::new(g[2 * c], g[2 * c + 1]);
+            let acc = backward_face(f, &kc, scale, self.r_c, self.camera.width, &self.d_kernel);
+            // ∂L/∂a_k = Σ c (q − c_k)(1 − t) and ∂L/∂a_{k+1} = Σ c (q − c_k) t, q − c_k = e n + σ t̂.
+            for k in 0..3 {
+                let [a0, a1, a2, a3] = acc[k].map(|lanes| lanes.iter().map(|v| v.to_f64()).sum::<f64>());
+                grad_screen[f.v[k] as usize] += f.n[k] * a0 + f.t[k] * a2;
+                grad_screen[f.v[(k + 1) % 3] as usize] += f.n[k] * a1 + f.t[k] * a3;
             }
         }
-        self.row_scratch = scratch;
         Ok(())
     }
 
@@ -611,46 +911,81 @@ impl SoftRasterizer {
             return None;
         }
         // Pixel rows whose centre j + ½ lies in [y_lo, y_hi].
-        let j0 = (y_lo - 0.5).ceil().max(0.0) as i32;
-        let j1 = (y_hi - 0.5).floor().min(h - 1.0) as i32;
+        let j0 = ceil_i32(y_lo - 0.5).max(0);
+        let j1 = floor_i32(y_hi - 0.5).min(self.camera.height as i32 - 1);
         if j1 < j0 {
             return None;
         }
         let area2 = (p[1] - p[0]).perp_dot(p[2] - p[0]);
         let mut f = FaceSetup {
             v,
-            ax: [0.0; 3],
-            ay: [0.0; 3],
-            ex: [0.0; 3],
-            ey: [0.0; 3],
-            il2: [0.0; 3],
-            nx: [0.0; 3],
-            ny: [0.0; 3],
-            nc: [-1.0; 3],
+            a: p,
+            n: [DVec2::Y; 3],
+            t: [DVec2::X; 3],
+            len: [0.0; 3],
+            inv_len: [0.0; 3],
+            inv_nx: [0.0; 3],
+            degenerate: area2.is_nan() || area2.abs() <= 1e-12,
             j0,
             j1,
             x_lo,
             x_hi,
         };
-        let mut degenerate = !(area2.abs() > 1e-12);
         for k in 0..3 {
-            let (a, b) = (p[k], p[(k + 1) % 3]);
-            let e = b - a;
-            let l2 = e.length_squared();
-            (f.ax[k], f.ay[k], f.ex[k], f.ey[k]) = (a.x, a.y, e.x, e.y);
-            if l2 > 1e-24 {
-                f.il2[k] = 1.0 / l2;
-                // The left normal of a → b points inside when the corners turn positively.
-                let n = DVec2::new(-e.y, e.x) / l2.sqrt() * area2.signum();
-                (f.nx[k], f.ny[k], f.nc[k]) = (n.x, n.y, -n.dot(a));
+            let e = p[(k + 1) % 3] - p[k];
+            let l = e.length();
+            if l > 1e-12 {
+                f.t[k] = e / l;
+                // The left normal of a → b points inside when the corners turn positively; for a
+                // face without interior its sign does not matter (only e² is used).
+                f.n[k] = f.t[k].perp() * if area2 < 0.0 { -1.0 } else { 1.0 };
+                f.len[k] = l;
+                f.inv_len[k] = 1.0 / l;
+                if f.n[k].x != 0.0 {
+                    f.inv_nx[k] = 1.0 / f.n[k].x;
+                }
             } else {
-                degenerate = true;
+                // A point: e² + s² is the squared distance to it for any orthonormal (n, t).
+                f.degenerate = true;
             }
         }
-        if degenerate {
-            (f.nx, f.ny, f.nc) = ([0.0; 3], [0.0; 3], [-1.0; 3]);
-        }
         Some(f)
+    }
+
+    /// Sets `P = 0` at every pixel centre deeper than `r_c` (plus a rounding margin) inside some
+    /// face: there that face's `1 − D̃` is exactly 0 anyway, and the kernels skip chunks of such
+    /// pixels. A cheap scanline pass (no exponentials) that pays off for large faces.
+    fn saturate_interiors(&mut self) {
+        let w = self.camera.width as i32;
+        let depth = self.r_c + 1e-3;
+        for f in self.faces.iter().filter(|f| !f.degenerate) {
+            for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                // n · (q − a) ≥ depth on all three edges.
+                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+                let mut empty = false;
+                for k in 0..3 {
+                    let nx = f.n[k].x;
+                    let rhs = depth - f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
+                    if nx > 1e-12 {
+                        lo = lo.max(rhs * f.inv_nx[k]);
+                    } else if nx < -1e-12 {
+                        hi = hi.min(rhs * f.inv_nx[k]);
+                    } else if rhs > 0.0 {
+                        empty = true;
+                    }
+                }
+                if empty || hi <= lo {
+                    continue;
+                }
+                let i0 = ceil_i32(lo.max(-1.0) - 0.5).max(0);
+                let i1 = floor_i32(hi.min(f64::from(w) + 1.0) - 0.5).min(w - 1);
+                if i1 >= i0 {
+                    let row = j as usize * w as usize;
+                    self.transmittance[row + i0 as usize..=row + i1 as usize].fill(T::ZERO);
+                }
+            }
+        }
     }
 
     /// `C_m(p) = H(p) · max over the 4-neighbours q of (1 − H(q))`, a neighbour outside the crop
@@ -670,8 +1005,12 @@ impl SoftRasterizer {
                 if i == 0 || j == 0 || i + 1 == w || j + 1 == h {
                     best = 0.0;
                 }
-                let neighbours =
-                    [(i > 0, k.wrapping_sub(1)), (i + 1 < w, k + 1), (j > 0, k.wrapping_sub(w)), (j + 1 < h, k + w)];
+                let neighbours = [
+                    (i > 0, k.wrapping_sub(1)),
+                    (i + 1 < w, k + 1),
+                    (j > 0, k.wrapping_sub(w)),
+                    (j + 1 < h, k + w),
+                ];
                 for (ok, q) in neighbours {
                     if ok && self.sharp[q].0 < best {
                         best = self.sharp[q].0;
@@ -687,26 +1026,51 @@ impl SoftRasterizer {
 
 /// The inclusive pixel columns of row centre `y` that may lie within `r_c` of face `f`: the row
 /// clipped by the three edge half-planes moved out by `r_c` (a superset of the triangle dilated
-/// by `r_c`) and by the dilated bounding box.
+/// by `r_c`) and by the dilated bounding box, padded to whole [`CHUNK`]s where the row allows
+/// (extra pixels are evaluated exactly like any other; beyond the cut-off their factor is 1).
+#[inline]
 fn row_span(f: &FaceSetup, y: f64, r_c: f64, width: u32) -> Option<(i32, i32)> {
     let (mut lo, mut hi) = (f.x_lo, f.x_hi);
-    // n_x x + (n_y y + c) ≥ −r_c, with a little slack for rounding; a face without interior has
-    // n = 0 and c = −1 and is clipped by its box only.
-    let slack = r_c + 1e-9;
-    for k in 0..3 {
-        let nx = f.nx[k];
-        let rhs = -slack - f.ny[k] * y - f.nc[k];
-        if nx > 1e-12 {
-            lo = lo.max(rhs / nx);
-        } else if nx < -1e-12 {
-            hi = hi.min(rhs / nx);
-        } else if rhs > 0.0 && f.nc[k] != -1.0 {
-            return None;
+    if !f.degenerate {
+        // n · (q − a) ≥ −r_c, with a little slack for rounding.
+        let slack = r_c + 1e-9;
+        for k in 0..3 {
+            let nx = f.n[k].x;
+            let rhs = -slack - f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
+            if nx > 1e-12 {
+                lo = lo.max(rhs * f.inv_nx[k]);
+            } else if nx < -1e-12 {
+                hi = hi.min(rhs * f.inv_nx[k]);
+            } else if rhs > 0.0 {
+                return None;
+            }
         }
     }
-    let i0 = (lo - 0.5).ceil().max(0.0);
-    let i1 = (hi - 0.5).floor().min(f64::from(width) - 1.0);
-    (i1 >= i0).then_some((i0 as i32, i1 as i32))
+    // Pixel i has its centre at i + ½; lo and hi are finite (the corners are).
+    let w = width as i32;
+    let i0 = ceil_i32(lo - 0.5).max(0);
+    let i1 = floor_i32(hi - 0.5).min(w - 1);
+    if i1 < i0 {
+        return None;
+    }
+    let len = ((i1 - i0 + 1) as u32).div_ceil(CHUNK as u32) as i32 * CHUNK as i32;
+    let i1p = (i0 + len - 1).min(w - 1);
+    let i0p = (i1p - len + 1).max(0);
+    Some((i0p, i1p))
+}
+
+/// `⌈x⌉` saturated to `i32` (a cast and a compare: SSE2 has no rounding instruction).
+#[inline(always)]
+fn ceil_i32(x: f64) -> i32 {
+    let t = x as i32;
+    if f64::from(t) < x { t.saturating_add(1) } else { t }
+}
+
+/// `⌊x⌋` saturated to `i32`.
+#[inline(always)]
+fn floor_i32(x: f64) -> i32 {
+    let t = x as i32;
+    if f64::from(t) > x { t.saturating_sub(1) } else { t }
 }
 
 /// `(H, H')` at `Ŝ = s`: the smoothstep `3y² − 2y³` of `y = (s − lo)/(hi − lo)` clamped to `[0, 1]`.
@@ -723,32 +1087,17 @@ pub fn sharpen(s: f64) -> (f64, f64) {
     }
 }
 
-/// `(1 − D̃, 1 − D)` for `u = ±d²/σ`: `1 − D = sigmoid(−u) = 1/(1 + eᵘ)` and
-/// `1 − D̃ = clamp((1 − D − τ)/(1 − 2τ), 0, 1)`.
-#[inline(always)]
-fn one_minus_dtilde(u: f64) -> (f64, f64) {
-    let one_minus_d = 1.0 / (1.0 + exp_small(u));
-    (((one_minus_d - CUTOFF) / (1.0 - 2.0 * CUTOFF)).clamp(0.0, 1.0), one_minus_d)
-}
-
-/// `eᵘ` for `|u| ≤ 700`, branch-free (so that it vectorises): `u = k ln 2 + r` with `k` the
-/// nearest integer to `u / ln 2` and `|r| ≤ ln 2 / 2`, `eʳ` by its Taylor polynomial of degree 11
-/// (relative error below 10⁻¹⁴), `2ᵏ` assembled in the exponent bits.
-#[inline(always)]
-fn exp_small(u: f64) -> f64 {
-    // Adding 1.5·2⁵² rounds to an integer and leaves it in the low mantissa bits.
-    const ROUND: f64 = 6_755_399_441_055_744.0;
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
-    let shifted = u * std::f64::consts::LOG2_E + ROUND;
-    let k = shifted - ROUND;
-    let r = (u - k * LN2_HI) - k * LN2_LO;
-    let mut p = 1.0 / 39_916_800.0;
-    for c in [3_628_800.0, 362_880.0, 40_320.0, 5_040.0, 720.0, 120.0, 24.0, 6.0, 2.0, 1.0, 1.0] {
-        p = p * r + 1.0 / c;
-    }
-    let bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(1023) << 52;
-    p * f64::from_bits(bits)
+#[cfg(test)]
+/// CPU time of the calling thread (Linux `schedstat`), falling back to wall time elsewhere.
+pub(crate) fn thread_cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map(|ns| ns * 1e-9)
+        .unwrap_or_else(|| {
+            static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+            START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+        })
 }
 
 #[cfg(test)]
@@ -811,7 +1160,7 @@ mod tests {
         let cam = camera(size, 1000.0);
         let (r, z) = (0.05, 0.35);
         let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, z), r, 4);
-        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
+        let mut ras = SoftRasterizer::<f64>::new(cam, SoftRasterParams::default()).unwrap();
         ras.render(&dverts(&mesh), &mesh.triangles).unwrap();
         let hard = ras.silhouette().iter().filter(|&&s| s > 0.5).count() as f64;
         let soft: f64 = ras.silhouette().iter().sum();
@@ -834,7 +1183,10 @@ mod tests {
             }
         }
         let perimeter = std::f64::consts::TAU * r_px;
-        assert!(total > 0.5 * perimeter && total < 2.0 * perimeter, "contour mass {total}, perimeter {perimeter}");
+        assert!(
+            total > 0.5 * perimeter && total < 2.0 * perimeter,
+            "contour mass {total}, perimeter {perimeter}"
+        );
         assert!(interior == 0.0, "interior contour mass {interior} of {total}");
     }
 
@@ -849,7 +1201,7 @@ mod tests {
         );
         let mesh = mesh.transformed(&rot);
         let params = SoftRasterParams { sigma_px2: 1e-8, ..Default::default() };
-        let mut ras = SoftRasterizer::new(cam, params).unwrap();
+        let mut ras = SoftRasterizer::<f64>::new(cam, params).unwrap();
         ras.render(&dverts(&mesh), &mesh.triangles).unwrap();
         let scene = RasterScene::new(cam.intrinsics()).with_near(0.01).with_mesh(RasterMesh::uniform(
             mesh.clone(),
@@ -874,12 +1226,12 @@ mod tests {
         let verts: Vec<DVec3> =
             mesh.positions.iter().map(|&p| (rot * p).as_dvec3() + DVec3::new(0.01, 0.005, 0.3)).collect();
         let params = SoftRasterParams { sigma_px2: 1.5, ..Default::default() };
-        let mut ras = SoftRasterizer::new(cam, params).unwrap();
+        let mut ras = SoftRasterizer::<f64>::new(cam, params).unwrap();
         // L = Σ w_S Ŝ + Σ w_C C with fixed pseudo-random weights.
         let n = cam.num_pixels();
         let ws: Vec<f64> = (0..n).map(|k| ((k * 7919) % 101) as f64 / 101.0 - 0.3).collect();
         let wc: Vec<f64> = (0..n).map(|k| ((k * 104_729) % 97) as f64 / 97.0 - 0.5).collect();
-        let loss = |ras: &mut SoftRasterizer, v: &[DVec3]| -> f64 {
+        let loss = |ras: &mut SoftRasterizer<f64>, v: &[DVec3]| -> f64 {
             ras.render(v, &mesh.triangles).unwrap();
             ras.silhouette().iter().zip(&ws).map(|(a, b)| a * b).sum::<f64>()
                 + ras.contour().iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>()
@@ -910,7 +1262,7 @@ mod tests {
         let cam = camera(32, 50.0);
         let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, 0.0), 0.3, 1);
         let verts = dverts(&mesh);
-        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
+        let mut ras = SoftRasterizer::<f64>::new(cam, SoftRasterParams::default()).unwrap();
         ras.render(&verts, &mesh.triangles).unwrap();
         assert!(ras.silhouette().iter().all(|s| s.is_finite()));
         let ones = vec![1.0; cam.num_pixels()];
@@ -918,7 +1270,10 @@ mod tests {
         ras.backward(&ones, &ones, &mut grad).unwrap();
         assert!(grad.iter().all(|g| g.is_finite()));
         let bad = [[0, 1, 99]];
-        assert!(matches!(ras.render(&verts, &bad), Err(SoftRasterError::IndexOutOfRange { face: 0, index: 99, .. })));
+        assert!(matches!(
+            ras.render(&verts, &bad),
+            Err(SoftRasterError::IndexOutOfRange { face: 0, index: 99, .. })
+        ));
         // Zero-area projection: a triangle seen edge-on.
         let edge_on = [DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, 0.0, 2.0), DVec3::new(0.1, 0.0, 1.0)];
         ras.render(&edge_on, &[[0, 1, 2]]).unwrap();
@@ -932,22 +1287,52 @@ mod tests {
     #[test]
     #[ignore = "timing, run in release"]
     fn soft_render_timing() {
-        let cam = camera(384, 1000.0);
-        let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, 0.35), 0.05, 4);
-        let verts = dverts(&mesh);
-        let mut ras = SoftRasterizer::new(cam, SoftRasterParams::default()).unwrap();
-        let ds: Vec<f64> = (0..cam.num_pixels()).map(|k| (k % 7) as f64 - 3.0).collect();
-        let mut grad = vec![DVec3::ZERO; verts.len()];
-        let n = 100;
-        let (mut t_fwd, mut t_bwd) = (0.0, 0.0);
-        for _ in 0..n {
-            let t0 = std::time::Instant::now();
-            ras.render(&verts, &mesh.triangles).unwrap();
-            let t1 = std::time::Instant::now();
-            ras.backward(&ds, &ds, &mut grad).unwrap();
-            t_fwd += (t1 - t0).as_secs_f64();
-            t_bwd += t1.elapsed().as_secs_f64();
+        fn run<T: Real>() {
+            let cam = camera(384, 1000.0);
+            let mesh = TriMesh::icosphere(Vec3::new(0.0, 0.0, 0.35), 0.05, 4);
+            let verts = dverts(&mesh);
+            let mut ras = SoftRasterizer::<T>::new(cam, SoftRasterParams::default()).unwrap();
+            let ds: Vec<f64> = (0..cam.num_pixels()).map(|k| (k % 7) as f64 - 3.0).collect();
+            let mut grad = vec![DVec3::ZERO; verts.len()];
+            let n = 100;
+            let (mut t_fwd, mut t_bwd) = (0.0, 0.0);
+            for _ in 0..n {
+                let t0 = thread_cpu_seconds();
+                ras.render(&verts, &mesh.triangles).unwrap();
+                let t1 = thread_cpu_seconds();
+                ras.backward(&ds, &ds, &mut grad).unwrap();
+                t_fwd += t1 - t0;
+                t_bwd += thread_cpu_seconds() - t1;
+            }
+            eprintln!(
+                "{}: 5120 faces at 384²: render {:.3} ms, backward {:.3} ms (thread CPU time)",
+                std::any::type_name::<T>(),
+                1e3 * t_fwd / f64::from(n),
+                1e3 * t_bwd / f64::from(n)
+            );
         }
-        eprintln!("render {:.3} ms, backward {:.3} ms", 1e3 * t_fwd / n as f64, 1e3 * t_bwd / n as f64);
+        run::<f64>();
+        run::<f32>();
+    }
+
+    #[test]
+    fn f32_kernels_agree_with_f64() {
+        let cam = camera(96, 250.0);
+        let mesh = TriMesh::icosphere(Vec3::new(0.005, -0.01, 0.3), 0.05, 2);
+        let verts = dverts(&mesh);
+        let mut r64 = SoftRasterizer::<f64>::new(cam, SoftRasterParams::default()).unwrap();
+        let mut r32 = SoftRasterizer::<f32>::new(cam, SoftRasterParams::default()).unwrap();
+        r64.render(&verts, &mesh.triangles).unwrap();
+        r32.render(&verts, &mesh.triangles).unwrap();
+        let worst =
+            r64.silhouette().iter().zip(r32.silhouette()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "silhouettes differ by {worst}");
+        let ds: Vec<f64> = (0..cam.num_pixels()).map(|k| ((k * 31) % 17) as f64 / 17.0 - 0.4).collect();
+        let (mut g64, mut g32) = (vec![DVec3::ZERO; verts.len()], vec![DVec3::ZERO; verts.len()]);
+        r64.backward(&ds, &ds, &mut g64).unwrap();
+        r32.backward(&ds, &ds, &mut g32).unwrap();
+        let norm = g64.iter().map(|g| g.length_squared()).sum::<f64>().sqrt();
+        let diff = g64.iter().zip(&g32).map(|(a, b)| (*a - *b).length_squared()).sum::<f64>().sqrt();
+        assert!(norm > 0.0 && diff < 1e-4 * norm, "gradients differ by {diff} of {norm}");
     }
 }
