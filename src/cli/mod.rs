@@ -46,7 +46,7 @@ pub enum Command {
     },
     /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
     ///
-    /// Stages run in order: depth, hands, amodal, scale, pose (silhouette, contact, pairs, seat,
+    /// Stages run in order: depth, hands, amodal, scale, pose, silhouette (contact, pairs, seat,
     /// refine and metrics arrive with later work). Results go to OUT (default BUNDLE/results).
     Run {
         /// The bundle folder (or its scene.json).
@@ -55,7 +55,7 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Stop after this stage.
-        #[arg(long, default_value = "pose")]
+        #[arg(long, default_value = "silhouette")]
         to: String,
         /// Print result.json to stdout instead of a summary.
         #[arg(long)]

@@ -136,6 +136,14 @@ fn summary(stage: StageId, v: &serde_json::Value) -> String {
             v["fallback"]
         ),
         StageId::Pose => format!("{} pose, IoU {:.3}", v["source"].as_str().unwrap_or("?"), f("iou")),
+        StageId::Silhouette => format!(
+            "IoU {:.3} (reliable: {}), loss {:.1} → {:.1}, scale ×{:.3}",
+            f("iou"),
+            v["reliable"],
+            f("loss_start"),
+            f("loss_end"),
+            f("scale")
+        ),
         _ => String::new(),
     }
 }

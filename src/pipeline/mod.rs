@@ -12,6 +12,7 @@ pub mod hands;
 pub mod pose;
 pub mod run;
 pub mod scale;
+pub mod silhouette;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
@@ -20,6 +21,7 @@ pub use hands::{AssembledHand, HandsOutput, assemble_hands};
 pub use pose::{PoseOutput, PoseSource, initial_pose};
 pub use run::{IMPLEMENTED, PipelineRun, StageRecord, run_pipeline};
 pub use scale::{ScaleOutput, metric_scale};
+pub use silhouette::{SilhouetteOutput, refine_silhouette};
 
 /// The stages in order, named as on the command line and in `result.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]

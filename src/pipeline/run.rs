@@ -11,6 +11,7 @@ use super::depth::{DepthGauge, apply_gauge, depth_gauge};
 use super::hands::{HandsOutput, assemble_hands};
 use super::pose::{PoseOutput, initial_pose};
 use super::scale::{ScaleOutput, metric_scale};
+use super::silhouette::{SilhouetteOutput, refine_silhouette};
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
 use crate::geometry::TriMesh;
@@ -19,8 +20,8 @@ use crate::io::manifest::{BUILTIN_MAKEHUMAN, HandSide};
 use crate::raster::{DepthMap, Mask};
 
 /// The stages this build runs; later ones arrive with the contact and refinement work.
-pub const IMPLEMENTED: [StageId; 5] =
-    [StageId::Depth, StageId::Hands, StageId::Amodal, StageId::Scale, StageId::Pose];
+pub const IMPLEMENTED: [StageId; 6] =
+    [StageId::Depth, StageId::Hands, StageId::Amodal, StageId::Scale, StageId::Pose, StageId::Silhouette];
 
 /// What one stage did.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -46,6 +47,7 @@ pub struct PipelineRun {
     /// `s_sph V`, the mesh the pose stages place.
     pub sphere_scaled: Option<TriMesh>,
     pub pose: Option<PoseOutput>,
+    pub silhouette: Option<SilhouetteOutput>,
     /// The object placed in the camera frame by the last placement stage.
     pub object_camera: Option<TriMesh>,
 }
@@ -187,6 +189,20 @@ pub fn run_pipeline(
                 run.object_camera = Some(out.place(&mesh));
                 let json = serde_json::to_value(&out).unwrap_or_default();
                 run.pose = Some(out);
+                json
+            }
+            StageId::Silhouette => {
+                let mesh = run.sphere_scaled.clone().unwrap_or_else(|| bundle.object_mesh.clone());
+                let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
+                let init = run
+                    .pose
+                    .clone()
+                    .ok_or_else(|| StageError { stage, message: "needs the pose stage".into() })?;
+                let out =
+                    refine_silhouette(&mesh, &camera, amodal, &init, &config.silhouette, &mut warnings)?;
+                run.object_camera = Some(out.place(&mesh));
+                let json = serde_json::to_value(&out).unwrap_or_default();
+                run.silhouette = Some(out);
                 json
             }
             _ => unreachable_stage(stage)?,

@@ -109,7 +109,7 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
     let scene = dir.join("scene");
     let synth = grasphoi().args(["synth", "--seed", "3", "--out"]).arg(&scene).output().unwrap();
     assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
-    let out = grasphoi().args(["run", "--json"]).arg(&scene).output().unwrap();
+    let out = grasphoi().args(["run", "--json", "--to", "pose"]).arg(&scene).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let stages: Vec<&str> =

@@ -291,3 +291,37 @@ fn initial_pose_uses_the_bundle_then_registration_then_the_mask() {
         assert!(initial_pose(&true_size, &s.camera, amodal, &[], None, None, 30, &mut Vec::new()).is_err());
     }
 }
+
+#[test]
+fn silhouette_refinement_fixes_a_wrong_size_and_pose() {
+    use grasphoi::io::SceneBundle;
+    use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+    use grasphoi::pipeline::{PipelineConfig, StageId};
+    let dir = std::env::temp_dir().join(format!("grasphoi-pipeline-sil-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let s = generate(&model, &SynthOptions { seed: 1, ..SynthOptions::default() }).unwrap();
+    grasphoi::synth::write::write_bundle(&s, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&bundle).unwrap();
+    let run = run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Silhouette, |_| {}).unwrap();
+    let pose = run.pose.as_ref().unwrap();
+    let sil = run.silhouette.as_ref().unwrap();
+    assert!(sil.iou > pose.iou + 0.3, "IoU {} → {}", pose.iou, sil.iou);
+    assert!(sil.loss_end < sil.loss_start);
+    assert!(sil.reliable);
+    let placed = run.object_camera.as_ref().unwrap().aabb().unwrap();
+    let truth = s.object_camera.aabb().unwrap();
+    let size = placed.extent().length() / truth.extent().length();
+    let centre = (placed.center() - truth.center()).length();
+    eprintln!(
+        "silhouette: IoU {:.3} → {:.3}, size ratio {size:.3}, centre error {:.1} mm",
+        pose.iou,
+        sil.iou,
+        1000.0 * centre
+    );
+    assert!((size - 1.0).abs() < 0.1, "metric size within 10 %: {size}");
+    assert!(centre < 0.03, "centroid within 3 cm: {centre} m");
+    assert!(run.records.iter().all(|r| r.output.is_object() || r.output.is_array()));
+    std::fs::remove_dir_all(&dir).ok();
+}
