@@ -10,18 +10,24 @@ use glam::Vec3;
 pub struct KdTree {
     /// Points arranged as an implicit balanced tree: the median of each range is its node.
     points: Vec<Vec3>,
+    /// The box of all points (the root node's box).
+    lo: Vec3,
+    hi: Vec3,
 }
 
 impl KdTree {
     pub fn new(mut points: Vec<Vec3>) -> Self {
         build(&mut points, 0);
-        Self { points }
+        let (lo, hi) =
+            points.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        Self { points, lo, hi }
     }
 
     /// Distance from `q` to the nearest point of the set; infinite for an empty set.
     pub fn nearest_distance(&self, q: Vec3) -> f32 {
         let mut best = f32::INFINITY;
-        self.search(q, 0, self.points.len(), 0, &mut best);
+        let (lo, hi) = self.bounds();
+        self.search(q, 0, self.points.len(), 0, lo, hi, &mut best);
         best.sqrt()
     }
 
@@ -30,12 +36,43 @@ impl KdTree {
     pub fn k_nearest_squared(&self, q: Vec3, k: usize, out: &mut Vec<f32>) {
         out.clear();
         if k > 0 {
-            self.search_k(q, 0, self.points.len(), 0, k, out);
+            let (lo, hi) = self.bounds();
+            self.search_k(q, 0, self.points.len(), 0, lo, hi, k, out);
         }
     }
 
-    fn search_k(&self, q: Vec3, lo: usize, hi: usize, axis: usize, k: usize, best: &mut Vec<f32>) {
-        if lo >= hi {
+    fn bounds(&self) -> (Vec3, Vec3) {
+        (self.lo, self.hi)
+    }
+
+    /// Squared distance from `q` to the box `[lo, hi]` (0 inside).
+    #[inline]
+    fn box_distance_squared(q: Vec3, lo: Vec3, hi: Vec3) -> f32 {
+        (lo - q).max(q - hi).max(Vec3::ZERO).length_squared()
+    }
+
+    /// The two halves of the box of a node split at `at` on `axis`.
+    #[inline]
+    fn split(lo: Vec3, hi: Vec3, axis: usize, at: f32) -> ((Vec3, Vec3), (Vec3, Vec3)) {
+        let (mut left_hi, mut right_lo) = (hi, lo);
+        left_hi[axis] = at;
+        right_lo[axis] = at;
+        ((lo, left_hi), (right_lo, hi))
+    }
+
+    #[expect(clippy::too_many_arguments, reason = "the recursion carries the node's range and box")]
+    fn search_k(
+        &self,
+        q: Vec3,
+        lo: usize,
+        hi: usize,
+        axis: usize,
+        bmin: Vec3,
+        bmax: Vec3,
+        k: usize,
+        best: &mut Vec<f32>,
+    ) {
+        if lo >= hi || (best.len() == k && Self::box_distance_squared(q, bmin, bmax) >= best[k - 1]) {
             return;
         }
         let mid = lo + (hi - lo) / 2;
@@ -46,18 +83,21 @@ impl KdTree {
             best.insert(at, d2);
             best.truncate(k);
         }
-        let delta = q[axis] - p[axis];
         let next = (axis + 1) % 3;
-        let (near, far) = if delta < 0.0 { ((lo, mid), (mid + 1, hi)) } else { ((mid + 1, hi), (lo, mid)) };
-        self.search_k(q, near.0, near.1, next, k, best);
-        if best.len() < k || delta * delta < best[best.len() - 1] {
-            self.search_k(q, far.0, far.1, next, k, best);
-        }
+        let (left, right) = Self::split(bmin, bmax, axis, p[axis]);
+        let ((n_lo, n_hi, n_box), (f_lo, f_hi, f_box)) = if q[axis] < p[axis] {
+            ((lo, mid, left), (mid + 1, hi, right))
+        } else {
+            ((mid + 1, hi, right), (lo, mid, left))
+        };
+        self.search_k(q, n_lo, n_hi, next, n_box.0, n_box.1, k, best);
+        self.search_k(q, f_lo, f_hi, next, f_box.0, f_box.1, k, best);
     }
 
     /// `best` holds the squared distance.
-    fn search(&self, q: Vec3, lo: usize, hi: usize, axis: usize, best: &mut f32) {
-        if lo >= hi {
+    #[expect(clippy::too_many_arguments, reason = "the recursion carries the node's range and box")]
+    fn search(&self, q: Vec3, lo: usize, hi: usize, axis: usize, bmin: Vec3, bmax: Vec3, best: &mut f32) {
+        if lo >= hi || Self::box_distance_squared(q, bmin, bmax) >= *best {
             return;
         }
         let mid = lo + (hi - lo) / 2;
@@ -66,13 +106,15 @@ impl KdTree {
         if d2 < *best {
             *best = d2;
         }
-        let delta = q[axis] - p[axis];
         let next = (axis + 1) % 3;
-        let (near, far) = if delta < 0.0 { ((lo, mid), (mid + 1, hi)) } else { ((mid + 1, hi), (lo, mid)) };
-        self.search(q, near.0, near.1, next, best);
-        if delta * delta < *best {
-            self.search(q, far.0, far.1, next, best);
-        }
+        let (left, right) = Self::split(bmin, bmax, axis, p[axis]);
+        let ((n_lo, n_hi, n_box), (f_lo, f_hi, f_box)) = if q[axis] < p[axis] {
+            ((lo, mid, left), (mid + 1, hi, right))
+        } else {
+            ((mid + 1, hi, right), (lo, mid, left))
+        };
+        self.search(q, n_lo, n_hi, next, n_box.0, n_box.1, best);
+        self.search(q, f_lo, f_hi, next, f_box.0, f_box.1, best);
     }
 }
 
@@ -104,6 +146,10 @@ mod tests {
             assert_eq!(tree.nearest_distance(q), brute);
         }
         assert!(KdTree::new(Vec::new()).nearest_distance(Vec3::ZERO).is_infinite());
+        // Far from the set (where pruning by splitting planes alone degrades to a full scan).
+        let far = Vec3::new(40.0, -25.0, 13.0);
+        let brute = set.iter().map(|p| (*p - far).length()).fold(f32::INFINITY, f32::min);
+        assert_eq!(tree.nearest_distance(far), brute);
         let mut knn = Vec::new();
         for _ in 0..100 {
             let q = pt();

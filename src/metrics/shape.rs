@@ -8,8 +8,8 @@
 
 use glam::Vec3;
 
-use crate::geometry::kdtree::KdTree;
 use crate::geometry::TriMesh;
+use crate::geometry::kdtree::KdTree;
 use crate::geometry::sample::sample_surface_points;
 
 /// Surface samples per mesh, as in the paper.
@@ -249,5 +249,26 @@ mod tests {
         // Centroid alignment removes translation only: the radius gap remains.
         let s = centroid_aligned_scores(&a, &moved, 0.02).unwrap();
         assert!((s.chamfer - 0.01).abs() < 0.0006, "{s:?}");
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    #[test]
+    #[ignore = "timing, run with --release --ignored --nocapture"]
+    fn chamfer_timing() {
+        let a = TriMesh::icosphere(Vec3::ZERO, 0.05, 4);
+        let b = TriMesh::icosphere(Vec3::new(0.1, 0.0, 0.0), 0.02, 4);
+        let t = std::time::Instant::now();
+        let (p, q) = sample_pair(&a, &b);
+        let sampled = t.elapsed();
+        let t = std::time::Instant::now();
+        let tree = KdTree::new(q.clone());
+        let built = t.elapsed();
+        let t = std::time::Instant::now();
+        let s: f32 = p.iter().map(|&x| tree.nearest_distance(x)).sum();
+        eprintln!("sample {sampled:?}, build {built:?}, 10k queries {:?} ({s})", t.elapsed());
     }
 }
