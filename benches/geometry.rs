@@ -11,12 +11,13 @@ use glam::Vec3;
 use grasphoi::geometry::{LoadOptions, SdfGrid, SdfGridOptions, TriMesh, WindingNumber, load_mesh};
 use grasphoi::math::Rng;
 
+fn asset(rel: &str) -> TriMesh {
+    let path = format!("{}/assets/{rel}", env!("CARGO_MANIFEST_DIR"));
+    load_mesh(&path, LoadOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
 /// The meshes benchmarked: two real assets and the level-5 icosphere (20,480 faces).
 fn meshes() -> Vec<(&'static str, TriMesh)> {
-    let asset = |rel: &str| {
-        let path = format!("{}/assets/{rel}", env!("CARGO_MANIFEST_DIR"));
-        load_mesh(&path, LoadOptions::default()).unwrap_or_else(|e| panic!("{e}"))
-    };
     vec![
         ("gelatin_box", asset("ycb_gelatin_box/009_gelatin_box.obj")),
         ("soccerball", asset("pybullet_objects/soccerball.obj")),
@@ -50,18 +51,32 @@ fn winding(c: &mut Criterion) {
         let points = query_points(&mesh, N);
         for beta in [2.0f32, 2.5, 3.0] {
             let wn = WindingNumber::with_accuracy(&mesh, beta);
-            g.bench_with_input(BenchmarkId::new(format!("{name}/beta{beta}"), mesh.num_triangles()), &points, |b, pts| {
-                b.iter(|| pts.iter().map(|&p| wn.query(black_box(p))).sum::<f64>())
-            });
+            g.bench_with_input(
+                BenchmarkId::new(format!("{name}/beta{beta}"), mesh.num_triangles()),
+                &points,
+                |b, pts| b.iter(|| pts.iter().map(|&p| wn.query(black_box(p))).sum::<f64>()),
+            );
         }
     }
+    g.finish();
+    // All cores, at the default accuracy.
+    let mut g = c.benchmark_group("winding_query_many");
+    g.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(2));
+    let mesh = TriMesh::icosphere(Vec3::ZERO, 0.05, 5);
+    let points = query_points(&mesh, 100_000);
+    g.throughput(Throughput::Elements(points.len() as u64));
+    let wn = WindingNumber::new(&mesh);
+    g.bench_function("icosphere20k", |b| b.iter(|| wn.query_many(black_box(&points))));
     g.finish();
 }
 
 fn sdf_grid(c: &mut Criterion) {
     let mut g = c.benchmark_group("sdf_grid_build_64");
     g.sample_size(10).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(3));
-    for (name, mesh) in meshes() {
+    let mut all = meshes();
+    // An open mesh: its signs take a winding number at every node.
+    all.push(("mug_open", asset("pybullet_objects/mug.obj")));
+    for (name, mesh) in all {
         g.bench_with_input(BenchmarkId::new(name, mesh.num_triangles()), &mesh, |b, m| {
             b.iter(|| SdfGrid::build(black_box(m), SdfGridOptions::default()).expect("valid mesh"))
         });

@@ -1,12 +1,12 @@
 //! A bounding-volume hierarchy over a mesh's triangles, used by the hierarchical winding number
 //! and by the SDF grid builder.
 //!
-//! Built top-down with binned surface-area-heuristic splits on triangle centroids (median splits
-//! below a depth limit); deterministic for a given mesh. Nodes are stored depth first:
-//! an inner node's first child directly follows it, its second child is at `Node::index`.
+//! Built top-down, splitting each node's triangles by centroid: at the median, or by the binned
+//! surface-area heuristic (see [`Split`]); deterministic for a given mesh. Nodes are stored depth
+//! first: an inner node's first child directly follows it, its second child is at `Node::index`.
 //! Triangles are copied into leaf order (slots) so a leaf's triangles are contiguous in memory.
 
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 
 use super::mesh::TriMesh;
 
@@ -47,22 +47,44 @@ pub(crate) struct Bvh {
     pub(crate) nodes: Vec<Node>,
     /// Corners of each triangle slot.
     pub(crate) corners: Vec<[Vec3; 3]>,
+    /// Plane of each triangle slot: unit normal and offset (`n·x = w` on the plane); zero for
+    /// degenerate triangles. `|n·p - w|` is a cheap lower bound of the distance to the triangle.
+    pub(crate) planes: Vec<Vec4>,
+}
+
+/// How [`Bvh::build`] splits a node's triangles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Split {
+    /// At the median centroid along the longest axis of the centroid bounds: balanced, compact
+    /// clusters (what the winding-number expansions want).
+    Median,
+    /// By the binned surface-area heuristic: tighter boxes (what distance queries want).
+    SurfaceArea,
 }
 
 impl Bvh {
     /// Builds the hierarchy with at most `leaf_size` triangles per leaf (more only when
     /// centroids coincide). An empty mesh gives an empty hierarchy.
-    pub(crate) fn build(mesh: &TriMesh, leaf_size: usize) -> Self {
+    pub(crate) fn build(mesh: &TriMesh, leaf_size: usize, how: Split) -> Self {
         let n = mesh.num_triangles();
         let mut faces: Vec<u32> = (0..n as u32).collect();
         let tris: Vec<[Vec3; 3]> = (0..n).map(|t| mesh.corners(t)).collect();
         let centroids: Vec<Vec3> = tris.iter().map(|[a, b, c]| (*a + *b + *c) / 3.0).collect();
+        let bounds: Vec<(Vec3, Vec3)> =
+            tris.iter().map(|[a, b, c]| (a.min(*b).min(*c), a.max(*b).max(*c))).collect();
         let mut nodes = Vec::with_capacity(if n == 0 { 0 } else { 2 * n.div_ceil(leaf_size.max(1)) });
         if n > 0 {
-            split(&mut nodes, &mut faces, 0, &tris, &centroids, leaf_size.max(1), 0);
+            split(&mut nodes, &mut faces, 0, &bounds, &centroids, leaf_size.max(1), how, 0);
         }
-        let corners = faces.iter().map(|&f| tris[f as usize]).collect();
-        Self { nodes, corners }
+        let corners: Vec<[Vec3; 3]> = faces.iter().map(|&f| tris[f as usize]).collect();
+        let planes = corners
+            .iter()
+            .map(|&[a, b, c]| {
+                let n = (b - a).cross(c - a).normalize_or_zero();
+                n.extend(n.dot(a))
+            })
+            .collect();
+        Self { nodes, corners, planes }
     }
 
     /// The triangle slot closest to `p` and its squared distance, searching only for triangles
@@ -74,13 +96,7 @@ impl Bvh {
     /// true distance `d` by at most `slack`, and is exact whenever it is at most `band`: every
     /// skipped subtree lies at least `max(best - slack, min(best, band))` away. `slack = 0`
     /// gives the exact closest triangle.
-    pub(crate) fn closest_slot(
-        &self,
-        p: Vec3,
-        bound: f32,
-        slack: f32,
-        band: f32,
-    ) -> Option<(u32, f32)> {
+    pub(crate) fn closest_slot(&self, p: Vec3, bound: f32, slack: f32, band: f32) -> Option<(u32, f32)> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -103,6 +119,11 @@ impl Bvh {
             let node = &self.nodes[i as usize];
             if node.is_leaf() {
                 for s in node.slots() {
+                    let plane = self.planes[s];
+                    let h = plane.truncate().dot(p) - plane.w;
+                    if h * h >= best_d * best_d {
+                        continue;
+                    }
                     let [a, b, c] = self.corners[s];
                     let q = closest_point_on_triangle(p, a, b, c);
                     let e2 = (q - p).length_squared();
@@ -151,31 +172,32 @@ const BINS: usize = 16;
 
 /// Appends the subtree over `faces` (whose first entry is slot `first`) to `nodes`.
 ///
-/// Splits minimise the surface-area heuristic `A_left N_left + A_right N_right` over 16 centroid
-/// bins on each axis, so boxes stay tight around curved and folded patches.
+/// Surface-area splits minimise `A_left N_left + A_right N_right` over 16 centroid bins on each
+/// axis, so boxes stay tight around curved and folded patches.
+#[allow(clippy::too_many_arguments)]
 fn split(
     nodes: &mut Vec<Node>,
     faces: &mut [u32],
     first: usize,
-    tris: &[[Vec3; 3]],
+    bounds: &[(Vec3, Vec3)],
     centroids: &[Vec3],
     leaf_size: usize,
+    how: Split,
     depth: usize,
 ) {
     let (mut min, mut max) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
     let (mut cmin, mut cmax) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
     for &f in faces.iter() {
-        for v in tris[f as usize] {
-            min = min.min(v);
-            max = max.max(v);
-        }
+        let (lo, hi) = bounds[f as usize];
+        min = min.min(lo);
+        max = max.max(hi);
         let c = centroids[f as usize];
         cmin = cmin.min(c);
         cmax = cmax.max(c);
     }
     let me = nodes.len();
     let spread = cmax - cmin;
-    if faces.len() <= leaf_size || !(spread.max_element() > 0.0) {
+    if faces.len() <= leaf_size || spread.max_element().is_nan() || spread.max_element() <= 0.0 {
         nodes.push(Node { min, max, index: first as u32, count: faces.len() as u32 });
         return;
     }
@@ -186,9 +208,9 @@ fn split(
     };
     // Best (cost, axis, last bin on the left) over all axes.
     let mut best: Option<(f32, usize, usize)> = None;
-    if depth < MAX_SAH_DEPTH {
+    if how == Split::SurfaceArea && depth < MAX_SAH_DEPTH {
         for axis in 0..3 {
-            if !(spread[axis] > 0.0) {
+            if spread[axis].is_nan() || spread[axis] <= 0.0 {
                 continue;
             }
             let mut bmin = [Vec3::INFINITY; BINS];
@@ -197,10 +219,9 @@ fn split(
             for &f in faces.iter() {
                 let b = bin_of(centroids[f as usize], axis);
                 count[b] += 1;
-                for v in tris[f as usize] {
-                    bmin[b] = bmin[b].min(v);
-                    bmax[b] = bmax[b].max(v);
-                }
+                let (lo, hi) = bounds[f as usize];
+                bmin[b] = bmin[b].min(lo);
+                bmax[b] = bmax[b].max(hi);
             }
             let area = |lo: Vec3, hi: Vec3| {
                 let e = (hi - lo).max(Vec3::ZERO);
@@ -261,15 +282,15 @@ fn split(
         }
     };
     let (left, right) = faces.split_at_mut(mid);
-    split(nodes, left, first, tris, centroids, leaf_size, depth + 1);
+    split(nodes, left, first, bounds, centroids, leaf_size, how, depth + 1);
     nodes[me].index = nodes.len() as u32;
-    split(nodes, right, first + mid, tris, centroids, leaf_size, depth + 1);
+    split(nodes, right, first + mid, bounds, centroids, leaf_size, how, depth + 1);
 }
 
 /// The point of triangle `(a, b, c)` closest to `p`, found by locating `p` among the Voronoi
 /// regions of the triangle's vertices, edges and face through barycentric sign tests.
 /// Degenerate triangles fall back to their closest edge.
-#[inline]
+#[inline(always)]
 pub(crate) fn closest_point_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
     let ab = b - a;
     let ac = c - a;
@@ -354,77 +375,33 @@ mod tests {
     #[test]
     fn bvh_closest_matches_brute_force() {
         let m = TriMesh::icosphere(Vec3::new(0.1, 0.0, -0.2), 0.5, 3);
-        let bvh = Bvh::build(&m, 4);
-        assert_eq!(bvh.corners.len(), m.num_triangles());
         let mut rng = Rng::new(5);
-        for _ in 0..300 {
-            let p = Vec3::new(rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32, rng.uniform(-1.0, 1.0) as f32);
-            let exact = brute_closest(&m, p);
-            let (slot, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0, 0.0).unwrap();
-            assert!((d2.sqrt() - exact).abs() < 1e-6, "{p}: {} vs {exact}", d2.sqrt());
-            assert!((bvh.slot_distance_squared(p, slot) - d2).abs() < 1e-9);
-            // A bound just above the answer finds the same distance; one below finds nothing.
-            let (_, d2b) = bvh.closest_slot(p, exact * 1.001 + 1e-6, 0.0, 0.0).unwrap();
-            assert!((d2b.sqrt() - exact).abs() < 1e-6);
-            assert!(bvh.closest_slot(p, exact * 0.999, 0.0, 0.0).is_none());
-            // Slack loosens the answer by at most that much, and not at all within the band.
-            let (_, d2t) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.0).unwrap();
-            assert!(d2t.sqrt() >= exact - 1e-6 && d2t.sqrt() <= exact + 0.05 + 1e-6);
-            let (_, d2b) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.3).unwrap();
-            if d2b.sqrt() <= 0.3 {
-                assert!((d2b.sqrt() - exact).abs() < 1e-6, "exact within the band");
-            }
-            assert!(d2b.sqrt() <= exact + 0.05 + 1e-6);
-        }
-    }
-}
-#[cfg(test)]
-mod dbg {
-    use super::*;
-    impl Bvh {
-        pub(crate) fn count_visits(&self, p: Vec3, bound: f32, slack: f32, band: f32) -> (usize, usize) {
-            let mut best_d = bound;
-            let threshold = |best_d: f32| { let t = (best_d - slack).max(best_d.min(band)); if t > 0.0 { t * t } else { 0.0 } };
-            let mut limit = if bound.is_finite() { threshold(best_d) } else { f32::INFINITY };
-            let mut stack = vec![(0u32, self.nodes[0].box_distance_squared(p))];
-            let (mut nodes, mut tris) = (0, 0);
-            while let Some((i, d2)) = stack.pop() {
-                if d2 >= limit { continue; }
-                nodes += 1;
-                let node = &self.nodes[i as usize];
-                if node.is_leaf() {
-                    for s in node.slots() { tris += 1; let [a, b, c] = self.corners[s]; let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared(); if e2 < best_d * best_d { best_d = e2.sqrt(); limit = threshold(best_d); } }
-                } else {
-                    let (l, r) = (i + 1, node.index);
-                    let dl = self.nodes[l as usize].box_distance_squared(p);
-                    let dr = self.nodes[r as usize].box_distance_squared(p);
-                    let (near, far) = if dl <= dr { ((l, dl), (r, dr)) } else { ((r, dr), (l, dl)) };
-                    if far.1 < limit { stack.push(far); }
-                    if near.1 < limit { stack.push(near); }
+        for how in [Split::Median, Split::SurfaceArea] {
+            let bvh = Bvh::build(&m, 4, how);
+            assert_eq!(bvh.corners.len(), m.num_triangles());
+            for _ in 0..300 {
+                let p = Vec3::new(
+                    rng.uniform(-1.0, 1.0) as f32,
+                    rng.uniform(-1.0, 1.0) as f32,
+                    rng.uniform(-1.0, 1.0) as f32,
+                );
+                let exact = brute_closest(&m, p);
+                let (slot, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0, 0.0).unwrap();
+                assert!((d2.sqrt() - exact).abs() < 1e-6, "{p}: {} vs {exact}", d2.sqrt());
+                assert!((bvh.slot_distance_squared(p, slot) - d2).abs() < 1e-9);
+                // A bound just above the answer finds the same distance; one below finds nothing.
+                let (_, d2b) = bvh.closest_slot(p, exact * 1.001 + 1e-6, 0.0, 0.0).unwrap();
+                assert!((d2b.sqrt() - exact).abs() < 1e-6);
+                assert!(bvh.closest_slot(p, exact * 0.999, 0.0, 0.0).is_none());
+                // Slack loosens the answer by at most that much, and not at all within the band.
+                let (_, d2t) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.0).unwrap();
+                assert!(d2t.sqrt() >= exact - 1e-6 && d2t.sqrt() <= exact + 0.05 + 1e-6);
+                let (_, d2b) = bvh.closest_slot(p, f32::INFINITY, 0.05, 0.3).unwrap();
+                if d2b.sqrt() <= 0.3 {
+                    assert!((d2b.sqrt() - exact).abs() < 1e-6, "exact within the band");
                 }
+                assert!(d2b.sqrt() <= exact + 0.05 + 1e-6);
             }
-            (nodes, tris)
-        }
-    }
-    #[test]
-    fn dbg_visits() {
-        let m = TriMesh::icosphere(Vec3::ZERO, 0.05, 5);
-        for leaf in [2usize, 4, 8] {
-        println!("leaf {leaf}");
-        let bvh = Bvh::build(&m, leaf);
-        let cell = 0.15 / 64.0;
-        for slack in [0.0f32, 0.5] {
-            let (mut ni, mut ti, mut cnt_i, mut no, mut to, mut cnt_o) = (0, 0, 0, 0, 0, 0);
-            for k in (0..65).step_by(4) { for j in (0..65).step_by(4) { let mut prev: Option<u32> = None; for i in 0..65 {
-                let p = Vec3::new(-0.075, -0.075, -0.075) + cell * Vec3::new(i as f32, j as f32, k as f32);
-                let bound = prev.map_or(f32::INFINITY, |h| bvh.slot_distance_squared(p, h).sqrt());
-                let (n, t) = bvh.count_visits(p, bound, slack * cell, 2.0 * cell);
-                let r = bvh.closest_slot(p, bound, slack * cell, 2.0 * cell);
-                if let Some((s, _)) = r { prev = Some(s); }
-                if p.length() < 0.05 { ni += n; ti += t; cnt_i += 1; } else { no += n; to += t; cnt_o += 1; }
-            }}}
-            println!("slack {slack}: inside nodes {:.0} tris {:.0} | outside nodes {:.0} tris {:.0} ({cnt_i} / {cnt_o})", ni as f64 / cnt_i as f64, ti as f64 / cnt_i as f64, no as f64 / cnt_o as f64, to as f64 / cnt_o as f64);
-        }
         }
     }
 }

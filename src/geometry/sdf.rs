@@ -8,28 +8,49 @@
 //! object and evaluated, for a uniformly scaled object, through the paper's Eq. S5
 //! `S_s(p) = s S_0(p / s)` ([`SdfGrid::scaled_value_and_gradient`]) without being rebuilt.
 //!
-//! **Unsigned distance, exact at every node.** Each node's distance is the exact closest-point
-//! distance to the mesh (f32 arithmetic). It comes from a branch-and-bound search of a triangle
-//! hierarchy. The search starts with an upper bound, the distance to the triangle closest to the
-//! previous node in the same row, which prunes nearly all of the tree. Nodes are processed in
-//! z slices spread over the available cores. Every slice starts its rows from an unbounded
-//! search, so the values do not depend on the number of threads.
+//! **Unsigned distance**, exact near the surface and certified within half a cell elsewhere.
+//! The node distances are computed in three stages (f32 arithmetic throughout):
+//! 1. *Band* (within [`BAND_CELLS`] = 3 cells of the surface): every triangle is compared with
+//!    the nodes near it, so these nodes hold the exact closest-triangle distance.
+//! 2. *Coarse lattice* (every fourth node on each axis): the remaining nodes are found by a
+//!    branch-and-bound search of a triangle hierarchy (surface-area splits), warm-started from
+//!    the previous node's closest triangle.
+//! 3. *Refinement*, level by level down to the finest: a node halfway between done nodes gets an
+//!    upper bound `u` from its neighbours' closest triangles (a real distance). It also gets a
+//!    lower bound from semiconcavity. Where the distance to the surface is at least `δ`, it is a
+//!    minimum of functions `|x - y|` whose Hessians are at most `I/δ`. So for a node `p` that is
+//!    the centroid of done neighbours `q` at distance `r` from it,
+//!    `d(p) ≥ mean(lower(q)) - r²/(2δ)`, with `δ` the neighbours' smallest lower bound minus
+//!    `r`. If `u` exceeds this by at most [`CERTIFY_TOLERANCE`] = ½ cell, the node takes `u`.
+//!    Otherwise it is searched, starting from the bound `u`.
+//!
+//! Searches beyond the band may stop within 0.1 cell of the exact distance, and within ½ cell in
+//! the last pass, which nothing depends on. So every node value lies in `[d, d + ½ cell]`, and
+//! it is exactly `d` when `d` is under 3 cells. Measured on a 20k-face sphere at 64³: 13% of the
+//! nodes are in the band, 8% need a search, and the largest excess is 0.17 cells. The stages run in z slices over
+//! the available cores, and no node depends on another node of the same pass. So the values do
+//! not depend on the number of threads.
 //!
 //! **Sign, from the winding number, exact for closed meshes.** When every edge of the welded
 //! mesh is used as often in one direction as in the other (closed and consistently oriented,
 //! overlapping shells allowed), the winding number is an integer that is constant on each
 //! connected piece of space off the surface. The open ball of radius `d(p)` about a node holds
-//! no surface. Two neighbouring nodes `p` and `q` with `d(p) + d(q) > |p - q|` have overlapping
-//! balls, so the segment between them misses the surface and they share the winding number.
-//! Nodes joined this way form components (union–find). The winding number is evaluated once per
-//! component, at its node farthest from the surface ([`WindingNumber`], accurate to about 1e-3
-//! there), and a node is inside when it exceeds one half. Typically this means a few thousand
-//! evaluations (nodes right at the surface form their own small components) instead of one per
-//! node. Meshes that are not closed have a winding number that varies smoothly off the surface,
-//! so there it is evaluated at every node (slower; still multithreaded).
+//! no surface. Two neighbouring nodes `p` and `q` with `d(p) + d(q) > |p - q|` (using lower
+//! bounds of `d`) have overlapping balls, so the segment between them misses the surface and
+//! they share the winding number. Nodes joined this way form components (union–find). The
+//! winding number is evaluated once per component, at its node farthest from the surface
+//! ([`WindingNumber`], accurate to about 1e-3 there), and a node is inside when it exceeds one
+//! half. That is about a thousand evaluations instead of one per node: nodes right at the
+//! surface form their own small components.
 //!
-//! **Interpolation error.** Node values are exact; between nodes the trilinear interpolant of a
-//! 1-Lipschitz function is within `√3/2` cells of the true distance. Near a flat or gently
+//! An open mesh's winding number varies smoothly off the surface, so it is not constant on
+//! components. If capping its holes ([`TriMesh::capped`]) closes it, the open mesh's winding
+//! number is the capped one (an integer found per component as above) minus that of the cap fans
+//! alone. That difference only matters near a hole, where it is evaluated: see `inside_open`.
+//! Failing that, the winding number is evaluated at every node (slow, but multithreaded).
+//!
+//! **Interpolation error.** Between nodes, the trilinear interpolant of the 1-Lipschitz distance is
+//! within `√3/2` cells of it (plus the node error above). Near a flat or gently
 //! curved surface the error is of order `h²κ`, for cell size `h` and curvature `κ`. Near the
 //! medial axis (creases of the distance field) it can reach a good fraction of a cell.
 //!
@@ -42,7 +63,7 @@
 
 use glam::Vec3;
 
-use super::bvh::Bvh;
+use super::bvh::{Bvh, Split, closest_point_on_triangle};
 use super::mesh::{Aabb, MeshError, TriMesh};
 use super::query::{ClosestPoint, MeshBvh};
 use super::winding::WindingNumber;
@@ -132,7 +153,6 @@ impl SdfGrid {
     /// Samples the signed distance to `mesh` on a grid laid out by `options`.
     pub fn build(mesh: &TriMesh, options: SdfGridOptions) -> Result<Self, MeshError> {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let threads = std::env::var("SDF_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(threads);
         Self::build_with_threads(mesh, options, threads)
     }
 
@@ -143,21 +163,22 @@ impl SdfGrid {
     ) -> Result<Self, MeshError> {
         mesh.sanity_check()?;
         let (origin, cell, dims) = layout(mesh, options);
-        let t0 = std::time::Instant::now();
-        let bvh = Bvh::build(mesh, 4);
-        let t1 = t0.elapsed();
+        let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
         let (mut values, errors) = unsigned_distances(&bvh, origin, cell, dims, threads.max(1));
-        let t2 = t0.elapsed();
-        let closed = is_closed(mesh);
-        let t3 = t0.elapsed();
-        let inside = if closed {
-            let r = inside_closed(mesh, &values, &errors, origin, cell, dims);
-            if std::env::var("SDF_T").is_ok() { eprintln!("bvh {t1:?} dist {t2:?} closed {t3:?} sign {:?}", t0.elapsed()); }
-            r
+        let inside = if is_closed(mesh) {
+            inside_closed(&bvh, &values, &errors, origin, cell, dims, threads)
         } else {
-            let wn = WindingNumber::new(mesh);
-            let points: Vec<Vec3> = (0..values.len()).map(|n| node_position(origin, cell, dims, n)).collect();
-            wn.query_many_with_threads(&points, threads).into_iter().map(|w| w > 0.5).collect()
+            let capped = mesh.capped();
+            if is_closed(&capped) {
+                inside_open(mesh, &capped, &bvh, &values, &errors, origin, cell, dims, threads)
+            } else {
+                // Not even closed by capping (inconsistent orientation, non-manifold rims): a
+                // winding number at every node.
+                let wn = WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA);
+                let points: Vec<Vec3> =
+                    (0..values.len()).map(|n| node_position(origin, cell, dims, n)).collect();
+                wn.query_many_with_threads(&points, threads).into_iter().map(|w| w > 0.5).collect()
+            }
         };
         for (v, inside) in values.iter_mut().zip(inside) {
             if inside {
@@ -169,11 +190,8 @@ impl SdfGrid {
 
     /// The box spanned by the grid nodes.
     pub fn bounds(&self) -> Aabb {
-        let span = Vec3::new(
-            (self.dims[0] - 1) as f32,
-            (self.dims[1] - 1) as f32,
-            (self.dims[2] - 1) as f32,
-        ) * self.cell;
+        let span = Vec3::new((self.dims[0] - 1) as f32, (self.dims[1] - 1) as f32, (self.dims[2] - 1) as f32)
+            * self.cell;
         Aabb { min: self.origin, max: self.origin + span }
     }
 
@@ -331,8 +349,12 @@ fn node_position(origin: Vec3, cell: f32, [nx, ny, _]: [u32; 3], n: usize) -> Ve
 /// Levels of the coarse-to-fine distance pass above the finest (see [`unsigned_distances`]).
 const COARSE_LEVELS: u32 = 2;
 
-/// Largest excess over the exact distance accepted for a certified node, in cells.
+/// Largest excess over the exact distance of any node value, in cells: the bound certified
+/// nodes must meet, and the slack of the last pass's searches.
 pub(crate) const CERTIFY_TOLERANCE: f32 = 0.5;
+
+/// Slack of the other searches beyond the band, in cells (see [`Bvh::closest_slot`]).
+const SEARCH_SLACK: f32 = 0.1;
 
 /// One node's unsigned distance: `d`, its closest (or certifying) triangle slot, and `err`, a
 /// bound on how much `d` may exceed the exact distance (zero when exact).
@@ -343,24 +365,129 @@ struct NodeDistance {
     err: f32,
 }
 
-/// Unsigned distance at every node, coarse to fine (see the module docs); returns the distances
-/// and their error bounds.
+/// Width of the band around the surface whose nodes get their exact distance by scanning
+/// triangles (in cells), see [`band_distances`].
+const BAND_CELLS: f32 = 3.0;
+
+/// Exact distances for the nodes within `band` of the surface: every triangle is compared with
+/// the nodes in its bounding box grown by `band`, row by row over only the stretch of each row
+/// within `band` of the triangle's plane. A node closer than `band` to the surface is within that
+/// stretch for its closest triangle, so its minimum is exact. Returns per node the squared
+/// distance (or `band²` when farther) and the closest slot. Threads split the z range, and every
+/// node sees the triangles in slot order, so the result does not depend on the thread count.
+fn band_distances(
+    bvh: &Bvh,
+    origin: Vec3,
+    cell: f32,
+    dims: [u32; 3],
+    band: f32,
+    threads: usize,
+) -> (Vec<f32>, Vec<u32>) {
+    let [nx, ny, nz] = dims.map(|d| d as usize);
+    let mut d2 = vec![band * band; nx * ny * nz];
+    let mut slot = vec![u32::MAX; nx * ny * nz];
+    // Index range of nodes within [lo, hi] along one axis.
+    let range = |lo: f32, hi: f32, o: f32, n: usize| {
+        let a = ((lo - o) / cell).ceil().max(0.0);
+        let b = ((hi - o) / cell).floor().min(n as f32 - 1.0);
+        (a as usize, b as isize)
+    };
+    let scan = |k_lo: usize, k_hi: usize, d2: &mut [f32], slot: &mut [u32]| {
+        // Distances (not squared) alongside, for the bounding-sphere test.
+        let mut dist = vec![band; d2.len()];
+        for (s, (&[a, b, c], plane)) in bvh.corners.iter().zip(&bvh.planes).enumerate() {
+            // Bounding sphere about the centroid; a node within `band` of the triangle is within
+            // `band + rho` of `g`.
+            let g = (a + b + c) / 3.0;
+            let rho = (a - g).length().max((b - g).length()).max((c - g).length());
+            let reach = band + rho;
+            let (k0, k1) = range(g.z - reach, g.z + reach, origin.z, nz);
+            let (k0, k1) = (k0.max(k_lo), k1.min(k_hi as isize - 1));
+            let (j0, j1) = range(g.y - reach, g.y + reach, origin.y, ny);
+            if k1 < k0 as isize || j1 < j0 as isize {
+                continue;
+            }
+            let n = plane.truncate();
+            let dh = n.x * cell;
+            for k in k0..=k1 as usize {
+                let dz = origin.z + cell * k as f32 - g.z;
+                for j in j0..=j1 as usize {
+                    let dy = origin.y + cell * j as f32 - g.y;
+                    let rem = reach * reach - dy * dy - dz * dz;
+                    if rem <= 0.0 {
+                        continue;
+                    }
+                    let half = rem.sqrt();
+                    let (i0, i1) = range(g.x - half, g.x + half, origin.x, nx);
+                    let row = origin + cell * Vec3::new(0.0, j as f32, k as f32);
+                    // Signed plane distance along the row: h(i) = h0 + dh i; keep |h| < band.
+                    let h0 = n.dot(row) - plane.w;
+                    let (mut a0, mut a1) = (i0 as isize, i1);
+                    if dh.abs() > 1e-12 {
+                        let (t0, t1) = ((-band - h0) / dh, (band - h0) / dh);
+                        a0 = a0.max(t0.min(t1).floor() as isize);
+                        a1 = a1.min(t0.max(t1).ceil() as isize);
+                    } else if h0.abs() >= band {
+                        continue;
+                    }
+                    let base = nx * (j + ny * (k - k_lo));
+                    for i in a0.max(0)..=a1 {
+                        let i = i as usize;
+                        let idx = base + i;
+                        let h = h0 + dh * i as f32;
+                        let best = d2[idx];
+                        if h * h >= best {
+                            continue;
+                        }
+                        let p = row + Vec3::new(cell * i as f32, 0.0, 0.0);
+                        let t = dist[idx] + rho;
+                        if (p - g).length_squared() >= t * t {
+                            continue;
+                        }
+                        let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared();
+                        if e2 < best {
+                            d2[idx] = e2;
+                            dist[idx] = e2.sqrt();
+                            slot[idx] = s as u32;
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let threads = threads.clamp(1, nz);
+    let per = nz.div_ceil(threads);
+    let slab = nx * ny * per;
+    std::thread::scope(|sc| {
+        for (t, (d2, slot)) in d2.chunks_mut(slab).zip(slot.chunks_mut(slab)).enumerate() {
+            let scan = &scan;
+            let k_lo = t * per;
+            let k_hi = (k_lo + per).min(nz);
+            if threads == 1 {
+                scan(k_lo, k_hi, d2, slot);
+            } else {
+                sc.spawn(move || scan(k_lo, k_hi, d2, slot));
+            }
+        }
+    });
+    (d2, slot)
+}
+
+/// Unsigned distance at every node (see the module docs); returns the distances and, per node,
+/// a bound on how much the distance may exceed the exact one.
 ///
-/// Level `L` holds the nodes whose indices are all multiples of `2^L` (and not all multiples of
-/// `2^(L+1)`, except on the coarsest level). The coarsest level is searched exactly. A node on a
-/// finer level sits at the centre of an edge, face or cell of the next coarser lattice. Its
-/// `2^m` corners `q` are done, and they bound its distance from both sides:
-/// - above, by the distance to each corner's closest triangle (`u`, a real distance);
-/// - below, by semiconcavity: where the distance to the surface is at least `δ > 0`, it is the
-///   minimum of functions `|x - y|` whose Hessians are at most `I / δ`. So `d - |x|²/(2δ)` is
-///   concave there, and `d(p) ≥ mean(d(q)) - m s²/(2δ)` for the corners' centre `p` (spacing
-///   `s`). Here `δ` is the smallest corner lower bound minus the distance `s √m` to the farthest
-///   point of the box.
+/// 1. Nodes within [`BAND_CELLS`] of the surface: exact, from [`band_distances`].
+/// 2. The other nodes of the coarsest lattice (indices multiples of `2^COARSE_LEVELS`): a
+///    hierarchy search, warm-started from the previous node in the row.
+/// 3. Then, level by level to the finest, the nodes halfway between done ones: those with one,
+///    then two, then three coordinates halfway (passes `m = 1, 2, 3`), so that each node's
+///    neighbours one step `s` away along its halfway axes are done. [`certify`] bounds the node's
+///    distance from those neighbours, and a search runs when the bounds are too far apart.
 ///
-/// If `u` minus the lower bound is within the tolerance, the node takes `u` with that error
-/// bound. Otherwise (near the surface or the medial axis) it is searched exactly, starting from
-/// the bound `u`. Each level's nodes depend only on coarser levels and are processed in z slices
-/// over `threads`, so the result does not depend on the thread count.
+/// Searches beyond the band may stop within [`SEARCH_SLACK`] cells of the exact distance (the
+/// last pass, which nothing depends on, within [`CERTIFY_TOLERANCE`]); the slack is carried in
+/// the error bound. Within a pass, nodes depend only on earlier passes. They are processed in z
+/// slices over `threads`, so the result does not depend on the thread count.
 fn unsigned_distances(
     bvh: &Bvh,
     origin: Vec3,
@@ -369,33 +496,56 @@ fn unsigned_distances(
     threads: usize,
 ) -> (Vec<f32>, Vec<f32>) {
     let [nx, ny, nz] = dims.map(|d| d as usize);
-    let n = nx * ny * nz;
-    let mut nodes = vec![NodeDistance { d: f32::NAN, slot: u32::MAX, err: 0.0 }; n];
+    let band = BAND_CELLS * cell;
+    let (band_d2, band_slot) = band_distances(bvh, origin, cell, dims, band, threads);
+    let unknown = NodeDistance { d: f32::NAN, slot: u32::MAX, err: 0.0 };
+    let mut nodes: Vec<NodeDistance> = band_d2
+        .iter()
+        .zip(&band_slot)
+        .map(|(&d2, &slot)| {
+            if slot != u32::MAX && d2 < band * band {
+                NodeDistance { d: d2.sqrt(), slot, err: 0.0 }
+            } else {
+                unknown
+            }
+        })
+        .collect();
     let tolerance = CERTIFY_TOLERANCE * cell;
-    for level in (0..=COARSE_LEVELS).rev() {
+    let mut passes = vec![(COARSE_LEVELS, 0usize)];
+    for level in (0..COARSE_LEVELS).rev() {
+        passes.extend((1..=3).map(|m| (level, m)));
+    }
+    for (level, m) in passes {
         let step = 1usize << level;
-        let coarsest = level == COARSE_LEVELS;
         let done = &nodes;
-        // The nodes of this level in z slice k, computed from coarser levels only.
+        let last = level == 0 && m == 3;
+        let search = Search { slack: if last { tolerance } else { SEARCH_SLACK * cell }, band };
+        // This pass's nodes in z slice k.
         let slice = |k: usize| -> Vec<(usize, NodeDistance)> {
             let mut out = Vec::new();
-            let k_split = !coarsest && k % (2 * step) != 0;
+            let halfway = |x: usize| m > 0 && !x.is_multiple_of(2 * step);
+            let k_half = halfway(k);
             for j in (0..ny).step_by(step) {
-                let j_split = !coarsest && j % (2 * step) != 0;
+                let j_half = halfway(j);
                 let mut prev: Option<u32> = None;
                 for i in (0..nx).step_by(step) {
-                    let i_split = !coarsest && i % (2 * step) != 0;
-                    if !coarsest && !(i_split || j_split || k_split) {
-                        continue; // A coarser level's node.
+                    let split = [halfway(i), j_half, k_half];
+                    if split.iter().filter(|&&h| h).count() != m {
+                        continue;
                     }
                     let index = i + nx * (j + ny * k);
+                    if done[index].slot != u32::MAX {
+                        // In the band: exact already.
+                        prev = Some(done[index].slot);
+                        continue;
+                    }
                     let p = origin + cell * Vec3::new(i as f32, j as f32, k as f32);
-                    let node = if coarsest {
-                        let (slot, d) = closest(bvh, p, prev);
-                        prev = Some(slot);
-                        NodeDistance { d, slot, err: 0.0 }
+                    let node = if m == 0 {
+                        let node = closest(bvh, p, prev, search);
+                        prev = Some(node.slot);
+                        node
                     } else {
-                        certify(bvh, done, p, [i, j, k], [i_split, j_split, k_split], step, cell, dims, tolerance)
+                        certify(bvh, done, p, [i, j, k], split, step, cell, dims, tolerance, search)
                     };
                     out.push((index, node));
                 }
@@ -407,26 +557,17 @@ fn unsigned_distances(
             ks.iter().map(|&k| slice(k)).collect()
         } else {
             let t = threads.min(ks.len());
-            let mut per_thread: Vec<Vec<Vec<(usize, NodeDistance)>>> = vec![Vec::new(); t];
-            std::thread::scope(|s| {
+            std::thread::scope(|sc| {
                 let handles: Vec<_> = (0..t)
                     .map(|r| {
                         let (ks, slice) = (&ks, &slice);
                         // Slices dealt round-robin: neighbouring slices cost about the same.
-                        s.spawn(move || ks.iter().skip(r).step_by(t).map(|&k| slice(k)).collect::<Vec<_>>())
+                        sc.spawn(move || ks.iter().skip(r).step_by(t).map(|&k| slice(k)).collect::<Vec<_>>())
                     })
                     .collect();
-                for (r, h) in handles.into_iter().enumerate() {
-                    per_thread[r] = h.join().expect("distance worker panicked");
-                }
-            });
-            per_thread.into_iter().flatten().collect()
+                handles.into_iter().flat_map(|h| h.join().expect("distance worker panicked")).collect()
+            })
         };
-        if std::env::var("SDF_T").is_ok() {
-            let all: usize = results.iter().map(|r| r.len()).sum();
-            let exact: usize = results.iter().flatten().filter(|r| r.1.err == 0.0).count();
-            eprintln!("level {level}: {all} nodes, {exact} exact");
-        }
         for (index, node) in results.into_iter().flatten() {
             nodes[index] = node;
         }
@@ -434,7 +575,8 @@ fn unsigned_distances(
     nodes.into_iter().map(|n| (n.d, n.err)).unzip()
 }
 
-/// A finer-level node from the corners of its coarser cell (see [`unsigned_distances`]).
+/// A node halfway between done nodes along its `split` axes, bounded from its done neighbours
+/// (see [`unsigned_distances`]).
 #[allow(clippy::too_many_arguments)]
 fn certify(
     bvh: &Bvh,
@@ -446,74 +588,122 @@ fn certify(
     cell: f32,
     dims: [u32; 3],
     tolerance: f32,
+    search: Search,
 ) -> NodeDistance {
     let [nx, ny, _] = dims.map(|d| d as usize);
-    // Corner index ranges per axis: the node's own index, or one step either side.
-    let mut lo = ijk;
-    let mut hi = ijk;
-    for a in 0..3 {
-        if split[a] {
-            if ijk[a] + step >= dims[a] as usize {
-                // No coarser cell around it at the upper boundary: search.
-                let (slot, d) = closest(bvh, p, None);
-                return NodeDistance { d, slot, err: 0.0 };
-            }
-            lo[a] = ijk[a] - step;
-            hi[a] = ijk[a] + step;
-        }
+    let axes: Vec<usize> = (0..3).filter(|&a| split[a]).collect();
+    if axes.iter().any(|&a| ijk[a] + step >= dims[a] as usize) {
+        // At the upper boundary, without neighbours on both sides: search.
+        let hint = axes.first().map(|&a| {
+            let mut q = ijk;
+            q[a] -= step;
+            done[q[0] + nx * (q[1] + ny * q[2])].slot
+        });
+        return closest(bvh, p, hint, search);
     }
-    let m = split.iter().filter(|&&s| s).count();
-    let (mut sum, mut count, mut lower_min, mut err_max) = (0.0_f32, 0, f32::INFINITY, 0.0_f32);
+    let s = step as f32 * cell;
     let (mut best_slot, mut best_d2) = (u32::MAX, f32::INFINITY);
-    for k in [lo[2], hi[2]] {
-        for j in [lo[1], hi[1]] {
-            for i in [lo[0], hi[0]] {
-                let c = done[i + nx * (j + ny * k)];
-                sum += c.d;
-                count += 1;
-                lower_min = lower_min.min(c.d - c.err);
-                err_max = err_max.max(c.err);
-                if c.slot != best_slot {
-                    let d2 = bvh.slot_distance_squared(p, c.slot);
-                    if d2 < best_d2 {
-                        best_d2 = d2;
-                        best_slot = c.slot;
-                    }
+    // Triangles already measured (stencils share most of them).
+    let mut seen = [u32::MAX; 8];
+    let mut n_seen = 0;
+    let mut lower = f32::NEG_INFINITY;
+    // One stencil: the nodes p + s Σ_a o_a e_a for the given offset patterns, all at distance
+    // r s from p, with p their centroid (equal weights), so Σλ|q - p|² = r² s².
+    let mut stencil = |offsets: &[[i32; 3]], r: f32| {
+        let (mut sum, mut lower_min) = (0.0_f32, f32::INFINITY);
+        for o in offsets {
+            let q: [usize; 3] =
+                std::array::from_fn(|a| (ijk[a] as isize + o[a] as isize * step as isize) as usize);
+            let c = done[q[0] + nx * (q[1] + ny * q[2])];
+            // Lower bounds of the neighbours' true distances.
+            let l = c.d - c.err;
+            sum += l;
+            lower_min = lower_min.min(l);
+            if !seen[..n_seen].contains(&c.slot) {
+                if n_seen < seen.len() {
+                    seen[n_seen] = c.slot;
+                    n_seen += 1;
+                }
+                let d2 = bvh.slot_distance_squared(p, c.slot);
+                if d2 < best_d2 {
+                    best_d2 = d2;
+                    best_slot = c.slot;
                 }
             }
         }
-    }
-    // Duplicate corners (unsplit axes) are counted alike, so the mean is still the equal-weight
-    // mean over the 2^m distinct corners.
-    let mean = sum / count as f32;
-    let s = step as f32 * cell;
-    let upper = best_d2.sqrt();
-    let delta = lower_min - s * (m as f32).sqrt();
-    if delta > 0.0 {
-        let lower = mean - err_max - m as f32 * s * s / (2.0 * delta);
-        let gap = upper - lower;
-        if gap <= tolerance {
-            return NodeDistance { d: upper, slot: best_slot, err: gap.max(0.0) };
+        let delta = lower_min - r * s;
+        if delta > 0.0 {
+            let mean = sum / offsets.len() as f32;
+            lower = lower.max(mean - r * r * s * s / (2.0 * delta));
+        }
+    };
+    let unit = |a: usize, sign: i32| {
+        let mut o = [0; 3];
+        o[a] = sign;
+        o
+    };
+    // Along each split axis (distance s).
+    let along: Vec<[i32; 3]> = axes.iter().flat_map(|&a| [unit(a, -1), unit(a, 1)]).collect();
+    stencil(&along, 1.0);
+    // Diagonals within each pair of split axes (distance s √2).
+    for (x, &a) in axes.iter().enumerate() {
+        for &b in &axes[x + 1..] {
+            let diag: Vec<[i32; 3]> = [(-1, -1), (-1, 1), (1, -1), (1, 1)]
+                .iter()
+                .map(|&(u, v)| {
+                    let mut o = [0; 3];
+                    o[a] = u;
+                    o[b] = v;
+                    o
+                })
+                .collect();
+            stencil(&diag, std::f32::consts::SQRT_2);
         }
     }
-    let (slot, d) = closest(bvh, p, Some(best_slot));
-    NodeDistance { d, slot, err: 0.0 }
+    // The corners of the coarser cell, for a cell centre (distance s √3).
+    if axes.len() == 3 {
+        let corners: Vec<[i32; 3]> = (0..8)
+            .map(|c| {
+                [
+                    if c & 1 == 0 { -1 } else { 1 },
+                    if c & 2 == 0 { -1 } else { 1 },
+                    if c & 4 == 0 { -1 } else { 1 },
+                ]
+            })
+            .collect();
+        stencil(&corners, 3f32.sqrt());
+    }
+    let upper = best_d2.sqrt();
+    let gap = upper - lower;
+    if gap <= tolerance {
+        return NodeDistance { d: upper, slot: best_slot, err: gap.max(0.0) };
+    }
+    closest(bvh, p, Some(best_slot), search)
 }
 
 /// The closest triangle slot to `p` and its distance, starting from the bound that `hint`
 /// (a nearby node's closest triangle) gives.
 #[inline]
-fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>) -> (u32, f32) {
-    if let Some(h) = hint {
+fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>, search: Search) -> NodeDistance {
+    let (slot, d) = if let Some(h) = hint {
         let bound = bvh.slot_distance_squared(p, h).sqrt();
-        match bvh.closest_slot(p, bound, 0.0, 0.0) {
+        match bvh.closest_slot(p, bound, search.slack, search.band) {
             Some((s, d2)) => (s, d2.sqrt()),
             None => (h, bound),
         }
     } else {
-        let (s, d2) = bvh.closest_slot(p, f32::INFINITY, 0.0, 0.0).expect("mesh has triangles");
+        let found = bvh.closest_slot(p, f32::INFINITY, search.slack, search.band);
+        let (s, d2) = found.expect("mesh has triangles");
         (s, d2.sqrt())
-    }
+    };
+    NodeDistance { d, slot, err: if d > search.band { search.slack } else { 0.0 } }
+}
+
+/// How closely the distance searches work: exact up to `band`, within `slack` beyond it.
+#[derive(Clone, Copy, Debug)]
+struct Search {
+    slack: f32,
+    band: f32,
 }
 
 /// True when every edge of the welded mesh is traversed as often in each direction, i.e. the
@@ -533,17 +723,12 @@ fn is_closed(mesh: &TriMesh) -> bool {
     edges.chunk_by(|a, b| a.0 == b.0).all(|run| run.iter().map(|e| e.1).sum::<i32>() == 0)
 }
 
-/// Inside flags for a closed mesh by component propagation (see the module docs).
-fn inside_closed(
-    mesh: &TriMesh,
-    dist: &[f32],
-    err: &[f32],
-    origin: Vec3,
-    cell: f32,
-    dims: [u32; 3],
-) -> Vec<bool> {
+/// Components of nodes joined by overlapping surface-free balls (see the module docs): for
+/// every node its component's root, and for every root its node with the largest radius.
+/// `radius` holds lower bounds of each node's distance to the surface.
+fn components(radius: &[f32], cell: f32, dims: [u32; 3]) -> (Vec<u32>, Vec<(u32, u32)>) {
     let [nx, ny, nz] = dims.map(|d| d as usize);
-    let n = dist.len();
+    let n = radius.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
     fn find(parent: &mut [u32], mut a: u32) -> u32 {
         while parent[a as usize] != a {
@@ -553,9 +738,8 @@ fn inside_closed(
         }
         a
     }
-    // Overlapping balls (radii: lower bounds of the distances), with a margin far above f32
-    // rounding of the distances.
-    let joined = |a: usize, b: usize| (dist[a] - err[a]) + (dist[b] - err[b]) > cell * (1.0 + 1e-4);
+    // Overlapping balls, with a margin far above f32 rounding of the distances.
+    let joined = |a: usize, b: usize| radius[a] + radius[b] > cell * (1.0 + 1e-4);
     let union = |parent: &mut Vec<u32>, a: usize, b: usize| {
         let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
         if ra != rb {
@@ -580,28 +764,141 @@ fn inside_closed(
             }
         }
     }
-    // One representative per component: its node farthest from the surface.
     let mut root_of = vec![0u32; n];
     let mut rep: Vec<u32> = vec![u32::MAX; n];
     for a in 0..n {
         let r = find(&mut parent, a as u32);
         root_of[a] = r;
         let best = &mut rep[r as usize];
-        if *best == u32::MAX || dist[a] > dist[*best as usize] {
+        if *best == u32::MAX || radius[a] > radius[*best as usize] {
             *best = a as u32;
         }
     }
-    let roots: Vec<u32> = (0..n as u32).filter(|&r| rep[r as usize] != u32::MAX).collect();
+    let reps = (0..n as u32).filter(|&r| rep[r as usize] != u32::MAX).map(|r| (r, rep[r as usize])).collect();
+    (root_of, reps)
+}
+
+/// Inside flags for a closed mesh: one winding number per component, at its representative.
+fn inside_closed(
+    bvh: &Bvh,
+    dist: &[f32],
+    err: &[f32],
+    origin: Vec3,
+    cell: f32,
+    dims: [u32; 3],
+    threads: usize,
+) -> Vec<bool> {
+    let radius: Vec<f32> = dist.iter().zip(err).map(|(d, e)| d - e).collect();
+    let (root_of, reps) = components(&radius, cell, dims);
     let points: Vec<Vec3> =
-        roots.iter().map(|&r| node_position(origin, cell, dims, rep[r as usize] as usize)).collect();
-    let wn = WindingNumber::new(mesh);
-    if std::env::var("SDF_T").is_ok() { eprintln!("components {}", points.len()); }
-    let w = wn.query_many(&points);
-    let mut inside_root = vec![false; n];
-    for (&r, w) in roots.iter().zip(w) {
-        inside_root[r as usize] = w > 0.5;
+        reps.iter().map(|&(_, r)| node_position(origin, cell, dims, r as usize)).collect();
+    let wn = WindingNumber::from_bvh(bvh, WindingNumber::DEFAULT_BETA);
+    let w = wn.query_many_with_threads(&points, threads);
+    let mut inside_root = vec![false; dist.len()];
+    for (&(root, _), w) in reps.iter().zip(w) {
+        inside_root[root as usize] = w > 0.5;
     }
     root_of.iter().map(|&r| inside_root[r as usize]).collect()
+}
+
+/// Inside flags for a mesh with holes whose capped version is closed.
+///
+/// Write the open mesh's winding number as `w = w_capped - w_cap`, with `w_cap` that of the cap
+/// fans alone. `w_capped` is an integer, constant on components of space off the capped
+/// surface, so it is found per component as for a closed mesh (balls now avoid the caps too,
+/// using a bounding sphere of every cap triangle). A cap loop whose fan fits in a ball of radius
+/// `R` about its apex subtends at most `2π (1 - √(1 - R²/D²))` from distance `D > R`. Where these
+/// bounds sum to less than one half, `|w_cap| < 1/2`, so `w > 1/2` exactly when `w_capped ≥ 1`.
+/// Elsewhere, near a hole, `w_cap` is evaluated. Nodes in components that hug the surface (no
+/// ball as large as a cell) take the open mesh's winding number directly.
+#[allow(clippy::too_many_arguments)]
+fn inside_open(
+    mesh: &TriMesh,
+    capped: &TriMesh,
+    bvh: &Bvh,
+    dist: &[f32],
+    err: &[f32],
+    origin: Vec3,
+    cell: f32,
+    dims: [u32; 3],
+    threads: usize,
+) -> Vec<bool> {
+    let n = dist.len();
+    let caps = &capped.triangles[mesh.num_triangles()..];
+    // Bounding spheres of the cap triangles, and of each loop's fan (about its apex, the third
+    // corner that `TriMesh::capped` gives every fan triangle).
+    let spheres: Vec<(Vec3, f32)> = caps
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| capped.positions[i as usize]);
+            let g = (a + b + c) / 3.0;
+            (g, (a - g).length().max((b - g).length()).max((c - g).length()))
+        })
+        .collect();
+    let mut loops: Vec<(u32, f32)> = Vec::new();
+    for t in caps {
+        let apex = t[2];
+        let reach = capped.positions[t[0] as usize]
+            .distance(capped.positions[apex as usize])
+            .max(capped.positions[t[1] as usize].distance(capped.positions[apex as usize]));
+        match loops.iter_mut().find(|l| l.0 == apex) {
+            Some(l) => l.1 = l.1.max(reach),
+            None => loops.push((apex, reach)),
+        }
+    }
+    let position = |a: usize| node_position(origin, cell, dims, a);
+    let radius: Vec<f32> = (0..n)
+        .map(|a| {
+            let p = position(a);
+            let to_caps = spheres.iter().map(|&(g, r)| (p - g).length() - r).fold(f32::INFINITY, f32::min);
+            (dist[a] - err[a]).min(to_caps.max(0.0))
+        })
+        .collect();
+    let (root_of, reps) = components(&radius, cell, dims);
+    // Components with a real ball: the capped winding number (an integer) at the representative.
+    let big: Vec<(u32, u32)> = reps.iter().copied().filter(|&(_, r)| radius[r as usize] >= cell).collect();
+    let wn_capped = WindingNumber::new(capped);
+    let w_big = wn_capped.query_many_with_threads(
+        &big.iter().map(|&(_, r)| position(r as usize)).collect::<Vec<_>>(),
+        threads,
+    );
+    let mut capped_root = vec![None; n];
+    for (&(root, _), w) in big.iter().zip(w_big) {
+        capped_root[root as usize] = Some(w.round());
+    }
+    // Nodes that need a winding number of their own: near the surface, or near a hole.
+    let near_hole = |p: Vec3| {
+        let bound: f32 = loops
+            .iter()
+            .map(|&(apex, r)| {
+                let d = p.distance(capped.positions[apex as usize]);
+                if d <= r { 1.0 } else { 0.5 * (1.0 - (1.0 - (r / d).powi(2)).sqrt()) }
+            })
+            .sum();
+        bound >= 0.5 - 1e-3
+    };
+    let mut inside = vec![false; n];
+    let (mut direct, mut holes) = (Vec::new(), Vec::new());
+    for a in 0..n {
+        match capped_root[root_of[a] as usize] {
+            None => direct.push(a),
+            Some(k) if near_hole(position(a)) => holes.push((a, k)),
+            Some(k) => inside[a] = k >= 1.0,
+        }
+    }
+    let wn = WindingNumber::from_bvh(bvh, WindingNumber::DEFAULT_BETA);
+    let w = wn.query_many_with_threads(&direct.iter().map(|&a| position(a)).collect::<Vec<_>>(), threads);
+    for (&a, w) in direct.iter().zip(w) {
+        inside[a] = w > 0.5;
+    }
+    let cap_mesh = TriMesh::new(capped.positions.clone(), caps.to_vec());
+    let wn_cap = WindingNumber::new(&cap_mesh);
+    let w =
+        wn_cap.query_many_with_threads(&holes.iter().map(|&(a, _)| position(a)).collect::<Vec<_>>(), threads);
+    for (&(a, k), w_cap) in holes.iter().zip(w) {
+        inside[a] = k - w_cap > 0.5;
+    }
+    inside
 }
 
 #[cfg(test)]
@@ -646,9 +943,33 @@ mod tests {
     #[test]
     fn sphere_grid_matches_the_analytic_distance() {
         let r = 0.05;
-        let sphere = TriMesh::icosphere(Vec3::ZERO, r, 4);
+        // Level 5: 20,480 faces, several per cell, so every stage of the build is exercised.
+        let sphere = TriMesh::icosphere(Vec3::ZERO, r, 5);
         let g = SdfGrid::build(&sphere, SdfGridOptions::default()).unwrap();
         let h = g.cell_size();
+        // Node values against exact point queries: the right sign, never below the distance,
+        // exact within BAND_CELLS of the surface and at most CERTIFY_TOLERANCE cells above it
+        // elsewhere. `excess` is the largest excess actually found.
+        let bvh = MeshBvh::new(&sphere).unwrap();
+        let mut excess = 0.0_f32;
+        for n in 0..g.values().len() {
+            let p = node_position(g.origin, g.cell, g.dims, n);
+            let d = bvh.closest_point(p).distance;
+            let v = g.values()[n];
+            // The inscribed icosphere lies within 1.5e-5 below the sphere.
+            if (p.length() - r).abs() > 2e-5 {
+                assert_eq!(v < 0.0, p.length() < r, "sign of node {n} at {p}");
+            }
+            assert!(
+                v.abs() >= d - 1e-6 && v.abs() <= d + CERTIFY_TOLERANCE * h + 1e-6,
+                "node {n} at {p}: {v} vs {d}"
+            );
+            if d < BAND_CELLS * h {
+                assert!((v.abs() - d).abs() < 1e-6, "exact near the surface: node {n} at {p}: {v} vs {d}");
+            }
+            excess = excess.max(v.abs() - d);
+        }
+        eprintln!("largest node excess: {:.3} cells", excess / h);
         let mut rng = Rng::new(9);
         let mut worst = 0.0_f32;
         for _ in 0..5000 {
@@ -656,41 +977,36 @@ mod tests {
             let exact = p.length() - r;
             let err = (g.value(p) - exact).abs();
             // |p| - r has Hessian norm 1/|p|, so trilinear interpolation is within about
-            // 3 h² / (8 |p|) of it; the level-4 icosphere is inscribed within 5e-5 of the
-            // sphere. At the centre, where the distance has its cone-shaped kink, allow the
-            // kink's √3/2 h instead.
-            let tol = if p.length() > 2.0 * h { 3.0 * h * h / (8.0 * (p.length() - h)) + 6e-5 } else { h };
+            // 3 h² / (8 |p|) of it; the level-5 icosphere is inscribed within 1.5e-5 of the
+            // sphere; node values may exceed the exact distance by `excess`. At the centre, where
+            // the distance has its cone-shaped kink, allow the kink's √3/2 h instead.
+            let tol =
+                if p.length() > 2.0 * h { 3.0 * h * h / (8.0 * (p.length() - h)) + 2e-5 + excess } else { h };
             assert!(err <= tol, "{p}: grid {} vs exact {exact} (tol {tol})", g.value(p));
             if p.length() > 2.0 * h {
                 worst = worst.max(err);
             }
         }
-        // Node values: the distance to the icosphere itself, exact near the surface and at most
-        // CERTIFY_TOLERANCE cells too large farther out.
-        let bvh = MeshBvh::new(&sphere).unwrap();
-        for n in (0..g.values().len()).step_by(7) {
-            let p = node_position(g.origin, g.cell, g.dims, n);
-            let d = bvh.closest_point(p).distance;
-            let v = g.values()[n];
-            assert_eq!(v < 0.0, p.length() < r - 1e-4, "sign of node {n} at {p}");
-            assert!(v.abs() >= d - 1e-6 && v.abs() <= d + CERTIFY_TOLERANCE * h + 1e-6, "node {n} at {p}: {v} vs {d}");
-            if d < 2.0 * h {
-                assert!((v.abs() - d).abs() < 1e-6, "exact near the surface: node {n} at {p}: {v} vs {d}");
-            }
-        }
+        eprintln!("worst interpolation error: {:.3} cells", worst / h);
         assert!(worst < 0.1 * h, "worst interpolation error {worst} vs cell {h}");
     }
 
     #[test]
     fn gradient_is_that_of_the_interpolant() {
-        let g = SdfGrid::build(&asset("pybullet_objects/mug_capped.obj"), SdfGridOptions { resolution: 32, padding: 0.25 }).unwrap();
+        let g = SdfGrid::build(
+            &asset("pybullet_objects/mug_capped.obj"),
+            SdfGridOptions { resolution: 32, padding: 0.25 },
+        )
+        .unwrap();
         let h = g.cell_size();
         let mut rng = Rng::new(2);
         for _ in 0..2000 {
             let p = random_in(&mut rng, &g.bounds());
             // Central differences within one cell: keep p ± e off the cell faces.
             let u = (p - g.bounds().min) / h;
-            if (u - u.floor()).cmplt(Vec3::splat(0.01)).any() || (u - u.floor()).cmpgt(Vec3::splat(0.99)).any() {
+            if (u - u.floor()).cmplt(Vec3::splat(0.01)).any()
+                || (u - u.floor()).cmpgt(Vec3::splat(0.99)).any()
+            {
                 continue;
             }
             let e = 1e-3 * h;
@@ -724,10 +1040,12 @@ mod tests {
             }
             checked += 1;
             let z = g.scaled_value_and_gradient(p, s);
-            // The scaled sphere of radius s r, within the grid's tolerance scaled by s.
+            // The scaled sphere of radius s r, within the grid's tolerance scaled by s (node
+            // values beyond the band may exceed the distance by up to half a cell; measured a
+            // few hundredths of a cell here).
             if p.length() > 2.0 * s * h {
                 let exact = p.length() - s * r;
-                let tol = s * (3.0 * h * h / (8.0 * (q.length() - h)) + 6e-5);
+                let tol = s * (3.0 * h * h / (8.0 * (q.length() - h)) + 6e-5 + 0.05 * h);
                 assert!((z.value - exact).abs() <= tol, "{p}: {} vs {exact}", z.value);
             }
             // Finite differences in p (staying in the same cell of the unscaled grid) and in s.
@@ -784,6 +1102,8 @@ mod tests {
         ];
         for (name, mesh) in meshes {
             assert_eq!(is_closed(&mesh), !name.contains("open"), "{name}");
+            // Open meshes here take the capped route (their caps close them).
+            assert!(is_closed(&mesh.capped()), "{name}");
             let g = SdfGrid::build(&mesh, SdfGridOptions { resolution: 24, padding: 0.25 }).unwrap();
             let exact = MeshSdf::new(&mesh).unwrap();
             let mut flips = 0;
@@ -803,11 +1123,12 @@ mod tests {
 
     #[test]
     fn build_is_independent_of_the_thread_count() {
-        let m = asset("pybullet_objects/mug_capped.obj");
-        let o = SdfGridOptions { resolution: 40, padding: 0.25 };
-        let one = SdfGrid::build_with_threads(&m, o, 1).unwrap();
-        for t in [2, 3] {
-            assert_eq!(one, SdfGrid::build_with_threads(&m, o, t).unwrap());
+        for m in [asset("pybullet_objects/mug_capped.obj"), asset("pybullet_objects/mug.obj")] {
+            let o = SdfGridOptions { resolution: 40, padding: 0.25 };
+            let one = SdfGrid::build_with_threads(&m, o, 1).unwrap();
+            for t in [2, 3] {
+                assert_eq!(one, SdfGrid::build_with_threads(&m, o, t).unwrap());
+            }
         }
     }
 

@@ -25,9 +25,10 @@
 //! with `u_k = Σ_i T_iik`, `v_i = Σ_j T_ijj`; each node stores these as polynomial coefficients in
 //! `r` (23 floats). The neglected remainder falls off as `(R/|r|)³` relative to the dipole term.
 //!
-//! The hierarchy is [`super::bvh::Bvh`] (median splits on triangle centroids, at most 4 triangles
-//! per leaf). Each node also stores the radius `R` of a ball about `c` holding its triangles. A
-//! query descends from the root and uses a node's expansion as soon as `|q - c| > β R`. In a leaf
+//! The hierarchy is a bounding-volume hierarchy (median splits on triangle centroids, at most 4
+//! triangles per leaf). Each node also stores the radius `R` of a ball about `c` holding its
+//! triangles. A query descends from the root and uses a node's expansion as soon as
+//! `|q - c| > β R`. In a leaf
 //! that is too close, each triangle uses its own expansion (about its centroid, where `M`
 //! vanishes) when `q` is beyond `β` times the triangle's radius, and the exact solid angle
 //! ([`triangle_winding`], f64) otherwise. Values are accumulated in f64. Node data are stored
@@ -43,14 +44,14 @@
 //! | soccer ball (9k)        | 8.1e-4 / 4.1e-3   | 2.9e-4 / 1.7e-3     | 1.1e-4 / 7.2e-4   |
 //! | icosphere, level 5 (20k)| 8.6e-4 / 6.4e-3   | 3.0e-4 / 2.1e-3     | 1.2e-4 / 9.3e-4   |
 //!
-//! The largest errors come from big clusters seen from about `2R`, not from points near the
-//! surface, because the near field is exact. So [`WindingNumber::DEFAULT_BETA`] is 3, which
+//! The largest errors come from big clusters seen from just beyond `β R`, often far from the
+//! surface; being near the surface does not make it worse, because the near field is exact. So [`WindingNumber::DEFAULT_BETA`] is 3, which
 //! keeps the error within 1e-3. Larger `β` is more accurate and slower, and `β = ∞` gives the
 //! exact sum. Throughput is in `benches/geometry.rs`.
 
 use glam::{DMat3, DVec3, Vec3};
 
-use super::bvh::{Bvh, STACK};
+use super::bvh::{Bvh, STACK, Split};
 use super::mesh::TriMesh;
 
 /// Solid angle of triangle `(a, b, c)` seen from `p`, divided by 4π (Van Oosterom & Strackee 1983).
@@ -134,8 +135,12 @@ impl WindingNumber {
     /// points farther than `beta` times its radius from its centre. Values below 1 are raised to
     /// 1 (the expansion diverges inside the ball); `f32::INFINITY` gives the exact sum.
     pub fn with_accuracy(mesh: &TriMesh, beta: f32) -> Self {
+        Self::from_bvh(&Bvh::build(mesh, LEAF_SIZE, Split::Median), beta)
+    }
+
+    /// Builds the expansions over an existing hierarchy of the mesh's triangles.
+    pub(crate) fn from_bvh(bvh: &Bvh, beta: f32) -> Self {
         let beta = if beta.is_nan() { Self::DEFAULT_BETA } else { beta.max(1.0) };
-        let bvh = Bvh::build(mesh, LEAF_SIZE);
         // Per slot: area vector A n (half the cross product) and centroid, in f64.
         let tri: Vec<(DVec3, DVec3, f64)> = bvh
             .corners
@@ -174,9 +179,7 @@ impl WindingNumber {
                 // M = Σ (A n) ⊗ (c_t - c): column j holds (A n) (c_t - c)_j.
                 let mut cols = [DVec3::ZERO; 3];
                 let mut third = [DMat3::ZERO; 3];
-                for (&(an, ct, _), corners) in
-                    run.iter().zip(&bvh.corners[lo as usize..hi as usize])
-                {
+                for (&(an, ct, _), corners) in run.iter().zip(&bvh.corners[lo as usize..hi as usize]) {
                     let d = ct - center;
                     cols[0] += an * d.x;
                     cols[1] += an * d.y;
@@ -229,7 +232,7 @@ impl WindingNumber {
                 (node, expansion)
             })
             .unzip();
-        Self { nodes, expansions, corners: bvh.corners, beta2: beta * beta }
+        Self { nodes, expansions, corners: bvh.corners.clone(), beta2: beta * beta }
     }
 
     /// The accuracy parameter `β` in use.

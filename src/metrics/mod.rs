@@ -23,7 +23,6 @@ pub mod report;
 pub mod shape;
 pub mod volume;
 
-
 pub use contact::{ContactMetrics, SignedDistanceToMesh, contact_metrics};
 pub use mask::{Mask, MaskError, mask_iou, projected_coverage};
 pub use pose::{mpjpe, pa_mpjpe, similarity_procrustes};

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PipelineConfig {
     pub hands: HandsConfig,
@@ -137,21 +137,6 @@ pub struct RefineConfig {
     pub coarse_w_penetration_late: f64,
     pub coarse_w_contact: f64,
     pub coarse_w_regularisation: f64,
-}
-
-impl Default for PipelineConfig {
-    fn default() -> Self {
-        Self {
-            hands: HandsConfig::default(),
-            amodal: AmodalConfig::default(),
-            scale: ScaleConfig::default(),
-            silhouette: SilhouetteConfig::default(),
-            contact: ContactConfig::default(),
-            pairs: PairsConfig::default(),
-            seat: SeatConfig::default(),
-            refine: RefineConfig::default(),
-        }
-    }
 }
 
 impl Default for HandsConfig {

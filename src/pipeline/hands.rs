@@ -78,6 +78,7 @@ pub fn reprojection_loss_and_grad(
     (loss, grad.rotations[0])
 }
 
+#[expect(clippy::too_many_arguments, reason = "the fit's inputs and its schedule")]
 fn fit_rotation(
     model: &BodyModel,
     pose: &mut BodyPose,

@@ -51,7 +51,7 @@ pub fn metric_scale(
     mesh.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
     let mesh_pts: Vec<DVec3> = mesh.positions.iter().map(|p| p.as_dvec3()).collect();
     let mesh_radius = enclosing_radius(&mesh_pts);
-    if !(mesh_radius > 1e-9) {
+    if mesh_radius.is_nan() || mesh_radius <= 1e-9 {
         return Err(err("the object mesh has no extent (all vertices at one point)".into()));
     }
     let (w, h) = (visible.width, visible.height);
