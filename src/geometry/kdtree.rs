@@ -25,10 +25,9 @@ impl KdTree {
 
     /// Distance from `q` to the nearest point of the set; infinite for an empty set.
     pub fn nearest_distance(&self, q: Vec3) -> f32 {
-        let mut best = f32::INFINITY;
-        let (lo, hi) = self.bounds();
-        self.search(q, 0, self.points.len(), 0, lo, hi, &mut best);
-        best.sqrt()
+        let mut best = Vec::with_capacity(2);
+        self.k_nearest_squared(q, 1, &mut best);
+        best.first().map_or(f32::INFINITY, |d2| d2.sqrt())
     }
 
     /// Squared distances to the `k` nearest points of the set, ascending (fewer when the set is
@@ -36,13 +35,8 @@ impl KdTree {
     pub fn k_nearest_squared(&self, q: Vec3, k: usize, out: &mut Vec<f32>) {
         out.clear();
         if k > 0 {
-            let (lo, hi) = self.bounds();
-            self.search_k(q, 0, self.points.len(), 0, lo, hi, k, out);
+            self.search_k(q, 0, self.points.len(), 0, self.lo, self.hi, k, out);
         }
-    }
-
-    fn bounds(&self) -> (Vec3, Vec3) {
-        (self.lo, self.hi)
     }
 
     /// Squared distance from `q` to the box `[lo, hi]` (0 inside).
@@ -92,29 +86,6 @@ impl KdTree {
         };
         self.search_k(q, n_lo, n_hi, next, n_box.0, n_box.1, k, best);
         self.search_k(q, f_lo, f_hi, next, f_box.0, f_box.1, k, best);
-    }
-
-    /// `best` holds the squared distance.
-    #[expect(clippy::too_many_arguments, reason = "the recursion carries the node's range and box")]
-    fn search(&self, q: Vec3, lo: usize, hi: usize, axis: usize, bmin: Vec3, bmax: Vec3, best: &mut f32) {
-        if lo >= hi || Self::box_distance_squared(q, bmin, bmax) >= *best {
-            return;
-        }
-        let mid = lo + (hi - lo) / 2;
-        let p = self.points[mid];
-        let d2 = (p - q).length_squared();
-        if d2 < *best {
-            *best = d2;
-        }
-        let next = (axis + 1) % 3;
-        let (left, right) = Self::split(bmin, bmax, axis, p[axis]);
-        let ((n_lo, n_hi, n_box), (f_lo, f_hi, f_box)) = if q[axis] < p[axis] {
-            ((lo, mid, left), (mid + 1, hi, right))
-        } else {
-            ((mid + 1, hi, right), (lo, mid, left))
-        };
-        self.search(q, n_lo, n_hi, next, n_box.0, n_box.1, best);
-        self.search(q, f_lo, f_hi, next, f_box.0, f_box.1, best);
     }
 }
 
