@@ -5,10 +5,10 @@ use std::path::Path;
 
 use anyhow::Context as _;
 
-use crate::geometry::save::{write_atomic, write_obj};
+use crate::geometry::save::{GlbPart, write_atomic, write_glb, write_obj};
 use crate::io::SceneBundle;
 use crate::pipeline::run::{load_body_model, run_pipeline};
-use crate::pipeline::{PipelineConfig, StageId};
+use crate::pipeline::{PipelineConfig, Progress, StageId};
 
 /// Marks result files as written by this tool, so a later run may replace them.
 const GENERATOR: &str = "grasphoi";
@@ -36,10 +36,17 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         }
     }
     let start = std::time::Instant::now();
-    let run = run_pipeline(&bundle, &model, &config, to, |stage| {
-        if !json {
-            eprint!("{stage}… ");
-            std::io::stderr().flush().ok();
+    let last = StageId::ALL.iter().position(|s| *s == to).map_or(0, |i| i + 1);
+    let run = run_pipeline(&bundle, &model, &config, to, |p| {
+        if json {
+            return;
+        }
+        match p {
+            Progress::Started(stage) => {
+                eprint!("[{}/{last}] {stage}… ", stage.index() + 1);
+                std::io::stderr().flush().ok();
+            }
+            Progress::Finished(r) => eprintln!("{:.2} s", r.seconds),
         }
     })?;
     if !json {
@@ -75,17 +82,14 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
     let text = serde_json::to_string_pretty(&result)? + "\n";
     write_atomic(&result_path, text.as_bytes())
         .with_context(|| format!("cannot write {}", result_path.display()))?;
-    if let Some(obj) = &run.object_camera {
-        write_obj(obj, &out_dir.join("object.obj"), "grasphoi: placed object, camera space, metres")?;
-    }
-    if let (Some(hands), Some(body)) = (&run.hands, &run.body_mesh) {
-        for h in &hands.hands {
-            let name = match h.side {
-                crate::body::Side::Right => "hand_right.obj",
-                crate::body::Side::Left => "hand_left.obj",
-            };
-            let region = crate::synth::scene::region_submesh(body, &model.hand_region(h.side));
-            write_obj(&region, &out_dir.join(name), "grasphoi: hand region, camera space, metres")?;
+    let written = write_meshes(&run, &model, &out_dir)?;
+    if let Some(a) = &run.amodal {
+        // What an inpainter takes: the square grey-background crop and the region to fill.
+        for (name, result) in [
+            ("amodal_crop.png", a.crop_image.save(out_dir.join("amodal_crop.png"))),
+            ("amodal_crop_mask.png", a.crop_mask.save(out_dir.join("amodal_crop_mask.png"))),
+        ] {
+            result.with_context(|| format!("cannot write {}", out_dir.join(name).display()))?;
         }
     }
     if json {
@@ -101,8 +105,56 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
     for (k, v) in &truth {
         println!("ground truth: {k} = {v}");
     }
-    println!("wrote {}", result_path.display());
+    println!("wrote {} and {} in {}", result_path.display(), written.join(", "), out_dir.display());
     Ok(())
+}
+
+/// Writes `object.obj`, `hand_right.obj` / `hand_left.obj` (hand regions) and `result.glb`
+/// (body, hands, object) in camera space, metres; returns the file names written.
+fn write_meshes(
+    run: &crate::pipeline::PipelineRun,
+    model: &crate::body::BodyModel,
+    out_dir: &Path,
+) -> anyhow::Result<Vec<String>> {
+    let mut written = Vec::new();
+    let mut save_obj = |mesh: &crate::geometry::TriMesh, name: &str, what: &str| -> anyhow::Result<()> {
+        let path = out_dir.join(name);
+        write_obj(mesh, &path, &format!("grasphoi: {what}, camera space, metres"))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        written.push(name.to_owned());
+        Ok(())
+    };
+    let mut regions = Vec::new();
+    if let (Some(hands), Some(body)) = (&run.hands, &run.body_mesh) {
+        for h in &hands.hands {
+            let name = match h.side {
+                crate::body::Side::Right => "hand_right",
+                crate::body::Side::Left => "hand_left",
+            };
+            let region = crate::synth::scene::region_submesh(body, &model.hand_region(h.side));
+            save_obj(&region, &format!("{name}.obj"), "hand region")?;
+            regions.push((name, region));
+        }
+    }
+    if let Some(obj) = &run.object_camera {
+        save_obj(obj, "object.obj", "placed object")?;
+    }
+    let mut parts = Vec::new();
+    if let Some(body) = &run.body_mesh {
+        parts.push(GlbPart { name: "body", mesh: body, colour: [0.8, 0.62, 0.52, 1.0] });
+    }
+    for (name, region) in &regions {
+        parts.push(GlbPart { name, mesh: region, colour: [0.9, 0.55, 0.45, 1.0] });
+    }
+    if let Some(obj) = &run.object_camera {
+        parts.push(GlbPart { name: "object", mesh: obj, colour: [0.3, 0.55, 0.8, 1.0] });
+    }
+    if !parts.is_empty() {
+        let path = out_dir.join("result.glb");
+        write_glb(&parts, &path).with_context(|| format!("cannot write {}", path.display()))?;
+        written.push("result.glb".to_owned());
+    }
+    Ok(written)
 }
 
 fn summary(stage: StageId, v: &serde_json::Value) -> String {

@@ -3,7 +3,7 @@
 //! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
 //! - [`kdtree`]: a static 3-D kd-tree: nearest and k-nearest distances between point sets.
 //! - [`load`]: GLB/glTF and OBJ loaders.
-//! - [`save`]: OBJ writer and atomic file writes.
+//! - [`save`]: OBJ and binary glTF writers and atomic file writes.
 //! - [`sample`]: area-uniform, seeded surface sampling.
 //! - [`query`]: BVH queries through parry3d: closest point on a mesh, all hits along a ray.
 //! - [`winding`]: generalized winding numbers, exact and hierarchical.

@@ -27,6 +27,14 @@
 //! `r_c` (a superset of the triangle dilated by `r_c`, inside its dilated bounding box). A first,
 //! exponential-free pass sets `P = 0` at pixels deeper than `r_c` inside any face; the pixel
 //! kernels skip chunks of such pixels (exactly: there the factor is 0 anyway).
+//! A second pass does the same over the union's interior (pixels whose whole window of
+//! `⌈r_c⌉ + 2` pixels all round is covered by pixel centres inside faces), which also removes the
+//! small dips of `Ŝ` along interior seams, and faces lying wholly in it are skipped; see
+//! `SoftRasterizer::saturate_union`. Only the soft band along the outline is computed face by face.
+//!
+//! The face loops of a rendering and of its backward pass split the faces over two threads once
+//! there are [`PARALLEL_MIN_FACES`] of them (the factors of `P` commute; each thread keeps its own
+//! copy of `P` or of the vertex gradients, merged after), so results do not depend on timing.
 //!
 //! Kernels: the per-pixel work (squared distance to the nearest of the three segments, `D̃`, and in
 //! the backward pass the gradient sums) is branch-free over chunks of pixels so that it vectorises,
@@ -40,8 +48,8 @@
 //! outside the crop counting as `H = 0`. For a hard silhouette this is exactly the inner-boundary
 //! indicator; it is continuous, and differentiable except where the minimising neighbour changes
 //! (the argmin carries the gradient). The window is chosen for two reasons. Where two front faces
-//! share an edge each gives `D = ½` on it, so `Ŝ` dips along interior edges (to ≥ 0.94 on a closed
-//! mesh, whose back faces cover the dip): `4Ŝ(1 − Ŝ)` would light those seams up over the whole
+//! share an edge each gives `D = ½` on it, so `Ŝ` dips along interior edges near the outline (to
+//! ≥ 0.94 on a closed mesh, whose back faces cover the dip; deeper inside the union is saturated): `4Ŝ(1 − Ŝ)` would light those seams up over the whole
 //! interior, while `h` maps them to exactly 1. And on the outline itself at least two faces meet
 //! (a front and a back one), so there `Ŝ ≈ 1 − ¼ = 0.75` rather than ½; a window centred near 0.75
 //! puts `C_m`'s inner boundary on the pixels inside the true outline, like the target's `C_a`.
@@ -63,6 +71,10 @@ use crate::raster::Mask;
 
 /// Cut-off of a face's soft coverage: pixels where `D_f < τ` are not touched.
 pub const CUTOFF: f64 = 1e-4;
+
+/// With at least this many faces to draw, the face loops of a rendering and of its backward pass
+/// run on two threads (half of the faces each); below it a thread costs more than it saves.
+pub const PARALLEL_MIN_FACES: usize = 256;
 
 /// Default `σ` of [`SoftRasterParams`], squared pixels.
 pub const DEFAULT_SIGMA_PX2: f64 = 0.5;
@@ -292,6 +304,8 @@ pub trait Real:
     + std::ops::Div<Output = Self>
     + std::ops::Neg<Output = Self>
     + sealed::Sealed
+    + Send
+    + Sync
     + 'static
 {
     const ZERO: Self;
@@ -425,6 +439,9 @@ struct FaceSetup {
     /// No interior (zero area or a zero-length edge): every point counts as outside, and only the
     /// distances to its segments matter.
     degenerate: bool,
+    /// Every pixel the face touches lies in the saturated interior of the union (see
+    /// [`SoftRasterizer::saturate_union`]): the pixel loops skip it.
+    interior: bool,
     /// Inclusive pixel row range and the dilated x extent.
     j0: i32,
     j1: i32,
@@ -668,6 +685,8 @@ pub struct SoftRasterizer<T: Real = f64> {
     u_max: f64,
     /// `P(p) = Π_f (1 − D̃_f(p))`.
     transmittance: Vec<T>,
+    /// The second thread's share of `P` (see [`PARALLEL_MIN_FACES`]).
+    transmittance_b: Vec<T>,
     silhouette: Vec<f64>,
     contour: Vec<f64>,
     /// `H(Ŝ)` and `H'(Ŝ)` per pixel.
@@ -683,6 +702,12 @@ pub struct SoftRasterizer<T: Real = f64> {
     screen: Vec<DVec2>,
     valid: Vec<bool>,
     faces: Vec<FaceSetup>,
+    /// Hard coverage of pixel centres by the union of faces, then the union's eroded interior
+    /// (scratch of [`Self::saturate_union`]).
+    covered: Vec<u8>,
+    deep: Vec<u8>,
+    /// Summed-area table of pixels outside the eroded interior, `(w + 1) × (h + 1)`.
+    shallow_sum: Vec<u32>,
 }
 
 impl<T: Real> SoftRasterizer<T> {
@@ -711,6 +736,7 @@ impl<T: Real> SoftRasterizer<T> {
             inv_sigma: 1.0 / params.sigma_px2,
             u_max: u_c + 1.0,
             transmittance: vec![T::ONE; n],
+            transmittance_b: Vec::new(),
             silhouette: vec![0.0; n],
             contour: vec![0.0; n],
             sharp: vec![(0.0, 0.0); n],
@@ -721,6 +747,9 @@ impl<T: Real> SoftRasterizer<T> {
             screen: Vec::new(),
             valid: Vec::new(),
             faces: Vec::new(),
+            covered: vec![0; n],
+            deep: vec![0; n],
+            shallow_sum: vec![0; (camera.width as usize + 1) * (camera.height as usize + 1)],
         })
     }
 
@@ -788,15 +817,46 @@ impl<T: Real> SoftRasterizer<T> {
 
         self.transmittance.fill(T::ONE);
         self.saturate_interiors();
+        self.saturate_union();
         let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
-        for f in &self.faces {
-            forward_face(f, &kc, self.r_c, self.camera.width, &mut self.transmittance);
+        let (r_c, width) = (self.r_c, self.camera.width);
+        let active: Vec<&FaceSetup> = self.faces.iter().filter(|f| !f.interior).collect();
+        if active.len() < PARALLEL_MIN_FACES {
+            for f in &active {
+                forward_face(f, &kc, r_c, width, &mut self.transmittance);
+            }
+        } else {
+            // Two threads, each multiplying half of the faces into its own copy of P; the
+            // factors commute, so the product of the two copies is the same rendering.
+            let (first, second) = active.split_at(active.len() / 2);
+            self.transmittance_b.clone_from(&self.transmittance);
+            let (a, b) = (&mut self.transmittance, &mut self.transmittance_b);
+            std::thread::scope(|scope| {
+                scope.spawn(|| {
+                    for f in second {
+                        forward_face(f, &kc, r_c, width, b);
+                    }
+                });
+                for f in first {
+                    forward_face(f, &kc, r_c, width, a);
+                }
+            });
+            for (p, &q) in self.transmittance.iter_mut().zip(&self.transmittance_b) {
+                *p = *p * q;
+            }
         }
         for (((s, h), &p), c) in
             self.silhouette.iter_mut().zip(&mut self.sharp).zip(&self.transmittance).zip(&mut self.contour)
         {
-            *s = 1.0 - p.to_f64();
-            *h = sharpen(*s);
+            // Most pixels are saturated (P = 0) or untouched (P = 1).
+            (*s, *h) = if p == T::ZERO {
+                (1.0, (1.0, 0.0))
+            } else if p == T::ONE {
+                (0.0, (0.0, 0.0))
+            } else {
+                let v = 1.0 - p.to_f64();
+                (v, sharpen(v))
+            };
             *c = 0.0;
         }
         self.inner_boundary();
@@ -845,13 +905,30 @@ impl<T: Real> SoftRasterizer<T> {
         }
         let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
         let scale = T::from_f64(-2.0 * self.inv_sigma / (1.0 - 2.0 * CUTOFF));
-        for f in &self.faces {
-            let acc = backward_face(f, &kc, scale, self.r_c, self.camera.width, &self.d_kernel);
-            // ∂L/∂a_k = Σ c (q − c_k)(1 − t) and ∂L/∂a_{k+1} = Σ c (q − c_k) t, q − c_k = e n + σ t̂.
-            for k in 0..3 {
-                let [a0, a1, a2, a3] = acc[k].map(|lanes| lanes.iter().map(|v| v.to_f64()).sum::<f64>());
-                grad_screen[f.v[k] as usize] += f.n[k] * a0 + f.t[k] * a2;
-                grad_screen[f.v[(k + 1) % 3] as usize] += f.n[k] * a1 + f.t[k] * a3;
+        let (r_c, width, g_all) = (self.r_c, self.camera.width, &self.d_kernel);
+        let accumulate = |faces: &[&FaceSetup], grad: &mut [DVec2]| {
+            for f in faces {
+                let acc = backward_face(f, &kc, scale, r_c, width, g_all);
+                // ∂L/∂a_k = Σ c (q − c_k)(1 − t), ∂L/∂a_{k+1} = Σ c (q − c_k) t, q − c_k = e n + σ t̂.
+                for k in 0..3 {
+                    let [a0, a1, a2, a3] = acc[k].map(|lanes| lanes.iter().map(|v| v.to_f64()).sum::<f64>());
+                    grad[f.v[k] as usize] += f.n[k] * a0 + f.t[k] * a2;
+                    grad[f.v[(k + 1) % 3] as usize] += f.n[k] * a1 + f.t[k] * a3;
+                }
+            }
+        };
+        let active: Vec<&FaceSetup> = self.faces.iter().filter(|f| !f.interior).collect();
+        if active.len() < PARALLEL_MIN_FACES {
+            accumulate(&active, grad_screen);
+        } else {
+            let (first, second) = active.split_at(active.len() / 2);
+            let mut other = vec![DVec2::ZERO; grad_screen.len()];
+            std::thread::scope(|scope| {
+                scope.spawn(|| accumulate(second, &mut other));
+                accumulate(first, grad_screen);
+            });
+            for (g, o) in grad_screen.iter_mut().zip(other) {
+                *g += o;
             }
         }
         Ok(())
@@ -926,6 +1003,7 @@ impl<T: Real> SoftRasterizer<T> {
             inv_len: [0.0; 3],
             inv_nx: [0.0; 3],
             degenerate: area2.is_nan() || area2.abs() <= 1e-12,
+            interior: false,
             j0,
             j1,
             x_lo,
@@ -988,6 +1066,89 @@ impl<T: Real> SoftRasterizer<T> {
         }
     }
 
+    /// Saturates the union's interior: pixels whose whole `(2h + 1)²` window, `h = ⌈r_c⌉ + 2`,
+    /// has its pixel centres inside some face get `P = 0` (`Ŝ = 1`), and faces whose dilated
+    /// footprint lies entirely in that region are skipped by the pixel loops.
+    ///
+    /// This is the one place the rendering departs from the plain product of the module docs:
+    /// deep inside the union, `Π_f (1 − D̃_f)` is not exactly zero along the seams between
+    /// adjacent faces (each gives `D = ½` on a shared edge, so `Ŝ` dips to ≥ 0.94 there), and
+    /// those dips carry gradients that only jiggle interior edges. Forcing the interior to 1
+    /// removes them and leaves the soft band along the outline, where the losses live, exact:
+    /// every pixel within `h − 1` pixels of an uncovered centre is still computed face by face.
+    /// With many small faces this removes most face–pixel pairs (each face otherwise touches a
+    /// footprint dilated by `r_c` all around, mostly over its neighbours' interiors). The region is
+    /// piecewise constant in the vertex positions, so the gradient of what is rendered stays exact
+    /// away from the (measure-zero) configurations where a pixel centre crosses an edge.
+    fn saturate_union(&mut self) {
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
+        self.covered.fill(0);
+        for f in self.faces.iter().filter(|f| !f.degenerate) {
+            for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                // n · (q − a) ≥ 0 on all three edges: the centre is inside the triangle.
+                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+                let mut empty = false;
+                for k in 0..3 {
+                    let nx = f.n[k].x;
+                    let rhs = -f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
+                    if nx > 1e-12 {
+                        lo = lo.max(rhs * f.inv_nx[k]);
+                    } else if nx < -1e-12 {
+                        hi = hi.min(rhs * f.inv_nx[k]);
+                    } else if rhs > 0.0 {
+                        empty = true;
+                    }
+                }
+                if empty || hi < lo {
+                    continue;
+                }
+                let i0 = ceil_i32(lo.max(-1.0) - 0.5).max(0);
+                let i1 = floor_i32(hi.min(w as f64 + 1.0) - 0.5).min(w as i32 - 1);
+                if i1 >= i0 {
+                    let row = j as usize * w;
+                    self.covered[row + i0 as usize..=row + i1 as usize].fill(1);
+                }
+            }
+        }
+        // Erode by a (2r + 1)² square, separably: rows into `deep`, then columns back into
+        // `covered`; outside the crop counts as uncovered.
+        let r = self.r_c.ceil() as usize + 2;
+        erode_rows(&self.covered, &mut self.deep, w, h, r);
+        erode_columns(&self.deep, &mut self.covered, w, h, r);
+        let eroded = &self.covered;
+        // Summed-area table of the pixels outside the eroded interior.
+        let sw = w + 1;
+        self.shallow_sum[..sw].fill(0);
+        for j in 0..h {
+            let mut run = 0u32;
+            self.shallow_sum[(j + 1) * sw] = 0;
+            for i in 0..w {
+                run += u32::from(eroded[j * w + i] == 0);
+                self.shallow_sum[(j + 1) * sw + i + 1] = self.shallow_sum[j * sw + i + 1] + run;
+            }
+        }
+        for (p, &e) in self.transmittance.iter_mut().zip(eroded) {
+            if e != 0 {
+                *p = T::ZERO;
+            }
+        }
+        let (wf, hf) = (w as f64, h as f64);
+        let sum = &self.shallow_sum;
+        for f in &mut self.faces {
+            // Pixel columns whose centres may lie within the face's dilated bounding box.
+            let i0 = ceil_i32(f.x_lo.max(-1.0) - 0.5).max(0) as usize;
+            let i1 = floor_i32(f.x_hi.min(wf + 1.0) - 0.5).min(w as i32 - 1);
+            let (j0, j1) = (f.j0.max(0) as usize, f.j1.min(hf as i32 - 1));
+            if i1 < i0 as i32 || j1 < j0 as i32 {
+                continue;
+            }
+            let (i1, j1) = (i1 as usize + 1, j1 as usize + 1);
+            let shallow = sum[j1 * sw + i1] + sum[j0 * sw + i0] - sum[j0 * sw + i1] - sum[j1 * sw + i0];
+            f.interior = shallow == 0;
+        }
+    }
+
     /// `C_m(p) = H(p) · max over the 4-neighbours q of (1 − H(q))`, a neighbour outside the crop
     /// counting as `H = 0`; the first neighbour (left, right, up, down) wins ties.
     fn inner_boundary(&mut self) {
@@ -1001,8 +1162,21 @@ impl<T: Real> SoftRasterizer<T> {
                     self.contour_arg[k] = u32::MAX;
                     continue;
                 }
+                let border = i == 0 || j == 0 || i + 1 == w || j + 1 == h;
+                if !border
+                    && hp == 1.0
+                    && self.sharp[k - 1].0 == 1.0
+                    && self.sharp[k + 1].0 == 1.0
+                    && self.sharp[k - w].0 == 1.0
+                    && self.sharp[k + w].0 == 1.0
+                {
+                    // Deep inside: every neighbour ties at H = 1 and the first one (left) wins.
+                    self.contour[k] = 0.0;
+                    self.contour_arg[k] = (k - 1) as u32;
+                    continue;
+                }
                 let (mut best, mut arg) = (f64::INFINITY, u32::MAX);
-                if i == 0 || j == 0 || i + 1 == w || j + 1 == h {
+                if border {
                     best = 0.0;
                 }
                 let neighbours = [
@@ -1020,6 +1194,46 @@ impl<T: Real> SoftRasterizer<T> {
                 self.contour[k] = hp * (1.0 - best);
                 self.contour_arg[k] = arg;
             }
+        }
+    }
+}
+
+/// `out[i] = 1` where every pixel of `src` within `r` columns of `i` (same row) is 1; pixels
+/// beyond the row's ends count as 0.
+fn erode_rows(src: &[u8], out: &mut [u8], w: usize, h: usize, r: usize) {
+    for j in 0..h {
+        let row = &src[j * w..(j + 1) * w];
+        let dst = &mut out[j * w..(j + 1) * w];
+        // Distance to the nearest 0 on the left (inclusive), then the same from the right.
+        let mut run = 0usize;
+        for i in 0..w {
+            run = if row[i] != 0 { run + 1 } else { 0 };
+            dst[i] = u8::from(run > r && i + r < w);
+        }
+        let mut run = 0usize;
+        for i in (0..w).rev() {
+            run = if row[i] != 0 { run + 1 } else { 0 };
+            dst[i] &= u8::from(run > r);
+        }
+    }
+}
+
+/// [`erode_rows`] along columns.
+fn erode_columns(src: &[u8], out: &mut [u8], w: usize, h: usize, r: usize) {
+    let mut up = vec![0usize; w];
+    for j in 0..h {
+        for (i, run) in up.iter_mut().enumerate() {
+            let k = j * w + i;
+            *run = if src[k] != 0 { *run + 1 } else { 0 };
+            out[k] = u8::from(*run > r && j + r < h);
+        }
+    }
+    let mut down = vec![0usize; w];
+    for j in (0..h).rev() {
+        for (i, run) in down.iter_mut().enumerate() {
+            let k = j * w + i;
+            *run = if src[k] != 0 { *run + 1 } else { 0 };
+            out[k] &= u8::from(*run > r);
         }
     }
 }

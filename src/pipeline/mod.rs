@@ -19,7 +19,7 @@ pub use config::{ConfigError, PipelineConfig};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
 pub use pose::{PoseOutput, PoseSource, initial_pose};
-pub use run::{IMPLEMENTED, PipelineRun, StageRecord, run_pipeline};
+pub use run::{IMPLEMENTED, PipelineRun, Progress, StageRecord, run_pipeline};
 pub use scale::{ScaleOutput, metric_scale};
 pub use silhouette::{SilhouetteOutput, refine_silhouette};
 

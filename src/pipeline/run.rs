@@ -33,6 +33,15 @@ pub struct StageRecord {
     pub output: serde_json::Value,
 }
 
+/// What [`run_pipeline`] reports while it runs.
+#[derive(Clone, Copy, Debug)]
+pub enum Progress<'a> {
+    /// The stage is about to run.
+    Started(StageId),
+    /// The stage finished with this record.
+    Finished(&'a StageRecord),
+}
+
 /// Every output so far; later stages read earlier ones.
 #[derive(Clone, Debug, Default)]
 pub struct PipelineRun {
@@ -84,7 +93,7 @@ pub fn run_pipeline(
     model: &BodyModel,
     config: &PipelineConfig,
     to: StageId,
-    mut progress: impl FnMut(StageId),
+    mut progress: impl FnMut(Progress<'_>),
 ) -> Result<PipelineRun, StageError> {
     if !IMPLEMENTED.contains(&to) {
         return Err(StageError {
@@ -98,7 +107,7 @@ pub fn run_pipeline(
     let mut run = PipelineRun::default();
     let camera = bundle.manifest.camera;
     for stage in StageId::ALL.into_iter().take_while(|s| *s <= to) {
-        progress(stage);
+        progress(Progress::Started(stage));
         let start = Instant::now();
         let mut warnings: Vec<Warning> = Vec::new();
         let output = match stage {
@@ -153,12 +162,14 @@ pub fn run_pipeline(
             StageId::Scale => {
                 let depth = run.gauged_depth.as_ref().unwrap_or(&bundle.depth);
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
+                let hand_depth = contacting_wrist_depth(bundle, model, run.hands.as_ref()).map(f64::from);
                 let out = metric_scale(
                     &bundle.object_mesh,
                     &camera,
                     depth,
                     &bundle.object_mask,
                     amodal,
+                    hand_depth,
                     &config.scale,
                     &mut warnings,
                 )?;
@@ -213,6 +224,9 @@ pub fn run_pipeline(
             warnings: warnings.into_iter().map(|w| w.message).collect(),
             output,
         });
+        if let Some(record) = run.records.last() {
+            progress(Progress::Finished(record));
+        }
     }
     Ok(run)
 }

@@ -38,12 +38,14 @@ pub struct ScaleOutput {
     pub fallback: bool,
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn metric_scale(
     mesh: &TriMesh,
     camera: &CameraIntrinsics,
     depth: &DepthMap,
     visible: &Mask,
     amodal: &Mask,
+    hand_depth_m: Option<f64>,
     config: &ScaleConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<ScaleOutput, StageError> {
@@ -97,9 +99,25 @@ pub fn metric_scale(
                 config.min_points
             ),
         });
-        let s_sph = mask_extent_scale(mesh, camera, depth, amodal).ok_or_else(|| {
-            err("no valid depth inside the amodal mask either: the object's metric size cannot be estimated".into())
-        })?;
+        let s_sph = match mask_extent_scale(mesh, camera, depth, amodal, None) {
+            Some(s) => s,
+            None => {
+                let s = hand_depth_m.and_then(|z| mask_extent_scale(mesh, camera, depth, amodal, Some(z)));
+                let s = s.ok_or_else(|| {
+                    err("no valid depth inside the amodal mask and no contacting hand to take a depth from: \
+                         the object's metric size cannot be estimated"
+                        .into())
+                })?;
+                warnings.push(Warning {
+                    stage: StageId::Scale,
+                    message:
+                        "no valid depth inside the amodal mask either: the mask's extent is taken at the \
+                              contacting hand's wrist depth"
+                            .into(),
+                });
+                s
+            }
+        };
         return Ok(ScaleOutput {
             s_sph,
             cloud: cloud.iter().map(|p| p.as_vec3()).collect(),
@@ -165,22 +183,30 @@ fn remove_outliers(points: &[DVec3], neighbours: usize, ratio: f64) -> Vec<DVec3
     points.iter().zip(&mean_dist).filter(|(_, d)| **d <= limit).map(|(p, _)| *p).collect()
 }
 
+/// The scale that gives the mesh the metric extent of the amodal mask's box at the median depth
+/// inside the mask, or at `at_depth_m` when given.
 fn mask_extent_scale(
     mesh: &TriMesh,
     camera: &CameraIntrinsics,
     depth: &DepthMap,
     amodal: &Mask,
+    at_depth_m: Option<f64>,
 ) -> Option<f64> {
     let b = amodal.bounding_box()?;
-    let mut d: Vec<f64> = (0..amodal.data.len())
-        .filter(|&k| amodal.data[k])
-        .filter_map(|k| depth.at(k as u32 % amodal.width, k as u32 / amodal.width))
-        .map(f64::from)
-        .collect();
-    if d.is_empty() {
-        return None;
-    }
-    let z = median(&mut d);
+    let z = match at_depth_m {
+        Some(z) => z.is_finite().then_some(z).filter(|z| *z > 0.0)?,
+        None => {
+            let mut d: Vec<f64> = (0..amodal.data.len())
+                .filter(|&k| amodal.data[k])
+                .filter_map(|k| depth.at(k as u32 % amodal.width, k as u32 / amodal.width))
+                .map(f64::from)
+                .collect();
+            if d.is_empty() {
+                return None;
+            }
+            median(&mut d)
+        }
+    };
     let f = 0.5 * (camera.fx + camera.fy);
     let metric_extent = b.diagonal() * z / f;
     let mesh_extent = f64::from(mesh.aabb()?.extent().length());

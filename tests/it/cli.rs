@@ -121,9 +121,27 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
         v["stages"][2]["warnings"][0].as_str().unwrap().contains("falls back"),
         "the S_a fallback is flagged"
     );
-    for f in ["results/result.json", "results/object.obj", "results/hand_right.obj"] {
-        assert!(scene.join(f).is_file(), "missing {f}");
+    for f in [
+        "result.json",
+        "object.obj",
+        "hand_right.obj",
+        "result.glb",
+        "amodal_crop.png",
+        "amodal_crop_mask.png",
+    ] {
+        assert!(scene.join("results").join(f).is_file(), "missing {f}");
     }
+    // result.glb holds body, hand and object in camera space: its object matches object.obj.
+    let glb = std::fs::read(scene.join("results/result.glb")).unwrap();
+    let doc = gltf::Gltf::from_slice(&glb).unwrap();
+    let names: Vec<_> = doc.nodes().filter_map(|n| n.name().map(str::to_owned)).collect();
+    assert_eq!(names, ["body", "hand_right", "object"]);
+    let obj = grasphoi::geometry::load_mesh(scene.join("results/object.obj"), Default::default()).unwrap();
+    let object_node = doc.meshes().nth(2).unwrap();
+    let indices = object_node.primitives().next().unwrap().indices().unwrap().count();
+    assert_eq!(indices, 3 * obj.num_triangles());
+    let crop = image::open(scene.join("results/amodal_crop.png")).unwrap();
+    assert_eq!(crop.width(), crop.height(), "the inpainting crop is square");
     // A second run replaces its own result; --to stops early.
     let early = grasphoi().args(["run", "--json", "--to", "amodal"]).arg(&scene).output().unwrap();
     let v: serde_json::Value = serde_json::from_slice(&early.stdout).unwrap();

@@ -1,8 +1,9 @@
 //! Pipeline stages on synthetic scenes with known ground truth.
 
 use grasphoi::body::BodyModel;
+use grasphoi::math::Vec3;
 use grasphoi::pipeline::{StageId, apply_gauge, depth_gauge};
-use grasphoi::raster::DepthMap;
+use grasphoi::raster::{DepthMap, Mask};
 use grasphoi::synth::noise::NoisePreset;
 use grasphoi::synth::scene::{HandsChoice, SynthOptions, generate};
 
@@ -72,6 +73,7 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
             &depth,
             &s.object_mask,
             &s.object_mask,
+            None,
             &config.scale,
             &mut warnings,
         )
@@ -110,6 +112,7 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
         &holed,
         &s.object_mask,
         &amodal,
+        None,
         &config.scale,
         &mut warnings,
     )
@@ -124,6 +127,7 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
         &none,
         &s.object_mask,
         &amodal,
+        None,
         &config.scale,
         &mut Vec::new(),
     );
@@ -239,6 +243,7 @@ fn initial_pose_uses_the_bundle_then_registration_then_the_mask() {
             &s.depth_true,
             &s.object_mask,
             amodal,
+            None,
             &config.scale,
             &mut w,
         )
@@ -290,6 +295,140 @@ fn initial_pose_uses_the_bundle_then_registration_then_the_mask() {
         assert!(out.iou > 0.2 && out.translation.iter().all(|v| v.is_finite()));
         assert!(initial_pose(&true_size, &s.camera, amodal, &[], None, None, 30, &mut Vec::new()).is_err());
     }
+}
+
+/// The object of `run` rasterized into the full image.
+fn placed_mask(
+    run: &grasphoi::pipeline::PipelineRun,
+    camera: grasphoi::io::manifest::CameraIntrinsics,
+) -> Mask {
+    use grasphoi::synth::raster::{RasterMesh, RasterScene, rasterize};
+    let mesh = run.object_camera.clone().expect("a placed object");
+    let out = rasterize(&RasterScene::new(camera).with_mesh(RasterMesh::uniform(mesh, Vec3::ONE, 1)));
+    Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
+        .unwrap()
+}
+
+/// Issue acceptance on the `paper` preset over several objects and seeds: after `silhouette`
+/// the object's metric size is within 10 %, its centroid within 3 cm, and its IoU with the true
+/// full-object silhouette at least 0.85.
+#[test]
+fn silhouette_placement_meets_size_centre_and_iou_targets_on_paper_noise() {
+    use grasphoi::io::SceneBundle;
+    use grasphoi::metrics::mask_iou;
+    use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+    use grasphoi::pipeline::{PipelineConfig, StageId};
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let mut report = Vec::new();
+    for (object, seed) in [("can", 1), ("mug", 3), ("lemon", 2), ("gelatin_box", 4), ("milk", 6)] {
+        let dir = std::env::temp_dir().join(format!("grasphoi-pipeline-iou-{object}-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        let opts = SynthOptions { object: object.into(), seed, ..SynthOptions::default() };
+        assert_eq!(opts.noise, NoisePreset::Paper);
+        let s = generate(&model, &opts).unwrap();
+        grasphoi::synth::write::write_bundle(&s, &model, &dir).unwrap();
+        let bundle = SceneBundle::load(&dir).unwrap();
+        let body = load_body_model(&bundle).unwrap();
+        let run =
+            run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Silhouette, |_| {}).unwrap();
+        let placed = run.object_camera.as_ref().unwrap().aabb().unwrap();
+        let truth = s.object_camera.aabb().unwrap();
+        let size = placed.extent().length() / truth.extent().length();
+        let centre = (placed.center() - truth.center()).length();
+        let iou = mask_iou(&placed_mask(&run, s.camera), &s.object_amodal_mask).unwrap();
+        report.push(format!("{object}/{seed}: size ×{size:.3}, centre {:.1} mm, IoU {iou:.3}", 1e3 * centre));
+        assert!((size - 1.0).abs() < 0.1, "{object}: metric size within 10 %: {size}");
+        assert!(centre < 0.03, "{object}: centroid within 3 cm: {centre} m");
+        assert!(iou >= 0.85, "{object}: IoU with the true full silhouette {iou}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+    eprintln!("{}", report.join("\n"));
+}
+
+/// Bad inputs end a stage with an error naming it, or with a flagged fallback; never a panic and
+/// never a non-finite placement.
+#[test]
+fn bad_inputs_end_in_a_clear_error_or_a_flagged_fallback() {
+    use grasphoi::geometry::TriMesh;
+    use grasphoi::io::SceneBundle;
+    use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+    use grasphoi::pipeline::{PipelineConfig, StageId};
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let dir = std::env::temp_dir().join(format!("grasphoi-pipeline-bad-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let s = generate(&model, &SynthOptions { seed: 2, ..SynthOptions::default() }).unwrap();
+    grasphoi::synth::write::write_bundle(&s, &model, &dir).unwrap();
+    let good = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&good).unwrap();
+    let config = PipelineConfig::default();
+    let finite_placement = |run: &grasphoi::pipeline::PipelineRun| {
+        run.object_camera.as_ref().is_some_and(|m| m.positions.iter().all(|p| p.is_finite()))
+    };
+    let warnings = |run: &grasphoi::pipeline::PipelineRun| -> Vec<String> {
+        run.records.iter().flat_map(|r| r.warnings.iter().cloned()).collect()
+    };
+
+    // All-invalid depth: the depth gauge cannot be taken.
+    let mut b = good.clone();
+    b.depth.values_m.fill(0.0);
+    let e = run_pipeline(&b, &body, &config, StageId::Silhouette, |_| {}).unwrap_err();
+    assert_eq!(e.stage, StageId::Depth, "{e}");
+
+    // No depth on the object at all: the scale falls back to the mask's extent at the hand's
+    // depth, flagged.
+    let mut b = good.clone();
+    for (k, d) in b.depth.values_m.iter_mut().enumerate() {
+        if b.object_mask.data[k] {
+            *d = 0.0;
+        }
+    }
+    let run = run_pipeline(&b, &body, &config, StageId::Silhouette, |_| {}).unwrap();
+    assert!(run.scale.as_ref().unwrap().fallback);
+    assert!(warnings(&run).iter().any(|w| w.contains("wrist depth")), "{:?}", warnings(&run));
+    let ratio = run.scale.as_ref().unwrap().s_sph * s.object_scale_factor;
+    assert!((0.4..=2.5).contains(&ratio), "the hand-depth fallback keeps a plausible size: ×{ratio}");
+    assert!(finite_placement(&run));
+
+    // No pose init: the tool registers the mesh itself, flagged.
+    let mut b = good.clone();
+    b.manifest.object.pose_init = None;
+    let run = run_pipeline(&b, &body, &config, StageId::Pose, |_| {}).unwrap();
+    assert_ne!(run.pose.as_ref().unwrap().source, grasphoi::pipeline::PoseSource::Bundle);
+    assert!(!run.records[StageId::Pose.index()].warnings.is_empty());
+    assert!(finite_placement(&run));
+
+    // A hand box outside the image: assembly still runs on the keypoints, or says which hand.
+    let mut b = good.clone();
+    b.manifest.hands[0].bbox = [5000.0, 5000.0, 5100.0, 5100.0];
+    match run_pipeline(&b, &body, &config, StageId::Silhouette, |_| {}) {
+        Ok(run) => {
+            assert!(!warnings(&run).is_empty(), "the box outside the image is flagged");
+            assert!(finite_placement(&run));
+        }
+        Err(e) => assert!(e.to_string().contains("hand"), "{e}"),
+    }
+
+    // An empty object mask: no silhouette to place against.
+    let mut b = good.clone();
+    b.object_mask.data.fill(false);
+    let e = run_pipeline(&b, &body, &config, StageId::Silhouette, |_| {}).unwrap_err();
+    assert!(e.to_string().contains("mask"), "{e}");
+
+    // A degenerate mesh (every triangle collapsed to a line).
+    let mut b = good.clone();
+    let n = b.object_mesh.positions.len();
+    b.object_mesh = TriMesh::new(
+        (0..n).map(|i| Vec3::new(i as f32 * 1e-3, 0.0, 0.0)).collect(),
+        b.object_mesh.triangles.clone(),
+    );
+    match run_pipeline(&b, &body, &config, StageId::Silhouette, |_| {}) {
+        Ok(run) => {
+            assert!(finite_placement(&run));
+            assert!(!warnings(&run).is_empty(), "a flat mesh is flagged");
+        }
+        Err(e) => assert!(matches!(e.stage, StageId::Scale | StageId::Pose | StageId::Silhouette), "{e}"),
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

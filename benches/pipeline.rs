@@ -1,0 +1,69 @@
+//! The pipeline's long stages and a whole run on a synthetic scene.
+//! Targets (issue "Object placement"): `silhouette` ≤ 1 s for a 5k-face mesh; the run through
+//! `silhouette` ≤ 2 s.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use glam::{DVec3, Vec3};
+use grasphoi::body::BodyModel;
+use grasphoi::geometry::TriMesh;
+use grasphoi::io::SceneBundle;
+use grasphoi::io::manifest::CameraIntrinsics;
+use grasphoi::optim::object_fit::{FitOptions, ObjectPose, fit_object};
+use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+use grasphoi::pipeline::{PipelineConfig, StageId};
+use grasphoi::raster::Mask;
+use grasphoi::synth::raster::{RasterMesh, RasterScene, rasterize};
+use grasphoi::synth::scene::{SynthOptions, generate};
+
+fn camera() -> CameraIntrinsics {
+    grasphoi::synth::scene::CAMERA
+}
+
+/// The hard silhouette of `mesh` placed by `pose`.
+fn target(mesh: &TriMesh, pose: &ObjectPose, cam: &CameraIntrinsics) -> Mask {
+    let placed = TriMesh::new(
+        mesh.positions.iter().map(|p| pose.apply(p.as_dvec3()).as_vec3()).collect(),
+        mesh.triangles.clone(),
+    );
+    let out = rasterize(&RasterScene::new(*cam).with_mesh(RasterMesh::uniform(placed, Vec3::ONE, 1)));
+    Mask::new(cam.width, cam.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect()).unwrap()
+}
+
+fn silhouette(c: &mut Criterion) {
+    let mut g = c.benchmark_group("silhouette");
+    g.sample_size(10);
+    let mesh = TriMesh::icosphere(Vec3::ZERO, 0.05, 4);
+    assert_eq!(mesh.num_triangles(), 5120);
+    let cam = camera();
+    let truth = ObjectPose { q: DVec3::new(0.1, 0.2, 0.3), t: DVec3::new(0.01, 0.0, 0.4), s: 1.0 };
+    let mask = target(&mesh, &truth, &cam);
+    let init = ObjectPose { t: truth.t + DVec3::new(0.01, -0.005, 0.0), s: 1.1, ..truth };
+    let opts = FitOptions::default();
+    g.bench_function("fit_300_iterations/icosphere_5k_384px", |b| {
+        b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &opts).unwrap())
+    });
+    g.finish();
+}
+
+fn whole_run(c: &mut Criterion) {
+    let mut g = c.benchmark_group("run");
+    g.sample_size(10);
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let dir = std::env::temp_dir().join(format!("grasphoi-bench-run-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = generate(&model, &SynthOptions::default()).unwrap();
+    grasphoi::synth::write::write_bundle(&scene, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&bundle).unwrap();
+    let config = PipelineConfig::default();
+    g.bench_function("through_silhouette/synthetic_can", |b| {
+        b.iter(|| run_pipeline(black_box(&bundle), &body, &config, StageId::Silhouette, |_| {}).unwrap())
+    });
+    g.finish();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+criterion_group!(benches, silhouette, whole_run);
+criterion_main!(benches);
