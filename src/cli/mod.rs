@@ -46,8 +46,9 @@ pub enum Command {
     },
     /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
     ///
-    /// Stages run in order: depth, hands, amodal, scale, pose, silhouette (contact, pairs, seat,
-    /// refine and metrics arrive with later work). Results go to OUT (default BUNDLE/results).
+    /// Stages run in order: depth, hands, amodal, scale, pose, silhouette, contact, pairs, seat,
+    /// refine, metrics. Results go to OUT (default BUNDLE/results): result.json, result.glb,
+    /// object.obj and hand_{right,left}.obj in camera space (metres), and the inpainting crop.
     Run {
         /// The bundle folder (or its scene.json).
         bundle: PathBuf,
@@ -55,7 +56,7 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Stop after this stage.
-        #[arg(long, default_value = "silhouette")]
+        #[arg(long, default_value = "metrics")]
         to: String,
         /// Print result.json to stdout instead of a summary.
         #[arg(long)]

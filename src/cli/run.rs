@@ -53,23 +53,17 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         eprintln!("done in {:.2} s", start.elapsed().as_secs_f64());
     }
 
-    // Ground-truth errors, when the bundle has them.
+    // Ground-truth errors of the placed object, when the bundle has them.
     let mut truth = serde_json::Map::new();
-    if let (Some(gt), Some(placed)) =
-        (bundle.manifest.ground_truth.as_ref().and_then(|g| g.object.as_ref()), &run.object_camera)
-        && let Some(b) = placed.aabb()
+    if let Some(t) = crate::pipeline::bundle_truth(&bundle, &model)?
+        && let (Some(true_object), Some(placed)) = (&t.object, &run.object_camera)
+        && let (Some(tb), Some(pb)) = (true_object.aabb(), placed.aabb())
     {
-        let t = glam::DVec3::from_array(gt.pose.translation).as_vec3();
-        let gt_mesh =
-            crate::geometry::load_mesh(bundle.root.join(&gt.mesh), crate::geometry::LoadOptions::default());
-        truth.insert("object_centre_error_m".into(), ((b.center() - t).length()).into());
-        if let (Ok(gt_mesh), Some(placed_box)) = (gt_mesh, placed.aabb())
-            && let Some(gt_box) = gt_mesh.aabb()
-        {
-            let ratio = f64::from(placed_box.extent().length())
-                / f64::from(gt_box.extent().length() * gt.pose.scale as f32);
-            truth.insert("object_size_ratio".into(), ratio.into());
-        }
+        truth.insert("object_centre_error_m".into(), f64::from((pb.center() - tb.center()).length()).into());
+        truth.insert(
+            "object_size_ratio".into(),
+            f64::from(pb.extent().length() / tb.extent().length()).into(),
+        );
     }
     let result = serde_json::json!({
         "generator": GENERATOR,
@@ -196,6 +190,77 @@ fn summary(stage: StageId, v: &serde_json::Value) -> String {
             f("loss_end"),
             f("scale")
         ),
-        _ => String::new(),
+        StageId::Contact => v["hands"]
+            .as_array()
+            .map(|hs| {
+                hs.iter()
+                    .map(|h| {
+                        format!(
+                            "{}: {} ({} px of S_a)",
+                            h["side"].as_str().unwrap_or("?"),
+                            if h["in_contact"].as_bool() == Some(true) { "contact" } else { "no contact" },
+                            h["overlap_px"]
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            })
+            .unwrap_or_default(),
+        StageId::Pairs => v["hands"]
+            .as_array()
+            .map(|hs| {
+                hs.iter()
+                    .map(|h| {
+                        format!(
+                            "{}: {} pairs{}",
+                            h["side"].as_str().unwrap_or("?"),
+                            h["num_pairs"],
+                            if h["nearest_surface"].as_bool() == Some(true) {
+                                " (nearest surface)"
+                            } else {
+                                ""
+                            }
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            })
+            .unwrap_or_default(),
+        StageId::Seat => format!(
+            "N = {:.4} (c = {:.3}, second pass: {}), max penetration {:.1} mm",
+            f("n"),
+            f("c"),
+            v["second_pass"],
+            f("max_penetration_mm")
+        ),
+        StageId::Refine => format!(
+            "loss {:.3e} → {:.3e} in {} iterations, s_o = {:.4}",
+            v["fine"]["start"]["total"].as_f64().unwrap_or(f64::NAN),
+            v["fine"]["best"]["total"].as_f64().unwrap_or(f64::NAN),
+            v["iterations"],
+            f("object_scale")
+        ),
+        StageId::Metrics => {
+            let a = &v["after"];
+            let b = &v["before"];
+            let g = |x: &serde_json::Value, k: &str| x[k].as_f64().unwrap_or(f64::NAN);
+            let mut s = format!(
+                "IV {:.2} → {:.2} cm³, PD {:.2} → {:.2} mm, CPP {:.1} → {:.1} %, 2D IoU {:.3}",
+                g(b, "iv_cm3"),
+                g(a, "iv_cm3"),
+                g(b, "pd_mean_mm"),
+                g(a, "pd_mean_mm"),
+                g(b, "cpp_percent"),
+                g(a, "cpp_percent"),
+                f("visible_iou")
+            );
+            if let Some(m) = v["body_mpjpe_mm"].as_f64() {
+                s += &format!(", body MPJPE {m:.1} mm");
+            }
+            if let Some(o) = v.get("object").filter(|o| o.is_object()) {
+                s += &format!(", object sF raw {:.3} / norm {:.3}", g(o, "sf_raw"), g(o, "sf_norm"));
+            }
+            s
+        }
     }
 }

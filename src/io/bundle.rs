@@ -388,7 +388,7 @@ fn validate_pose(field: &str, p: &RigidPose, issues: &mut Issues) {
         issues.manifest(format!("{field}.scale"), format!("must be finite and > 0, got {}", p.scale));
     }
     if ok {
-        let r = DMat3::from_cols_array_2d(&p.rotation).transpose();
+        let r = p.rotation_matrix();
         let err = (r.transpose() * r - DMat3::IDENTITY)
             .to_cols_array()
             .iter()

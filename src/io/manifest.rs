@@ -89,6 +89,21 @@ pub struct RigidPose {
     pub scale: f64,
 }
 
+impl RigidPose {
+    /// The rotation as a matrix (`rotation` holds its rows).
+    pub fn rotation_matrix(&self) -> glam::DMat3 {
+        glam::DMat3::from_cols_array_2d(&self.rotation).transpose()
+    }
+
+    /// `p ↦ scale · R p + t` applied to every vertex of `mesh`.
+    pub fn place(&self, mesh: &crate::geometry::TriMesh) -> crate::geometry::TriMesh {
+        let (r, t) = (self.rotation_matrix(), glam::DVec3::from_array(self.translation));
+        let positions =
+            mesh.positions.iter().map(|p| (self.scale * (r * p.as_dvec3()) + t).as_vec3()).collect();
+        crate::geometry::TriMesh::new(positions, mesh.triangles.clone())
+    }
+}
+
 fn one() -> f64 {
     1.0
 }

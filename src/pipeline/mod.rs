@@ -7,20 +7,30 @@
 
 pub mod amodal;
 pub mod config;
+pub mod contact;
 pub mod depth;
+pub mod evaluate;
 pub mod hands;
+pub mod pairs;
 pub mod pose;
+pub mod refine;
 pub mod run;
 pub mod scale;
+pub mod seat;
 pub mod silhouette;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
+pub use contact::{ContactOutput, HandContact, associate_contacts};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
+pub use evaluate::{MetricsOutput, SceneState, Truth, bundle_truth, score_result};
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
+pub use pairs::{HandPairs, PairsOutput, palmar_pairs};
 pub use pose::{PoseOutput, PoseSource, initial_pose};
-pub use run::{IMPLEMENTED, PipelineRun, Progress, StageRecord, run_pipeline};
+pub use refine::{LossCurves, LossTerms, RefineHand, RefineOutput, RefinedHand, refine_grasp};
+pub use run::{Overrides, PipelineRun, Progress, StageRecord, run_pipeline, run_stages};
 pub use scale::{ScaleOutput, metric_scale};
+pub use seat::{SeatOutput, seat_object};
 pub use silhouette::{SilhouetteOutput, refine_silhouette};
 
 /// The stages in order, named as on the command line and in `result.json`.

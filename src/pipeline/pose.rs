@@ -133,7 +133,7 @@ pub fn initial_pose(
         })
     };
     if let Some(p) = bundle_pose {
-        let m = glam::DMat3::from_cols_array_2d(&p.rotation).transpose().as_mat3();
+        let m = p.rotation_matrix().as_mat3();
         let rotation = Quat::from_mat3(&m).normalize();
         let translation = Vec3::from_array(p.translation.map(|v| v as f32));
         let out = PoseOutput {

@@ -1,27 +1,44 @@
 //! Running the stages in order on a loaded bundle, stopping after any stage, with each stage's
 //! decision, warnings and wall time recorded for `result.json`.
+//!
+//! [`run_pipeline`] runs from the start; [`run_stages`] resumes an earlier run from any stage,
+//! keeping the outputs before it, with [`Overrides`] replacing what an editor changed (the
+//! placed object's pose, the seating depth N). The object's SDF grid is built once per placement
+//! and shared by `seat`, `refine` and every re-run that only changes N.
 
+use std::sync::Arc;
 use std::time::Instant;
 
-use glam::Vec3;
+use glam::{Affine3A, Vec2, Vec3};
 
 use super::amodal::{AmodalOutput, amodal_conditioning};
 use super::config::PipelineConfig;
+use super::contact::{ContactOutput, associate_contacts};
 use super::depth::{DepthGauge, apply_gauge, depth_gauge};
+use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
+use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
+use super::refine::{RefineHand, RefineOutput, refine_grasp_scaled};
 use super::scale::{ScaleOutput, metric_scale};
+use super::seat::{SeatOutput, seat_object};
 use super::silhouette::{SilhouetteOutput, refine_silhouette};
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
-use crate::geometry::TriMesh;
+use crate::geometry::{SdfGrid, SdfGridOptions, TriMesh};
 use crate::io::SceneBundle;
 use crate::io::manifest::{BUILTIN_MAKEHUMAN, HandSide};
 use crate::raster::{DepthMap, Mask};
 
-/// The stages this build runs; later ones arrive with the contact and refinement work.
-pub const IMPLEMENTED: [StageId; 6] =
-    [StageId::Depth, StageId::Hands, StageId::Amodal, StageId::Scale, StageId::Pose, StageId::Silhouette];
+/// What an editor changed, applied when the stages after placement run.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Overrides {
+    /// Applied to the placed object (after `silhouette`) before contact association:
+    /// `object ← edit · object`, camera frame.
+    pub object_edit: Option<Affine3A>,
+    /// The seating depth N, replacing the grid search's choice.
+    pub seat_n: Option<f64>,
+}
 
 /// What one stage did.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -57,8 +74,105 @@ pub struct PipelineRun {
     pub sphere_scaled: Option<TriMesh>,
     pub pose: Option<PoseOutput>,
     pub silhouette: Option<SilhouetteOutput>,
-    /// The object placed in the camera frame by the last placement stage.
+    /// The object in the camera frame as the last stage left it (placed, seated, refined).
     pub object_camera: Option<TriMesh>,
+    /// The object as placement left it, with the editor's edit applied: what `contact` … `seat`
+    /// see.
+    pub placed_object: Option<TriMesh>,
+    /// The SDF grid of `placed_object`, and the edit it was built for.
+    pub object_sdf: Option<(Arc<SdfGrid>, Option<Affine3A>)>,
+    pub contact: Option<ContactOutput>,
+    pub pairs: Option<PairsOutput>,
+    pub seat: Option<SeatOutput>,
+    pub refine: Option<RefineOutput>,
+    pub metrics: Option<MetricsOutput>,
+    /// The body pose after the last stage that changed it (hands, refine).
+    pub body_pose: Option<BodyPose>,
+}
+
+impl PipelineRun {
+    /// The last stage run, if any.
+    pub fn last_stage(&self) -> Option<StageId> {
+        self.records.last().map(|r| r.stage)
+    }
+
+    /// The record of `stage`, when it ran.
+    pub fn record(&self, stage: StageId) -> Option<&StageRecord> {
+        self.records.iter().find(|r| r.stage == stage)
+    }
+
+    /// Drops every output of `from` and later stages, so they can run again; the object and the
+    /// body are put back as the kept stages left them.
+    pub fn truncate(&mut self, from: StageId, model: &BodyModel) {
+        self.records.retain(|r| r.stage < from);
+        let keep = |s: StageId| s < from;
+        if !keep(StageId::Metrics) {
+            self.metrics = None;
+        }
+        if !keep(StageId::Refine) {
+            self.refine = None;
+        }
+        if !keep(StageId::Seat) {
+            self.seat = None;
+        }
+        if !keep(StageId::Pairs) {
+            self.pairs = None;
+        }
+        if !keep(StageId::Contact) {
+            self.contact = None;
+            self.placed_object = None;
+        }
+        if !keep(StageId::Silhouette) {
+            self.silhouette = None;
+            self.object_sdf = None;
+        }
+        if !keep(StageId::Pose) {
+            self.pose = None;
+            self.object_camera = None;
+        }
+        if !keep(StageId::Scale) {
+            self.scale = None;
+            self.sphere_scaled = None;
+        }
+        if !keep(StageId::Amodal) {
+            self.amodal = None;
+        }
+        if !keep(StageId::Hands) {
+            self.hands = None;
+        }
+        if !keep(StageId::Depth) {
+            self.depth = None;
+            self.gauged_depth = None;
+            self.body_mesh = None;
+            self.body_pose = None;
+        }
+        // The object and body as the kept stages left them.
+        self.object_camera = match from {
+            s if s <= StageId::Pose => None,
+            s if s <= StageId::Contact => self.silhouette_or_pose_object(),
+            s if s <= StageId::Seat => self.placed_object.clone(),
+            StageId::Refine => self.seat.as_ref().map(|o| o.seated.clone()),
+            _ => self.object_camera.take(),
+        };
+        if from <= StageId::Refine
+            && from > StageId::Hands
+            && let Some(h) = &self.hands
+        {
+            if self.body_pose.as_ref() != Some(&h.pose) {
+                self.body_mesh = Some(model.pose_mesh(&h.pose));
+            }
+            self.body_pose = Some(h.pose.clone());
+        }
+    }
+
+    fn silhouette_or_pose_object(&self) -> Option<TriMesh> {
+        let mesh = self.sphere_scaled.as_ref()?;
+        match (&self.silhouette, &self.pose) {
+            (Some(s), _) => Some(s.place(mesh)),
+            (None, Some(p)) => Some(p.place(mesh)),
+            _ => None,
+        }
+    }
 }
 
 /// Loads the body model a bundle names.
@@ -93,20 +207,38 @@ pub fn run_pipeline(
     model: &BodyModel,
     config: &PipelineConfig,
     to: StageId,
-    mut progress: impl FnMut(Progress<'_>),
+    progress: impl FnMut(Progress<'_>),
 ) -> Result<PipelineRun, StageError> {
-    if !IMPLEMENTED.contains(&to) {
+    let mut run = PipelineRun::default();
+    run_stages(bundle, model, config, &mut run, StageId::Depth, to, &Overrides::default(), progress)?;
+    Ok(run)
+}
+
+/// Runs `from` through `to` on `run`, which must hold the outputs of every stage before `from`
+/// (those are kept; `from` and later are replaced). On an error the stages before the failing one
+/// keep their new outputs.
+#[allow(clippy::too_many_arguments)]
+pub fn run_stages(
+    bundle: &SceneBundle,
+    model: &BodyModel,
+    config: &PipelineConfig,
+    run: &mut PipelineRun,
+    from: StageId,
+    to: StageId,
+    overrides: &Overrides,
+    mut progress: impl FnMut(Progress<'_>),
+) -> Result<(), StageError> {
+    if let Some(missing) =
+        StageId::ALL.into_iter().take_while(|s| *s < from).find(|s| run.record(*s).is_none())
+    {
         return Err(StageError {
-            stage: to,
-            message: format!(
-                "this build runs the stages {} so far; `{to}` arrives with the contact and refinement work",
-                IMPLEMENTED.map(StageId::name).join(", ")
-            ),
+            stage: from,
+            message: format!("cannot start at `{from}`: stage `{missing}` has not run"),
         });
     }
-    let mut run = PipelineRun::default();
+    run.truncate(from, model);
     let camera = bundle.manifest.camera;
-    for stage in StageId::ALL.into_iter().take_while(|s| *s <= to) {
+    for stage in StageId::ALL.into_iter().filter(|s| (from..=to).contains(s)) {
         progress(Progress::Started(stage));
         let start = Instant::now();
         let mut warnings: Vec<Warning> = Vec::new();
@@ -117,6 +249,7 @@ pub fn run_pipeline(
                 let g = depth_gauge(&body, &camera, &bundle.depth)?;
                 run.gauged_depth = Some(apply_gauge(&bundle.depth, g.gamma));
                 run.body_mesh = Some(body);
+                run.body_pose = Some(pose);
                 let out = serde_json::to_value(&g).unwrap_or_default();
                 run.depth = Some(g);
                 out
@@ -132,6 +265,7 @@ pub fn run_pipeline(
                     &mut warnings,
                 )?;
                 run.body_mesh = Some(model.pose_mesh(&out.pose));
+                run.body_pose = Some(out.pose.clone());
                 let json = serde_json::to_value(&out.hands).unwrap_or_default();
                 run.hands = Some(out);
                 json
@@ -216,7 +350,124 @@ pub fn run_pipeline(
                 run.silhouette = Some(out);
                 json
             }
-            _ => unreachable_stage(stage)?,
+            StageId::Contact => {
+                let placed = run.object_camera.clone().ok_or_else(|| StageError {
+                    stage,
+                    message: "needs a placed object (pose stage)".into(),
+                })?;
+                let placed = match overrides.object_edit {
+                    Some(edit) => placed.transformed(&edit),
+                    None => placed,
+                };
+                let hands = run.hands.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
+                let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
+                let out =
+                    associate_contacts(&bundle.manifest.hands, hands, amodal, &config.contact, &mut warnings);
+                run.object_camera = Some(placed.clone());
+                run.placed_object = Some(placed);
+                let json = serde_json::to_value(&out).unwrap_or_default();
+                run.contact = Some(out);
+                json
+            }
+            StageId::Pairs => {
+                let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
+                let contacts = run.contact.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
+                let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
+                let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
+                let out = palmar_pairs(
+                    model,
+                    pose,
+                    &camera,
+                    &bundle.object_mask,
+                    amodal,
+                    placed,
+                    contacts,
+                    &bundle.manifest.hands,
+                    &config.pairs,
+                    &mut warnings,
+                )?;
+                let json = serde_json::to_value(&out).unwrap_or_default();
+                run.pairs = Some(out);
+                json
+            }
+            StageId::Seat => {
+                let sdf = object_sdf(run, overrides.object_edit, stage)?;
+                let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
+                let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
+                let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
+                let mut out = seat_object(model, pose, placed, &sdf, pairs, &config.seat, &mut warnings)?;
+                let searched = out.n;
+                if let Some(n) = overrides.seat_n {
+                    if !(n.is_finite() && n > 0.0) {
+                        return Err(StageError {
+                            stage,
+                            message: format!("the seating depth N must be > 0, got {n}"),
+                        });
+                    }
+                    out.n = n;
+                    out.seated = placed.transformed(&Affine3A::from_scale(Vec3::splat(n as f32)));
+                }
+                let mut json = serde_json::to_value(&out).unwrap_or_default();
+                if overrides.seat_n.is_some() {
+                    json["n_searched"] = searched.into();
+                    json["n_from_edit"] = true.into();
+                }
+                run.object_camera = Some(out.seated.clone());
+                run.seat = Some(out);
+                json
+            }
+            StageId::Refine => {
+                let sdf = object_sdf(run, overrides.object_edit, stage)?;
+                let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
+                let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
+                let pose =
+                    run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
+                let hands: Vec<RefineHand> =
+                    pairs.hands.iter().map(|h| refine_hand(&bundle.manifest.hands[h.entry], h)).collect();
+                let out = refine_grasp_scaled(
+                    model,
+                    &pose,
+                    &camera,
+                    &seat.seated,
+                    &sdf,
+                    seat.n,
+                    &hands,
+                    &config.refine,
+                    &mut warnings,
+                )?;
+                let s_o = out.object_scale as f32;
+                run.object_camera = Some(seat.seated.transformed(&Affine3A::from_scale(Vec3::splat(s_o))));
+                run.body_mesh = Some(model.pose_mesh(&out.pose));
+                run.body_pose = Some(out.pose.clone());
+                let json = serde_json::to_value(&out).unwrap_or_default();
+                run.refine = Some(out);
+                json
+            }
+            StageId::Metrics => {
+                let truth = bundle_truth(bundle, model)?;
+                let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
+                let hands_pose =
+                    run.hands.as_ref().map(|h| &h.pose).ok_or_else(|| needs(stage, StageId::Hands))?;
+                let final_pose = run.body_pose.as_ref().unwrap_or(hands_pose);
+                let final_object = run.object_camera.as_ref().unwrap_or(&seat.seated);
+                let contacting: Vec<Side> = run
+                    .contact
+                    .as_ref()
+                    .map(|c| c.contacting().map(|h| h.side).collect())
+                    .unwrap_or_default();
+                let out = score_result(
+                    model,
+                    &camera,
+                    &bundle.object_mask,
+                    &contacting,
+                    SceneState { pose: hands_pose, object: &seat.seated },
+                    SceneState { pose: final_pose, object: final_object },
+                    truth.as_ref(),
+                )?;
+                let json = serde_json::to_value(&out).unwrap_or_default();
+                run.metrics = Some(out);
+                json
+            }
         };
         run.records.push(StageRecord {
             stage,
@@ -228,11 +479,48 @@ pub fn run_pipeline(
             progress(Progress::Finished(record));
         }
     }
-    Ok(run)
+    Ok(())
 }
 
-fn unreachable_stage(stage: StageId) -> Result<serde_json::Value, StageError> {
-    Err(StageError { stage, message: "not run by this build".into() })
+fn needs(stage: StageId, earlier: StageId) -> StageError {
+    StageError { stage, message: format!("needs the `{earlier}` stage's output") }
+}
+
+/// The SDF grid of the placed object, built on first use and kept while the edit is the same.
+fn object_sdf(
+    run: &mut PipelineRun,
+    edit: Option<Affine3A>,
+    stage: StageId,
+) -> Result<Arc<SdfGrid>, StageError> {
+    if let Some((grid, built_for)) = &run.object_sdf
+        && *built_for == edit
+    {
+        return Ok(grid.clone());
+    }
+    let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
+    let grid = SdfGrid::build(placed, SdfGridOptions::default())
+        .map_err(|e| StageError { stage, message: format!("object SDF: {e}") })?;
+    let grid = Arc::new(grid);
+    run.object_sdf = Some((grid.clone(), edit));
+    Ok(grid)
+}
+
+/// The refinement's view of one paired hand: its bundle keypoints and its fixed pairs.
+fn refine_hand(entry: &crate::io::manifest::HandEntry, pairs: &super::pairs::HandPairs) -> RefineHand {
+    let mut keypoints = [Vec2::ZERO; 21];
+    let mut confidences = [0.0f32; 21];
+    for (k, kp) in entry.keypoints_2d.iter().take(21).enumerate() {
+        keypoints[k] = Vec2::new(kp[0] as f32, kp[1] as f32);
+        confidences[k] = kp[2] as f32;
+    }
+    RefineHand {
+        side: pairs.side,
+        keypoints,
+        confidences,
+        pairs: pairs.pairs.clone(),
+        nearest_surface: pairs.nearest_surface,
+        palm_vertices: pairs.palm_vertices.clone(),
+    }
 }
 
 fn amodal_cutout(bundle: &SceneBundle) -> Option<Mask> {

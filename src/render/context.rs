@@ -4,6 +4,7 @@ use std::sync::OnceLock;
 
 use super::error::RenderError;
 use super::mesh_renderer::MeshRenderer;
+use super::scene::SceneRenderer;
 use super::target::OFFSCREEN_COLOUR_FORMAT;
 
 /// A wgpu device and queue plus what the logs need to know about the adapter behind them.
@@ -14,8 +15,9 @@ pub struct RenderContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     adapter_info: wgpu::AdapterInfo,
-    /// The mesh pipeline for [`OFFSCREEN_COLOUR_FORMAT`], built on first use.
-    offscreen_mesh_renderer: OnceLock<MeshRenderer>,
+    /// The background, mesh and overlay pipelines for [`OFFSCREEN_COLOUR_FORMAT`], built on
+    /// first use.
+    offscreen_scene_renderer: OnceLock<SceneRenderer>,
 }
 
 impl RenderContext {
@@ -62,7 +64,7 @@ impl RenderContext {
 
     /// Wraps a device somebody else created (for example the editor window's).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Self {
-        Self { device, queue, adapter_info, offscreen_mesh_renderer: OnceLock::new() }
+        Self { device, queue, adapter_info, offscreen_scene_renderer: OnceLock::new() }
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -84,9 +86,17 @@ impl RenderContext {
         format!("{name} [{backend:?}, {device_type:?}, driver {driver} {driver_info}]")
     }
 
-    /// The mesh pipeline for offscreen targets ([`OFFSCREEN_COLOUR_FORMAT`]), built once.
+    /// The mesh pipeline for offscreen targets ([`OFFSCREEN_COLOUR_FORMAT`]): the one inside
+    /// [`Self::offscreen_scene_renderer`].
     pub fn offscreen_mesh_renderer(&self) -> &MeshRenderer {
-        self.offscreen_mesh_renderer.get_or_init(|| MeshRenderer::new(&self.device, OFFSCREEN_COLOUR_FORMAT))
+        self.offscreen_scene_renderer().mesh_renderer()
+    }
+
+    /// The background, mesh and overlay pipelines for offscreen targets
+    /// ([`OFFSCREEN_COLOUR_FORMAT`]), built once.
+    pub fn offscreen_scene_renderer(&self) -> &SceneRenderer {
+        self.offscreen_scene_renderer
+            .get_or_init(|| SceneRenderer::new(&self.device, OFFSCREEN_COLOUR_FORMAT))
     }
 }
 

@@ -1,49 +1,83 @@
 //! The wgpu renderer: offscreen today, inside the editor window later.
 //!
-//! It knows meshes, cameras and lights as plain data and nothing of the pipeline stages, the
-//! app or egui; callers turn their results into draws.
+//! It knows meshes, photos, lines, points, cameras and lights as plain data and nothing of the
+//! pipeline stages, the app or egui; callers turn their results into draws.
 //!
 //! Types, in the order data flows through them:
 //! - [`RenderContext`] ([`context`]): the device and queue ([`RenderContext::new_headless`]
 //!   prefers a CPU adapter, Mesa's lavapipe, so images match across machines) and the
-//!   long-lived renderers.
+//!   long-lived renderers for offscreen targets ([`RenderContext::offscreen_scene_renderer`]).
 //! - [`CpuMesh`] → [`GpuMesh`] ([`gpu_mesh`]): positions, normals, RGBA colours and triangles,
 //!   checked and uploaded once.
+//! - [`image::RgbImage`] → [`GpuImage`] ([`background`]): the input photo, uploaded once.
 //! - [`Camera`] ([`camera`]): OpenCV intrinsics (fx, fy, cx, cy, image size, near/far) and
 //!   `camera_from_world`. [`Camera::clip_from_camera`] is the only conversion to wgpu clip
 //!   space; [`Camera::framing_aabb`] with an [`Orbit`] frames any mesh.
-//! - [`MeshDraw`] and [`Lighting`] ([`draw`]): what to draw where, and the camera-fixed lights.
-//! - [`MeshRenderer`] ([`mesh_renderer`]): the pipeline (`shaders/mesh.wgsl`) for one colour
-//!   format, [`DEPTH_FORMAT`] depth. [`MeshRenderer::prepare`] uploads per-frame uniforms before a
-//!   render pass, [`MeshRenderer::paint`] records the draws into one, so the same code serves an
-//!   offscreen target and a window's pass.
-//! - [`OffscreenTarget`] ([`target`]): colour + depth textures; `render` clears and draws,
+//! - What to draw, all plain data: [`MeshDraw`] and [`Lighting`] ([`draw`]); [`BackgroundDraw`]
+//!   ([`background`]); [`LineDraw`] and [`PointDraw`] ([`overlay`]), world positions with
+//!   pixel widths and radii, depth-tested or [`Occlusion::OnTop`]. [`SceneFrame`] ([`scene`])
+//!   gathers one frame's worth.
+//! - One renderer per kind, each built once per colour format with [`DEPTH_FORMAT`] depth, each
+//!   split in two: `prepare` creates every buffer and bind group before a render pass, `paint`
+//!   only records draws into one, so the same code serves an offscreen target and a pass inside
+//!   an egui paint callback.
+//!   - [`BackgroundRenderer`] (`shaders/background.wgsl`): the photo stretched over the viewport,
+//!     first, without depth. With the camera's image size equal to the photo's, photo pixel
+//!     (u, v) is target pixel (u, v), so everything projected through the camera lines up with
+//!     it pixel for pixel.
+//!   - [`MeshRenderer`] (`shaders/mesh.wgsl`): lit, depth-tested triangles.
+//!   - [`OverlayRenderer`] (`shaders/overlay.wgsl`): each segment or point is one instance that
+//!     the vertex shader expands into a screen-aligned quad, sized in pixels of the camera's
+//!     image; drawn after the meshes.
+//!   - [`SceneRenderer`] ([`scene`]) holds all three and paints a [`PreparedScene`] in that
+//!     order.
+//! - [`OffscreenTarget`] ([`target`]): colour + depth textures; `render` (meshes) and
+//!   `render_scene` clear, draw and submit, `encode_scene` records into a caller's encoder,
 //!   `read_rgba` returns an [`image::RgbaImage`] through [`readback`].
 //!
-//! [`render_mesh_to_image`] strings all of it together for one mesh.
+//! [`render_mesh_to_image`] strings all of it together for one mesh, [`render_scene_to_image`]
+//! for a [`SceneDraw`] (the frame as CPU data: meshes, photo, lines, points).
 //!
 //! ```text
-//! TriMesh ─► CpuMesh ─► GpuMesh ─► MeshDraw ─┐
-//!                     Camera, Lighting ──────┴─► MeshRenderer::prepare ─► PreparedMeshes
-//! OffscreenTarget::render: clear, MeshRenderer::paint(PreparedMeshes) ─► read_rgba ─► RgbaImage
+//! TriMesh ─► CpuMesh ─► GpuMesh ─► MeshDraw ──────┐
+//! RgbImage (photo) ─► GpuImage ─► BackgroundDraw ─┤
+//! LineDraw, PointDraw (world, px), Lighting ──────┴─► SceneFrame ─┐
+//!                                              Camera ────────────┴─► SceneRenderer::prepare ─► PreparedScene
+//! OffscreenTarget::render_scene: clear, then SceneRenderer::paint(PreparedScene):
+//!     background (no depth) ─► meshes (depth-tested) ─► lines, points (depth-tested or on top)
+//!     ─► read_rgba ─► RgbaImage
+//! editor (egui paint callback): prepare ─► SceneRenderer::prepare + OffscreenTarget::encode_scene;
+//!     paint ─► draw the target's colour texture
 //! ```
+//!
+//! Colours: every colour, the photo's bytes included, is an 8-bit value that reaches a non-sRGB
+//! target ([`OFFSCREEN_COLOUR_FORMAT`], and egui-wgpu's preferred window formats) unchanged; no
+//! stage converts between sRGB and linear. A photo rendered alone reads back as itself.
 
+pub mod background;
 pub mod camera;
 pub mod context;
 pub mod draw;
 pub mod error;
 pub mod gpu_mesh;
 pub mod mesh_renderer;
+pub mod overlay;
 pub mod readback;
+pub mod scene;
 pub mod target;
 
+pub use background::{
+    BackgroundDraw, BackgroundRenderer, GpuImage, IMAGE_FORMAT, ImageFilter, PreparedBackground,
+};
 pub use camera::{Camera, Orbit, camera_from_world_looking_at};
 pub use context::RenderContext;
 pub use draw::{Lighting, MeshDraw};
 pub use error::RenderError;
 pub use gpu_mesh::{CpuMesh, GpuMesh, Rgba8};
 pub use mesh_renderer::{DEPTH_FORMAT, MeshRenderer, PreparedMeshes};
+pub use overlay::{LineDraw, Occlusion, OverlayRenderer, PointDraw, PreparedOverlay};
 pub use readback::read_rgba8_texture;
+pub use scene::{PreparedScene, SceneDraw, SceneFrame, SceneMesh, SceneRenderer, render_scene_to_image};
 pub use target::{DEFAULT_CLEAR_COLOUR, OFFSCREEN_COLOUR_FORMAT, OffscreenTarget};
 
 use crate::geometry::TriMesh;

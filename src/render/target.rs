@@ -7,6 +7,7 @@ use super::error::RenderError;
 use super::gpu_mesh::Rgba8;
 use super::mesh_renderer::{DEPTH_FORMAT, MeshRenderer};
 use super::readback::read_rgba8_texture;
+use super::scene::{PreparedScene, SceneFrame, SceneRenderer};
 
 /// Colour format of offscreen targets: plain 8-bit RGBA, no sRGB encoding, so that shader
 /// outputs are stored as they are and read back byte for byte.
@@ -86,6 +87,48 @@ impl OffscreenTarget {
         lighting: &Lighting,
         draws: &[MeshDraw<'_>],
     ) -> Result<(), RenderError> {
+        self.check(camera, renderer.colour_format())?;
+        self.submit(ctx, "offscreen meshes", |device| {
+            let prepared = renderer.prepare(device, camera, lighting, draws)?;
+            Ok(move |pass: &mut wgpu::RenderPass<'_>| renderer.paint(pass, &prepared))
+        })
+    }
+
+    /// Clears the target and draws `frame` (background, meshes, lines and points) as seen by
+    /// `camera`, whose image size must be the target's. `renderer` must be built for
+    /// [`OFFSCREEN_COLOUR_FORMAT`] (see [`RenderContext::offscreen_scene_renderer`]). Returns once
+    /// the work is submitted.
+    pub fn render_scene(
+        &self,
+        ctx: &RenderContext,
+        renderer: &SceneRenderer,
+        camera: &Camera,
+        frame: &SceneFrame<'_>,
+    ) -> Result<(), RenderError> {
+        self.check(camera, renderer.colour_format())?;
+        self.submit(ctx, "offscreen scene", |device| {
+            let prepared = renderer.prepare(device, camera, frame)?;
+            Ok(move |pass: &mut wgpu::RenderPass<'_>| renderer.paint(pass, &prepared))
+        })
+    }
+
+    /// Records into `encoder` one pass that clears the target and paints `prepared` (made by
+    /// `renderer.prepare` for a camera of the target's size), without submitting: for callers
+    /// that own the encoder, such as an egui paint callback's `prepare`, which can then show
+    /// [`Self::colour_texture`].
+    pub fn encode_scene(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        renderer: &SceneRenderer,
+        prepared: &PreparedScene,
+    ) -> Result<(), RenderError> {
+        check_format(renderer.colour_format())?;
+        self.encode_pass(encoder, "offscreen scene", |pass| renderer.paint(pass, prepared));
+        Ok(())
+    }
+
+    /// That `camera` fits this target and a pipeline for `format` can draw into it.
+    fn check(&self, camera: &Camera, format: wgpu::TextureFormat) -> Result<(), RenderError> {
         if (camera.width, camera.height) != (self.width(), self.height()) {
             return Err(RenderError::CameraTargetMismatch {
                 camera_width: camera.width,
@@ -94,44 +137,23 @@ impl OffscreenTarget {
                 target_height: self.height(),
             });
         }
-        if renderer.colour_format() != OFFSCREEN_COLOUR_FORMAT {
-            return Err(RenderError::FormatMismatch {
-                pipeline: renderer.colour_format(),
-                target: OFFSCREEN_COLOUR_FORMAT,
-            });
-        }
+        check_format(format)
+    }
+
+    /// Prepares with `prepare` (inside a validation error scope), records one pass painting the
+    /// result and submits it; validation errors of either come back as [`RenderError::Wgpu`].
+    fn submit<P: FnOnce(&mut wgpu::RenderPass<'_>)>(
+        &self,
+        ctx: &RenderContext,
+        label: &str,
+        prepare: impl FnOnce(&wgpu::Device) -> Result<P, RenderError>,
+    ) -> Result<(), RenderError> {
         let device = ctx.device();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let prepared = renderer.prepare(device, camera, lighting, draws)?;
+        let paint = prepare(device)?;
         let mut encoder =
-            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("offscreen") });
-        {
-            let [r, g, b, a] = self.clear_colour.map(|c| f64::from(c) / 255.0);
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("offscreen meshes"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &self.colour_view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &self.depth_view,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Discard,
-                    }),
-                    stencil_ops: None,
-                }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            renderer.paint(&mut pass, &prepared);
-        }
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+        self.encode_pass(&mut encoder, label, paint);
         ctx.queue().submit([encoder.finish()]);
         match pollster::block_on(scope.pop()) {
             Some(error) => Err(error.into()),
@@ -139,8 +161,50 @@ impl OffscreenTarget {
         }
     }
 
+    /// Records one render pass into `encoder`: clear colour and depth (1.0), then `paint`.
+    fn encode_pass(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        label: &str,
+        paint: impl FnOnce(&mut wgpu::RenderPass<'_>),
+    ) {
+        let [r, g, b, a] = self.clear_colour.map(|c| f64::from(c) / 255.0);
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some(label),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &self.colour_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        paint(&mut pass);
+    }
+
     /// Copies the colour texture back (blocking).
     pub fn read_rgba(&self, ctx: &RenderContext) -> Result<image::RgbaImage, RenderError> {
         read_rgba8_texture(ctx, &self.colour)
     }
+}
+
+/// That a pipeline drawing `format` can draw into an offscreen target.
+fn check_format(format: wgpu::TextureFormat) -> Result<(), RenderError> {
+    if format != OFFSCREEN_COLOUR_FORMAT {
+        return Err(RenderError::FormatMismatch { pipeline: format, target: OFFSCREEN_COLOUR_FORMAT });
+    }
+    Ok(())
 }

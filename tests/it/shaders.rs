@@ -60,3 +60,40 @@ fn validator_rejects_a_broken_shader() {
     let error = validate_wgsl(Path::new("broken.wgsl"), broken);
     assert!(error.is_some(), "a shader returning the wrong type was accepted");
 }
+
+#[test]
+fn renderer_shaders_have_the_entry_points_the_pipelines_use() {
+    // The listing above validates whatever is there; this pins the files the renderers
+    // `include_str!` and the entry points they name, so a renamed or missing one fails here
+    // rather than at pipeline creation on a GPU.
+    let expected: [(&str, &[(&str, naga::ShaderStage)]); 3] = [
+        ("mesh.wgsl", &[("vs_main", naga::ShaderStage::Vertex), ("fs_main", naga::ShaderStage::Fragment)]),
+        (
+            "background.wgsl",
+            &[("vs_main", naga::ShaderStage::Vertex), ("fs_main", naga::ShaderStage::Fragment)],
+        ),
+        (
+            "overlay.wgsl",
+            &[
+                ("vs_line", naga::ShaderStage::Vertex),
+                ("fs_line", naga::ShaderStage::Fragment),
+                ("vs_point", naga::ShaderStage::Vertex),
+                ("fs_point", naga::ShaderStage::Fragment),
+            ],
+        ),
+    ];
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    for (file, entry_points) in expected {
+        let path = dir.join(file);
+        let source =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+        assert_eq!(validate_wgsl(&path, &source), None, "{file} does not validate");
+        let module = naga::front::wgsl::parse_str(&source).expect("validated above");
+        for &(name, stage) in entry_points {
+            assert!(
+                module.entry_points.iter().any(|e| e.name == name && e.stage == stage),
+                "{file} has no {stage:?} entry point {name}"
+            );
+        }
+    }
+}

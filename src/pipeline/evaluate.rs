@@ -1,0 +1,341 @@
+//! Stage 11, metrics of the result (paper "Evaluation Protocol", supplement "Hand and Contact
+//! Metrics"; SPEC §6).
+//!
+//! The hand–object metrics are taken over the contacting hands: those the bundle's ground truth
+//! marks as contacting when it has one (the paper scores the annotated contacting hands), else
+//! the hands the `contact` stage kept. For each: IV (cm³, wrist-capped hand region against the
+//! object on the 5 mm grid) and its obman variant, PD (mm, mean and max depth of penetrating
+//! hand-region vertices), CPP (%) and the sample contact flag. They are scored twice, on the
+//! seated input of the refinement and on its result, so the effect of `refine` is visible.
+//!
+//! The visible-object 2D IoU compares the object's visible projection (body and hands in front
+//! occlude it, rasterized exactly) with S_vis. With ground truth: projected-hand coverage
+//! `|P_h ∩ S_h| / |S_h|` against the true hand region's silhouette (object occlusion not
+//! subtracted), body MPJPE (22 body joints, pelvis-relative), hand PA-MPJPE (wrist and 15 finger
+//! joints after similarity alignment, before and after refinement), and the object's shape
+//! scores: raw sCD / sF-score at 5 cm after centring both scenes on their own pelvis, and the
+//! diameter-normalised variant at 0.05 D (10k seeded surface samples each).
+
+use glam::Vec3;
+
+use super::StageError;
+use crate::body::layout::{NUM_BODY_JOINTS, NUM_HAND_JOINTS};
+use crate::body::{BodyModel, BodyPose, Joint, Side};
+use crate::geometry::TriMesh;
+use crate::io::SceneBundle;
+use crate::io::manifest::{CameraIntrinsics, HandSide};
+use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
+use crate::metrics::shape::{normalized_scores, raw_scores};
+use crate::metrics::volume::VOXEL_PITCH_M;
+use crate::metrics::{intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe};
+use crate::raster::Mask;
+use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
+use crate::synth::scene::region_submesh;
+
+/// Threshold of the raw object F-score (paper: 5 cm).
+pub const RAW_FSCORE_THRESHOLD_M: f64 = 0.05;
+
+/// The ground truth a bundle carries, posed in the camera frame.
+#[derive(Clone, Debug)]
+pub struct Truth {
+    /// The true body with the true MANO hands applied.
+    pub pose: BodyPose,
+    /// The true object in camera space, when the bundle has it.
+    pub object: Option<TriMesh>,
+    /// The hands annotated as contacting.
+    pub contact_hands: Vec<Side>,
+}
+
+/// The bundle's ground truth, when it has a body (the object is optional). An unreadable true
+/// object mesh is an error naming the file.
+pub fn bundle_truth(bundle: &SceneBundle, model: &BodyModel) -> Result<Option<Truth>, StageError> {
+    let Some(gt) = &bundle.manifest.ground_truth else { return Ok(None) };
+    let Some(body) = &gt.body else { return Ok(None) };
+    let err = |message: String| StageError { stage: super::StageId::Metrics, message };
+    let v = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
+    let body_pose: Vec<Vec3> = body.body_pose.iter().map(|r| v(*r)).collect();
+    let betas: Vec<f32> = body.betas.iter().map(|&x| x as f32).collect();
+    let mut pose =
+        BodyPose::from_smplh(model, v(body.global_orient), &body_pose, &[], &[], v(body.transl), &betas);
+    for h in &gt.hands {
+        if h.mano.hand_pose.len() != NUM_HAND_JOINTS {
+            return Err(err(format!(
+                "ground_truth.hands: {} MANO finger rotations, expected {}",
+                h.mano.hand_pose.len(),
+                NUM_HAND_JOINTS
+            )));
+        }
+        let fingers: [Vec3; NUM_HAND_JOINTS] = std::array::from_fn(|i| v(h.mano.hand_pose[i]));
+        model.apply_mano(&mut pose, side_of(h.side), v(h.mano.global_orient), &fingers);
+    }
+    let object = match &gt.object {
+        None => None,
+        Some(o) => {
+            let path = bundle.root.join(&o.mesh);
+            let mesh = crate::geometry::load_mesh(&path, crate::geometry::LoadOptions::default())
+                .map_err(|e| err(format!("ground_truth.object.mesh: {e}")))?;
+            Some(o.pose.place(&mesh))
+        }
+    };
+    Ok(Some(Truth { pose, object, contact_hands: gt.contact_hands.iter().map(|s| side_of(*s)).collect() }))
+}
+
+fn side_of(s: HandSide) -> Side {
+    match s {
+        HandSide::Left => Side::Left,
+        HandSide::Right => Side::Right,
+    }
+}
+
+/// Hand–object metrics of one hand region.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct HandScore {
+    pub side: Side,
+    pub iv_cm3: f64,
+    pub iv_obman_cm3: f64,
+    pub pd_mean_mm: f64,
+    pub pd_max_mm: f64,
+    pub cpp_percent: f64,
+    /// Any hand vertex inside or within 5 mm.
+    pub contact: bool,
+    /// Hand PA-MPJPE (wrist + 15 finger joints), mm, with ground truth.
+    pub pa_mpjpe_mm: Option<f64>,
+    /// Projected-hand coverage against the true hand silhouette, with ground truth.
+    pub coverage: Option<f64>,
+}
+
+/// The metrics of one state of the scene (before or after refinement).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StateScore {
+    pub hands: Vec<HandScore>,
+    /// Means over the scored hands (0 when there are none).
+    pub iv_cm3: f64,
+    pub pd_mean_mm: f64,
+    pub cpp_percent: f64,
+}
+
+/// Object shape scores against ground truth.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct ObjectScore {
+    /// Pelvis-centred raw scores: Chamfer (cm) and F-score at 5 cm.
+    pub scd_raw_cm: f64,
+    pub sf_raw: f64,
+    /// Diameter-normalised scores: Chamfer (in diameters) and F-score at 0.05 D.
+    pub scd_norm: f64,
+    pub sf_norm: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct MetricsOutput {
+    /// Which hands were scored and why.
+    pub scored_hands: Vec<Side>,
+    pub hands_from_ground_truth: bool,
+    /// The seated input of the refinement.
+    pub before: StateScore,
+    /// The result.
+    pub after: StateScore,
+    /// Visible-object 2D IoU of the result with S_vis.
+    pub visible_iou: f64,
+    /// Body MPJPE (mm, 22 body joints, pelvis-relative), with ground truth.
+    pub body_mpjpe_mm: Option<f64>,
+    pub object: Option<ObjectScore>,
+}
+
+/// One scored state: the body pose and the object in camera space.
+#[derive(Clone, Copy, Debug)]
+pub struct SceneState<'a> {
+    pub pose: &'a BodyPose,
+    pub object: &'a TriMesh,
+}
+
+/// Stage 11 on the seated input (`before`) and the refined result (`after`).
+pub fn score_result(
+    model: &BodyModel,
+    camera: &CameraIntrinsics,
+    s_vis: &Mask,
+    contacting: &[Side],
+    before: SceneState<'_>,
+    after: SceneState<'_>,
+    truth: Option<&Truth>,
+) -> Result<MetricsOutput, StageError> {
+    let err = |message: String| StageError { stage: super::StageId::Metrics, message };
+    let (scored, from_truth) = match truth {
+        Some(t) if !t.contact_hands.is_empty() => (t.contact_hands.clone(), true),
+        _ => (contacting.to_vec(), false),
+    };
+    let truth_skel = truth.map(|t| model.forward(&t.pose));
+    let truth_silhouettes: Vec<Option<Mask>> =
+        scored.iter().map(|&side| truth.map(|t| hand_silhouette(model, &t.pose, side, camera))).collect();
+    let score_state = |state: SceneState<'_>| -> Result<StateScore, StageError> {
+        let sdf = SignedDistanceToMesh::new(state.object).map_err(|e| err(format!("object mesh: {e}")))?;
+        let body = model.pose_mesh(state.pose);
+        let skel = model.forward(state.pose);
+        let mut hands = Vec::new();
+        for (k, &side) in scored.iter().enumerate() {
+            let region = region_submesh(&body, &model.hand_region(side));
+            let c = contact_metrics(&region.positions, &sdf);
+            let pa_mpjpe_mm = truth_skel.as_ref().and_then(|ts| {
+                let joints = hand_joints(model, side);
+                let p: Vec<Vec3> = joints.iter().map(|&j| skel.joint_position(j)).collect();
+                let t: Vec<Vec3> = joints.iter().map(|&j| ts.joint_position(j)).collect();
+                pa_mpjpe(&p, &t).map(|m| 1e3 * m)
+            });
+            let coverage = truth_silhouettes[k].as_ref().and_then(|reference| {
+                let projected = hand_silhouette(model, state.pose, side, camera);
+                crate::metrics::projected_coverage(&projected, reference).ok().flatten()
+            });
+            hands.push(HandScore {
+                side,
+                iv_cm3: intersection_volume_cm3(&region, state.object, VOXEL_PITCH_M),
+                iv_obman_cm3: intersection_volume_obman_cm3(&region, state.object, VOXEL_PITCH_M),
+                pd_mean_mm: c.pd_mean_mm,
+                pd_max_mm: c.pd_max_mm,
+                cpp_percent: c.cpp_percent,
+                contact: c.contact,
+                pa_mpjpe_mm,
+                coverage,
+            });
+        }
+        let mean = |f: fn(&HandScore) -> f64| {
+            if hands.is_empty() { 0.0 } else { hands.iter().map(f).sum::<f64>() / hands.len() as f64 }
+        };
+        Ok(StateScore {
+            iv_cm3: mean(|h| h.iv_cm3),
+            pd_mean_mm: mean(|h| h.pd_mean_mm),
+            cpp_percent: mean(|h| h.cpp_percent),
+            hands,
+        })
+    };
+    let before_score = score_state(before)?;
+    let after_score = score_state(after)?;
+
+    // Visible-object IoU: the object where nothing of the body is in front of it.
+    let body = model.pose_mesh(after.pose);
+    const BODY: u16 = 1;
+    const OBJECT: u16 = 2;
+    let raster = rasterize(
+        &RasterScene::new(*camera)
+            .with_mesh(RasterMesh::uniform(body, Vec3::ONE, BODY))
+            .with_mesh(RasterMesh::uniform(after.object.clone(), Vec3::ONE, OBJECT)),
+    );
+    let visible = Mask::new(camera.width, camera.height, raster.id.iter().map(|&i| i == OBJECT).collect())
+        .map_err(|e| err(e.to_string()))?;
+    let visible_iou = mask_iou(&visible, s_vis).map_err(|e| err(format!("S_vis: {e}")))?;
+
+    let skel = model.forward(after.pose);
+    let pelvis = model.joint(Joint::Pelvis);
+    let body_mpjpe_mm = truth_skel.as_ref().and_then(|ts| {
+        let body_joints: Vec<usize> = Joint::all().take(NUM_BODY_JOINTS).map(|j| model.joint(j)).collect();
+        let p: Vec<Vec3> = body_joints.iter().map(|&j| skel.joint_position(j)).collect();
+        let t: Vec<Vec3> = body_joints.iter().map(|&j| ts.joint_position(j)).collect();
+        mpjpe(&p, &t, Some(0)).map(|m| 1e3 * m)
+    });
+    let object = match (truth, &truth_skel) {
+        (Some(Truth { object: Some(true_object), .. }), Some(ts)) => {
+            let raw = raw_scores(
+                after.object,
+                skel.joint_position(pelvis),
+                true_object,
+                ts.joint_position(pelvis),
+                RAW_FSCORE_THRESHOLD_M,
+            );
+            let norm = normalized_scores(after.object, true_object);
+            match (raw, norm) {
+                (Some(r), Some(n)) => Some(ObjectScore {
+                    scd_raw_cm: 100.0 * r.chamfer,
+                    sf_raw: r.fscore,
+                    scd_norm: n.chamfer,
+                    sf_norm: n.fscore,
+                }),
+                _ => None,
+            }
+        }
+        _ => None,
+    };
+    Ok(MetricsOutput {
+        scored_hands: scored,
+        hands_from_ground_truth: from_truth,
+        before: before_score,
+        after: after_score,
+        visible_iou,
+        body_mpjpe_mm,
+        object,
+    })
+}
+
+/// Model indices of the wrist and the 15 finger joints of `side`.
+fn hand_joints(model: &BodyModel, side: Side) -> Vec<usize> {
+    std::iter::once(Joint::Wrist(side)).chain(Joint::hand(side)).map(|j| model.joint(j)).collect()
+}
+
+/// The silhouette of the hand region of `side` alone (nothing occludes it).
+fn hand_silhouette(model: &BodyModel, pose: &BodyPose, side: Side, camera: &CameraIntrinsics) -> Mask {
+    let body = model.pose_mesh(pose);
+    let region = region_submesh(&body, &model.hand_region(side));
+    let out = rasterize(&RasterScene::new(*camera).with_mesh(RasterMesh::uniform(region, Vec3::ONE, 1)));
+    Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
+        .unwrap_or_else(|_| Mask::empty(camera.width, camera.height))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::scene::{SynthOptions, generate};
+
+    /// The true grasp of a synthetic scene scores like the generator says, with zero pose errors
+    /// against itself; a hand pushed into the object scores worse.
+    #[test]
+    fn the_true_grasp_scores_perfectly_against_itself() {
+        let model = BodyModel::builtin_makehuman().unwrap();
+        let s = generate(
+            &model,
+            &SynthOptions { noise: crate::synth::noise::NoisePreset::None, ..Default::default() },
+        )
+        .unwrap();
+        let truth = Truth {
+            pose: s.body_pose.clone(),
+            object: Some(s.object_camera.clone()),
+            contact_hands: s.hands.iter().map(|h| h.side).collect(),
+        };
+        let state = SceneState { pose: &s.body_pose, object: &s.object_camera };
+        let out = score_result(&model, &s.camera, &s.object_mask, &[], state, state, Some(&truth)).unwrap();
+        assert!(out.hands_from_ground_truth);
+        assert_eq!(out.scored_hands, vec![Side::Right]);
+        let h = &out.after.hands[0];
+        let generated = &s.hands[0].contact;
+        assert!(
+            (h.cpp_percent - generated.cpp_percent).abs() < 1e-9,
+            "{} vs {}",
+            h.cpp_percent,
+            generated.cpp_percent
+        );
+        assert!((h.iv_cm3 - s.hands[0].iv_cm3).abs() < 1e-9);
+        assert!(h.pa_mpjpe_mm.unwrap() < 1e-2, "{:?}", h.pa_mpjpe_mm);
+        assert!((h.coverage.unwrap() - 1.0).abs() < 1e-12);
+        assert!(out.body_mpjpe_mm.unwrap() < 1e-3);
+        let o = out.object.unwrap();
+        assert!(o.sf_raw > 0.99 && o.sf_norm > 0.99, "{o:?}");
+        // S_vis is exactly the object's visible projection in the generator.
+        assert!(out.visible_iou > 0.99, "{}", out.visible_iou);
+
+        // The object moved 1.5 cm towards the palm centre penetrates: IV and PD grow, CPP drops.
+        let hand_centre = {
+            let body = model.pose_mesh(&s.body_pose);
+            let r = region_submesh(&body, &model.hand_region(Side::Right));
+            r.positions.iter().copied().sum::<Vec3>() / r.num_vertices() as f32
+        };
+        let towards = (hand_centre - s.object_camera.aabb().unwrap().center()).normalize() * 0.015;
+        let pushed = s.object_camera.translated(towards);
+        let after = SceneState { pose: &s.body_pose, object: &pushed };
+        let worse = score_result(&model, &s.camera, &s.object_mask, &[], state, after, Some(&truth)).unwrap();
+        assert!(
+            worse.after.iv_cm3 > out.after.iv_cm3 + 0.5,
+            "{} vs {}",
+            worse.after.iv_cm3,
+            out.after.iv_cm3
+        );
+        assert!(worse.after.pd_mean_mm > out.after.pd_mean_mm + 1.0);
+        assert_eq!(worse.before, out.before, "the before state is scored on its own");
+        assert!(worse.visible_iou < out.visible_iou);
+    }
+}
