@@ -1,6 +1,7 @@
 //! The pipeline's long stages and a whole run on a synthetic scene.
 //! Targets (issue "Object placement"): `silhouette` ≤ 1 s for a 5k-face mesh; the run through
-//! `silhouette` ≤ 2 s.
+//! `silhouette` ≤ 2 s. (Issue "Contact, seating and refinement"): seating ≤ 20 ms, fine
+//! refinement of one hand ≤ 50 ms, two hands with the coarse stage ≤ 150 ms, the whole run ≤ 3 s.
 
 use std::hint::black_box;
 
@@ -12,10 +13,10 @@ use grasphoi::io::SceneBundle;
 use grasphoi::io::manifest::CameraIntrinsics;
 use grasphoi::optim::object_fit::{FitOptions, ObjectPose, fit_object};
 use grasphoi::pipeline::run::{load_body_model, run_pipeline};
-use grasphoi::pipeline::{PipelineConfig, StageId};
+use grasphoi::pipeline::{Overrides, PipelineConfig, StageId, run_stages};
 use grasphoi::raster::Mask;
 use grasphoi::synth::raster::{RasterMesh, RasterScene, rasterize};
-use grasphoi::synth::scene::{SynthOptions, generate};
+use grasphoi::synth::scene::{HandsChoice, SynthOptions, generate};
 
 fn camera() -> CameraIntrinsics {
     grasphoi::synth::scene::CAMERA
@@ -60,6 +61,62 @@ fn whole_run(c: &mut Criterion) {
     let config = PipelineConfig::default();
     g.bench_function("through_silhouette/synthetic_can", |b| {
         b.iter(|| run_pipeline(black_box(&bundle), &body, &config, StageId::Silhouette, |_| {}).unwrap())
+    });
+    g.bench_function("through_metrics/synthetic_can", |b| {
+        b.iter(|| run_pipeline(black_box(&bundle), &body, &config, StageId::Metrics, |_| {}).unwrap())
+    });
+    // The editor's live re-runs: from `seat` (a new N) and from `refine`, on a finished run.
+    let done = run_pipeline(&bundle, &body, &config, StageId::Metrics, |_| {}).unwrap();
+    for (name, from, to) in [
+        ("seat", StageId::Seat, StageId::Seat),
+        ("refine_one_hand", StageId::Refine, StageId::Refine),
+        ("seat_to_metrics", StageId::Seat, StageId::Metrics),
+    ] {
+        g.bench_function(format!("rerun/{name}/synthetic_can"), |b| {
+            b.iter_batched(
+                || done.clone(),
+                |mut run| {
+                    let edit = Overrides { seat_n: Some(1.01), ..Overrides::default() };
+                    run_stages(&bundle, &body, &config, &mut run, from, to, &edit, |_| {}).unwrap();
+                    run
+                },
+                criterion::BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+    std::fs::remove_dir_all(&dir).ok();
+
+    // Two hands: the coarse two-arm stage, then the fine stage.
+    let dir = std::env::temp_dir().join(format!("grasphoi-bench-run2-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let opts =
+        SynthOptions { object: "bread".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
+    let scene = generate(&model, &opts).unwrap();
+    grasphoi::synth::write::write_bundle(&scene, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let done = run_pipeline(&bundle, &body, &config, StageId::Metrics, |_| {}).unwrap();
+    let mut g = c.benchmark_group("run");
+    g.sample_size(10);
+    g.bench_function("rerun/refine_two_hands/synthetic_bread", |b| {
+        b.iter_batched(
+            || done.clone(),
+            |mut run| {
+                run_stages(
+                    &bundle,
+                    &body,
+                    &config,
+                    &mut run,
+                    StageId::Refine,
+                    StageId::Refine,
+                    &Overrides::default(),
+                    |_| {},
+                )
+                .unwrap();
+                run
+            },
+            criterion::BatchSize::LargeInput,
+        )
     });
     g.finish();
     std::fs::remove_dir_all(&dir).ok();

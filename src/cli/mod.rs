@@ -82,6 +82,9 @@ pub enum Command {
         /// Leave out the initial object pose, so the pipeline registers the object itself.
         #[arg(long)]
         no_pose_init: bool,
+        /// Leave out the amodal mask (the inpainter's output), so the pipeline falls back to S_vis.
+        #[arg(long)]
+        no_amodal: bool,
         /// Print a JSON summary.
         #[arg(long)]
         json: bool,
@@ -109,9 +112,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
         Command::Run { bundle, out, to, json } => run::run(&bundle, out.as_deref(), &to, json),
-        Command::Synth { out, object, seed, hands, noise, no_pose_init, json } => {
-            let options =
-                crate::synth::scene::SynthOptions { object, seed, hands, noise, pose_init: !no_pose_init };
+        Command::Synth { out, object, seed, hands, noise, no_pose_init, no_amodal, json } => {
+            let options = crate::synth::scene::SynthOptions {
+                object,
+                seed,
+                hands,
+                noise,
+                pose_init: !no_pose_init,
+                amodal: !no_amodal,
+            };
             synth::run(&out, &options, json)
         }
     }

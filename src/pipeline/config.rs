@@ -137,6 +137,10 @@ pub struct RefineConfig {
     pub coarse_w_penetration_late: f64,
     pub coarse_w_contact: f64,
     pub coarse_w_regularisation: f64,
+    /// Not in the paper: a fixed pair whose hand and seated object vertices are farther apart
+    /// than this (mm) at the start of refinement is not a contact and is left out of the contact
+    /// term (0 keeps every pair). See `pipeline::run` for why.
+    pub pair_gate_mm: f64,
 }
 
 impl Default for HandsConfig {
@@ -233,6 +237,7 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
+            pair_gate_mm: 15.0,
         }
     }
 }

@@ -179,6 +179,19 @@ pub fn assemble_hands(
     };
     let mut hands = Vec::new();
     for (e, (&side, entry)) in sides.iter().zip(entries).enumerate() {
+        if iou(e, Side::Left).max(iou(e, Side::Right)) <= 0.0 {
+            let [x0, y0, x1, y1] = entry.bbox;
+            let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+            let outside = x1 <= 0.0 || y1 <= 0.0 || x0 >= w || y0 >= h;
+            warnings.push(Warning {
+                stage: StageId::Hands,
+                message: format!(
+                    "hands[{e}]: its box {:?} {} no projected body hand: kept as the stated {side:?} hand",
+                    entry.bbox,
+                    if outside { "lies outside the image and overlaps" } else { "overlaps" }
+                ),
+            });
+        }
         if side != stated(e) {
             warnings.push(Warning {
                 stage: StageId::Hands,

@@ -564,6 +564,7 @@ pub(crate) mod tests {
                 hands: HandsChoice::Right,
                 noise: NoisePreset::None,
                 pose_init: true,
+                amodal: true,
             };
             let scene = generate(&model, &options).unwrap();
             let hands = crate::synth::write::manifest(&scene, &model).hands;

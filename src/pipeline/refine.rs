@@ -1261,6 +1261,7 @@ mod tests {
             hands: choice,
             noise: NoisePreset::None,
             pose_init: false,
+            amodal: true,
         };
         let scene = generate(&model, &opts).unwrap();
         let sdf = SdfGrid::build(&scene.object_camera, SdfGridOptions::default()).unwrap();

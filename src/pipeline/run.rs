@@ -422,8 +422,10 @@ pub fn run_stages(
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose =
                     run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
-                let hands: Vec<RefineHand> =
+                let body = model.pose_mesh(&pose);
+                let mut hands: Vec<RefineHand> =
                     pairs.hands.iter().map(|h| refine_hand(&bundle.manifest.hands[h.entry], h)).collect();
+                gate_pairs(&mut hands, &body, &seat.seated, config, &mut warnings);
                 let out = refine_grasp_scaled(
                     model,
                     &pose,
@@ -503,6 +505,56 @@ fn object_sdf(
     let grid = Arc::new(grid);
     run.object_sdf = Some((grid.clone(), edit));
     Ok(grid)
+}
+
+/// Leaves out of the contact term the pairs whose two vertices are farther apart than
+/// `refine.pair_gate_mm` after seating; a hand left with fewer than `pairs.min_pairs` takes
+/// nearest-surface contact on its palm vertices.
+///
+/// Not in the paper. Pairs are made along camera rays within `pairs.ray_radius_px` (6 px); on
+/// images where a pixel spans several millimetres at the hand (a full body at 2 m, 640 px wide:
+/// ~3 mm) many palmar vertices are paired with object vertices centimetres away, and the contact
+/// term (weight 3·10⁴) then drags a correct grasp by centimetres. A pair that far apart after
+/// seating is not a contact; the palm still gets the nearest-surface term.
+fn gate_pairs(
+    hands: &mut [RefineHand],
+    body: &TriMesh,
+    seated: &TriMesh,
+    config: &PipelineConfig,
+    warnings: &mut Vec<Warning>,
+) {
+    let gate = (config.refine.pair_gate_mm * 1e-3) as f32;
+    if gate <= 0.0 {
+        return;
+    }
+    for h in hands.iter_mut().filter(|h| !h.nearest_surface) {
+        let before = h.pairs.len();
+        h.pairs
+            .retain(|&(v, o)| (body.positions[v as usize] - seated.positions[o as usize]).length() <= gate);
+        if h.pairs.len() < config.pairs.min_pairs as usize {
+            warnings.push(Warning {
+                stage: StageId::Refine,
+                message: format!(
+                    "{} hand: {} of {before} pairs lie within {} mm after seating: nearest-surface contact on the palm instead",
+                    h.side.name(),
+                    h.pairs.len(),
+                    config.refine.pair_gate_mm
+                ),
+            });
+            h.pairs.clear();
+            h.nearest_surface = true;
+        } else if h.pairs.len() < before {
+            warnings.push(Warning {
+                stage: StageId::Refine,
+                message: format!(
+                    "{} hand: {} of {before} pairs are farther apart than {} mm after seating and are left out",
+                    h.side.name(),
+                    before - h.pairs.len(),
+                    config.refine.pair_gate_mm
+                ),
+            });
+        }
+    }
 }
 
 /// The refinement's view of one paired hand: its bundle keypoints and its fixed pairs.

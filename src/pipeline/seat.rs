@@ -534,6 +534,7 @@ mod tests {
                 hands,
                 noise: NoisePreset::None,
                 pose_init: true,
+                amodal: true,
             };
             let s = generate(model, &options).unwrap();
             let entries = crate::synth::write::manifest(&s, model).hands;

@@ -10,9 +10,11 @@
 //! | finger rotations: blend toward the open hand | 0 | halfway | all the way |
 //! | finger rotations: extra rotation per joint about a random axis | 0° | 15° | 30° |
 //! | arm joints (shoulder, elbow, wrist): rotation noise per joint | 0° | 5° | 10° |
+//! | amodal mask (the inpainter's S_a): boundary grown or shrunk (seeded coin) by | 0 px | 0 px | 1 px |
 //!
-//! "hard" doubles every `paper` magnitude; scale factors double in log space
-//! (0.8² = 0.64, 1.25² = 1.5625) and the open-hand blend is capped at all the way.
+//! "hard" doubles every `paper` magnitude (the amodal boundary error is 1 px); scale factors
+//! double in log space (0.8² = 0.64, 1.25² = 1.5625) and the open-hand blend is capped at all the
+//! way.
 
 use glam::{Quat, Vec3};
 
@@ -41,6 +43,8 @@ pub struct NoiseLevels {
     pub finger_open_blend: f64,
     pub finger_noise_deg: f64,
     pub arm_noise_deg: f64,
+    /// The amodal mask estimate's boundary moves out or in by this many pixels.
+    pub amodal_boundary_px: f64,
 }
 
 impl NoisePreset {
@@ -56,6 +60,7 @@ impl NoisePreset {
             finger_open_blend: 0.5,
             finger_noise_deg: 15.0,
             arm_noise_deg: 5.0,
+            amodal_boundary_px: 0.0,
         };
         match self {
             Self::None => NoiseLevels {
@@ -69,6 +74,7 @@ impl NoisePreset {
                 finger_open_blend: 0.0,
                 finger_noise_deg: 0.0,
                 arm_noise_deg: 0.0,
+                amodal_boundary_px: 0.0,
             },
             Self::Paper => paper,
             Self::Hard => NoiseLevels {
@@ -82,6 +88,8 @@ impl NoisePreset {
                 finger_open_blend: (2.0 * paper.finger_open_blend).min(1.0),
                 finger_noise_deg: 2.0 * paper.finger_noise_deg,
                 arm_noise_deg: 2.0 * paper.arm_noise_deg,
+                // A pixel of boundary error is 10 % of a small object's size at 2 m.
+                amodal_boundary_px: 1.0,
             },
         }
     }

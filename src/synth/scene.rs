@@ -84,6 +84,9 @@ pub struct SynthOptions {
     pub noise: NoisePreset,
     /// Give the bundle an initial object pose (FoundationPose-like, with the preset's error).
     pub pose_init: bool,
+    /// Give the bundle an amodal mask S_a (what an inpainter returns, with the preset's error);
+    /// without it the pipeline falls back to S_vis.
+    pub amodal: bool,
 }
 
 impl Default for SynthOptions {
@@ -94,6 +97,7 @@ impl Default for SynthOptions {
             hands: HandsChoice::Right,
             noise: NoisePreset::Paper,
             pose_init: true,
+            amodal: true,
         }
     }
 }
@@ -175,6 +179,8 @@ pub struct SynthScene {
     pub object_mask: Mask,
     /// The object's full silhouette, unoccluded (amodal ground truth).
     pub object_amodal_mask: Mask,
+    /// The amodal mask estimate the bundle carries (see [`SynthOptions::amodal`]).
+    pub object_amodal_estimate: Option<Mask>,
     pub object_box: [f64; 4],
     /// True metric depth (camera z), 0 where nothing was drawn.
     pub depth_true: DepthMap,
@@ -491,6 +497,17 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         });
     }
 
+    // Drawn from its own stream, so the other errors of a seed do not depend on this option.
+    let object_amodal_estimate = options.amodal.then(|| {
+        let px = levels.amodal_boundary_px as f32;
+        let mut coin = Rng::new(options.seed ^ 0x00A3_0DA1_u64);
+        match px {
+            0.0 => object_amodal_mask.clone(),
+            _ if coin.uniform(0.0, 1.0) < 0.5 => object_amodal_mask.dilated(px),
+            _ => eroded(&object_amodal_mask, px),
+        }
+    });
+
     Ok(SynthScene {
         options: options.clone(),
         camera: CAMERA,
@@ -498,6 +515,7 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         image,
         object_mask,
         object_amodal_mask,
+        object_amodal_estimate,
         object_box,
         depth_true,
         depth_estimate,
@@ -514,6 +532,13 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         body_mesh,
         hands,
     })
+}
+
+/// `mask` shrunk by `radius` pixels: the complement of the dilated complement.
+fn eroded(mask: &Mask, radius: f32) -> Mask {
+    let inverse = Mask { data: mask.data.iter().map(|b| !b).collect(), ..mask.clone() };
+    let grown = inverse.dilated(radius);
+    Mask { data: grown.data.iter().map(|b| !b).collect(), ..mask.clone() }
 }
 
 /// True when no hand vertex of `side` is deeper than the grasp's limit in `object`.

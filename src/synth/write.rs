@@ -56,7 +56,7 @@ pub fn manifest(scene: &SynthScene, model: &BodyModel) -> SceneManifest {
             mesh: "object.obj".into(),
             mask: "mask.png".into(),
             amodal_image: None,
-            amodal_mask: None,
+            amodal_mask: scene.object_amodal_estimate.as_ref().map(|_| "amodal_mask.png".into()),
             pose_init: scene.pose_init.map(|(r, t)| rigid(r, t)),
         },
         body: body_entry(model, &scene.body_estimate),
@@ -141,6 +141,9 @@ pub fn write_bundle(scene: &SynthScene, model: &BodyModel, out: &Path) -> Result
             .map_err(io)?;
         save_depth(&scene.depth_true.values_m, w, h, &gt.join("depth.npy"))?;
         save_mask(&scene.object_amodal_mask, &gt.join("amodal_mask.png"))?;
+        if let Some(estimate) = &scene.object_amodal_estimate {
+            save_mask(estimate, &tmp.join("amodal_mask.png"))?;
+        }
         for hand in &scene.hands {
             let s = match hand.side {
                 crate::body::Side::Right => "right",

@@ -107,7 +107,8 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
     let dir = std::env::temp_dir().join(format!("grasphoi-cli-run-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let scene = dir.join("scene");
-    let synth = grasphoi().args(["synth", "--seed", "3", "--out"]).arg(&scene).output().unwrap();
+    let synth =
+        grasphoi().args(["synth", "--seed", "3", "--no-amodal", "--out"]).arg(&scene).output().unwrap();
     assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
     let out = grasphoi().args(["run", "--json", "--to", "pose"]).arg(&scene).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -4,6 +4,7 @@
 mod bundle;
 mod cli;
 mod geometry;
+mod grasp;
 mod metrics;
 mod pipeline;
 mod render;

@@ -13,8 +13,14 @@ fn depth_gauge_recovers_an_injected_bias() {
     for (seed, noise) in
         [(1, NoisePreset::Paper), (2, NoisePreset::Paper), (3, NoisePreset::Hard), (4, NoisePreset::None)]
     {
-        let opts =
-            SynthOptions { object: "can".into(), seed, hands: HandsChoice::Right, noise, pose_init: true };
+        let opts = SynthOptions {
+            object: "can".into(),
+            seed,
+            hands: HandsChoice::Right,
+            noise,
+            pose_init: true,
+            amodal: true,
+        };
         let s = generate(&model, &opts).unwrap();
         let g = depth_gauge(&s.body_mesh, &s.camera, &s.depth_estimate).unwrap();
         let recovered = g.gamma * (1.0 + s.depth_bias);
@@ -61,8 +67,14 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
         ("ball", 5, NoisePreset::Paper, 0.5..=1.7),
     ];
     for (object, seed, noise, range) in cases {
-        let opts =
-            SynthOptions { object: object.into(), seed, hands: HandsChoice::Right, noise, pose_init: true };
+        let opts = SynthOptions {
+            object: object.into(),
+            seed,
+            hands: HandsChoice::Right,
+            noise,
+            pose_init: true,
+            amodal: true,
+        };
         let s = generate(&model, &opts).unwrap();
         let g = depth_gauge(&s.body_mesh, &s.camera, &s.depth_estimate).unwrap();
         let depth = apply_gauge(&s.depth_estimate, g.gamma);
@@ -178,8 +190,14 @@ fn hand_assembly_fits_wrists_and_fingers_to_the_keypoints() {
     use grasphoi::synth::write::manifest;
     let model = BodyModel::builtin_makehuman().unwrap();
     for (seed, hands) in [(1, HandsChoice::Right), (2, HandsChoice::Both)] {
-        let opts =
-            SynthOptions { object: "can".into(), seed, hands, noise: NoisePreset::Paper, pose_init: true };
+        let opts = SynthOptions {
+            object: "can".into(),
+            seed,
+            hands,
+            noise: NoisePreset::Paper,
+            pose_init: true,
+            amodal: true,
+        };
         let s = generate(&model, &opts).unwrap();
         let m = manifest(&s, &model);
         let mut warnings = Vec::new();
@@ -233,6 +251,7 @@ fn initial_pose_uses_the_bundle_then_registration_then_the_mask() {
             hands: HandsChoice::Right,
             noise: NoisePreset::None,
             pose_init: false,
+            amodal: true,
         };
         let s = generate(&model, &opts).unwrap();
         let amodal = &s.object_amodal_mask;
@@ -377,8 +396,9 @@ fn bad_inputs_end_in_a_clear_error_or_a_flagged_fallback() {
     // No depth on the object at all: the scale falls back to the mask's extent at the hand's
     // depth, flagged.
     let mut b = good.clone();
+    let amodal = b.amodal_mask.clone().unwrap_or_else(|| b.object_mask.clone());
     for (k, d) in b.depth.values_m.iter_mut().enumerate() {
-        if b.object_mask.data[k] {
+        if b.object_mask.data[k] || amodal.data[k] {
             *d = 0.0;
         }
     }

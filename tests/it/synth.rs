@@ -13,7 +13,7 @@ fn model() -> BodyModel {
 }
 
 fn options(object: &str, seed: u64, hands: HandsChoice, noise: NoisePreset) -> SynthOptions {
-    SynthOptions { object: object.into(), seed, hands, noise, pose_init: true }
+    SynthOptions { object: object.into(), seed, hands, noise, pose_init: true, amodal: true }
 }
 
 fn temp_dir(tag: &str) -> std::path::PathBuf {
