@@ -16,8 +16,12 @@
 //! - [`pipeline`]: the eleven stages (stage list, paper-default config, stages so far).
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
+//! - [`scene_view`]: pipeline state after any stage → what to draw (meshes, overlays, cameras).
+//! - [`app`]: the editor (eframe + egui): stage list, image and 3D views, live edits on a
+//!   background thread, undo/redo.
 //! - [`cli`]: the command line, built on everything above.
 
+pub mod app;
 pub mod body;
 pub mod cli;
 pub mod geometry;
@@ -28,5 +32,6 @@ pub mod optim;
 pub mod pipeline;
 pub mod raster;
 pub mod render;
+pub mod scene_view;
 pub mod synth;
 pub mod viz;

@@ -6,15 +6,22 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod metrics;
+mod render;
 mod run;
 mod synth;
 
 /// grasphoi: full-body human–object reconstruction with finger-level grasps, the geometric core.
 #[derive(Debug, Parser)]
-#[command(name = "grasphoi", version, about, arg_required_else_help = true)]
+#[command(
+    name = "grasphoi",
+    version,
+    about,
+    after_help = "With no command, grasphoi opens the editor on the built-in demo scene."
+)]
 pub struct Cli {
     #[command(subcommand)]
-    pub command: Command,
+    /// What to do; none opens the editor on the built-in demo scene.
+    pub command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -44,6 +51,15 @@ pub enum Command {
         #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
         pitch: f32,
     },
+    /// Open the editor on a scene bundle: stage list, image and 3D views, live edits.
+    ///
+    /// Drag the object in the image view (Shift: depth, Ctrl: turn), set the seating depth N; the
+    /// stages from contact (or seat) re-run on a background thread. Edits are saved to
+    /// BUNDLE/edits.json (File → Save edits). Press H in the editor for every shortcut.
+    View {
+        /// The bundle folder (or its scene.json).
+        bundle: PathBuf,
+    },
     /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
     ///
     /// Stages run in order: depth, hands, amodal, scale, pose, silhouette, contact, pairs, seat,
@@ -61,6 +77,44 @@ pub enum Command {
         /// Print result.json to stdout instead of a summary.
         #[arg(long)]
         json: bool,
+    },
+    /// Render the scene after a stage to a PNG: the photo with the reconstruction overlaid
+    /// (image view) or an orbit view of body, hands and object.
+    ///
+    /// Runs the pipeline up to STAGE, then renders headless (a GPU or Mesa's lavapipe). Layers:
+    /// background, body, hands, object, heatmap, pairs, keypoints, skeleton, s_vis, s_occ, s_a.
+    Render {
+        /// The bundle folder (or its scene.json).
+        bundle: PathBuf,
+        /// Show the scene after this stage.
+        #[arg(long, default_value = "metrics")]
+        stage: String,
+        /// `image` (the bundle camera over the photo) or `orbit` (a 3D view of the scene).
+        #[arg(long, default_value = "image")]
+        view: String,
+        /// The PNG to write (default BUNDLE/results/render_STAGE_VIEW.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Comma-separated layers to draw (e.g. `body,hands,object,heatmap,pairs`), or changes to
+        /// the default set (`+heatmap,-keypoints`). Default: background, body, hands, object,
+        /// pairs, keypoints.
+        #[arg(long, allow_hyphen_values = true)]
+        layers: Option<String>,
+        /// Image size WIDTHxHEIGHT (default: the photo's for the image view, 800x600 for orbit).
+        #[arg(long)]
+        size: Option<String>,
+        /// Orbit view: turn about the vertical, degrees (0 looks from the camera; default 34).
+        #[arg(long, allow_negative_numbers = true)]
+        yaw: Option<f32>,
+        /// Orbit view: elevation, degrees (default 17).
+        #[arg(long, allow_negative_numbers = true)]
+        pitch: Option<f32>,
+        /// Orbit view: frame the object and the hands instead of the whole body.
+        #[arg(long)]
+        focus_hands: bool,
+        /// Overwrite the PNG if it exists.
+        #[arg(long)]
+        force: bool,
     },
     /// Write a synthetic scene bundle with ground truth: the built-in body holding an object.
     ///
@@ -105,13 +159,38 @@ pub fn main() -> ExitCode {
 
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
+    let Some(command) = cli.command else {
+        eprintln!("grasphoi: writing the built-in demo scene…");
+        let dir = crate::app::write_demo_bundle()?;
+        eprintln!("grasphoi: opening the editor on {} (grasphoi --help lists the commands)", dir.display());
+        return crate::app::run_editor(crate::app::Startup::Bundle(dir));
+    };
+    match command {
+        Command::View { bundle } => {
+            // Fail on the command line, not in a window, when the bundle does not load.
+            crate::io::SceneBundle::load(&bundle)?;
+            crate::app::run_editor(crate::app::Startup::Bundle(bundle))
+        }
         Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch } => {
             let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));
             let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
         Command::Run { bundle, out, to, json } => run::run(&bundle, out.as_deref(), &to, json),
+        Command::Render { bundle, stage, view, out, layers, size, yaw, pitch, focus_hands, force } => {
+            render::run(&render::RenderRequest {
+                bundle: &bundle,
+                stage: &stage,
+                view: &view,
+                out: out.as_deref(),
+                layers: layers.as_deref(),
+                size: size.as_deref(),
+                yaw_deg: yaw,
+                pitch_deg: pitch,
+                focus_hands,
+                force,
+            })
+        }
         Command::Synth { out, object, seed, hands, noise, no_pose_init, no_amodal, json } => {
             let options = crate::synth::scene::SynthOptions {
                 object,

@@ -1,6 +1,7 @@
 //! The one integration-test binary: every integration test is a module here, so wgpu, egui and
 //! gltf are linked once.
 
+mod app;
 mod bundle;
 mod cli;
 mod geometry;
@@ -11,3 +12,4 @@ mod render;
 mod shaders;
 mod snapshot;
 mod synth;
+mod view;

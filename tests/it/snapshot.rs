@@ -39,6 +39,14 @@ impl Tolerance {
         max_channel_difference: MAX_CHANNEL_DIFFERENCE_3D,
         max_differing_fraction: MAX_DIFFERING_FRACTION_3D,
     };
+
+    /// The editor window rendered by egui_kittest: text and widgets are exact on lavapipe, the
+    /// two 3D views (about half the window) carry the 3D renderer's edge flips, so the same
+    /// per-pixel threshold applies over the whole window.
+    pub const EDITOR: Self = Self {
+        max_channel_difference: MAX_CHANNEL_DIFFERENCE_3D,
+        max_differing_fraction: MAX_DIFFERING_FRACTION_3D,
+    };
 }
 
 pub(crate) fn snapshot_dir() -> PathBuf {

@@ -1,0 +1,558 @@
+//! The editor's panels: menu bar, stage list (left), edit / metrics / loss / pairs (right), the
+//! two views (centre), the status bar and the help window.
+
+use glam::Vec2;
+
+use super::edits::Gesture;
+use super::viewport::OrbitControl;
+use super::{DragMode, EditorApp, StageStatus};
+use crate::pipeline::StageId;
+
+/// Every keyboard shortcut, for the help window.
+pub const SHORTCUTS: &[(&str, &str)] = &[
+    ("Ctrl+Z", "undo the last edit"),
+    ("Ctrl+Shift+Z, Ctrl+Y", "redo"),
+    ("Ctrl+Backspace", "reset edits to the stages' output"),
+    ("Ctrl+S", "save edits into the bundle (edits.json)"),
+    ("Ctrl+O", "open a bundle folder (or drop one on the window)"),
+    ("Space", "run all stages"),
+    ("1 … 9, 0, -", "select stage 1 … 11"),
+    ("Up, Down", "previous, next stage"),
+    ("R", "reset the 3D view"),
+    ("H, F1", "show or hide this help"),
+    ("image view: drag", "move the object in the image plane"),
+    ("image view: Shift+drag", "move the object in depth (up: away)"),
+    ("image view: Ctrl+drag", "turn the object about its centre"),
+    ("image view: Alt+drag", "turn the object about the viewing ray"),
+    ("3D view: drag", "orbit"),
+    ("3D view: right or middle drag", "pan"),
+    ("3D view: scroll", "zoom"),
+    ("click a pair line", "select the pair (also in the pairs list)"),
+    ("scroll over the N slider", "fine steps of N"),
+];
+
+/// Lays out the whole window.
+pub fn ui(app: &mut EditorApp, ui: &mut egui::Ui) {
+    egui::Panel::top("menu").show(ui, |ui| menu_bar(app, ui));
+    egui::Panel::bottom("status").show(ui, |ui| status_bar(app, ui));
+    egui::Panel::left("stages").resizable(false).exact_size(205.0).show(ui, |ui| stage_list(app, ui));
+    egui::Panel::right("inspector").resizable(false).exact_size(250.0).show(ui, |ui| {
+        egui::ScrollArea::vertical().show(ui, |ui| inspector(app, ui));
+    });
+    egui::CentralPanel::default().show(ui, |ui| views(app, ui));
+    let mut open = app.show_help;
+    egui::Window::new("Help").open(&mut open).resizable(false).collapsible(false).show(ui.ctx(), help);
+    app.show_help = open;
+}
+
+fn menu_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
+    egui::MenuBar::new().ui(ui, |ui| {
+        ui.menu_button("File", |ui| {
+            if ui.button("Open bundle…").clicked() {
+                app.open_dialog();
+            }
+            if ui.add_enabled(app.scene.is_some(), egui::Button::new("Save edits")).clicked()
+                && let Err(e) = app.save_edits()
+            {
+                app.status = format!("cannot save: {e:#}");
+            }
+            ui.separator();
+            let can_export = app.scene.is_some();
+            if ui.add_enabled(can_export, egui::Button::new("Export glTF…")).clicked()
+                && let Some(path) = rfd::FileDialog::new()
+                    .add_filter("glTF binary", &["glb"])
+                    .set_file_name("result.glb")
+                    .save_file()
+                && let Err(e) = app.export_glb(&path)
+            {
+                app.status = format!("cannot export: {e:#}");
+            }
+            if ui.add_enabled(can_export, egui::Button::new("Export OBJ…")).clicked()
+                && let Some(dir) = rfd::FileDialog::new().set_title("Folder for the OBJ files").pick_folder()
+                && let Err(e) = app.export_obj(&dir)
+            {
+                app.status = format!("cannot export: {e:#}");
+            }
+            for (label, image_view) in [("Export 3D view PNG…", false), ("Export image view PNG…", true)]
+            {
+                if ui.add_enabled(can_export, egui::Button::new(label)).clicked()
+                    && let Some(path) = rfd::FileDialog::new()
+                        .add_filter("PNG", &["png"])
+                        .set_file_name("view.png")
+                        .save_file()
+                    && let Err(e) = app.export_png(image_view, &path)
+                {
+                    app.status = format!("cannot export: {e:#}");
+                }
+            }
+        });
+        ui.menu_button("Edit", |ui| {
+            if ui.add_enabled(app.history.can_undo(), egui::Button::new("Undo")).clicked() {
+                app.undo();
+            }
+            if ui.add_enabled(app.history.can_redo(), egui::Button::new("Redo")).clicked() {
+                app.redo();
+            }
+            if ui.button("Reset edits").clicked() {
+                app.reset_edits();
+            }
+        });
+        ui.menu_button("View", |ui| {
+            if ui.button("Reset 3D view").clicked() {
+                app.orbit = OrbitControl::default();
+            }
+            egui::global_theme_preference_buttons(ui);
+        });
+        if ui.button("Help").clicked() {
+            app.show_help = !app.show_help;
+        }
+    });
+}
+
+fn status_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.horizontal(|ui| {
+        if app.is_busy() {
+            ui.add(egui::Spinner::new());
+        }
+        ui.label(app.status.clone());
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            if let Some(latency) = app.timings.edit_latency_seconds.back()
+                && !app.hide_timings
+            {
+                ui.weak(format!("edit to result {:.0} ms", 1e3 * latency));
+            }
+            if let Some(seconds) = app.last_job_seconds
+                && !app.hide_timings
+            {
+                ui.weak(format!("last run {seconds:.2} s"));
+            }
+        });
+    });
+}
+
+fn status_text(status: &StageStatus, hide_timings: bool) -> String {
+    match status {
+        StageStatus::Done { .. } if hide_timings => "done".into(),
+        StageStatus::NotRun => "not run".into(),
+        StageStatus::Queued => "queued".into(),
+        StageStatus::Running => "running".into(),
+        StageStatus::Done { seconds, .. } if *seconds < 1.0 => format!("{:.0} ms", 1e3 * seconds),
+        StageStatus::Done { seconds, .. } => format!("{seconds:.2} s"),
+        StageStatus::Failed(_) => "failed".into(),
+    }
+}
+
+fn stage_list(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.heading("Stages");
+    ui.horizontal(|ui| {
+        let enabled = app.scene.is_some();
+        if ui.add_enabled(enabled, egui::Button::new("Run all")).on_hover_text("Space").clicked() {
+            app.run_all();
+        }
+    });
+    ui.separator();
+    for stage in StageId::ALL {
+        let status = app.stage_status(stage);
+        ui.horizontal(|ui| {
+            ui.weak(format!("{:>2}", stage.index() + 1));
+            let selected = app.selected_stage == stage;
+            if ui.selectable_label(selected, stage.name()).clicked() {
+                app.selected_stage = stage;
+            }
+            ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| match &status {
+                StageStatus::Running => {
+                    ui.add(egui::Spinner::new().size(12.0));
+                }
+                StageStatus::Failed(_) => {
+                    ui.colored_label(ui.visuals().error_fg_color, "failed");
+                }
+                StageStatus::Done { warnings, .. } if !warnings.is_empty() => {
+                    let open = app.expanded_warnings == Some(stage);
+                    let text = egui::RichText::new(format!("{} warn", warnings.len()))
+                        .color(ui.visuals().warn_fg_color);
+                    if ui.selectable_label(open, text).on_hover_text("show the warnings").clicked() {
+                        app.expanded_warnings = if open { None } else { Some(stage) };
+                    }
+                    ui.weak(status_text(&status, app.hide_timings));
+                }
+                _ => {
+                    ui.weak(status_text(&status, app.hide_timings));
+                }
+            });
+        });
+        match &status {
+            StageStatus::Done { warnings, .. } if app.expanded_warnings == Some(stage) => {
+                for w in warnings {
+                    ui.label(egui::RichText::new(w).small().color(ui.visuals().warn_fg_color));
+                }
+            }
+            StageStatus::Failed(message) => {
+                ui.label(egui::RichText::new(message).small().color(ui.visuals().error_fg_color));
+            }
+            _ => {}
+        }
+    }
+    ui.separator();
+    let stage = app.selected_stage;
+    ui.label(format!("selected: {}", stage.name()));
+    ui.horizontal_wrapped(|ui| {
+        let enabled = app.scene.is_some();
+        if ui.add_enabled(enabled, egui::Button::new("Run to here")).clicked() {
+            app.run_to(stage);
+        }
+        if ui.add_enabled(enabled, egui::Button::new("Re-run from here")).clicked() {
+            app.rerun_from(stage);
+        }
+    });
+}
+
+fn inspector(app: &mut EditorApp, ui: &mut egui::Ui) {
+    edit_panel(app, ui);
+    ui.separator();
+    metrics_panel(app, ui);
+    ui.separator();
+    loss_panel(app, ui);
+    ui.separator();
+    pairs_panel(app, ui);
+    if app.orbit_layers.heatmap || app.image_layers.heatmap {
+        ui.separator();
+        heat_legend(app, ui);
+    }
+}
+
+fn edit_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.strong("Edit");
+    let edit = app.edit();
+    let Some(searched) = app.searched_n() else {
+        ui.weak("seat the object to edit it (run through seat)");
+        return;
+    };
+    let mut n = edit.seat_n.unwrap_or(searched);
+    let (lo, hi) = (0.85 * searched, 1.15 * searched);
+    let slider =
+        egui::Slider::new(&mut n, lo..=hi).text("N").fixed_decimals(3).clamping(egui::SliderClamping::Never);
+    let response = ui.add(slider).on_hover_text("seating depth N: drag, type, or scroll over it");
+    if response.changed() {
+        let gesture = if response.dragged() { Gesture::SeatSlider } else { Gesture::Single };
+        app.set_seat_n(Some(n), gesture);
+    }
+    if response.drag_stopped() {
+        app.end_gesture();
+    }
+    if response.hovered() {
+        let scroll = ui.input(|i| i.smooth_scroll_delta.y + i.smooth_scroll_delta.x);
+        if scroll != 0.0 {
+            ui.input_mut(|i| i.smooth_scroll_delta = egui::Vec2::ZERO);
+            let step = (1.0 + 2e-4 * f64::from(scroll)).max(0.5);
+            app.set_seat_n(Some(n * step), Gesture::SeatScroll);
+        }
+    }
+    ui.horizontal(|ui| {
+        ui.weak(format!("search: {searched:.3}"));
+        if ui.add_enabled(edit.seat_n.is_some(), egui::Button::new("Use search")).clicked() {
+            app.set_seat_n(None, Gesture::Single);
+        }
+    });
+    let (_, rotation, translation) = edit.object_edit.to_scale_rotation_translation();
+    let (axis, angle) = rotation.to_axis_angle();
+    ui.weak(format!(
+        "object moved {:.1} mm, turned {:.1}°",
+        1e3 * translation.length(),
+        angle.to_degrees() * if axis.is_finite() { 1.0 } else { 0.0 }
+    ));
+    ui.horizontal(|ui| {
+        if ui.add_enabled(app.history.can_undo(), egui::Button::new("Undo")).clicked() {
+            app.undo();
+        }
+        if ui.add_enabled(app.history.can_redo(), egui::Button::new("Redo")).clicked() {
+            app.redo();
+        }
+        if ui
+            .add_enabled(!edit.is_identity(), egui::Button::new("Reset"))
+            .on_hover_text("back to the stages' output")
+            .clicked()
+        {
+            app.reset_edits();
+        }
+    });
+}
+
+fn metrics_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.strong("Hand–object metrics");
+    let Some(m) = app.run.metrics.clone() else {
+        ui.weak("run the metrics stage to see them");
+        return;
+    };
+    let fmt = |v: f64| if v.is_finite() { format!("{v:.2}") } else { "–".into() };
+    egui::Grid::new("metrics grid").num_columns(3).striped(true).show(ui, |ui| {
+        ui.weak("");
+        ui.weak("before");
+        ui.weak("after");
+        ui.end_row();
+        for (name, before, after) in [
+            ("IV cm³", m.before.iv_cm3, m.after.iv_cm3),
+            ("PD mm", m.before.pd_mean_mm, m.after.pd_mean_mm),
+            ("CPP %", m.before.cpp_percent, m.after.cpp_percent),
+        ] {
+            ui.label(name);
+            ui.label(fmt(before));
+            ui.label(fmt(after));
+            ui.end_row();
+        }
+        for (b, a) in m.before.hands.iter().zip(&m.after.hands) {
+            if let (Some(cb), Some(ca)) = (b.coverage, a.coverage) {
+                ui.label(format!("coverage {:?}", b.side).to_lowercase());
+                ui.label(fmt(cb));
+                ui.label(fmt(ca));
+                ui.end_row();
+            }
+        }
+        ui.label("visible IoU");
+        ui.label("");
+        ui.label(fmt(m.visible_iou));
+        ui.end_row();
+    });
+}
+
+/// The refinement's loss curves: total (log scale) of the fine stage and, when it ran, the
+/// coarse stage before it.
+fn loss_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.strong("Refinement loss");
+    let Some(refine) = app.run.refine.clone() else {
+        ui.weak("run the refine stage to see it");
+        return;
+    };
+    let width = ui.available_width();
+    let (rect, _) = ui.allocate_exact_size(egui::vec2(width, 90.0), egui::Sense::hover());
+    let painter = ui.painter_at(rect);
+    painter.rect_filled(rect, 2.0, ui.visuals().extreme_bg_color);
+    let mut series: Vec<(&[f32], egui::Color32)> = Vec::new();
+    if let Some(coarse) = &refine.coarse {
+        series.push((&coarse.total, egui::Color32::from_rgb(150, 150, 150)));
+    }
+    series.push((&refine.fine.total, egui::Color32::from_rgb(90, 170, 255)));
+    series.push((&refine.fine.kp, egui::Color32::from_rgb(120, 200, 120)));
+    series.push((&refine.fine.pen, egui::Color32::from_rgb(230, 90, 90)));
+    series.push((&refine.fine.cont, egui::Color32::from_rgb(230, 190, 80)));
+    let log = |v: f32| v.max(1e-9).log10();
+    let values = series.iter().flat_map(|(s, _)| s.iter().copied()).filter(|v| v.is_finite() && *v > 0.0);
+    let (lo, hi) =
+        values.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(log(v)), hi.max(log(v))));
+    if !(lo.is_finite() && hi.is_finite()) {
+        return;
+    }
+    let span = (hi - lo).max(1e-3);
+    let inner = rect.shrink(4.0);
+    let total_len: usize = refine.coarse.as_ref().map_or(0, |c| c.total.len()) + refine.fine.total.len();
+    let mut offset = 0;
+    for (k, (values, colour)) in series.iter().enumerate() {
+        // The coarse curve comes first, the fine stage's after it.
+        if k == 1 || (k == 0 && refine.coarse.is_none()) {
+            offset = refine.coarse.as_ref().map_or(0, |c| c.total.len());
+        }
+        let points: Vec<egui::Pos2> = values
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite() && **v > 0.0)
+            .map(|(i, v)| {
+                let x = inner.left()
+                    + inner.width() * (offset + i) as f32 / total_len.max(2).saturating_sub(1) as f32;
+                let y = inner.bottom() - inner.height() * (log(*v) - lo) / span;
+                egui::pos2(x, y)
+            })
+            .collect();
+        let width = if k == usize::from(refine.coarse.is_some()) { 1.8 } else { 1.0 };
+        painter.add(egui::Shape::line(points, egui::Stroke::new(width, *colour)));
+    }
+    ui.horizontal_wrapped(|ui| {
+        ui.spacing_mut().item_spacing.x = 6.0;
+        for (name, colour) in [
+            ("total", egui::Color32::from_rgb(90, 170, 255)),
+            ("kp", egui::Color32::from_rgb(120, 200, 120)),
+            ("pen", egui::Color32::from_rgb(230, 90, 90)),
+            ("cont", egui::Color32::from_rgb(230, 190, 80)),
+        ] {
+            ui.label(egui::RichText::new(name).small().color(colour));
+        }
+        if refine.coarse.is_some() {
+            ui.label(egui::RichText::new("coarse").small().color(egui::Color32::from_rgb(150, 150, 150)));
+        }
+        ui.weak(format!("{} steps, log10 {lo:.1} to {hi:.1}", refine.iterations));
+    });
+}
+
+fn pairs_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+    let Some(state) = app.stage_state() else { return };
+    ui.strong(format!("Contact pairs ({})", state.pairs.len()));
+    if state.pairs.is_empty() {
+        ui.weak("none at this stage");
+        return;
+    }
+    if let Some(i) = app.selected_pair
+        && let Some(p) = state.pairs.get(i)
+    {
+        ui.label(format!("pair {i}: {:.1} mm ({:?} hand)", p.distance_mm, p.side).to_lowercase());
+    }
+    egui::ScrollArea::vertical().id_salt("pairs").max_height(120.0).show(ui, |ui| {
+        for (i, p) in state.pairs.iter().enumerate() {
+            let selected = app.selected_pair == Some(i);
+            let text = format!("#{i} {:?} {:.1} mm", p.side, p.distance_mm).to_lowercase();
+            if ui.selectable_label(selected, text).clicked() {
+                app.selected_pair = if selected { None } else { Some(i) };
+            }
+        }
+    });
+}
+
+fn heat_legend(app: &mut EditorApp, ui: &mut egui::Ui) {
+    let range = app.stage_heat().map_or(crate::viz::SIGNED_DISTANCE_RANGE_MM as f32, |h| h.range_mm);
+    ui.strong("Signed distance to the object");
+    let (rect, _) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 14.0), egui::Sense::hover());
+    let steps = 48;
+    for k in 0..steps {
+        let t = k as f32 / (steps - 1) as f32;
+        let d = (2.0 * t - 1.0) * crate::viz::SIGNED_DISTANCE_RANGE_MM as f32;
+        let [r, g, b, _] = crate::viz::signed_distance_colour(f64::from(d));
+        let x0 = rect.left() + rect.width() * k as f32 / steps as f32;
+        let x1 = rect.left() + rect.width() * (k + 1) as f32 / steps as f32;
+        let cell = egui::Rect::from_min_max(egui::pos2(x0, rect.top()), egui::pos2(x1, rect.bottom()));
+        ui.painter().rect_filled(cell, 0.0, egui::Color32::from_rgb(r, g, b));
+    }
+    ui.horizontal(|ui| {
+        ui.small(format!("−{range:.0} mm inside"));
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            ui.small(format!("+{range:.0} mm"));
+        });
+    });
+}
+
+fn help(ui: &mut egui::Ui) {
+    egui::Grid::new("shortcuts").num_columns(2).striped(true).show(ui, |ui| {
+        for (keys, what) in SHORTCUTS {
+            ui.monospace(*keys);
+            ui.label(*what);
+            ui.end_row();
+        }
+    });
+    ui.separator();
+    ui.label("Edits re-run contact to metrics (object moves) or seat to metrics (N) on a background thread; the newest edit wins.");
+    ui.label("Save edits writes edits.json beside scene.json; nothing else in the bundle is changed.");
+}
+
+fn views(app: &mut EditorApp, ui: &mut egui::Ui) {
+    if app.scene.is_none() {
+        ui.centered_and_justified(|ui| {
+            ui.label("Open a scene bundle (File > Open bundle…, or drop its folder here)");
+        });
+        return;
+    }
+    let area = ui.available_rect_before_wrap();
+    let side_by_side = area.width() > 1.6 * area.height();
+    let (first, second) = if side_by_side {
+        area.split_left_right_at_fraction(0.5)
+    } else {
+        area.split_top_bottom_at_fraction(0.5)
+    };
+    let mut first_ui = ui.new_child(egui::UiBuilder::new().max_rect(first.shrink(2.0)));
+    image_view(app, &mut first_ui);
+    let mut second_ui = ui.new_child(egui::UiBuilder::new().max_rect(second.shrink(2.0)));
+    orbit_view(app, &mut second_ui);
+    ui.allocate_rect(area, egui::Sense::hover());
+}
+
+fn image_view(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.horizontal_wrapped(|ui| {
+        ui.strong("Image");
+        let l = &mut app.image_layers;
+        ui.toggle_value(&mut l.background, "Photo");
+        let mut meshes = l.body || l.hands || l.object;
+        if ui.toggle_value(&mut meshes, "Mesh").changed() {
+            (l.body, l.hands, l.object) = (meshes, meshes, meshes);
+        }
+        ui.toggle_value(&mut l.s_vis, "S_vis");
+        ui.toggle_value(&mut l.s_occ, "S_occ");
+        ui.toggle_value(&mut l.s_a, "S_a");
+        ui.toggle_value(&mut l.keypoints, "Keypoints");
+        ui.toggle_value(&mut l.skeleton, "Skeleton");
+        ui.toggle_value(&mut l.pairs, "Pairs");
+    });
+    let Some(scene) = app.scene.clone() else { return };
+    let (pw, ph) = scene.bundle.image.dimensions();
+    let avail = ui.available_rect_before_wrap();
+    let scale = (avail.width() / pw as f32).min(avail.height() / ph as f32).max(1e-3);
+    let size = egui::vec2(pw as f32 * scale, ph as f32 * scale);
+    let rect = egui::Rect::from_center_size(avail.center(), size);
+    let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
+    response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "Image view"));
+    let camera = app.paint_view(ui, rect, true);
+    if response.drag_started() {
+        app.drag_mode = DragMode::from_modifiers(ui.input(|i| i.modifiers));
+    }
+    if response.dragged() {
+        let delta = response.drag_delta();
+        if delta != egui::Vec2::ZERO {
+            let px = Vec2::new(delta.x, delta.y) * (pw as f32 / rect.width());
+            app.drag_object(app.drag_mode, px);
+        }
+    }
+    if response.drag_stopped() {
+        app.end_gesture();
+    }
+    if response.clicked()
+        && let (Some(camera), Some(pos)) = (camera, response.interact_pointer_pos())
+    {
+        app.selected_pair = app.pick_pair(&camera, rect, ui.ctx().pixels_per_point(), pos);
+    }
+    response
+        .on_hover_text("drag: move the object · Shift: depth · Ctrl: turn · Alt: roll · click a pair line");
+}
+
+fn orbit_view(app: &mut EditorApp, ui: &mut egui::Ui) {
+    ui.horizontal_wrapped(|ui| {
+        ui.strong("3D");
+        let l = &mut app.orbit_layers;
+        ui.toggle_value(&mut l.body, "Body");
+        ui.toggle_value(&mut l.hands, "Hands");
+        ui.toggle_value(&mut l.object, "Object");
+        ui.toggle_value(&mut l.heatmap, "Heatmap");
+        ui.toggle_value(&mut l.pairs, "Pair lines");
+        ui.toggle_value(&mut app.orbit.focus_hands, "Close-up")
+            .on_hover_text("frame the hands and the object");
+        if ui.button("Reset view").on_hover_text("R").clicked() {
+            let focus_hands = app.orbit.focus_hands;
+            app.orbit = OrbitControl { focus_hands, ..OrbitControl::default() };
+        }
+    });
+    let rect = ui.available_rect_before_wrap();
+    if rect.width() < 8.0 || rect.height() < 8.0 {
+        return;
+    }
+    let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
+    response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
+    let camera = app.paint_view(ui, rect, false);
+    let ppp = ui.ctx().pixels_per_point();
+    if response.dragged_by(egui::PointerButton::Primary) {
+        app.orbit.rotate(response.drag_delta());
+    }
+    if (response.dragged_by(egui::PointerButton::Secondary)
+        || response.dragged_by(egui::PointerButton::Middle))
+        && let Some(camera) = &camera
+    {
+        let focus = app.object_centre().unwrap_or(glam::Vec3::new(0.0, 0.0, 1.0));
+        let depth = camera.camera_from_world.transform_point3(focus).z.max(0.05);
+        app.orbit.pan_by(response.drag_delta(), depth * ppp / camera.fy);
+    }
+    if response.hovered() {
+        let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+        if scroll != 0.0 {
+            app.orbit.zoom(scroll);
+        }
+    }
+    if response.double_clicked() {
+        app.orbit = OrbitControl::default();
+    } else if response.clicked()
+        && let (Some(camera), Some(pos)) = (camera, response.interact_pointer_pos())
+    {
+        app.selected_pair = app.pick_pair(&camera, rect, ppp, pos);
+    }
+}

@@ -1,0 +1,417 @@
+//! The editor driven through egui_kittest with the wgpu renderer (headless lavapipe): the demo
+//! scene's stages, overlays, object drags and N edits re-running on the worker, undo/redo, and
+//! snapshots of the window.
+//!
+//! A missing wgpu adapter fails these tests (kittest panics creating its render state).
+
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable as _;
+use grasphoi::app::edits::Edit;
+use grasphoi::app::worker::Scene;
+use grasphoi::app::{EditorApp, StageStatus, Startup};
+use grasphoi::pipeline::{PipelineRun, StageId, run_pipeline};
+
+use crate::snapshot::{Tolerance, assert_image_matches};
+
+/// Window size of the snapshots and screenshots.
+const SIZE: egui::Vec2 = egui::vec2(960.0, 600.0);
+
+/// Longest wait for the worker's result of one edit (debug build, two cores).
+const WORKER_TIMEOUT: Duration = Duration::from_secs(240);
+
+struct Fixture {
+    scene: Arc<Scene>,
+    run: Arc<PipelineRun>,
+    _dir: PathBuf,
+}
+
+/// The demo scene, written to a temporary folder and run through metrics once for all tests.
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = grasphoi::app::write_demo_bundle().expect("write the demo bundle");
+        let scene = grasphoi::app::load_scene(&dir).expect("load the demo bundle");
+        let run = run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
+            .expect("the demo scene runs through metrics");
+        Fixture { scene: Arc::new(scene), run: Arc::new(run), _dir: dir }
+    })
+}
+
+fn harness() -> Harness<'static, EditorApp> {
+    let f = fixture();
+    let (scene, run) = (f.scene.clone(), f.run.clone());
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .with_render_cursor(false)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.state_mut().hide_timings = true;
+    h.run();
+    h
+}
+
+/// Steps the harness until the worker's newest job has come back (bounded).
+fn wait_for_worker(h: &mut Harness<'static, EditorApp>) {
+    let deadline = Instant::now() + WORKER_TIMEOUT;
+    while h.state().is_busy() {
+        assert!(Instant::now() < deadline, "no result from the worker within {WORKER_TIMEOUT:?}");
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    h.run();
+}
+
+/// Presses at `from`, moves to `to` in `steps` moves holding `modifiers`, releases.
+fn drag(h: &mut Harness<'static, EditorApp>, from: egui::Pos2, to: egui::Pos2, modifiers: egui::Modifiers) {
+    let button = |pos, pressed| egui::Event::PointerButton {
+        pos,
+        button: egui::PointerButton::Primary,
+        pressed,
+        modifiers,
+    };
+    h.event(egui::Event::PointerMoved(from));
+    h.event_modifiers(button(from, true), modifiers);
+    let steps = 6;
+    for k in 1..=steps {
+        let pos = from + (to - from) * (k as f32 / steps as f32);
+        h.event_modifiers(egui::Event::PointerMoved(pos), modifiers);
+    }
+    h.event_modifiers(button(to, false), modifiers);
+    h.step();
+    h.step();
+}
+
+fn snapshot(h: &mut Harness<'static, EditorApp>, name: &str) -> image::RgbaImage {
+    // Away from every widget: no tooltip in the picture.
+    h.hover_at(egui::pos2(SIZE.x - 4.0, SIZE.y - 4.0));
+    h.run_ok();
+    let image = h.render().expect("render the editor");
+    assert_image_matches(name, &image, &Tolerance::EDITOR);
+    image
+}
+
+/// Writes the README screenshot `screenshots/{name}.png` (only when snapshots are updated, so a
+/// plain test run changes no tracked file).
+fn screenshot(image: &image::RgbaImage, name: &str) {
+    if std::env::var("UPDATE_SNAPSHOTS").is_ok_and(|v| matches!(v.trim(), "1" | "true" | "yes")) {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("screenshots").join(format!("{name}.png"));
+        image.save(&path).unwrap_or_else(|e| panic!("cannot write {}: {e}", path.display()));
+    }
+}
+
+#[test]
+fn every_stage_shows_its_state_and_overlays_toggle() {
+    let mut h = harness();
+    assert!(!h.state().is_busy(), "a loaded run starts nothing");
+    for stage in StageId::ALL {
+        assert!(
+            matches!(h.state().stage_status(stage), StageStatus::Done { .. }),
+            "{stage}: {:?}",
+            h.state().stage_status(stage)
+        );
+    }
+    let [(renders_before, _), _] = h.state().view_counters();
+    assert!(renders_before >= 1, "the image view was drawn through wgpu");
+
+    let mut uploads = h.state().view_counters()[0].1;
+    for stage in StageId::ALL {
+        h.get_by_label(stage.name()).click();
+        h.run();
+        assert_eq!(h.state().selected_stage, stage);
+        let now = h.state().view_counters()[0].1;
+        assert!(now > uploads, "{stage}: the image view uploaded the stage's meshes");
+        uploads = now;
+    }
+    // Stages 1 … 9 by key, then back to the last one.
+    h.key_press(egui::Key::Num5);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Pose);
+    h.key_press(egui::Key::Minus);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Metrics);
+
+    // A frame with nothing changed renders nothing again.
+    let counters = h.state().view_counters();
+    h.step();
+    h.step();
+    assert_eq!(h.state().view_counters(), counters, "no re-render without a change");
+
+    for label in ["S_vis", "S_occ", "S_a", "Keypoints", "Skeleton"] {
+        h.get_by_label(label).click();
+    }
+    h.run();
+    let l = h.state().image_layers;
+    assert!(l.s_vis && l.s_occ && l.s_a && !l.keypoints && l.skeleton, "{l:?}");
+    h.get_by_label("Heatmap").click();
+    h.get_by_label("Refinement loss").hover();
+    h.run();
+    assert!(h.state().orbit_layers.heatmap);
+    let image = snapshot(&mut h, "app_overlays");
+    screenshot(&image, "editor_overlays");
+
+    // Selecting a pair in the list highlights it.
+    h.get_by_label("Heatmap").click();
+    h.run();
+    assert!(h.state().pair_count() > 0, "the demo scene has contact pairs");
+    h.get_by_label_contains("#0 ").click();
+    h.run();
+    assert_eq!(h.state().selected_pair, Some(0));
+}
+
+#[test]
+fn overview_snapshot_and_help() {
+    let mut h = harness();
+    let image = snapshot(&mut h, "app_overview");
+    screenshot(&image, "editor_overview");
+    h.key_press(egui::Key::H);
+    h.run();
+    assert!(h.state().show_help);
+    h.get_by_label("Ctrl+Shift+Z, Ctrl+Y");
+    let image = snapshot(&mut h, "app_help");
+    screenshot(&image, "editor_help");
+}
+
+#[test]
+fn dragging_the_object_reruns_refinement_and_undo_redo_restore_it() {
+    let mut h = harness();
+    let start_centre = h.state().object_centre().expect("a placed object");
+    let start_object = h.state().run().object_camera.clone().expect("a refined object");
+    let start_refine_pose = h.state().run().refine.as_ref().map(|r| r.pose.clone()).expect("refined");
+
+    let view = h.get_by_label("Image view").rect();
+    let from = view.center();
+    let to = from + egui::vec2(12.0, -6.0);
+    drag(&mut h, from, to, egui::Modifiers::NONE);
+    assert!(h.state().is_busy() || h.state().shown_job() > 0, "the drag asked the worker for a re-run");
+    assert_eq!(h.state().history().undo_len(), 1, "one drag, one undo step");
+    let moved = h.state().edit();
+    assert!(!moved.is_identity());
+    wait_for_worker(&mut h);
+
+    let app = h.state();
+    assert_eq!(app.run_edit(), moved, "the shown run was made with the newest edit");
+    assert!(app.failure().is_none(), "{:?}", app.failure());
+    let centre = app.object_centre().unwrap();
+    // Image-plane drag: the centre keeps its depth and moves right and up.
+    assert!((centre.z - start_centre.z).abs() < 1e-5, "{centre} vs {start_centre}");
+    assert!(
+        centre.x > start_centre.x + 1e-3 && centre.y < start_centre.y - 1e-4,
+        "{centre} vs {start_centre}"
+    );
+    let run = app.run();
+    for stage in [StageId::Contact, StageId::Pairs, StageId::Seat, StageId::Refine, StageId::Metrics] {
+        assert!(run.record(stage).is_some(), "{stage} re-ran");
+    }
+    assert_eq!(
+        run.record(StageId::Contact).unwrap().output,
+        fixture().run.record(StageId::Contact).unwrap().output
+    );
+    let refined = run.refine.as_ref().unwrap();
+    assert_ne!(refined.pose, start_refine_pose, "refinement re-ran on the moved object");
+    let object = run.object_camera.clone().unwrap();
+    assert_ne!(object.positions, start_object.positions);
+    assert!(app.timings.edit_latency_seconds.back().is_some(), "the edit latency was measured");
+    eprintln!("drag → result latency: {:.2} s", app.timings.edit_latency_seconds.back().unwrap());
+
+    // Undo: back to the stages' output, re-run and shown.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert!(h.state().edit().is_identity());
+    wait_for_worker(&mut h);
+    let app = h.state();
+    assert!(app.run_edit().is_identity());
+    let back = app.object_centre().unwrap();
+    assert!(back.abs_diff_eq(start_centre, 1e-5), "{back} vs {start_centre}");
+    let object = app.run().object_camera.clone().unwrap();
+    let max_error = object
+        .positions
+        .iter()
+        .zip(&start_object.positions)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f32, f32::max);
+    assert!(max_error < 1e-4, "undo restores the refined object ({max_error} m)");
+
+    // Redo re-applies the drag.
+    h.key_press_modifiers(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().edit(), moved);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), moved);
+    assert!(h.state().object_centre().unwrap().abs_diff_eq(centre, 1e-6));
+    let image = snapshot(&mut h, "app_dragged");
+    screenshot(&image, "editor_dragged");
+}
+
+#[test]
+fn n_edits_rerun_from_seat_and_the_newest_edit_wins() {
+    let mut h = harness();
+    let searched = h.state().searched_n().expect("a seated run");
+    let seat_before = fixture().run.record(StageId::Seat).unwrap().output.clone();
+
+    // Scroll over the slider: one N edit, re-run from seat.
+    let slider = h.get_by_role_and_label(egui::Role::Slider, "N").rect();
+    h.hover_at(slider.center());
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Point,
+        delta: egui::vec2(0.0, 50.0),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Wheel,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.run_steps(4);
+    let n = h.state().edit().seat_n.expect("scrolling set N");
+    assert!(n > searched, "scrolling up raises N: {n} vs {searched}");
+    wait_for_worker(&mut h);
+    let run = h.state().run().clone();
+    assert_eq!(run.seat.as_ref().unwrap().n, n);
+    assert_eq!(run.record(StageId::Seat).unwrap().output["n_from_edit"], true);
+    assert_ne!(run.record(StageId::Seat).unwrap().output, seat_before);
+    // Stages before seat were kept, not re-run.
+    assert_eq!(
+        run.record(StageId::Pairs).unwrap().seconds,
+        fixture().run.record(StageId::Pairs).unwrap().seconds
+    );
+
+    // Many edits at once: only the newest is shown, older results never replace it.
+    let edits: Vec<Edit> = (1..=5)
+        .map(|k| Edit { seat_n: Some(searched * (1.0 - 0.01 * k as f64)), ..Edit::default() })
+        .collect();
+    for e in &edits {
+        h.state_mut().set_edit(*e, grasphoi::app::edits::Gesture::SeatSlider);
+    }
+    h.state_mut().end_gesture();
+    let newest = h.state().pending_job().expect("a job is pending");
+    wait_for_worker(&mut h);
+    let app = h.state();
+    assert_eq!(app.shown_job(), newest);
+    assert_eq!(app.run_edit(), *edits.last().unwrap());
+    assert_eq!(app.run().seat.as_ref().unwrap().n, edits.last().unwrap().seat_n.unwrap());
+    assert_eq!(app.history().undo_len(), 2, "the scroll and the slider gesture");
+
+    // "Use search" goes back to the search's N.
+    h.get_by_label("Use search").click();
+    h.run_steps(2);
+    assert_eq!(h.state().edit().seat_n, None);
+    wait_for_worker(&mut h);
+    assert!((h.state().run().seat.as_ref().unwrap().n - searched).abs() < 1e-12);
+}
+
+#[test]
+fn edits_are_saved_beside_the_bundle_and_results_export() {
+    let f = fixture();
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-export-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    // A copy of the bundle, so the shared one stays unedited.
+    let bundle_dir = dir.join("bundle");
+    f.scene.bundle.save_as(&bundle_dir).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&bundle_dir).unwrap());
+    let run = f.run.clone();
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.run();
+    let files_before: Vec<_> =
+        std::fs::read_dir(&bundle_dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let edit = Edit { seat_n: Some(1.01 * h.state().searched_n().unwrap()), ..Edit::default() };
+    h.state_mut().set_edit(edit, grasphoi::app::edits::Gesture::Single);
+    let saved = h.state_mut().save_edits().unwrap();
+    assert_eq!(saved, bundle_dir.join("edits.json"));
+    let loaded = grasphoi::app::edits::load_edits(&bundle_dir).unwrap().unwrap();
+    assert!((loaded.seat_n.unwrap() - edit.seat_n.unwrap()).abs() < 1e-12);
+    let files_after: Vec<_> =
+        std::fs::read_dir(&bundle_dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(files_after.len(), files_before.len() + 1, "only edits.json was added");
+
+    h.state_mut().export_glb(&dir.join("result.glb")).unwrap();
+    let glb = std::fs::read(dir.join("result.glb")).unwrap();
+    assert_eq!(&glb[..4], b"glTF");
+    let objs = h.state_mut().export_obj(&dir.join("obj")).unwrap();
+    assert!(objs.iter().any(|p| p.ends_with("object.obj")));
+    assert!(h.state_mut().export_obj(&dir.join("obj")).is_err(), "never overwrites");
+    h.state_mut().export_png(false, &dir.join("view.png")).unwrap();
+    let png = image::open(dir.join("view.png")).unwrap();
+    assert!(png.width() > 100 && png.height() > 100);
+    wait_for_worker(&mut h);
+
+    // Reopening the bundle applies the saved edit.
+    h.state_mut().open_bundle(&bundle_dir);
+    let reopened = h.state().edit().seat_n.unwrap();
+    assert!((reopened - edit.seat_n.unwrap()).abs() < 1e-12, "{reopened} vs {:?}", edit.seat_n);
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Frame time of the editor with live refinement running; prints, asserts nothing about speed.
+/// `cargo test --release --test it app_profile -- --ignored --nocapture`
+#[test]
+#[ignore = "profile, run by hand"]
+fn app_profile_frame_time_and_edit_latency() {
+    let mut h = harness();
+    let view = h.get_by_label("Image view").rect();
+    let orbit = h.get_by_label("3D view").rect();
+    // Idle frames: nothing to redraw.
+    let t = Instant::now();
+    for _ in 0..60 {
+        h.step();
+    }
+    let idle = t.elapsed().as_secs_f64() / 60.0;
+    // Orbiting: the 3D view re-renders every frame.
+    let t = Instant::now();
+    h.event(egui::Event::PointerMoved(orbit.center()));
+    h.event(egui::Event::PointerButton {
+        pos: orbit.center(),
+        button: egui::PointerButton::Primary,
+        pressed: true,
+        modifiers: egui::Modifiers::NONE,
+    });
+    for k in 0..60 {
+        h.event(egui::Event::PointerMoved(orbit.center() + egui::vec2(k as f32, 0.0)));
+        h.step();
+    }
+    let orbiting = t.elapsed().as_secs_f64() / 60.0;
+    // The same with the whole window rendered and read back each frame (what lavapipe costs).
+    h.set_render_every_step(true);
+    let t = Instant::now();
+    for k in 0..30 {
+        h.event(egui::Event::PointerMoved(orbit.center() + egui::vec2(60.0 - k as f32, 0.0)));
+        h.step();
+    }
+    let orbiting_rendered = t.elapsed().as_secs_f64() / 30.0;
+    h.set_render_every_step(false);
+    h.event(egui::Event::PointerButton {
+        pos: orbit.center() + egui::vec2(60.0, 0.0),
+        button: egui::PointerButton::Primary,
+        pressed: false,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.run();
+    // Dragging the object while the worker re-runs.
+    let t = Instant::now();
+    let mut frames = 0;
+    for k in 0..5 {
+        let from = view.center() + egui::vec2(4.0 * k as f32, 0.0);
+        drag(&mut h, from, from + egui::vec2(4.0, 0.0), egui::Modifiers::NONE);
+        frames += 9;
+    }
+    let dragging = t.elapsed().as_secs_f64() / frames as f64;
+    wait_for_worker(&mut h);
+    let app = h.state();
+    let latencies: Vec<String> =
+        app.timings.edit_latency_seconds.iter().map(|s| format!("{:.0} ms", 1e3 * s)).collect();
+    eprintln!(
+        "frame (egui pass + views, CPU side): idle {:.1} ms, orbiting {:.1} ms (with the window rendered and read \
+         back: {:.1} ms), dragging with the worker busy {:.1} ms; ui() mean {:.2} ms; edit → result latencies: {}",
+        1e3 * idle,
+        1e3 * orbiting,
+        1e3 * orbiting_rendered,
+        1e3 * dragging,
+        app.timings.mean_frame_ms(),
+        latencies.join(", ")
+    );
+}
