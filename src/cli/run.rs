@@ -7,8 +7,8 @@ use anyhow::Context as _;
 
 use crate::geometry::save::{GlbPart, write_atomic, write_glb, write_obj};
 use crate::io::SceneBundle;
-use crate::pipeline::run::{load_body_model, run_pipeline};
-use crate::pipeline::{PipelineConfig, Progress, StageId};
+use crate::pipeline::run::{load_body_model, run_stages};
+use crate::pipeline::{PipelineConfig, PipelineRun, Progress, StageId};
 
 /// Marks result files as written by this tool, so a later run may replace them.
 const GENERATOR: &str = "grasphoi";
@@ -37,7 +37,17 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
     }
     let start = std::time::Instant::now();
     let last = StageId::ALL.iter().position(|s| *s == to).map_or(0, |i| i + 1);
-    let run = run_pipeline(&bundle, &model, &config, to, |p| {
+    // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
+    let edit = crate::app::edits::load_edits(&bundle.root)?;
+    let overrides = edit.map(|e| e.overrides()).unwrap_or_default();
+    if edit.is_some() && !json {
+        eprintln!(
+            "applying the editor's edits from {}",
+            bundle.root.join(crate::app::edits::EDITS_FILE).display()
+        );
+    }
+    let mut run = PipelineRun::default();
+    run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, |p| {
         if json {
             return;
         }
@@ -70,6 +80,10 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         "version": env!("CARGO_PKG_VERSION"),
         "bundle": bundle.root.display().to_string(),
         "to": to,
+        "edits": edit.map(|e| serde_json::json!({
+            "object_edit": e.object_edit.to_cols_array(),
+            "seat_n": e.seat_n,
+        })),
         "stages": run.records,
         "ground_truth_errors": truth,
     });

@@ -159,3 +159,34 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
     assert_eq!(std::fs::read_to_string(foreign.join("result.json")).unwrap(), "{\"mine\": true}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn run_applies_the_editors_saved_edits() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-edits-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = dir.join("scene");
+    let synth =
+        grasphoi().args(["synth", "--seed", "2", "--noise", "none", "--out"]).arg(&scene).output().unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let edits = r#"{ "generator": "grasphoi", "format": 1,
+        "object_edit": { "rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0] }, "seat_n": 1.03 }"#;
+    std::fs::write(scene.join("edits.json"), edits).unwrap();
+    let out = grasphoi().args(["run", "--json", "--to", "seat"]).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["edits"]["seat_n"].as_f64(), Some(1.03));
+    let seat = v["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "seat").unwrap();
+    assert_eq!(seat["output"]["n"].as_f64(), Some(1.03));
+    assert_eq!(seat["output"]["n_from_edit"].as_bool(), Some(true));
+    // A broken edits file is an error naming it, and nothing is written.
+    std::fs::write(scene.join("edits.json"), "{ not json").unwrap();
+    let bad = grasphoi().args(["run", "--out"]).arg(dir.join("other")).arg(&scene).output().unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("edits.json"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    assert!(!dir.join("other").join("result.json").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
