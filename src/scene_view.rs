@@ -23,7 +23,6 @@ use crate::io::SceneBundle;
 use crate::io::manifest::HandSide;
 use crate::metrics::SignedDistanceToMesh;
 use crate::pipeline::StageId;
-use crate::pipeline::pairs::region_submesh;
 use crate::pipeline::run::{PipelineRun, bundle_body_pose};
 use crate::raster::Mask;
 use crate::render::{
@@ -313,7 +312,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
         .iter()
         .map(|&side| {
             let region = model.hand_region(side);
-            (side, region_submesh(&body, &region), region)
+            (side, body.submesh(&region), region)
         })
         .collect();
 

@@ -139,7 +139,7 @@ fn write_meshes(
                 crate::body::Side::Right => "hand_right",
                 crate::body::Side::Left => "hand_left",
             };
-            let region = crate::synth::scene::region_submesh(body, &model.hand_region(h.side));
+            let region = body.submesh(&model.hand_region(h.side));
             save_obj(&region, &format!("{name}.obj"), "hand region")?;
             regions.push((name, region));
         }

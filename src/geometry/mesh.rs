@@ -167,6 +167,31 @@ impl TriMesh {
             .sum()
     }
 
+    /// The faces whose three corners are all in `vertices`, on those vertices in the given order
+    /// (vertex `k` of the result is `vertices[k]` of this mesh). Indices out of range are left
+    /// out. This is how a hand region becomes a mesh of its own.
+    pub fn submesh(&self, vertices: &[u32]) -> Self {
+        let mut index = vec![u32::MAX; self.num_vertices()];
+        let mut positions = Vec::with_capacity(vertices.len());
+        for &v in vertices {
+            if let Some(slot) = index.get_mut(v as usize)
+                && *slot == u32::MAX
+            {
+                *slot = positions.len() as u32;
+                positions.push(self.positions[v as usize]);
+            }
+        }
+        let triangles = self
+            .triangles
+            .iter()
+            .filter_map(|t| {
+                let m = t.map(|v| index.get(v as usize).copied().unwrap_or(u32::MAX));
+                m.iter().all(|&i| i != u32::MAX).then_some(m)
+            })
+            .collect();
+        Self { positions, triangles }
+    }
+
     /// This mesh with every vertex mapped by `a_from_self`.
     pub fn transformed(&self, a_from_self: &Affine3A) -> Self {
         Self {
@@ -410,6 +435,23 @@ impl TriMesh {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn submesh_keeps_the_faces_inside_in_the_given_vertex_order() {
+        let cube = TriMesh::cuboid(Vec3::ZERO, Vec3::ONE);
+        // The four corners of the x = 0 side, listed in reverse, plus a repeat and a bad index.
+        let side: Vec<u32> =
+            (0..cube.num_vertices() as u32).rev().filter(|&v| cube.positions[v as usize].x == 0.0).collect();
+        let mut asked = side.clone();
+        asked.extend([side[0], 999]);
+        let sub = cube.submesh(&asked);
+        assert_eq!(sub.num_vertices(), side.len());
+        assert!(sub.positions.iter().zip(&side).all(|(p, &v)| *p == cube.positions[v as usize]));
+        let whole_faces = cube.triangles.iter().filter(|t| t.iter().all(|v| side.contains(v))).count();
+        assert_eq!(sub.num_triangles(), whole_faces);
+        assert!(whole_faces >= 2, "a cube side has two triangles");
+        assert!(sub.triangles.iter().flatten().all(|&i| (i as usize) < sub.num_vertices()));
+    }
 
     #[test]
     fn sanity_check_names_the_problem() {

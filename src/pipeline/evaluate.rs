@@ -30,7 +30,6 @@ use crate::metrics::volume::VOXEL_PITCH_M;
 use crate::metrics::{intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe};
 use crate::raster::Mask;
 use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
-use crate::synth::scene::region_submesh;
 
 /// Threshold of the raw object F-score (paper: 5 cm).
 pub const RAW_FSCORE_THRESHOLD_M: f64 = 0.05;
@@ -172,7 +171,7 @@ pub fn score_result(
         let skel = model.forward(state.pose);
         let mut hands = Vec::new();
         for (k, &side) in scored.iter().enumerate() {
-            let region = region_submesh(&body, &model.hand_region(side));
+            let region = body.submesh(&model.hand_region(side));
             let c = contact_metrics(&region.positions, &sdf);
             let pa_mpjpe_mm = truth_skel.as_ref().and_then(|ts| {
                 let joints = hand_joints(model, side);
@@ -271,7 +270,7 @@ fn hand_joints(model: &BodyModel, side: Side) -> Vec<usize> {
 /// The silhouette of the hand region of `side` alone (nothing occludes it).
 fn hand_silhouette(model: &BodyModel, pose: &BodyPose, side: Side, camera: &CameraIntrinsics) -> Mask {
     let body = model.pose_mesh(pose);
-    let region = region_submesh(&body, &model.hand_region(side));
+    let region = body.submesh(&model.hand_region(side));
     let out = rasterize(&RasterScene::new(*camera).with_mesh(RasterMesh::uniform(region, Vec3::ONE, 1)));
     Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
         .unwrap_or_else(|_| Mask::empty(camera.width, camera.height))
@@ -321,7 +320,7 @@ mod tests {
         // The object moved 1.5 cm towards the palm centre penetrates: IV and PD grow, CPP drops.
         let hand_centre = {
             let body = model.pose_mesh(&s.body_pose);
-            let r = region_submesh(&body, &model.hand_region(Side::Right));
+            let r = body.submesh(&model.hand_region(Side::Right));
             r.positions.iter().copied().sum::<Vec3>() / r.num_vertices() as f32
         };
         let towards = (hand_centre - s.object_camera.aabb().unwrap().center()).normalize() * 0.015;

@@ -124,27 +124,6 @@ fn serialize_len<S: Serializer, T>(v: &Vec<T>, s: S) -> Result<S::Ok, S::Error> 
     s.serialize_u64(v.len() as u64)
 }
 
-/// The hand-region submesh of a posed body: the faces whose three corners are in `region`, on
-/// the region's vertices in region order (as `synth::scene::region_submesh`).
-pub fn region_submesh(body: &TriMesh, region: &[u32]) -> TriMesh {
-    let mut index = vec![u32::MAX; body.num_vertices()];
-    for (k, &v) in region.iter().enumerate() {
-        if let Some(slot) = index.get_mut(v as usize) {
-            *slot = k as u32;
-        }
-    }
-    let positions = region.iter().filter_map(|&v| body.positions.get(v as usize).copied()).collect();
-    let triangles = body
-        .triangles
-        .iter()
-        .filter_map(|t| {
-            let m = t.map(|v| index.get(v as usize).copied().unwrap_or(u32::MAX));
-            m.iter().all(|&i| i != u32::MAX).then_some(m)
-        })
-        .collect();
-    TriMesh { positions, triangles }
-}
-
 /// The palm of one posed hand.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Palm {
@@ -380,7 +359,7 @@ pub(crate) fn pairs_with(
         })?;
         let side = contact.side;
         let region = model.hand_region(side);
-        let sub = region_submesh(&body, &region);
+        let sub = body.submesh(&region);
         if sub.triangles.is_empty() {
             return Err(err(format!("the body model's {} hand region has no faces", side.name())));
         }

@@ -247,25 +247,6 @@ fn reach_target(side: Side, rng: &mut Rng) -> ReachTarget {
     }
 }
 
-/// The hand-region submesh of a posed body: the faces whose three corners are in the region,
-/// on the region's vertices (in region order).
-pub fn region_submesh(body: &TriMesh, region: &[u32]) -> TriMesh {
-    let mut index = vec![u32::MAX; body.num_vertices()];
-    for (k, &v) in region.iter().enumerate() {
-        index[v as usize] = k as u32;
-    }
-    let positions = region.iter().map(|&v| body.positions[v as usize]).collect();
-    let triangles = body
-        .triangles
-        .iter()
-        .filter_map(|t| {
-            let m = t.map(|v| index[v as usize]);
-            m.iter().all(|&i| i != u32::MAX).then_some(m)
-        })
-        .collect();
-    TriMesh { positions, triangles }
-}
-
 /// The body mesh split into its hand regions and the rest, for per-hand labels.
 fn split_body(body: &TriMesh, regions: &[(Side, Vec<u32>)]) -> Vec<(u16, TriMesh)> {
     let mut label = vec![ID_BODY; body.num_vertices()];
@@ -449,7 +430,7 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
     let mut hands = Vec::new();
     for (side, region) in &regions {
         let side = *side;
-        let region_mesh = region_submesh(&body_mesh, region);
+        let region_mesh = body_mesh.submesh(region);
         let true_sdf = SignedDistanceToMesh::new(&object_camera)?;
         let contact = contact_metrics(&region_mesh.positions, &true_sdf);
         let iv_cm3 =
