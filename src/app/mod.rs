@@ -150,6 +150,8 @@ pub struct EditorApp {
     run_edit: Edit,
     /// The job generation that produced `run`.
     shown_job: u64,
+    /// `run` is a partial result: its metrics are the previous run's until the job is done.
+    metrics_updating: bool,
     /// Results of jobs before this generation are dropped (a new bundle or pipeline command).
     min_accepted_job: u64,
     next_job: u64,
@@ -250,6 +252,7 @@ impl EditorApp {
             run: Arc::new(PipelineRun::default()),
             run_edit: Edit::default(),
             shown_job: 0,
+            metrics_updating: false,
             min_accepted_job: 0,
             next_job: 1,
             pending: None,
@@ -320,6 +323,11 @@ impl EditorApp {
     }
 
     /// Generation of the job whose result is shown (0: the run given at start).
+    /// Whether the shown metrics are the previous run's, waiting for the running job's.
+    pub fn metrics_updating(&self) -> bool {
+        self.metrics_updating
+    }
+
     pub fn shown_job(&self) -> u64 {
         self.shown_job
     }
@@ -614,6 +622,12 @@ impl EditorApp {
                         StageStatus::Done { seconds: record.seconds, warnings: record.warnings.clone() };
                     self.set_live(record.stage, status);
                 }
+                WorkerEvent::Partial { generation, run, edit } => {
+                    if generation >= self.min_accepted_job && generation > self.shown_job {
+                        self.accept_run(run, edit, generation);
+                        self.metrics_updating = true;
+                    }
+                }
                 WorkerEvent::Done { generation, run, edit, error, seconds } => {
                     if let Some(i) = self.edit_jobs.iter().position(|(g, _)| *g == generation) {
                         let sent = self.edit_jobs[i].1;
@@ -626,8 +640,10 @@ impl EditorApp {
                             );
                         }
                     }
-                    if generation >= self.min_accepted_job && generation > self.shown_job {
+                    // `>=`: the job's own partial result may already be shown.
+                    if generation >= self.min_accepted_job && generation >= self.shown_job {
                         self.accept_run(run, edit, generation);
+                        self.metrics_updating = false;
                         self.failure = error;
                         self.status = match &self.failure {
                             Some(e) => format!("failed: {e}"),

@@ -278,7 +278,12 @@ fn edit_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
 }
 
 fn metrics_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
-    ui.strong("Hand–object metrics");
+    ui.horizontal(|ui| {
+        ui.strong("Hand–object metrics");
+        if app.metrics_updating() {
+            ui.weak("updating…");
+        }
+    });
     let Some(m) = app.run.metrics.clone() else {
         ui.weak("run the metrics stage to see them");
         return;

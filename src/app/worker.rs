@@ -48,6 +48,13 @@ pub enum WorkerEvent {
         generation: u64,
         record: StageRecord,
     },
+    /// A job that ends with `metrics` first reports the run through `refine` (the refined grasp,
+    /// what a drag waits for), with the previous metrics kept in it until the new ones arrive.
+    Partial {
+        generation: u64,
+        run: Arc<PipelineRun>,
+        edit: Edit,
+    },
     /// The job is over: the new run (on an error, the stages before the failing one are in it),
     /// the edit it was made with and how long it took.
     Done {
@@ -64,6 +71,7 @@ impl WorkerEvent {
         match self {
             Self::Started { generation, .. }
             | Self::Finished { generation, .. }
+            | Self::Partial { generation, .. }
             | Self::Done { generation, .. } => *generation,
         }
     }
@@ -115,7 +123,15 @@ fn worker_loop(jobs: &Receiver<Job>, events: &Sender<WorkerEvent>, wake: &dyn Fn
         wake();
         ok
     };
-    while let Ok(mut job) = jobs.recv() {
+    let mut next: Option<Job> = None;
+    loop {
+        let mut job = match next.take() {
+            Some(job) => job,
+            None => match jobs.recv() {
+                Ok(job) => job,
+                Err(_) => return,
+            },
+        };
         // The newest queued job wins.
         loop {
             match jobs.try_recv() {
@@ -127,25 +143,33 @@ fn worker_loop(jobs: &Receiver<Job>, events: &Sender<WorkerEvent>, wake: &dyn Fn
         let Job { generation, scene, base, from, to, edit, .. } = job;
         let start = Instant::now();
         let mut run = PipelineRun::clone(&base);
+        let previous_metrics = base.metrics.clone();
         drop(base);
-        let result = run_stages(
-            &scene.bundle,
-            &scene.model,
-            &scene.config,
-            &mut run,
-            from,
-            to,
-            &edit.overrides(),
-            |p| {
-                let event = match p {
-                    Progress::Started(stage) => WorkerEvent::Started { generation, stage },
-                    Progress::Finished(record) => {
-                        WorkerEvent::Finished { generation, record: record.clone() }
-                    }
-                };
-                send(event);
-            },
-        );
+        let progress = |p: Progress<'_>| {
+            let event = match p {
+                Progress::Started(stage) => WorkerEvent::Started { generation, stage },
+                Progress::Finished(record) => WorkerEvent::Finished { generation, record: record.clone() },
+            };
+            send(event);
+        };
+        let overrides = edit.overrides();
+        let split = to == StageId::Metrics && from < StageId::Metrics;
+        let first_to = if split { StageId::Refine } else { to };
+        let (bundle, model, config) = (&scene.bundle, &scene.model, &scene.config);
+        let mut result = run_stages(bundle, model, config, &mut run, from, first_to, &overrides, progress);
+        if split && result.is_ok() {
+            let mut partial = run.clone();
+            partial.metrics = previous_metrics;
+            if !send(WorkerEvent::Partial { generation, run: Arc::new(partial), edit }) {
+                return;
+            }
+            // A newer edit is waiting: its run supersedes this one's metrics.
+            if let Ok(newer) = jobs.try_recv() {
+                next = Some(newer);
+                continue;
+            }
+            result = run_stages(bundle, model, config, &mut run, StageId::Metrics, to, &overrides, progress);
+        }
         let done = WorkerEvent::Done {
             generation,
             run: Arc::new(run),

@@ -203,6 +203,7 @@ fn dragging_the_object_reruns_refinement_and_undo_redo_restore_it() {
         "{centre} vs {start_centre}"
     );
     let run = app.run();
+    assert!(!app.metrics_updating(), "the job's metrics arrived after its partial result");
     for stage in [StageId::Contact, StageId::Pairs, StageId::Seat, StageId::Refine, StageId::Metrics] {
         assert!(run.record(stage).is_some(), "{stage} re-ran");
     }
