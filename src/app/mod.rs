@@ -622,11 +622,11 @@ impl EditorApp {
                         StageStatus::Done { seconds: record.seconds, warnings: record.warnings.clone() };
                     self.set_live(record.stage, status);
                 }
-                WorkerEvent::Partial { generation, run, edit } => {
-                    if generation >= self.min_accepted_job && generation > self.shown_job {
-                        self.accept_run(run, edit, generation);
-                        self.metrics_updating = true;
-                    }
+                WorkerEvent::Partial { generation, run, edit }
+                    if generation >= self.min_accepted_job && generation > self.shown_job =>
+                {
+                    self.accept_run(run, edit, generation);
+                    self.metrics_updating = true;
                 }
                 WorkerEvent::Done { generation, run, edit, error, seconds } => {
                     if let Some(i) = self.edit_jobs.iter().position(|(g, _)| *g == generation) {
