@@ -1034,33 +1034,17 @@ impl<T: Real> SoftRasterizer<T> {
     /// face: there that face's `1 − D̃` is exactly 0 anyway, and the kernels skip chunks of such
     /// pixels. A cheap scanline pass (no exponentials) that pays off for large faces.
     fn saturate_interiors(&mut self) {
-        let w = self.camera.width as i32;
+        let w = self.camera.width;
         let depth = self.r_c + 1e-3;
         for f in self.faces.iter().filter(|f| !f.degenerate) {
             for j in f.j0..=f.j1 {
-                let y = f64::from(j) + 0.5;
-                // n · (q − a) ≥ depth on all three edges.
-                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-                let mut empty = false;
-                for k in 0..3 {
-                    let nx = f.n[k].x;
-                    let rhs = depth - f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
-                    if nx > 1e-12 {
-                        lo = lo.max(rhs * f.inv_nx[k]);
-                    } else if nx < -1e-12 {
-                        hi = hi.min(rhs * f.inv_nx[k]);
-                    } else if rhs > 0.0 {
-                        empty = true;
-                    }
-                }
-                if empty || hi <= lo {
+                let Some((lo, hi)) = depth_interval(f, f64::from(j) + 0.5, depth) else { continue };
+                if hi <= lo {
                     continue;
                 }
-                let i0 = ceil_i32(lo.max(-1.0) - 0.5).max(0);
-                let i1 = floor_i32(hi.min(f64::from(w) + 1.0) - 0.5).min(w - 1);
-                if i1 >= i0 {
+                if let Some((i0, i1)) = centre_columns(lo, hi, w) {
                     let row = j as usize * w as usize;
-                    self.transmittance[row + i0 as usize..=row + i1 as usize].fill(T::ZERO);
+                    self.transmittance[row + i0..=row + i1].fill(T::ZERO);
                 }
             }
         }
@@ -1085,29 +1069,14 @@ impl<T: Real> SoftRasterizer<T> {
         self.covered.fill(0);
         for f in self.faces.iter().filter(|f| !f.degenerate) {
             for j in f.j0..=f.j1 {
-                let y = f64::from(j) + 0.5;
-                // n · (q − a) ≥ 0 on all three edges: the centre is inside the triangle.
-                let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-                let mut empty = false;
-                for k in 0..3 {
-                    let nx = f.n[k].x;
-                    let rhs = -f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
-                    if nx > 1e-12 {
-                        lo = lo.max(rhs * f.inv_nx[k]);
-                    } else if nx < -1e-12 {
-                        hi = hi.min(rhs * f.inv_nx[k]);
-                    } else if rhs > 0.0 {
-                        empty = true;
-                    }
-                }
-                if empty || hi < lo {
+                // Depth 0: the pixel centre is inside the triangle.
+                let Some((lo, hi)) = depth_interval(f, f64::from(j) + 0.5, 0.0) else { continue };
+                if hi < lo {
                     continue;
                 }
-                let i0 = ceil_i32(lo.max(-1.0) - 0.5).max(0);
-                let i1 = floor_i32(hi.min(w as f64 + 1.0) - 0.5).min(w as i32 - 1);
-                if i1 >= i0 {
+                if let Some((i0, i1)) = centre_columns(lo, hi, w as u32) {
                     let row = j as usize * w;
-                    self.covered[row + i0 as usize..=row + i1 as usize].fill(1);
+                    self.covered[row + i0..=row + i1].fill(1);
                 }
             }
         }
@@ -1196,6 +1165,36 @@ impl<T: Real> SoftRasterizer<T> {
             }
         }
     }
+}
+
+/// The x interval of row centre `y` where `n_k · (q − a_k) ≥ depth` on all three edges of `f`
+/// (points at least `depth` inside the triangle); `None` when an edge parallel to the row
+/// excludes the whole row. The interval may be empty (`hi < lo`).
+#[inline]
+fn depth_interval(f: &FaceSetup, y: f64, depth: f64) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for k in 0..3 {
+        let nx = f.n[k].x;
+        let rhs = depth - f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
+        if nx > 1e-12 {
+            lo = lo.max(rhs * f.inv_nx[k]);
+        } else if nx < -1e-12 {
+            hi = hi.min(rhs * f.inv_nx[k]);
+        } else if rhs > 0.0 {
+            return None;
+        }
+    }
+    Some((lo, hi))
+}
+
+/// The inclusive pixel columns of a row whose centres `i + ½` lie in `[lo, hi]`, clipped to the
+/// image width; `None` when there are none.
+#[inline]
+fn centre_columns(lo: f64, hi: f64, width: u32) -> Option<(usize, usize)> {
+    let w = width as i32;
+    let i0 = ceil_i32(lo.max(-1.0) - 0.5).max(0);
+    let i1 = floor_i32(hi.min(f64::from(w) + 1.0) - 0.5).min(w - 1);
+    (i1 >= i0).then_some((i0 as usize, i1 as usize))
 }
 
 /// `out[i] = 1` where every pixel of `src` within `r` columns of `i` (same row) is 1; pixels
