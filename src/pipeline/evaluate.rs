@@ -163,11 +163,18 @@ pub fn score_result(
         _ => (contacting.to_vec(), false),
     };
     let truth_skel = truth.map(|t| model.forward(&t.pose));
-    let truth_silhouettes: Vec<Option<Mask>> =
-        scored.iter().map(|&side| truth.map(|t| hand_silhouette(model, &t.pose, side, camera))).collect();
-    let score_state = |state: SceneState<'_>| -> Result<StateScore, StageError> {
+    let truth_silhouettes: Vec<Option<Mask>> = match truth.map(|t| model.pose_mesh(&t.pose)) {
+        Some(true_body) => {
+            scored.iter().map(|&side| Some(hand_silhouette(&true_body, model, side, camera))).collect()
+        }
+        None => vec![None; scored.len()],
+    };
+    // Each state's body is skinned once and serves its hand regions, its coverage and (after)
+    // the visible-object IoU.
+    let before_body = model.pose_mesh(before.pose);
+    let after_body = model.pose_mesh(after.pose);
+    let score_state = |state: SceneState<'_>, body: &TriMesh| -> Result<StateScore, StageError> {
         let sdf = SignedDistanceToMesh::new(state.object).map_err(|e| err(format!("object mesh: {e}")))?;
-        let body = model.pose_mesh(state.pose);
         let skel = model.forward(state.pose);
         let mut hands = Vec::new();
         for (k, &side) in scored.iter().enumerate() {
@@ -180,7 +187,7 @@ pub fn score_result(
                 pa_mpjpe(&p, &t).map(|m| 1e3 * m)
             });
             let coverage = truth_silhouettes[k].as_ref().and_then(|reference| {
-                let projected = hand_silhouette(model, state.pose, side, camera);
+                let projected = hand_silhouette(body, model, side, camera);
                 crate::metrics::projected_coverage(&projected, reference).ok().flatten()
             });
             hands.push(HandScore {
@@ -205,11 +212,11 @@ pub fn score_result(
             hands,
         })
     };
-    let before_score = score_state(before)?;
-    let after_score = score_state(after)?;
+    let before_score = score_state(before, &before_body)?;
+    let after_score = score_state(after, &after_body)?;
 
     // Visible-object IoU: the object where nothing of the body is in front of it.
-    let body = model.pose_mesh(after.pose);
+    let body = after_body;
     const BODY: u16 = 1;
     const OBJECT: u16 = 2;
     let raster = rasterize(
@@ -267,9 +274,8 @@ fn hand_joints(model: &BodyModel, side: Side) -> Vec<usize> {
     std::iter::once(Joint::Wrist(side)).chain(Joint::hand(side)).map(|j| model.joint(j)).collect()
 }
 
-/// The silhouette of the hand region of `side` alone (nothing occludes it).
-fn hand_silhouette(model: &BodyModel, pose: &BodyPose, side: Side, camera: &CameraIntrinsics) -> Mask {
-    let body = model.pose_mesh(pose);
+/// The silhouette of the hand region of `side` of the posed `body` alone (nothing occludes it).
+fn hand_silhouette(body: &TriMesh, model: &BodyModel, side: Side, camera: &CameraIntrinsics) -> Mask {
     let region = body.submesh(&model.hand_region(side));
     let out = rasterize(&RasterScene::new(*camera).with_mesh(RasterMesh::uniform(region, Vec3::ONE, 1)));
     Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
