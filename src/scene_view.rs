@@ -323,7 +323,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
         for hand in &out.hands {
             for &(h, o) in &hand.pairs {
                 let (Some(&hand_p), Some(&object_p)) =
-                    (body.positions.get(h as usize), obj.positions.get(o as usize))
+                    (body.positions.get(h as usize), o.at(&obj.positions).as_ref())
                 else {
                     continue;
                 };

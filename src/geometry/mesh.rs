@@ -69,6 +69,65 @@ impl Aabb {
     }
 }
 
+/// A point on a mesh's surface as a weighted mean of at most three of its vertices (the corners
+/// of the face it lies on), so that it follows the mesh when its vertices move.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfacePoint {
+    pub vertices: [u32; 3],
+    /// Non-negative, summing to 1.
+    pub weights: [f32; 3],
+}
+
+impl SurfacePoint {
+    /// Vertex `v` itself.
+    pub fn vertex(v: u32) -> Self {
+        Self { vertices: [v; 3], weights: [1.0, 0.0, 0.0] }
+    }
+
+    /// The point on `positions` (a mesh with at least this point's vertices).
+    pub fn at(&self, positions: &[Vec3]) -> Option<Vec3> {
+        let mut p = Vec3::ZERO;
+        for (v, w) in self.vertices.iter().zip(self.weights) {
+            p += w * *positions.get(*v as usize)?;
+        }
+        Some(p)
+    }
+
+    /// The vertex carrying the largest weight.
+    pub fn nearest_vertex(&self) -> u32 {
+        let k = (0..3).max_by(|&a, &b| self.weights[a].total_cmp(&self.weights[b])).unwrap_or(0);
+        self.vertices[k]
+    }
+
+    /// Halfway between two points of one face (or edge). Should the two name more than three
+    /// vertices between them, the three heaviest are kept and renormalised.
+    pub fn midpoint(&self, other: &Self) -> Self {
+        let mut acc: [(u32, f32); 6] = [(u32::MAX, 0.0); 6];
+        let mut n = 0;
+        for (v, w) in self.vertices.iter().zip(self.weights).chain(other.vertices.iter().zip(other.weights)) {
+            if w == 0.0 {
+                continue;
+            }
+            match acc[..n].iter_mut().find(|(u, _)| u == v) {
+                Some(slot) => slot.1 += 0.5 * w,
+                None => {
+                    acc[n] = (*v, 0.5 * w);
+                    n += 1;
+                }
+            }
+        }
+        acc[..n].sort_by(|a, b| b.1.total_cmp(&a.1));
+        let kept = &acc[..n.min(3)];
+        let total: f32 = kept.iter().map(|(_, w)| w).sum();
+        let mut out = Self::vertex(kept.first().map_or(0, |k| k.0));
+        for (k, (v, w)) in kept.iter().enumerate() {
+            out.vertices[k] = *v;
+            out.weights[k] = if total > 0.0 { w / total } else { 0.0 };
+        }
+        out
+    }
+}
+
 impl TriMesh {
     pub fn new(positions: Vec<Vec3>, triangles: Vec<[u32; 3]>) -> Self {
         Self { positions, triangles }
@@ -232,6 +291,79 @@ impl TriMesh {
             .filter(|[a, b, c]| a != b && b != c && a != c)
             .collect();
         (Self { positions, triangles }, remap)
+    }
+
+    /// The same surface with every edge at most `max_edge` long: each pass splits all longer
+    /// edges at their midpoints and re-triangulates every face by how many of its edges split
+    /// (one: two faces; two: three; three: four), so neighbouring faces stay conforming and no
+    /// vertex leaves the original surface. The original vertices keep their indices and the new
+    /// ones follow. Stops early once the mesh has `max_triangles` faces (a bound for degenerate
+    /// input), so an edge may then stay longer than asked.
+    ///
+    /// Also returns every vertex of the result as a [`SurfacePoint`] of this mesh, so a point
+    /// found on the dense mesh can be followed on any mesh with this one's vertices (moved,
+    /// scaled or refined).
+    pub fn with_short_edges(&self, max_edge: f32, max_triangles: usize) -> (Self, Vec<SurfacePoint>) {
+        let mut mesh = self.clone();
+        let mut points: Vec<SurfacePoint> =
+            (0..self.num_vertices() as u32).map(SurfacePoint::vertex).collect();
+        if !(max_edge.is_finite() && max_edge > 0.0) {
+            return (mesh, points);
+        }
+        let limit = max_edge * max_edge;
+        loop {
+            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+            for t in &mesh.triangles {
+                for k in 0..3 {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    let key = (a.min(b), a.max(b));
+                    let (pa, pb) = (mesh.positions[a as usize], mesh.positions[b as usize]);
+                    if (pa - pb).length_squared() > limit && !mid.contains_key(&key) {
+                        mid.insert(key, mesh.positions.len() as u32);
+                        mesh.positions.push(0.5 * (pa + pb));
+                        points.push(points[a as usize].midpoint(&points[b as usize]));
+                    }
+                }
+            }
+            if mid.is_empty() {
+                return (mesh, points);
+            }
+            let split = |a: u32, b: u32| mid.get(&(a.min(b), a.max(b))).copied();
+            let mut triangles = Vec::with_capacity(mesh.triangles.len() * 3);
+            for &[a, b, c] in &mesh.triangles {
+                // Rotate so that a split edge comes first: (a b) splits whenever any edge does,
+                // and with two split edges they are (a b) and (b c).
+                let rot = match [split(a, b), split(b, c), split(c, a)].map(|m| m.is_some()) {
+                    [false, true, false] | [false, true, true] => 1,
+                    [false, false, true] | [true, false, true] => 2,
+                    _ => 0,
+                };
+                let v = [a, b, c];
+                let (a, b, c) = (v[rot], v[(rot + 1) % 3], v[(rot + 2) % 3]);
+                match (split(a, b), split(b, c), split(c, a)) {
+                    (Some(x), None, None) => triangles.extend([[a, x, c], [x, b, c]]),
+                    (Some(x), Some(y), None) => {
+                        triangles.push([x, b, y]);
+                        // The quad a x y c, cut along its shorter diagonal.
+                        let p = |i: u32| mesh.positions[i as usize];
+                        if (p(a) - p(y)).length_squared() <= (p(x) - p(c)).length_squared() {
+                            triangles.extend([[a, x, y], [a, y, c]]);
+                        } else {
+                            triangles.extend([[a, x, c], [x, y, c]]);
+                        }
+                    }
+                    (Some(x), Some(y), Some(z)) => {
+                        triangles.extend([[a, x, z], [x, b, y], [z, y, c], [x, y, z]]);
+                    }
+                    // No edge splits (the rotation puts any split edge first).
+                    _ => triangles.push([a, b, c]),
+                }
+            }
+            mesh.triangles = triangles;
+            if mesh.triangles.len() >= max_triangles {
+                return (mesh, points);
+            }
+        }
     }
 
     /// Appends `other` to this mesh.

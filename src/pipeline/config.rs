@@ -91,6 +91,10 @@ pub struct PairsConfig {
     pub ray_radius_px: f64,
     /// Fewer pairs than this fall back to palm vertices and nearest-surface distance.
     pub min_pairs: u32,
+    /// Our addition: before contact association the placed object's long edges are split until
+    /// none spans more than this many pixels at the object's nearest depth (0 turns it off), so
+    /// that a coarse mesh still has a vertex near every ray. The surface is unchanged.
+    pub object_edge_px: f64,
 }
 
 /// Stage 9 (paper Eq. 6, S2.5).
@@ -107,6 +111,14 @@ pub struct SeatConfig {
     pub second_lo: f64,
     pub second_hi: f64,
     pub penetration_weight: f64,
+    /// Our addition, the trimmed pass: after the paper's passes, the pairs whose two points lie
+    /// within this distance (mm) of each other are kept and `N` is searched again over
+    /// `[1 − trim_range, 1 + trim_range] N` on their depth residual plus the penetration term
+    /// (0 turns it off).
+    pub trim_mm: f64,
+    pub trim_range: f64,
+    /// The trimmed pass runs only with at least this many pairs kept.
+    pub trim_min_pairs: u32,
 }
 
 /// Stage 10 (paper §3.4, Eq. 7–11, S2.6).
@@ -193,7 +205,7 @@ impl Default for ContactConfig {
 
 impl Default for PairsConfig {
     fn default() -> Self {
-        Self { ray_radius_px: 6.0, min_pairs: 3 }
+        Self { ray_radius_px: 6.0, min_pairs: 3, object_edge_px: 2.0 }
     }
 }
 
@@ -207,6 +219,9 @@ impl Default for SeatConfig {
             second_lo: 0.5,
             second_hi: 1.6,
             penetration_weight: 20.0,
+            trim_mm: 5.0,
+            trim_range: 0.03,
+            trim_min_pairs: 3,
         }
     }
 }
@@ -237,7 +252,7 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
-            pair_gate_mm: 15.0,
+            pair_gate_mm: 5.0,
         }
     }
 }

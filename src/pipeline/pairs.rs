@@ -29,8 +29,21 @@
 //!    with the true grasp: the literal pairing's paired hand vertices are on average 8–31 mm from
 //!    the object and its least-squares `N` is 1.1–3.3 % short; with the normal test, 7–24 mm and
 //!    0.7–1.9 % short (one left hand then falls back to nearest surface), and stage 9 seats
-//!    every scene within 2 % (mostly within 0.3 %). Normals are unchanged by the seating scale,
-//!    so the test does not depend on the object's current depth.
+//!    every scene within 2 % (mostly within 0.3 %). (Those figures were measured with the
+//!    object's own vertices as candidates; with the densified candidates below, on the can of
+//!    the unit test, the mean gap is 32.5 mm literal and 24.7 mm with the normal test.) Normals
+//!    are unchanged by the seating scale, so the test does not depend on the object's current
+//!    depth.
+//!
+//!    **Addition to the paper:** the candidates are the vertices of the object with its long
+//!    edges split until none spans more than [`PairsConfig::object_edge_px`] (2 px) at the
+//!    object's nearest depth ([`TriMesh::with_short_edges`]; the surface is unchanged). Meshes
+//!    from an image-to-3D network are dense, but the shipped objects are not: the can's side is
+//!    faces 12 cm long, so a ray's nearest can vertex was centimetres from where the ray meets
+//!    the can, and fingers touching the can were paired with points 1–3 cm away. A pair's object
+//!    end is therefore a [`SurfacePoint`] of the given mesh (a weighted mean of one face's
+//!    corners), which follows the object through seating and refinement. The densified mesh
+//!    lives only inside this stage.
 //! 5. **One-to-one.** All (hand vertex, surface candidate) proposals of all hands are matched
 //!    greedily by increasing image distance: a proposal is taken when neither its hand vertex nor
 //!    its object vertex is taken yet. Each hand vertex thus gets its nearest free object vertex on
@@ -49,12 +62,15 @@ use super::config::PairsConfig;
 use super::contact::{ContactOutput, box_pixels};
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, PosedSkeleton, Side};
-use crate::geometry::{MeshBvh, TriMesh};
+use crate::geometry::{MeshBvh, SurfacePoint, TriMesh};
 use crate::io::manifest::{CameraIntrinsics, HandEntry};
 use crate::raster::Mask;
 
 /// Most rays cast per hand; see the module docs.
 pub const MAX_RAYS: usize = 4096;
+
+/// The most faces the densified candidate mesh may have (see [`PairsConfig::object_edge_px`]).
+const MAX_DENSE_TRIANGLES: usize = 200_000;
 
 /// The depth band of one object surface layer, as a fraction of the object's box diagonal.
 const LAYER_BAND: f32 = 0.1;
@@ -72,10 +88,11 @@ pub struct HandPairs {
     /// Index of the hand in the bundle's `hands`.
     pub entry: usize,
     pub side: Side,
-    /// Fixed one-to-one pairs `(body-model vertex index, object vertex index)`; empty when
-    /// `nearest_surface`. Serialised as their number.
+    /// Fixed one-to-one pairs `(body-model vertex index, point on the object)`; empty when
+    /// `nearest_surface`. The object point is on the mesh stage 8 was given (its vertex indices),
+    /// so it follows the seated and refined object. Serialised as their number.
     #[serde(rename = "num_pairs", serialize_with = "serialize_len")]
-    pub pairs: Vec<(u32, u32)>,
+    pub pairs: Vec<(u32, SurfacePoint)>,
     /// True when the hand has fewer than `min_pairs` pairs and uses nearest-surface contact on
     /// its palm vertices instead.
     pub nearest_surface: bool,
@@ -114,7 +131,7 @@ pub struct PairsOutput {
 
 impl PairsOutput {
     /// Every fixed pair of every hand.
-    pub fn all_pairs(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+    pub fn all_pairs(&self) -> impl Iterator<Item = (u32, SurfacePoint)> + '_ {
         self.hands.iter().flat_map(|h| h.pairs.iter().copied())
     }
 }
@@ -345,12 +362,21 @@ pub(crate) fn pairs_with(
     }
     let normals = body.vertex_normals();
     let radius = config.ray_radius_px as f32;
-    let object = ProjectedObject::new(camera, object_camera, radius.max(1.0));
+    // The candidates: the vertices of the object with its long edges split (same surface).
+    let near =
+        object_camera.positions.iter().map(|p| p.z).filter(|z| *z > 1e-3).fold(f32::INFINITY, f32::min);
+    let max_edge = (config.object_edge_px * f64::from(near) / camera.fx.max(camera.fy)) as f32;
+    let (dense, dense_points) = if config.object_edge_px > 0.0 && max_edge.is_finite() {
+        object_camera.with_short_edges(max_edge, MAX_DENSE_TRIANGLES)
+    } else {
+        object_camera.with_short_edges(0.0, 0)
+    };
+    let object = ProjectedObject::new(camera, &dense, radius.max(1.0));
     let diagonal = object_camera.aabb().map_or(0.0, |b| b.extent().length());
     let band = LAYER_BAND * diagonal;
     // Outward object normals (a mesh wound inside out has negative volume).
     let flip = if object_camera.signed_volume() < 0.0 { -1.0 } else { 1.0 };
-    let object_normals: Vec<Vec3> = object_camera.vertex_normals().into_iter().map(|n| flip * n).collect();
+    let object_normals: Vec<Vec3> = dense.vertex_normals().into_iter().map(|n| flip * n).collect();
 
     let mut searches = Vec::with_capacity(contacting.len());
     for (k, contact) in contacting.iter().enumerate() {
@@ -425,7 +451,7 @@ pub(crate) fn pairs_with(
                 continue;
             }
             let far = s_vis.get(px, py);
-            let depth = |j: u32| object_camera.positions[j as usize].z;
+            let depth = |j: u32| dense.positions[j as usize].z;
             let (lo, hi) = near.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &(j, _)| {
                 (lo.min(depth(j)), hi.max(depth(j)))
             });
@@ -462,7 +488,7 @@ pub(crate) fn pairs_with(
     all.sort_by(|a, b| {
         a.distance.total_cmp(&b.distance).then(a.vertex.cmp(&b.vertex)).then(a.object.cmp(&b.object))
     });
-    let mut object_used = vec![false; object_camera.num_vertices()];
+    let mut object_used = vec![false; dense.num_vertices()];
     let mut hand_used = vec![false; body.num_vertices()];
     for p in all {
         if object_used[p.object as usize] || hand_used[p.vertex as usize] {
@@ -471,14 +497,14 @@ pub(crate) fn pairs_with(
         object_used[p.object as usize] = true;
         hand_used[p.vertex as usize] = true;
         let r = &mut searches[p.hand].result;
-        r.pairs.push((p.vertex, p.object));
+        r.pairs.push((p.vertex, dense_points[p.object as usize]));
         r.far_surface_pairs += usize::from(p.far);
     }
 
     let mut out = PairsOutput::default();
     for s in searches {
         let mut r = s.result;
-        r.pairs.sort_unstable();
+        r.pairs.sort_unstable_by_key(|p| p.0);
         r.pairs_found = r.pairs.len();
         r.unmatched = s.palmar - r.pairs.len();
         if !r.pairs.is_empty() {
@@ -486,7 +512,8 @@ pub(crate) fn pairs_with(
                 .pairs
                 .iter()
                 .map(|&(hv, o)| {
-                    f64::from(object_camera.positions[o as usize].z - body.positions[hv as usize].z)
+                    f64::from(o.at(&object_camera.positions).map_or(0.0, |o| o.z))
+                        - f64::from(body.positions[hv as usize].z)
                 })
                 .sum();
             r.mean_depth_gap_m = Some(gap / r.pairs.len() as f64);
@@ -607,7 +634,8 @@ pub(crate) mod tests {
         assert!((n.length() - 1.0).abs() < 1e-4);
         let region = f.model.hand_region(Side::Right);
         let mut hand_ids: Vec<u32> = hp.pairs.iter().map(|p| p.0).collect();
-        let mut object_ids: Vec<u32> = hp.pairs.iter().map(|p| p.1).collect();
+        let mut object_ids: Vec<([u32; 3], [u32; 3])> =
+            hp.pairs.iter().map(|p| (p.1.vertices, p.1.weights.map(f32::to_bits))).collect();
         for &(h, _) in &hp.pairs {
             assert!(region.binary_search(&h).is_ok(), "hand vertex {h} is in the hand region");
             assert!(normals[h as usize].dot(n) > 0.0, "vertex {h} is palmar");
@@ -621,7 +649,7 @@ pub(crate) mod tests {
         let gaps: Vec<f32> = hp
             .pairs
             .iter()
-            .map(|&(h, o)| (body.positions[h as usize] - s.object_camera.positions[o as usize]).length())
+            .map(|&(h, o)| (body.positions[h as usize] - o.at(&s.object_camera.positions).unwrap()).length())
             .collect();
         let mean = gaps.iter().sum::<f32>() / gaps.len() as f32;
         let depth_gap = hp.mean_depth_gap_m.unwrap();
@@ -636,11 +664,23 @@ pub(crate) mod tests {
         // hover up to 5 cm in front of it, and a few of them are still paired.
         assert!(mean < 0.03, "mean pair distance {mean} m");
         assert!(depth_gap.abs() < 0.03, "mean depth gap {depth_gap} m");
+        // Object points are found on the densified surface, so a paired hand vertex that touches
+        // the object (within 3 mm) mostly has its partner within 6 mm: the ray through it meets
+        // the surface there. (With the can's own vertices, 12-cm-long faces on its side, partners
+        // were centimetres away.)
         let sdf = crate::geometry::MeshSdf::new(&s.object_camera).unwrap();
-        let mut d: Vec<f32> =
-            hp.pairs.iter().map(|&(h, _)| sdf.signed_distance(body.positions[h as usize])).collect();
-        d.sort_by(f32::total_cmp);
-        assert!(d[d.len() / 2] < 0.015, "median hand–object distance of the paired vertices: {d:?}");
+        let touching: Vec<(f32, f32)> = hp
+            .pairs
+            .iter()
+            .zip(&gaps)
+            .map(|(&(h, _), &gap)| (sdf.signed_distance(body.positions[h as usize]), gap))
+            .filter(|(d, _)| d.abs() <= 0.003)
+            .collect();
+        eprintln!("touching pairs (distance, gap): {touching:?}");
+        assert!(touching.len() >= 5, "touching pairs: {touching:?}");
+        // (A vertex touching at a grazing angle may still meet the surface far along its ray.)
+        let close = touching.iter().filter(|&&(_, gap)| gap < 0.006).count();
+        assert!(5 * close >= 4 * touching.len(), "touching pairs (distance, gap): {touching:?}");
         // The literal pairing (no normal test) pairs more hovering vertices: farther on average.
         let literal = pairs_with(
             &f.model,
@@ -659,11 +699,11 @@ pub(crate) mod tests {
         let lp = &literal.hands[0].pairs;
         let literal_mean = lp
             .iter()
-            .map(|&(h, o)| (body.positions[h as usize] - s.object_camera.positions[o as usize]).length())
+            .map(|&(h, o)| (body.positions[h as usize] - o.at(&s.object_camera.positions).unwrap()).length())
             .sum::<f32>()
             / lp.len() as f32;
         eprintln!("literal pairing: {} pairs, mean 3-D gap {:.1} mm", lp.len(), 1e3 * literal_mean);
-        assert!(lp.len() > hp.pairs.len() && literal_mean > mean + 0.01, "{literal_mean} vs {mean}");
+        assert!(lp.len() > hp.pairs.len() && literal_mean > mean + 0.005, "{literal_mean} vs {mean}");
 
         // The palm faces the object, and the fingers close toward the palm side.
         let palm = palm_of(&f.model, &skel, Side::Right, &region, &body.positions, &normals).unwrap();
@@ -690,7 +730,7 @@ pub(crate) mod tests {
         let (w, h) = (s.camera.width, s.camera.height);
         let mean_object_depth = |out: &PairsOutput| {
             let p = &out.hands[0].pairs;
-            p.iter().map(|&(_, o)| s.object_camera.positions[o as usize].z).sum::<f32>() / p.len() as f32
+            p.iter().map(|&(_, o)| o.at(&s.object_camera.positions).unwrap().z).sum::<f32>() / p.len() as f32
         };
         // Everything visible: every pair on the far surface; nothing visible: all on the near one.
         let all = Mask { data: vec![true; (w * h) as usize], ..Mask::empty(w, h) };

@@ -63,7 +63,7 @@ use super::{StageError, StageId, Warning};
 use crate::body::{
     BodyModel, BodyPose, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch, so3,
 };
-use crate::geometry::{SdfGrid, TriMesh};
+use crate::geometry::{SdfGrid, SurfacePoint, TriMesh};
 use crate::io::manifest::CameraIntrinsics;
 use crate::optim::adam::Adam;
 
@@ -88,8 +88,8 @@ pub struct RefineHand {
     /// WiLoR keypoints (pixels, OpenPose order) and their confidences.
     pub keypoints: [Vec2; 21],
     pub confidences: [f32; 21],
-    /// (body-model vertex index, object vertex index) fixed one-to-one pairs.
-    pub pairs: Vec<(u32, u32)>,
+    /// (body-model vertex index, point on the object mesh) fixed one-to-one pairs.
+    pub pairs: Vec<(u32, SurfacePoint)>,
     /// True: too few pairs, use nearest-surface contact over `palm_vertices`.
     pub nearest_surface: bool,
     /// Body-model vertex indices of the palm (used when `nearest_surface`).
@@ -673,10 +673,15 @@ impl<'a> Problem<'a> {
             if hands[..h].iter().any(|o| o.side == side) {
                 return Err(stage_error(format!("the {} hand is listed twice", side.name())));
             }
-            if let Some(&(v, o)) = hand.pairs.iter().find(|&&(v, o)| v as usize >= nv || o as usize >= no) {
+            if let Some(&(v, o)) = hand.pairs.iter().find(|&&(v, o)| {
+                v as usize >= nv
+                    || o.vertices.iter().any(|&j| j as usize >= no)
+                    || !o.weights.iter().all(|w| w.is_finite())
+            }) {
                 return Err(stage_error(format!(
-                    "{} hand: pair ({v}, {o}) out of range ({nv} body vertices, {no} object vertices)",
-                    side.name()
+                    "{} hand: pair ({v}, object vertices {:?}) out of range ({nv} body vertices, {no} object vertices)",
+                    side.name(),
+                    o.vertices
                 )));
             }
             if let Some(&v) = hand.palm_vertices.iter().find(|&&v| v as usize >= nv) {
@@ -716,7 +721,10 @@ impl<'a> Problem<'a> {
             let local = |v: u32| vertices.binary_search(&v).expect("vertex listed") as u32;
             let region: Vec<u32> = region_ids.iter().map(|&v| local(v)).collect();
             let pairs: Vec<(u32, Vec3)> = if contact == ContactKind::Pairs {
-                hand.pairs.iter().map(|&(v, o)| (local(v), object.positions[o as usize])).collect()
+                hand.pairs
+                    .iter()
+                    .map(|&(v, o)| (local(v), o.at(&object.positions).expect("checked above")))
+                    .collect()
             } else {
                 Vec::new()
             };
@@ -1218,7 +1226,12 @@ mod tests {
 
     /// Hand-region vertices within 5 mm of the surface, each paired with its nearest object vertex
     /// not taken yet (closest first), when that is within 6 mm.
-    fn true_pairs(model: &BodyModel, pose: &BodyPose, side: Side, object: &TriMesh) -> Vec<(u32, u32)> {
+    fn true_pairs(
+        model: &BodyModel,
+        pose: &BodyPose,
+        side: Side,
+        object: &TriMesh,
+    ) -> Vec<(u32, SurfacePoint)> {
         let sdf = MeshSdf::new(object).unwrap();
         let region = model.hand_region(side);
         let mut posed = Vec::new();
@@ -1247,7 +1260,7 @@ mod tests {
                 && d <= 0.006
             {
                 taken[j] = true;
-                pairs.push((region[i], j as u32));
+                pairs.push((region[i], SurfacePoint::vertex(j as u32)));
             }
         }
         pairs
@@ -1788,7 +1801,7 @@ mod tests {
         let config = RefineConfig::default();
         let mut w = Vec::new();
         let mut bad = f.hands.clone();
-        bad[0].pairs.push((0, obj.positions.len() as u32));
+        bad[0].pairs.push((0, SurfacePoint::vertex(obj.positions.len() as u32)));
         let e = refine_grasp(&f.model, pose, cam, obj, sdf, &bad, &config, &mut w).unwrap_err();
         assert_eq!(e.stage, StageId::Refine);
         assert!(e.message.contains("out of range"), "{e}");

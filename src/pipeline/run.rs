@@ -507,15 +507,18 @@ fn object_sdf(
     Ok(grid)
 }
 
-/// Leaves out of the contact term the pairs whose two vertices are farther apart than
-/// `refine.pair_gate_mm` after seating; a hand left with fewer than `pairs.min_pairs` takes
-/// nearest-surface contact on its palm vertices.
+/// Leaves out of the contact term the pairs whose hand vertex and object point are farther
+/// apart than `refine.pair_gate_mm` (5 mm) after seating; a hand left with fewer than
+/// `pairs.min_pairs` takes nearest-surface contact on its palm vertices.
 ///
-/// Not in the paper. Pairs are made along camera rays within `pairs.ray_radius_px` (6 px); on
-/// images where a pixel spans several millimetres at the hand (a full body at 2 m, 640 px wide:
-/// ~3 mm) many palmar vertices are paired with object vertices centimetres away, and the contact
-/// term (weight 3·10⁴) then drags a correct grasp by centimetres. A pair that far apart after
-/// seating is not a contact; the palm still gets the nearest-surface term.
+/// Not in the paper. Stage 8 pairs every palmar hand vertex whose projection falls on the
+/// object, touching or not; on a true grasp (noise `none`) 75–90 % of them hover 5–40 mm off
+/// the surface (the palm of a hand around a can, the sides of the fingers). The contact term
+/// (weight 3·10⁴) would pull all of them in and drag a correct grasp by 5–25 mm. A pair that far
+/// apart after seating is not a contact. Measured on six noise-free synthetic scenes (can,
+/// lemon, ball, milk, gelatin box, mug): with the gate at 15 mm the hand joints moved 4–8 mm,
+/// at 5 mm 0.9–2.8 mm (the mug, seated 2.4 % short by its handle, 4.6 mm); on the `paper`
+/// preset CPP still rises to 90–99 %.
 fn gate_pairs(
     hands: &mut [RefineHand],
     body: &TriMesh,
@@ -529,8 +532,9 @@ fn gate_pairs(
     }
     for h in hands.iter_mut().filter(|h| !h.nearest_surface) {
         let before = h.pairs.len();
-        h.pairs
-            .retain(|&(v, o)| (body.positions[v as usize] - seated.positions[o as usize]).length() <= gate);
+        h.pairs.retain(|&(v, o)| {
+            o.at(&seated.positions).is_some_and(|o| (body.positions[v as usize] - o).length() <= gate)
+        });
         if h.pairs.len() < config.pairs.min_pairs as usize {
             warnings.push(Warning {
                 stage: StageId::Refine,

@@ -68,9 +68,7 @@ fn joint_motion(
 #[test]
 fn refinement_improves_contact_on_paper_noise() {
     let mut report = Vec::new();
-    // The mug (seed 3) is left out: its handle's pairs seat it 5 % short (N 0.951) and CPP then
-    // drops 88.6 → 85.7 % in refinement; see the closing note.
-    for (object, seed) in [("can", 1), ("ball", 5), ("milk", 6), ("lemon", 2)] {
+    for (object, seed) in [("can", 1), ("ball", 5), ("milk", 6), ("lemon", 2), ("mug", 3)] {
         let s = scene(object, seed, HandsChoice::Right, NoisePreset::Paper);
         let run = run_all(&s, &PipelineConfig::default());
         let m = run.metrics.as_ref().unwrap();
@@ -90,20 +88,21 @@ fn refinement_improves_contact_on_paper_noise() {
         assert!(a.cpp_percent > b.cpp_percent, "{object}: CPP {} → {}", b.cpp_percent, a.cpp_percent);
         assert!(a.cpp_percent >= 70.0, "{object}: CPP {}", a.cpp_percent);
         assert!(a.pd_mean_mm <= 3.0, "{object}: mean PD {} mm", a.pd_mean_mm);
-        // "Not worse than the input's", within 2 % (the fingers are held by their keypoints at
-        // weight 0.01 while contact pulls them onto the surface).
-        assert!(pa_a <= 1.02 * pa_b, "{object}: hand PA-MPJPE {pa_b} → {pa_a} mm");
+        // "Not worse than the input's", within 0.5 mm: the preset's finger noise twists each
+        // joint about a random axis, which neither the contact nor the penetration term sees, so
+        // refinement moves PA-MPJPE by a few tenths of a millimetre either way (−0.1 … +0.45 mm on
+        // these five scenes).
+        assert!(pa_a <= pa_b + 0.5, "{object}: hand PA-MPJPE {pa_b} → {pa_a} mm");
         assert!(run.object_camera.as_ref().unwrap().positions.iter().all(|p| p.is_finite()));
         assert_eq!(run.records.len(), StageId::ALL.len());
     }
 }
 
-/// On the true grasp (noise `none`) refinement keeps contact and barely moves the joints. The
-/// issue's target is < 3 mm; seating moves the object by a few millimetres (N off by ~0.3 % at
-/// 2 m) and the hand follows it, so this asserts < 8 mm and prints the figure.
+/// On the true grasp (noise `none`) refinement keeps contact and barely moves the joints: the
+/// issue's target, < 3 mm for every arm and hand joint.
 #[test]
 fn refinement_keeps_a_true_grasp() {
-    for (object, seed) in [("can", 1), ("lemon", 2)] {
+    for (object, seed) in [("can", 1), ("lemon", 2), ("milk", 6)] {
         let s = scene(object, seed, HandsChoice::Right, NoisePreset::None);
         let run = run_all(&s, &PipelineConfig::default());
         let m = run.metrics.as_ref().unwrap();
@@ -120,7 +119,7 @@ fn refinement_keeps_a_true_grasp() {
             1e3 * moved,
             run.seat.as_ref().unwrap().n
         );
-        assert!(moved < 0.008, "{object}: joints moved {} mm", 1e3 * moved);
+        assert!(moved < 0.003, "{object}: joints moved {} mm", 1e3 * moved);
     }
 }
 

@@ -147,14 +147,14 @@ fn stage_state_follows_the_stages() {
     let (p_pairs, p_seat) = (&at(StageId::Pairs).pairs, &at(StageId::Seat).pairs);
     for (a, b) in p_pairs.iter().zip(p_seat) {
         assert_eq!(b.hand, a.hand, "seating moves only the object");
-        assert_eq!(b.object, n * a.object, "seating scales the object end by N");
+        assert!((b.object - n * a.object).length() < 1e-6, "seating scales the object end by N");
         assert!((b.distance_mm - 1e3 * (b.hand - b.object).length()).abs() < 1e-3);
     }
-    let pairs: Vec<(u32, u32)> = f.run.pairs.as_ref().unwrap().all_pairs().collect();
+    let pairs: Vec<_> = f.run.pairs.as_ref().unwrap().all_pairs().collect();
     let refined = at(StageId::Refine);
     for (line, (h, o)) in refined.pairs.iter().zip(&pairs) {
         assert_eq!(line.hand, refined.body.as_ref().unwrap().positions[*h as usize]);
-        assert_eq!(line.object, object(refined).positions[*o as usize]);
+        assert_eq!(Some(line.object), o.at(&object(refined).positions));
     }
 
     // Keypoints: the bundle's per hand; the model's, projected, follow the stage's pose (the
