@@ -618,6 +618,54 @@ mod tests {
     }
 
     #[test]
+    fn short_edges_keep_the_surface_closed_and_every_edge_short() {
+        // A long thin box, like the side of a can: faces 0.3 long and 0.01 wide.
+        let bar = TriMesh::cuboid(Vec3::ZERO, Vec3::new(0.3, 0.01, 0.02));
+        let (dense, points) = bar.with_short_edges(0.004, 1_000_000);
+        let longest = |m: &TriMesh| {
+            m.triangles
+                .iter()
+                .flat_map(|t| (0..3).map(move |k| (t[k], t[(k + 1) % 3])))
+                .map(|(a, b)| (m.positions[a as usize] - m.positions[b as usize]).length())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(longest(&bar) > 0.29);
+        assert!(longest(&dense) <= 0.004 + 1e-6, "longest edge {}", longest(&dense));
+        assert!(dense.num_triangles() > 100 * bar.num_triangles());
+        // The same surface: area and volume unchanged, still closed, every vertex on the box.
+        assert!(
+            (dense.surface_area() - bar.surface_area()).abs() < 1e-9 * bar.surface_area().max(1.0) + 1e-9
+        );
+        assert!((dense.signed_volume() - bar.signed_volume()).abs() < 1e-6 * bar.signed_volume().abs());
+        assert!(dense.boundary_loops().is_empty(), "conforming: no cracks between split faces");
+        assert_eq!(&dense.positions[..bar.num_vertices()], &bar.positions[..]);
+        // Each vertex is a surface point of the original mesh that follows it when it moves.
+        assert_eq!(points.len(), dense.num_vertices());
+        let moved = bar.transformed(&Affine3A::from_scale_rotation_translation(
+            Vec3::splat(1.7),
+            glam::Quat::from_rotation_y(0.4),
+            Vec3::new(0.1, -0.2, 2.0),
+        ));
+        let moved_dense = dense.transformed(&Affine3A::from_scale_rotation_translation(
+            Vec3::splat(1.7),
+            glam::Quat::from_rotation_y(0.4),
+            Vec3::new(0.1, -0.2, 2.0),
+        ));
+        for (k, sp) in points.iter().enumerate() {
+            assert!(
+                (sp.weights.iter().sum::<f32>() - 1.0).abs() < 1e-5 && sp.weights.iter().all(|w| *w >= 0.0)
+            );
+            let p = sp.at(&moved.positions).unwrap();
+            assert!((p - moved_dense.positions[k]).length() < 1e-5, "vertex {k}");
+        }
+        // Nothing to split, or a face bound: returned as is, or stopped early.
+        assert_eq!(bar.with_short_edges(1.0, 10).0, bar);
+        assert!(bar.with_short_edges(0.004, 50).0.num_triangles() < dense.num_triangles());
+        assert_eq!(SurfacePoint::vertex(3).at(&bar.positions), Some(bar.positions[3]));
+        assert_eq!(SurfacePoint::vertex(99).at(&bar.positions), None);
+    }
+
+    #[test]
     fn vertex_normals_of_a_sphere_point_outwards() {
         let s = TriMesh::icosphere(Vec3::new(1.0, 2.0, 3.0), 0.5, 3);
         for (p, n) in s.positions.iter().zip(s.vertex_normals()) {
