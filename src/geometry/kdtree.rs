@@ -30,6 +30,59 @@ impl KdTree {
         best.first().map_or(f32::INFINITY, |d2| d2.sqrt())
     }
 
+    /// The points in the tree's order: an in-order layout of the tree, so that neighbours in
+    /// the slice are mostly neighbours in space (a good order to run queries in, see
+    /// [`Self::nearest_from`]).
+    pub fn points(&self) -> &[Vec3] {
+        &self.points
+    }
+
+    /// The nearest point of the set to `q`: its squared distance and its index in
+    /// [`Self::points`]; `None` for an empty set. `hint` (an index, typically the previous
+    /// query's answer) seeds the search's bound, which prunes most of the tree at once when
+    /// queries come in spatial order; the answer does not depend on it (ties aside).
+    pub fn nearest_from(&self, q: Vec3, hint: Option<usize>) -> Option<(f32, usize)> {
+        if self.points.is_empty() {
+            return None;
+        }
+        let mut best = hint
+            .filter(|&i| i < self.points.len())
+            .map_or((f32::INFINITY, usize::MAX), |i| ((self.points[i] - q).length_squared(), i));
+        self.search_1(q, 0, self.points.len(), 0, self.lo, self.hi, &mut best);
+        (best.1 != usize::MAX).then_some(best)
+    }
+
+    #[expect(clippy::too_many_arguments, reason = "the recursion carries the node's range and box")]
+    fn search_1(
+        &self,
+        q: Vec3,
+        lo: usize,
+        hi: usize,
+        axis: usize,
+        bmin: Vec3,
+        bmax: Vec3,
+        best: &mut (f32, usize),
+    ) {
+        if lo >= hi || Self::box_distance_squared(q, bmin, bmax) >= best.0 {
+            return;
+        }
+        let mid = lo + (hi - lo) / 2;
+        let p = self.points[mid];
+        let d2 = (p - q).length_squared();
+        if d2 < best.0 {
+            *best = (d2, mid);
+        }
+        let next = (axis + 1) % 3;
+        let (left, right) = Self::split(bmin, bmax, axis, p[axis]);
+        let ((n_lo, n_hi, n_box), (f_lo, f_hi, f_box)) = if q[axis] < p[axis] {
+            ((lo, mid, left), (mid + 1, hi, right))
+        } else {
+            ((mid + 1, hi, right), (lo, mid, left))
+        };
+        self.search_1(q, n_lo, n_hi, next, n_box.0, n_box.1, best);
+        self.search_1(q, f_lo, f_hi, next, f_box.0, f_box.1, best);
+    }
+
     /// Squared distances to the `k` nearest points of the set, ascending (fewer when the set is
     /// smaller). `out` is reused.
     pub fn k_nearest_squared(&self, q: Vec3, k: usize, out: &mut Vec<f32>) {
@@ -117,6 +170,17 @@ mod tests {
             assert_eq!(tree.nearest_distance(q), brute);
         }
         assert!(KdTree::new(Vec::new()).nearest_distance(Vec3::ZERO).is_infinite());
+        // The hinted search finds the same distance from any hint, and its index is that point.
+        let mut hint = None;
+        for k in 0..500 {
+            let q = pt() * 1.4 - Vec3::splat(0.2);
+            let brute = set.iter().map(|p| (*p - q).length_squared()).fold(f32::INFINITY, f32::min);
+            let (d2, i) = tree.nearest_from(q, hint).unwrap();
+            assert_eq!(d2, brute);
+            assert_eq!((tree.points()[i] - q).length_squared(), d2);
+            hint = if k % 7 == 0 { Some(k * 3) } else { Some(i) };
+        }
+        assert_eq!(KdTree::new(Vec::new()).nearest_from(Vec3::ZERO, Some(0)), None);
         // Far from the set (where pruning by splitting planes alone degrades to a full scan).
         let far = Vec3::new(40.0, -25.0, 13.0);
         let brute = set.iter().map(|p| (*p - far).length()).fold(f32::INFINITY, f32::min);

@@ -61,7 +61,7 @@
 //! clamped coordinates, so following `-∇S` leads back to the grid and the object. The box
 //! extends at least two cells beyond the mesh, so the value there is positive.
 
-use glam::Vec3;
+use glam::{Affine3A, Mat3A, Vec3};
 
 use super::bvh::{Bvh, Split, closest_point_on_triangle};
 use super::mesh::{Aabb, MeshError, TriMesh};
@@ -147,6 +147,10 @@ pub struct SdfGrid {
     dims: [u32; 3],
     /// Node values, x fastest: index `i + nx (j + ny k)`.
     values: Vec<f32>,
+    /// When the grid serves a rigidly moved copy of the mesh it was built for: `grid_from_world`
+    /// (queries are mapped into the grid's frame) and the rotation `world_from_grid` (gradients
+    /// are mapped back). `None`: the grid's frame is the world.
+    frame: Option<(Affine3A, Mat3A)>,
 }
 
 impl SdfGrid {
@@ -185,14 +189,62 @@ impl SdfGrid {
                 *v = -*v;
             }
         }
-        Ok(Self { origin, cell, dims, values })
+        Ok(Self { origin, cell, dims, values, frame: None })
     }
 
-    /// The box spanned by the grid nodes.
-    pub fn bounds(&self) -> Aabb {
+    /// The grid of the same mesh moved by the rigid motion `world_from_mesh` (a rotation and a
+    /// translation): signed distance is unchanged by rigid motions, so the values are reused and
+    /// only queries are mapped. `None` when the motion scales, shears or mirrors (beyond 1e-4).
+    /// Costs a copy of the values (1 MB at 64³), not a rebuild.
+    pub fn moved_by(&self, world_from_mesh: &Affine3A) -> Option<Self> {
+        let r = world_from_mesh.matrix3;
+        let gram = r.transpose() * r;
+        let rigid = (gram - Mat3A::IDENTITY).to_cols_array().iter().all(|e| e.abs() < 1e-4)
+            && (r.determinant() - 1.0).abs() < 1e-4
+            && world_from_mesh.translation.is_finite();
+        if !rigid {
+            return None;
+        }
+        let old_grid_from_world = self.frame.map_or(Affine3A::IDENTITY, |(g, _)| g);
+        let grid_from_world = old_grid_from_world * world_from_mesh.inverse();
+        let world_from_grid = grid_from_world.matrix3.transpose();
+        Some(Self { frame: Some((grid_from_world, world_from_grid)), ..self.clone() })
+    }
+
+    /// The box spanned by the grid nodes, in the grid's own frame.
+    fn node_box(&self) -> Aabb {
         let span = Vec3::new((self.dims[0] - 1) as f32, (self.dims[1] - 1) as f32, (self.dims[2] - 1) as f32)
             * self.cell;
         Aabb { min: self.origin, max: self.origin + span }
+    }
+
+    /// The box spanned by the grid nodes (for a moved grid, the box around the moved nodes).
+    pub fn bounds(&self) -> Aabb {
+        let b = self.node_box();
+        match self.frame {
+            None => b,
+            Some((grid_from_world, _)) => {
+                let world_from_grid = grid_from_world.inverse();
+                let corners = (0..8).map(|k| {
+                    let pick = |bit: usize, lo: f32, hi: f32| if k & bit == 0 { lo } else { hi };
+                    world_from_grid.transform_point3(Vec3::new(
+                        pick(1, b.min.x, b.max.x),
+                        pick(2, b.min.y, b.max.y),
+                        pick(4, b.min.z, b.max.z),
+                    ))
+                });
+                Aabb::from_points(corners).unwrap_or(b)
+            }
+        }
+    }
+
+    /// `p` in the grid's frame.
+    #[inline]
+    fn to_grid(&self, p: Vec3) -> Vec3 {
+        match &self.frame {
+            None => p,
+            Some((grid_from_world, _)) => grid_from_world.transform_point3(p),
+        }
     }
 
     /// Nodes along x, y and z.
@@ -220,7 +272,8 @@ impl SdfGrid {
     /// The signed distance at `p`: trilinear inside the grid box; outside, the value at the
     /// clamped point plus the distance to the box.
     pub fn value(&self, p: Vec3) -> f32 {
-        let b = self.bounds();
+        let p = self.to_grid(p);
+        let b = self.node_box();
         let q = p.clamp(b.min, b.max);
         let (cell, t) = self.locate(q);
         let c = self.corners(cell);
@@ -239,7 +292,16 @@ impl SdfGrid {
     /// index, except at the upper box face); outside, along clamped axes, the outward direction
     /// from the box.
     pub fn value_and_gradient(&self, p: Vec3) -> (f32, Vec3) {
-        let b = self.bounds();
+        let (value, grad) = self.value_and_gradient_in_grid(self.to_grid(p));
+        match &self.frame {
+            None => (value, grad),
+            Some((_, world_from_grid)) => (value, *world_from_grid * grad),
+        }
+    }
+
+    /// [`Self::value_and_gradient`] of a point in the grid's own frame.
+    fn value_and_gradient_in_grid(&self, p: Vec3) -> (f32, Vec3) {
+        let b = self.node_box();
         let q = p.clamp(b.min, b.max);
         let (cell, t) = self.locate(q);
         let c = self.corners(cell);
@@ -1064,6 +1126,57 @@ mod tests {
         // s = 1 is the grid itself.
         let p = Vec3::new(0.01, -0.02, 0.03);
         assert_eq!(g.scaled_value_and_gradient(p, 1.0).value, g.value(p));
+    }
+
+    #[test]
+    fn a_moved_grid_is_the_grid_of_the_moved_mesh() {
+        // An off-centre box, so rotation and translation both matter.
+        let mesh = TriMesh::cuboid(Vec3::new(-0.03, -0.01, -0.02), Vec3::new(0.05, 0.02, 0.01));
+        let g = SdfGrid::build(&mesh, SdfGridOptions::default()).unwrap();
+        let motion = Affine3A::from_rotation_translation(
+            glam::Quat::from_euler(glam::EulerRot::XYZ, 0.4, -1.1, 2.0),
+            Vec3::new(0.2, -0.1, 1.5),
+        );
+        let moved = g.moved_by(&motion).unwrap();
+        let mut rng = Rng::new(9);
+        let mut checked = 0;
+        while checked < 500 {
+            // A point in the grid box, in the mesh's frame, and the same point moved; not on a cell
+            // face, where the gradient jumps and rounding in the motion picks either side.
+            let q = random_in(&mut rng, &g.bounds()) * 0.95;
+            let u = (q - g.bounds().min) / g.cell_size();
+            let frac = u - u.floor();
+            if frac.cmplt(Vec3::splat(0.01)).any() || frac.cmpgt(Vec3::splat(0.99)).any() {
+                continue;
+            }
+            checked += 1;
+            let p = motion.transform_point3(q);
+            let (v0, g0) = g.value_and_gradient(q);
+            let (v1, g1) = moved.value_and_gradient(p);
+            assert!((v1 - v0).abs() < 1e-6, "value at {p}: {v1} vs {v0}");
+            // (Rounding moves the query by ~2e-7 m at 1.5 m; the interpolant's gradient changes by
+            // up to ~1e-4 over that where the distance bends.)
+            assert!((g1 - motion.transform_vector3(g0)).length() < 1e-3, "gradient at {p}: {g1} vs {g0}");
+            // Scaled queries (Eq. S5) follow: the moved object scaled about the origin by 0.9.
+            let z = moved.scaled_value_and_gradient(0.9 * p, 0.9);
+            assert!((z.value - 0.9 * v1).abs() < 1e-6);
+        }
+        // Against the exact signed distance of the moved mesh.
+        let exact = MeshSdf::new(&mesh.transformed(&motion)).unwrap();
+        for _ in 0..200 {
+            let p = motion.transform_point3(random_in(&mut rng, &g.bounds()));
+            let d = exact.signed_distance(p);
+            assert!((moved.value(p) - d).abs() < 0.6 * g.cell_size(), "{p}: {} vs {d}", moved.value(p));
+        }
+        // Moving twice composes; the bounds follow the moved nodes.
+        let back = moved.moved_by(&motion.inverse()).unwrap();
+        let q = Vec3::new(0.01, 0.0, -0.005);
+        assert!((back.value(q) - g.value(q)).abs() < 1e-5);
+        let b = moved.bounds();
+        assert!(b.contains(motion.transform_point3(g.bounds().center())));
+        // Scaling or mirroring is not rigid.
+        assert!(g.moved_by(&Affine3A::from_scale(Vec3::splat(1.1))).is_none());
+        assert!(g.moved_by(&Affine3A::from_scale(Vec3::new(-1.0, 1.0, 1.0))).is_none());
     }
 
     #[test]

@@ -212,22 +212,30 @@ pub fn score_result(
             hands,
         })
     };
-    let before_score = score_state(before, &before_body)?;
-    let after_score = score_state(after, &after_body)?;
+    // The two states on two threads, then the visible-object IoU beside the shape scores.
+    let (before_score, after_score) = std::thread::scope(|scope| {
+        let before_thread = scope.spawn(|| score_state(before, &before_body));
+        let after_score = score_state(after, &after_body);
+        let before_score =
+            before_thread.join().unwrap_or_else(|_| Err(err("scoring the seated input failed".into())));
+        (before_score, after_score)
+    });
+    let (before_score, after_score) = (before_score?, after_score?);
 
     // Visible-object IoU: the object where nothing of the body is in front of it.
-    let body = after_body;
-    const BODY: u16 = 1;
-    const OBJECT: u16 = 2;
-    let raster = rasterize(
-        &RasterScene::new(*camera)
-            .with_mesh(RasterMesh::uniform(body, Vec3::ONE, BODY))
-            .with_mesh(RasterMesh::uniform(after.object.clone(), Vec3::ONE, OBJECT)),
-    );
-    let visible = Mask::new(camera.width, camera.height, raster.id.iter().map(|&i| i == OBJECT).collect())
-        .map_err(|e| err(e.to_string()))?;
-    let visible_iou = mask_iou(&visible, s_vis).map_err(|e| err(format!("S_vis: {e}")))?;
-
+    let visible_iou = || -> Result<f64, StageError> {
+        const BODY: u16 = 1;
+        const OBJECT: u16 = 2;
+        let raster = rasterize(
+            &RasterScene::new(*camera)
+                .with_mesh(RasterMesh::uniform(after_body.clone(), Vec3::ONE, BODY))
+                .with_mesh(RasterMesh::uniform(after.object.clone(), Vec3::ONE, OBJECT)),
+        );
+        let visible =
+            Mask::new(camera.width, camera.height, raster.id.iter().map(|&i| i == OBJECT).collect())
+                .map_err(|e| err(e.to_string()))?;
+        mask_iou(&visible, s_vis).map_err(|e| err(format!("S_vis: {e}")))
+    };
     let skel = model.forward(after.pose);
     let pelvis = model.joint(Joint::Pelvis);
     let body_mpjpe_mm = truth_skel.as_ref().and_then(|ts| {
@@ -236,7 +244,7 @@ pub fn score_result(
         let t: Vec<Vec3> = body_joints.iter().map(|&j| ts.joint_position(j)).collect();
         mpjpe(&p, &t, Some(0)).map(|m| 1e3 * m)
     });
-    let object = match (truth, &truth_skel) {
+    let object_scores = || match (truth, &truth_skel) {
         (Some(Truth { object: Some(true_object), .. }), Some(ts)) => {
             let raw = raw_scores(
                 after.object,
@@ -258,6 +266,12 @@ pub fn score_result(
         }
         _ => None,
     };
+    let (visible_iou, object) = std::thread::scope(|scope| {
+        let iou_thread = scope.spawn(visible_iou);
+        let object = object_scores();
+        (iou_thread.join().unwrap_or_else(|_| Err(err("the visible-object raster failed".into()))), object)
+    });
+    let visible_iou = visible_iou?;
     Ok(MetricsOutput {
         scored_hands: scored,
         hands_from_ground_truth: from_truth,

@@ -79,7 +79,8 @@ pub struct PipelineRun {
     /// The object as placement left it, with the editor's edit applied: what `contact` … `seat`
     /// see.
     pub placed_object: Option<TriMesh>,
-    /// The SDF grid of `placed_object`, and the edit it was built for.
+    /// The SDF grid of `placed_object` as built, and the edit it was built for (other rigid
+    /// edits reuse it through [`SdfGrid::moved_by`]).
     pub object_sdf: Option<(Arc<SdfGrid>, Option<Affine3A>)>,
     pub contact: Option<ContactOutput>,
     pub pairs: Option<PairsOutput>,
@@ -488,16 +489,25 @@ fn needs(stage: StageId, earlier: StageId) -> StageError {
     StageError { stage, message: format!("needs the `{earlier}` stage's output") }
 }
 
-/// The SDF grid of the placed object, built on first use and kept while the edit is the same.
+/// The SDF grid of the placed object: built on first use, then reused for this and every other
+/// rigid edit.
 fn object_sdf(
     run: &mut PipelineRun,
     edit: Option<Affine3A>,
     stage: StageId,
 ) -> Result<Arc<SdfGrid>, StageError> {
-    if let Some((grid, built_for)) = &run.object_sdf
-        && *built_for == edit
-    {
-        return Ok(grid.clone());
+    if let Some((grid, built_for)) = &run.object_sdf {
+        if *built_for == edit {
+            return Ok(grid.clone());
+        }
+        // An edit is a rigid motion of the placed object (drag, depth drag, rotate), and signed
+        // distance does not change under one: the grid is reused through the motion from the
+        // edit it was built for to this one (~0.2 ms instead of a ~50 ms rebuild).
+        let identity = Affine3A::IDENTITY;
+        let motion = edit.unwrap_or(identity) * built_for.unwrap_or(identity).inverse();
+        if let Some(moved) = grid.moved_by(&motion) {
+            return Ok(Arc::new(moved));
+        }
     }
     let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
     let grid = SdfGrid::build(placed, SdfGridOptions::default())
