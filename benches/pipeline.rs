@@ -6,7 +6,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use glam::{DVec3, Vec3};
+use glam::{Affine3A, DVec3, Vec3};
 use grasphoi::body::BodyModel;
 use grasphoi::geometry::TriMesh;
 use grasphoi::io::SceneBundle;
@@ -78,6 +78,31 @@ fn whole_run(c: &mut Criterion) {
                 |mut run| {
                     let edit = Overrides { seat_n: Some(1.01), ..Overrides::default() };
                     run_stages(&bundle, &body, &config, &mut run, from, to, &edit, |_| {}).unwrap();
+                    run
+                },
+                criterion::BatchSize::LargeInput,
+            )
+        });
+    }
+    // A drag: the object moved 2 mm in the image plane (the first drag step builds the SDF
+    // grid; later ones reuse it through the rigid edit, as here), re-run from `contact` to the
+    // refined grasp the editor shows first, and on to the metrics.
+    let mut dragged = done.clone();
+    let first =
+        Overrides { object_edit: Some(Affine3A::from_translation(Vec3::new(0.001, 0.0, 0.0))), seat_n: None };
+    run_stages(&bundle, &body, &config, &mut dragged, StageId::Contact, StageId::Metrics, &first, |_| {})
+        .unwrap();
+    for (name, to) in [("drag_to_refine", StageId::Refine), ("drag_to_metrics", StageId::Metrics)] {
+        g.bench_function(format!("rerun/{name}/synthetic_can"), |b| {
+            b.iter_batched(
+                || dragged.clone(),
+                |mut run| {
+                    let edit = Overrides {
+                        object_edit: Some(Affine3A::from_translation(Vec3::new(0.002, 0.001, 0.0))),
+                        seat_n: None,
+                    };
+                    run_stages(&bundle, &body, &config, &mut run, StageId::Contact, to, &edit, |_| {})
+                        .unwrap();
                     run
                 },
                 criterion::BatchSize::LargeInput,
