@@ -42,45 +42,12 @@ impl KdTree {
     /// query's answer) seeds the search's bound, which prunes most of the tree at once when
     /// queries come in spatial order; the answer does not depend on it (ties aside).
     pub fn nearest_from(&self, q: Vec3, hint: Option<usize>) -> Option<(f32, usize)> {
-        if self.points.is_empty() {
-            return None;
-        }
-        let mut best = hint
-            .filter(|&i| i < self.points.len())
-            .map_or((f32::INFINITY, usize::MAX), |i| ((self.points[i] - q).length_squared(), i));
-        self.search_1(q, 0, self.points.len(), 0, self.lo, self.hi, &mut best);
-        (best.1 != usize::MAX).then_some(best)
-    }
-
-    #[expect(clippy::too_many_arguments, reason = "the recursion carries the node's range and box")]
-    fn search_1(
-        &self,
-        q: Vec3,
-        lo: usize,
-        hi: usize,
-        axis: usize,
-        bmin: Vec3,
-        bmax: Vec3,
-        best: &mut (f32, usize),
-    ) {
-        if lo >= hi || Self::box_distance_squared(q, bmin, bmax) >= best.0 {
-            return;
-        }
-        let mid = lo + (hi - lo) / 2;
-        let p = self.points[mid];
-        let d2 = (p - q).length_squared();
-        if d2 < best.0 {
-            *best = (d2, mid);
-        }
-        let next = (axis + 1) % 3;
-        let (left, right) = Self::split(bmin, bmax, axis, p[axis]);
-        let ((n_lo, n_hi, n_box), (f_lo, f_hi, f_box)) = if q[axis] < p[axis] {
-            ((lo, mid, left), (mid + 1, hi, right))
-        } else {
-            ((mid + 1, hi, right), (lo, mid, left))
-        };
-        self.search_1(q, n_lo, n_hi, next, n_box.0, n_box.1, best);
-        self.search_1(q, f_lo, f_hi, next, f_box.0, f_box.1, best);
+        let mut best: Vec<(f32, usize)> = Vec::with_capacity(2);
+        best.extend(
+            hint.filter(|&i| i < self.points.len()).map(|i| ((self.points[i] - q).length_squared(), i)),
+        );
+        self.search_k(q, 0, self.points.len(), 0, self.lo, self.hi, 1, &mut best);
+        best.first().copied()
     }
 
     /// Squared distances to the `k` nearest points of the set, ascending (fewer when the set is
@@ -88,7 +55,9 @@ impl KdTree {
     pub fn k_nearest_squared(&self, q: Vec3, k: usize, out: &mut Vec<f32>) {
         out.clear();
         if k > 0 {
-            self.search_k(q, 0, self.points.len(), 0, self.lo, self.hi, k, out);
+            let mut best = Vec::with_capacity(k + 1);
+            self.search_k(q, 0, self.points.len(), 0, self.lo, self.hi, k, &mut best);
+            out.extend(best.iter().map(|b| b.0));
         }
     }
 
@@ -117,17 +86,17 @@ impl KdTree {
         bmin: Vec3,
         bmax: Vec3,
         k: usize,
-        best: &mut Vec<f32>,
+        best: &mut Vec<(f32, usize)>,
     ) {
-        if lo >= hi || (best.len() == k && Self::box_distance_squared(q, bmin, bmax) >= best[k - 1]) {
+        if lo >= hi || (best.len() == k && Self::box_distance_squared(q, bmin, bmax) >= best[k - 1].0) {
             return;
         }
         let mid = lo + (hi - lo) / 2;
         let p = self.points[mid];
         let d2 = (p - q).length_squared();
-        if best.len() < k || d2 < best[best.len() - 1] {
-            let at = best.partition_point(|&b| b <= d2);
-            best.insert(at, d2);
+        if best.len() < k || d2 < best[best.len() - 1].0 {
+            let at = best.partition_point(|b| b.0 <= d2);
+            best.insert(at, (d2, mid));
             best.truncate(k);
         }
         let next = (axis + 1) % 3;
