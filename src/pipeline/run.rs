@@ -423,10 +423,9 @@ pub fn run_stages(
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose =
                     run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
-                let body = model.pose_mesh(&pose);
                 let mut hands: Vec<RefineHand> =
                     pairs.hands.iter().map(|h| refine_hand(&bundle.manifest.hands[h.entry], h)).collect();
-                gate_pairs(&mut hands, &body, &seat.seated, config, &mut warnings);
+                gate_pairs(&mut hands, model, &pose, &seat.seated, config, &mut warnings);
                 let out = refine_grasp_scaled(
                     model,
                     &pose,
@@ -531,7 +530,8 @@ fn object_sdf(
 /// preset CPP still rises to 90–99 %.
 fn gate_pairs(
     hands: &mut [RefineHand],
-    body: &TriMesh,
+    model: &BodyModel,
+    pose: &BodyPose,
     seated: &TriMesh,
     config: &PipelineConfig,
     warnings: &mut Vec<Warning>,
@@ -540,10 +540,13 @@ fn gate_pairs(
     if gate <= 0.0 {
         return;
     }
+    let skel = model.forward(pose);
     for h in hands.iter_mut().filter(|h| !h.nearest_surface) {
         let before = h.pairs.len();
         h.pairs.retain(|&(v, o)| {
-            o.at(&seated.positions).is_some_and(|o| (body.positions[v as usize] - o).length() <= gate)
+            (v as usize) < model.num_vertices()
+                && o.at(&seated.positions)
+                    .is_some_and(|o| (model.posed_vertex(&skel, v as usize) - o).length() <= gate)
         });
         if h.pairs.len() < config.pairs.min_pairs as usize {
             warnings.push(Warning {

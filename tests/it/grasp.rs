@@ -202,8 +202,8 @@ fn an_object_too_thick_to_grasp_is_flagged() {
     assert_eq!(flagged, pd_max > 5.0, "flagged exactly when the grid depth stays above 5 mm: {pd_max} mm");
 }
 
-/// The editor's re-runs: a new N re-seats without a new SDF grid; an object edit re-associates;
-/// stages before the restart are kept.
+/// The editor's re-runs: a new N re-seats without a new SDF grid; an object edit re-associates
+/// and reuses the grid through the rigid motion; stages before the restart are kept.
 #[test]
 fn resuming_from_seat_and_contact_applies_the_edits() {
     let s = scene("can", 1, HandsChoice::Right, NoisePreset::None);
@@ -231,10 +231,17 @@ fn resuming_from_seat_and_contact_applies_the_edits() {
         .unwrap();
     let moved = run.placed_object.as_ref().unwrap();
     assert!((moved.positions[0] - placed.positions[0] - Vec3::new(0.01, 0.0, 0.0)).length() < 1e-6);
+    // A rigid edit reuses the grid through the motion instead of rebuilding it: the moved
+    // object's vertices lie on the moved grid's zero level.
     assert!(
-        !std::sync::Arc::ptr_eq(&run.object_sdf.as_ref().unwrap().0, &grid),
-        "a moved object gets its own grid"
+        std::sync::Arc::ptr_eq(&run.object_sdf.as_ref().unwrap().0, &grid),
+        "a moved object reuses the grid"
     );
+    let moved_grid = grid.moved_by(&shift).unwrap();
+    let worst = moved.positions.iter().map(|&p| moved_grid.value(p).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 0.6 * grid.cell_size(), "moved surface off the grid's zero level by {worst} m");
+    let scale_edit = Affine3A::from_scale(Vec3::splat(1.2));
+    assert!(grid.moved_by(&scale_edit).is_none(), "a scaling edit would need a new grid");
 
     // Starting after a stage that has not run is an error naming both.
     let mut fresh = PipelineRun::default();
