@@ -513,7 +513,7 @@ pub fn view_camera_focused(
 }
 
 /// The photo with the enabled masks blended in (S_a, then S_occ, then S_vis on top).
-fn tinted_photo(bundle: &SceneBundle, run: &PipelineRun, layers: &Layers) -> image::RgbImage {
+pub fn tinted_photo(bundle: &SceneBundle, run: &PipelineRun, layers: &Layers) -> image::RgbImage {
     let mut photo = bundle.image.clone();
     let amodal = run.amodal.as_ref();
     let masks: [(bool, Option<&Mask>, [u8; 3]); 3] = [

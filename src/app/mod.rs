@@ -14,10 +14,14 @@
 //!   the shown one is dropped.
 //! - [`edits`]: the edit state, undo/redo (one step per gesture), the drag maths and the
 //!   `edits.json` side file.
-//! - [`viewport`]: the two views on the GPU (offscreen target per view, shown as an egui native
-//!   texture; meshes uploaded once per stage/layers/run) and the orbit camera controls.
+//! - [`viewport`]: the two views on the GPU (offscreen target per view, copied into the window by
+//!   a paint callback; meshes uploaded once per stage/layers/run and shared by the views, a
+//!   previewed drag only moves the object's), the panels' fills drawn by the same cheap pipeline,
+//!   and the orbit camera controls.
 //! - [`panels`]: the stage list, layer toggles, edit and metrics panels, the loss plot, the
 //!   pairs list, the help window and the status bar.
+//! - [`profile`]: `--profile`, per-frame timings while a script orbits the 3D view and drags
+//!   the object, printed when the window closes.
 //! - `crate::scene_view` turns a run and a stage into what the views draw (`stage_state`,
 //!   `scene_draw`, `view_camera`, `penetration_heat`).
 //!
@@ -26,6 +30,7 @@
 
 pub mod edits;
 pub mod panels;
+pub mod profile;
 pub mod viewport;
 pub mod worker;
 
@@ -38,7 +43,8 @@ use anyhow::Context as _;
 use glam::{Affine3A, Vec2, Vec3};
 
 use self::edits::{Edit, Gesture, History, Pinhole};
-use self::viewport::{GpuViews, OrbitControl, SceneKey, Viewport};
+use self::profile::{ProfileOptions, Profiler};
+use self::viewport::{GpuViews, MeshKey, OrbitControl, SceneKey, ViewMeshes, Viewport};
 use self::worker::{Job, Scene, Worker, WorkerEvent};
 use crate::body::BodyModel;
 use crate::io::SceneBundle;
@@ -112,6 +118,11 @@ struct StageCache {
     key: (u64, StageId),
     state: Arc<sv::StageState>,
     heat: Option<Arc<sv::Heat>>,
+    /// The state with the object moved by the previewed edit of this serial.
+    preview: Option<(u64, Arc<sv::StageState>)>,
+    /// Names the state's content for the views' uploaded meshes: kept by a new run whose state
+    /// at this stage is the same (a drag's metrics after its refined grasp, for one).
+    mesh_generation: u64,
 }
 
 /// Timings for the status bar and the profile.
@@ -145,6 +156,8 @@ pub struct EditorApp {
     /// Bumped when the bundle or the shown run changes: the views' cache key.
     run_generation: u64,
     bundle_generation: u64,
+    /// The photo with the image view's mask tints (S_vis, S_occ, S_a) blended in, and its key.
+    tinted_photo: Option<(u64, image::RgbImage)>,
     run: Arc<PipelineRun>,
     /// The edit `run` was made with.
     run_edit: Edit,
@@ -178,6 +191,9 @@ pub struct EditorApp {
     drag_mode: DragMode,
     expanded_warnings: Option<StageId>,
     stage_cache: Option<StageCache>,
+    /// The cache of the run before the shown one, until the new state is made.
+    replaced_stage_cache: Option<StageCache>,
+    next_mesh_generation: u64,
     /// Bumped on each edit change, for the views' preview of an edit not computed yet.
     preview_serial: u64,
     gpu: Option<GpuViews>,
@@ -186,6 +202,12 @@ pub struct EditorApp {
     worker: Worker,
     status: String,
     pub timings: Timings,
+    /// Where the image and 3D views were laid out in the last frame (points).
+    view_rects: [Option<egui::Rect>; 2],
+    /// CPU time spent rendering the views in this frame, seconds.
+    views_seconds: f64,
+    /// `--profile`: records frames and drives the script.
+    profiler: Option<Profiler>,
 }
 
 impl std::fmt::Debug for EditorApp {
@@ -225,8 +247,9 @@ pub fn write_demo_bundle() -> anyhow::Result<PathBuf> {
     write_demo_bundle_to(&parent.join("demo"))
 }
 
-/// Opens the editor window and returns when it is closed.
-pub fn run_editor(startup: Startup) -> anyhow::Result<()> {
+/// Opens the editor window and returns when it is closed. With `profile`, a script drives the
+/// editor and a summary of the frame timings is printed to stdout when the window closes.
+pub fn run_editor(startup: Startup, profile: Option<ProfileOptions>) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         renderer: eframe::Renderer::Wgpu,
         viewport: egui::ViewportBuilder::default()
@@ -236,8 +259,19 @@ pub fn run_editor(startup: Startup) -> anyhow::Result<()> {
             .with_drag_and_drop(true),
         ..Default::default()
     };
-    eframe::run_native("grasphoi", options, Box::new(move |cc| Ok(Box::new(EditorApp::new(cc, startup)))))
-        .map_err(|e| anyhow::anyhow!("the editor window failed: {e}"))
+    let surface = format!("window surface {:?}", options.wgpu_options.surface);
+    eframe::run_native(
+        "grasphoi",
+        options,
+        Box::new(move |cc| {
+            let mut app = EditorApp::new(cc, startup);
+            if let Some(profile) = profile {
+                app.enable_profile(profile, surface);
+            }
+            Ok(Box::new(app))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("the editor window failed: {e}"))
 }
 
 impl EditorApp {
@@ -249,6 +283,7 @@ impl EditorApp {
             scene: None,
             run_generation: 0,
             bundle_generation: 0,
+            tinted_photo: None,
             run: Arc::new(PipelineRun::default()),
             run_edit: Edit::default(),
             shown_job: 0,
@@ -273,6 +308,8 @@ impl EditorApp {
             drag_mode: DragMode::Plane,
             expanded_warnings: None,
             stage_cache: None,
+            replaced_stage_cache: None,
+            next_mesh_generation: 0,
             preview_serial: 0,
             gpu: cc.wgpu_render_state.as_ref().map(GpuViews::new),
             image_view: Viewport::default(),
@@ -280,6 +317,9 @@ impl EditorApp {
             worker,
             status: "ready".into(),
             timings: Timings::default(),
+            view_rects: [None; 2],
+            views_seconds: 0.0,
+            profiler: None,
         };
         app.image_layers.heatmap = false;
         app.orbit_layers.background = false;
@@ -295,6 +335,36 @@ impl EditorApp {
             Startup::Loaded { scene, run } => app.set_scene(scene, run),
         }
         app
+    }
+
+    /// Turns on `--profile` (see [`profile`]); `surface` describes the window surface for the
+    /// summary.
+    pub fn enable_profile(&mut self, options: ProfileOptions, surface: String) {
+        let adapter = self.gpu.as_ref().map_or_else(|| "none".to_owned(), |g| g.context().adapter_summary());
+        self.profiler = Some(Profiler::new(options, adapter, surface));
+    }
+
+    /// The `--profile` summary so far (`None` without `--profile`).
+    pub fn profile_summary(&mut self) -> Option<String> {
+        let latencies = self.timings.edit_latency_seconds.clone();
+        let profiler = self.profiler.as_mut()?;
+        profiler.set_edit_latencies(latencies);
+        Some(profiler.summary())
+    }
+
+    /// What `--profile` needs to know about the app at a frame boundary.
+    fn profile_state(&self) -> profile::AppState {
+        let busy = self.is_busy();
+        let views = match self.view_rects {
+            [Some(image), Some(orbit)] => Some(profile::Views { image, orbit }),
+            _ => None,
+        };
+        profile::AppState {
+            ready: self.scene.is_some() && !busy,
+            busy,
+            counters: self.view_counters(),
+            views,
+        }
     }
 
     // ---- state the tests and panels read ----
@@ -573,7 +643,7 @@ impl EditorApp {
         self.run_edit = edit;
         self.shown_job = generation;
         self.run_generation += 1;
-        self.stage_cache = None;
+        self.replaced_stage_cache = self.stage_cache.take();
         self.base_centre = self
             .run
             .placed_object
@@ -753,8 +823,31 @@ impl EditorApp {
         {
             return Some(c.state.clone());
         }
-        let state = Arc::new(sv::stage_state(&scene.bundle, &scene.model, &self.run, self.selected_stage));
-        self.stage_cache = Some(StageCache { key, state: state.clone(), heat: None });
+        let state = sv::stage_state(&scene.bundle, &scene.model, &self.run, self.selected_stage);
+        let old = self.stage_cache.take().or_else(|| self.replaced_stage_cache.take());
+        self.replaced_stage_cache = None;
+        let cache = match old {
+            // The same picture: its heat and uploaded meshes stay good.
+            Some(old) if old.key.1 == self.selected_stage && same_drawing(&old.state, &state) => StageCache {
+                key,
+                state: Arc::new(state),
+                heat: old.heat,
+                preview: None,
+                mesh_generation: old.mesh_generation,
+            },
+            _ => {
+                self.next_mesh_generation += 1;
+                StageCache {
+                    key,
+                    state: Arc::new(state),
+                    heat: None,
+                    preview: None,
+                    mesh_generation: self.next_mesh_generation,
+                }
+            }
+        };
+        let state = cache.state.clone();
+        self.stage_cache = Some(cache);
         Some(state)
     }
 
@@ -790,26 +883,31 @@ impl EditorApp {
         (!delta.abs_diff_eq(Affine3A::IDENTITY, 1e-7)).then_some(delta)
     }
 
-    /// The stage state the views draw: the cached one, with the object moved by an edit not
-    /// computed yet.
-    fn drawn_state(&mut self) -> Option<(Arc<sv::StageState>, u64)> {
+    /// The stage state the views frame and overlay: the cached one, with the object moved by an
+    /// edit not computed yet (made once per edit), that edit's move and serial (0: none).
+    fn drawn_state(&mut self) -> Option<(Arc<sv::StageState>, Affine3A, u64)> {
         let state = self.stage_state()?;
-        match self.preview_transform() {
-            None => Some((state, 0)),
-            Some(delta) => {
-                let mut moved = sv::StageState::clone(&state);
-                if let Some(o) = &mut moved.object {
-                    *o = o.transformed(&delta);
-                }
-                for p in &mut moved.pairs {
-                    p.object = delta.transform_point3(p.object);
-                }
-                Some((Arc::new(moved), self.preview_serial))
-            }
+        let Some(delta) = self.preview_transform() else { return Some((state, Affine3A::IDENTITY, 0)) };
+        let serial = self.preview_serial;
+        let cache = self.stage_cache.as_mut()?;
+        if let Some((s, moved)) = &cache.preview
+            && *s == serial
+        {
+            return Some((moved.clone(), delta, serial));
         }
+        let mut moved = sv::StageState::clone(&state);
+        if let Some(o) = &mut moved.object {
+            *o = o.transformed(&delta);
+        }
+        for p in &mut moved.pairs {
+            p.object = delta.transform_point3(p.object);
+        }
+        let moved = Arc::new(moved);
+        cache.preview = Some((serial, moved.clone()));
+        Some((moved, delta, serial))
     }
 
-    fn scene_key(&self, layers: &sv::Layers, image_view: bool, preview: u64) -> SceneKey {
+    fn layer_bits(layers: &sv::Layers) -> u32 {
         let sv::Layers {
             background,
             body,
@@ -823,18 +921,36 @@ impl EditorApp {
             s_occ,
             s_a,
         } = *layers;
-        let bits = [background, body, hands, object, heatmap, pairs, keypoints, skeleton, s_vis, s_occ, s_a]
+        [background, body, hands, object, heatmap, pairs, keypoints, skeleton, s_vis, s_occ, s_a]
             .iter()
             .enumerate()
-            .fold(0u32, |acc, (i, &on)| acc | (u32::from(on) << i));
+            .fold(0u32, |acc, (i, &on)| acc | (u32::from(on) << i))
+    }
+
+    fn scene_key(&self, layers: &sv::Layers, image_view: bool, preview: u64) -> SceneKey {
         SceneKey {
             run_generation: self.run_generation,
             stage: self.selected_stage,
-            layers: bits,
+            layers: Self::layer_bits(layers),
             image_view,
             selected_pair: self.selected_pair,
             preview,
         }
+    }
+
+    /// The layers of a view split by what they draw: the meshes but the object's, the object's
+    /// mesh, and the lines and points (in `scene_draw` each depends only on its own layers).
+    fn split_layers(layers: &sv::Layers) -> [sv::Layers; 3] {
+        let none = sv::Layers::none();
+        let fixed = sv::Layers { body: layers.body, hands: layers.hands, heatmap: layers.heatmap, ..none };
+        let object = sv::Layers { object: layers.object, heatmap: layers.heatmap, ..none };
+        let overlays = sv::Layers {
+            pairs: layers.pairs,
+            keypoints: layers.keypoints,
+            skeleton: layers.skeleton,
+            ..none
+        };
+        [fixed, object, overlays]
     }
 
     /// Draws one view into `rect`; returns the camera used, in target pixels.
@@ -845,7 +961,8 @@ impl EditorApp {
         image_view: bool,
     ) -> Option<crate::render::Camera> {
         let scene = self.scene.clone()?;
-        let (state, preview) = self.drawn_state()?;
+        let base = self.stage_state()?;
+        let (state, object_transform, preview) = self.drawn_state()?;
         let layers = if image_view { self.image_layers } else { self.orbit_layers };
         let heat = if layers.heatmap { self.stage_heat() } else { None };
         let (width, height) = Viewport::pixel_size(rect, ui.ctx().pixels_per_point());
@@ -855,20 +972,54 @@ impl EditorApp {
         if !image_view {
             camera = self.orbit.apply_pan(camera);
         }
-        let key = self.scene_key(&layers, image_view, preview);
+        let [fixed_layers, object_layers, overlay_layers] = Self::split_layers(&layers);
+        let mesh_key = MeshKey {
+            state_generation: self.stage_cache.as_ref()?.mesh_generation,
+            stage: self.selected_stage,
+            layers: Self::layer_bits(&fixed_layers) | Self::layer_bits(&object_layers),
+        };
+        let overlay_key = self.scene_key(&layers, image_view, preview);
+        // Behind the image view when its layer is on: the bundle's photo, with the enabled mask
+        // tints blended in (made once per bundle, run and set of masks).
+        let masks = u64::from(layers.s_vis) | u64::from(layers.s_occ) << 1 | u64::from(layers.s_a) << 2;
+        let photo_key = match masks {
+            0 => self.bundle_generation << 40,
+            _ => self.bundle_generation << 40 | masks << 32 | (self.run_generation & 0xffff_ffff),
+        };
+        if image_view
+            && layers.background
+            && masks != 0
+            && self.tinted_photo.as_ref().map(|t| t.0) != Some(photo_key)
+        {
+            self.tinted_photo = Some((photo_key, sv::tinted_photo(&scene.bundle, &self.run, &layers)));
+        }
+        let photo = (image_view && layers.background).then(|| match (&self.tinted_photo, masks) {
+            (Some((key, tinted)), 1..) if *key == photo_key => (photo_key, tinted),
+            _ => (photo_key, &scene.bundle.image),
+        });
         let run = self.run.clone();
         let selected_pair = self.selected_pair;
         let gpu = self.gpu.as_mut()?;
         let view = if image_view { &mut self.image_view } else { &mut self.orbit_view };
-        let result = view.render(gpu, key, &camera, (self.bundle_generation, &scene.bundle.image), || {
-            sv::scene_draw(&scene.bundle, &run, &state, &layers, &kind, heat.as_deref(), selected_pair)
-        });
+        let render_start = Instant::now();
+        let (bundle, heat) = (&scene.bundle, heat.as_deref());
+        let result = view.render(
+            gpu,
+            (mesh_key, overlay_key),
+            object_transform,
+            &camera,
+            photo,
+            || ViewMeshes {
+                // Unmoved: a previewed edit moves the object's mesh by `object_transform`.
+                fixed: sv::scene_draw(bundle, &run, &base, &fixed_layers, &kind, heat, None),
+                object: sv::scene_draw(bundle, &run, &base, &object_layers, &kind, heat, None),
+            },
+            || sv::scene_draw(bundle, &run, &state, &overlay_layers, &kind, heat, selected_pair),
+        );
+        self.views_seconds += render_start.elapsed().as_secs_f64();
         match result {
-            Ok(Some(texture)) => {
-                let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
-                ui.painter().image(texture, rect, uv, egui::Color32::WHITE);
-            }
-            Ok(None) => {}
+            Ok(true) => view.paint(gpu, ui.painter(), rect),
+            Ok(false) => {}
             Err(e) => self.status = format!("cannot draw the view: {e}"),
         }
         Some(camera)
@@ -983,9 +1134,41 @@ impl EditorApp {
     }
 }
 
+/// Whether two stage states draw the same (they may name different stages: a drag's partial
+/// result stops at `refine`, its full result at `metrics`).
+fn same_drawing(a: &sv::StageState, b: &sv::StageState) -> bool {
+    let sv::StageState {
+        stage: _,
+        body,
+        hand_regions,
+        object,
+        pairs,
+        keypoints,
+        projected_keypoints,
+        model_keypoints,
+    } = a;
+    *body == b.body
+        && *hand_regions == b.hand_regions
+        && *object == b.object
+        && *pairs == b.pairs
+        && *keypoints == b.keypoints
+        && *projected_keypoints == b.projected_keypoints
+        && *model_keypoints == b.model_keypoints
+}
+
 impl eframe::App for EditorApp {
-    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+    fn raw_input_hook(&mut self, ctx: &egui::Context, raw_input: &mut egui::RawInput) {
+        let state = self.profiler.is_some().then(|| self.profile_state());
+        if let (Some(profiler), Some(state)) = (&mut self.profiler, state)
+            && profiler.begin_frame(Instant::now(), &state, raw_input)
+        {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+    }
+
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
         let start = Instant::now();
+        self.views_seconds = 0.0;
         let ctx = ui.ctx().clone();
         self.poll_worker();
         self.handle_dropped_files(&ctx);
@@ -995,6 +1178,22 @@ impl eframe::App for EditorApp {
             // The worker wakes the UI on each event; this keeps the spinner turning.
             ctx.request_repaint_after(std::time::Duration::from_millis(100));
         }
-        Timings::push(&mut self.timings.frame_seconds, start.elapsed().as_secs_f64(), 120);
+        let ui_seconds = start.elapsed().as_secs_f64();
+        Timings::push(&mut self.timings.frame_seconds, ui_seconds, 120);
+        if let Some(profiler) = &mut self.profiler {
+            profiler.add_ui(ui_seconds, self.views_seconds, frame.info().cpu_usage);
+            if profiler.started() {
+                // Like a user's mouse: input every frame.
+                ctx.request_repaint();
+            } else {
+                ctx.request_repaint_after(std::time::Duration::from_millis(100));
+            }
+        }
+    }
+
+    fn on_exit(&mut self) {
+        if let Some(summary) = self.profile_summary() {
+            print!("{summary}");
+        }
     }
 }

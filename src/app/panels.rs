@@ -33,16 +33,80 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
 
 /// Lays out the whole window.
 pub fn ui(app: &mut EditorApp, ui: &mut egui::Ui) {
-    egui::Panel::top("menu").show(ui, |ui| menu_bar(app, ui));
-    egui::Panel::bottom("status").show(ui, |ui| status_bar(app, ui));
-    egui::Panel::left("stages").resizable(false).exact_size(205.0).show(ui, |ui| stage_list(app, ui));
-    egui::Panel::right("inspector").resizable(false).exact_size(250.0).show(ui, |ui| {
-        egui::ScrollArea::vertical().show(ui, |ui| inspector(app, ui));
-    });
-    egui::CentralPanel::default().show(ui, |ui| views(app, ui));
+    let side = egui::Frame::side_top_panel(ui.style());
+    let central = egui::Frame::central_panel(ui.style());
+    // With the GPU views, the panels' fills are painted by their cheap pipeline (see `viewport`):
+    // the frames go unfilled and `on_fill` hands their shapes over. (Frames that are only a
+    // fill, as the style's panel frames are: a stroke would be painted under it.)
+    let plain = |f: &egui::Frame| f.stroke.is_empty() && f.shadow == egui::Shadow::NONE;
+    let cheap = app.gpu.is_some() && plain(&side) && plain(&central);
+    let unfilled = |frame: egui::Frame| if cheap { frame.fill(egui::Color32::TRANSPARENT) } else { frame };
+    let mut fills = Vec::new();
+    let r = egui::Panel::top("menu")
+        .frame(unfilled(side))
+        .show(ui, |ui| on_fill(ui, side, cheap, |ui| menu_bar(app, ui)));
+    fills.extend(r.inner);
+    let r = egui::Panel::bottom("status")
+        .frame(unfilled(side))
+        .show(ui, |ui| on_fill(ui, side, cheap, |ui| status_bar(app, ui)));
+    fills.extend(r.inner);
+    let r = egui::Panel::left("stages")
+        .frame(unfilled(side))
+        .resizable(false)
+        .exact_size(205.0)
+        .show(ui, |ui| on_fill(ui, side, cheap, |ui| stage_list(app, ui)));
+    fills.extend(r.inner);
+    let r = egui::Panel::right("inspector").frame(unfilled(side)).resizable(false).exact_size(250.0).show(
+        ui,
+        |ui| {
+            on_fill(ui, side, cheap, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| inspector(app, ui));
+            })
+        },
+    );
+    fills.extend(r.inner);
+    let r = egui::CentralPanel::default()
+        .frame(unfilled(central))
+        .show(ui, |ui| on_fill(ui, central, cheap, |ui| views(app, ui)));
+    fills.extend(r.inner);
+    if let Some(gpu) = &mut app.gpu {
+        for fill in fills {
+            gpu.paint_shape(&fill.painter, fill.slot, fill.shape);
+        }
+        gpu.end_frame();
+    }
     let mut open = app.show_help;
     egui::Window::new("Help").open(&mut open).resizable(false).collapsible(false).show(ui.ctx(), help);
     app.show_help = open;
+}
+
+/// A panel's fill, to be painted at `slot` of `painter`.
+struct PanelFill {
+    painter: egui::Painter,
+    slot: egui::layers::ShapeIdx,
+    shape: egui::Shape,
+}
+
+/// The contents of a panel whose `frame` is shown unfilled when `cheap`: `add` runs in a child of
+/// `ui` that records the fill as its background in egui's Ui stack (scroll areas fade into it),
+/// and the fill `frame` would have painted comes back, with its place in the paint order (just
+/// after the frame's own, before the contents).
+fn on_fill(
+    ui: &mut egui::Ui,
+    frame: egui::Frame,
+    cheap: bool,
+    add: impl FnOnce(&mut egui::Ui),
+) -> Option<PanelFill> {
+    if !cheap {
+        add(ui);
+        return None;
+    }
+    let slot = ui.painter().add(egui::Shape::Noop);
+    let info = egui::UiStackInfo::default().with_frame(egui::Frame::NONE.fill(frame.fill));
+    ui.scope_builder(egui::UiBuilder::new().ui_stack_info(info), add);
+    // What `Frame::show` paints once the contents are laid out: the frame around `min_rect`.
+    let shape = frame.paint(ui.min_rect());
+    Some(PanelFill { painter: ui.painter().clone(), slot, shape })
 }
 
 fn menu_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
@@ -489,6 +553,7 @@ fn image_view(app: &mut EditorApp, ui: &mut egui::Ui) {
     let rect = egui::Rect::from_center_size(avail.center(), size);
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "Image view"));
+    app.view_rects[0] = Some(rect);
     let camera = app.paint_view(ui, rect, true);
     if response.drag_started() {
         app.drag_mode = DragMode::from_modifiers(ui.input(|i| i.modifiers));
@@ -534,6 +599,7 @@ fn orbit_view(app: &mut EditorApp, ui: &mut egui::Ui) {
     }
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
+    app.view_rects[1] = Some(rect);
     let camera = app.paint_view(ui, rect, false);
     let ppp = ui.ctx().pixels_per_point();
     if response.dragged_by(egui::PointerButton::Primary) {

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 
 mod metrics;
 mod render;
@@ -16,12 +16,33 @@ mod synth;
     name = "grasphoi",
     version,
     about,
-    after_help = "With no command, grasphoi opens the editor on the built-in demo scene."
+    after_help = "With no command, grasphoi opens the editor on the built-in demo scene.",
+    args_conflicts_with_subcommands = true
 )]
 pub struct Cli {
     #[command(subcommand)]
     /// What to do; none opens the editor on the built-in demo scene.
     pub command: Option<Command>,
+    #[command(flatten)]
+    pub profile: ProfileArgs,
+}
+
+/// The editor's `--profile` flags.
+#[derive(Debug, Args)]
+pub struct ProfileArgs {
+    /// Drive the editor with a script (orbit the 3D view, drag the object so the stages re-run)
+    /// and print frame timings to stdout when the window closes.
+    #[arg(long)]
+    pub profile: bool,
+    /// With --profile: close the window after N scripted frames.
+    #[arg(long, value_name = "N", requires = "profile")]
+    pub profile_frames: Option<usize>,
+}
+
+impl ProfileArgs {
+    fn options(&self) -> Option<crate::app::profile::ProfileOptions> {
+        self.profile.then_some(crate::app::profile::ProfileOptions { frames: self.profile_frames })
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -59,6 +80,8 @@ pub enum Command {
     View {
         /// The bundle folder (or its scene.json).
         bundle: PathBuf,
+        #[command(flatten)]
+        profile: ProfileArgs,
     },
     /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
     ///
@@ -163,13 +186,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         eprintln!("grasphoi: writing the built-in demo scene…");
         let dir = crate::app::write_demo_bundle()?;
         eprintln!("grasphoi: opening the editor on {} (grasphoi --help lists the commands)", dir.display());
-        return crate::app::run_editor(crate::app::Startup::Bundle(dir));
+        return crate::app::run_editor(crate::app::Startup::Bundle(dir), cli.profile.options());
     };
     match command {
-        Command::View { bundle } => {
+        Command::View { bundle, profile } => {
             // Fail on the command line, not in a window, when the bundle does not load.
             crate::io::SceneBundle::load(&bundle)?;
-            crate::app::run_editor(crate::app::Startup::Bundle(bundle))
+            crate::app::run_editor(crate::app::Startup::Bundle(bundle), profile.options())
         }
         Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch } => {
             let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));

@@ -35,6 +35,10 @@
 //!   `render_scene` clear, draw and submit, `encode_scene` records into a caller's encoder,
 //!   `read_rgba` returns an [`image::RgbaImage`] through [`readback`].
 //!
+//! - [`CompositeRenderer`] ([`composite`], `shaders/composite.wgsl`): meshes in egui's
+//!   conventions ([`CompositeVertex`]) drawn into a window pass somebody else owns (the editor's
+//!   egui pass, from paint callbacks) with a cheap fragment shader, giving egui's pixels.
+//!
 //! [`render_mesh_to_image`] strings all of it together for one mesh, [`render_scene_to_image`]
 //! for a [`SceneDraw`] (the frame as CPU data: meshes, photo, lines, points).
 //!
@@ -46,8 +50,8 @@
 //! OffscreenTarget::render_scene: clear, then SceneRenderer::paint(PreparedScene):
 //!     background (no depth) ─► meshes (depth-tested) ─► lines, points (depth-tested or on top)
 //!     ─► read_rgba ─► RgbaImage
-//! editor (egui paint callback): prepare ─► SceneRenderer::prepare + OffscreenTarget::encode_scene;
-//!     paint ─► draw the target's colour texture
+//! editor: OffscreenTarget::encode_scene (SceneRenderer::prepare + paint) when the view changed;
+//!     egui paint callback ─► CompositeRenderer::paint_mesh: the target's texture on its image mesh
 //! ```
 //!
 //! Colours: every colour, the photo's bytes included, is an 8-bit value that reaches a non-sRGB
@@ -56,6 +60,7 @@
 
 pub mod background;
 pub mod camera;
+pub mod composite;
 pub mod context;
 pub mod draw;
 pub mod error;
@@ -70,6 +75,7 @@ pub use background::{
     BackgroundDraw, BackgroundRenderer, GpuImage, IMAGE_FORMAT, ImageFilter, PreparedBackground,
 };
 pub use camera::{Camera, Orbit, camera_from_world_looking_at};
+pub use composite::{CompositeRenderer, CompositeVertex, PreparedMesh};
 pub use context::RenderContext;
 pub use draw::{Lighting, MeshDraw};
 pub use error::RenderError;
