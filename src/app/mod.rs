@@ -130,8 +130,11 @@ struct StageCache {
 pub struct Timings {
     /// CPU time of the last frames' `ui`, seconds (newest last, at most 120).
     pub frame_seconds: VecDeque<f64>,
-    /// Edit → shown result, seconds, of the last edit jobs (newest last, at most 50).
+    /// Edit → shown final result (with its metrics), seconds, of the last edit jobs (newest
+    /// last, at most 50).
     pub edit_latency_seconds: VecDeque<f64>,
+    /// Edit → shown refined grasp (the run through `refine`, before its metrics), seconds.
+    pub edit_grasp_latency_seconds: VecDeque<f64>,
 }
 
 impl Timings {
@@ -347,8 +350,9 @@ impl EditorApp {
     /// The `--profile` summary so far (`None` without `--profile`).
     pub fn profile_summary(&mut self) -> Option<String> {
         let latencies = self.timings.edit_latency_seconds.clone();
+        let grasp = self.timings.edit_grasp_latency_seconds.clone();
         let profiler = self.profiler.as_mut()?;
-        profiler.set_edit_latencies(latencies);
+        profiler.set_edit_latencies(latencies, grasp);
         Some(profiler.summary())
     }
 
@@ -695,6 +699,13 @@ impl EditorApp {
                 WorkerEvent::Partial { generation, run, edit }
                     if generation >= self.min_accepted_job && generation > self.shown_job =>
                 {
+                    if let Some(&(_, sent)) = self.edit_jobs.iter().find(|(g, _)| *g == generation) {
+                        Timings::push(
+                            &mut self.timings.edit_grasp_latency_seconds,
+                            sent.elapsed().as_secs_f64(),
+                            50,
+                        );
+                    }
                     self.accept_run(run, edit, generation);
                     self.metrics_updating = true;
                 }

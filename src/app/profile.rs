@@ -112,6 +112,7 @@ pub struct Profiler {
     threads_at_start: Vec<ThreadCpu>,
     threads_at_end: Vec<ThreadCpu>,
     edit_latencies: Vec<f64>,
+    grasp_latencies: Vec<f64>,
     adapter: String,
     surface: String,
 }
@@ -131,6 +132,7 @@ impl Profiler {
             threads_at_start: Vec::new(),
             threads_at_end: Vec::new(),
             edit_latencies: Vec::new(),
+            grasp_latencies: Vec::new(),
             adapter,
             surface,
         }
@@ -227,8 +229,13 @@ impl Profiler {
     }
 
     /// The edit → result latencies seen during the run.
-    pub fn set_edit_latencies(&mut self, latencies: impl IntoIterator<Item = f64>) {
+    pub fn set_edit_latencies(
+        &mut self,
+        latencies: impl IntoIterator<Item = f64>,
+        grasp: impl IntoIterator<Item = f64>,
+    ) {
         self.edit_latencies = latencies.into_iter().collect();
+        self.grasp_latencies = grasp.into_iter().collect();
     }
 
     fn is_done(&self) -> bool {
@@ -341,10 +348,18 @@ impl Profiler {
                 wall
             );
         }
+        if !self.grasp_latencies.is_empty() {
+            let _ = writeln!(
+                out,
+                "edit → shown refined grasp, ms: {} over {} re-runs",
+                Stats::of(&self.grasp_latencies),
+                self.grasp_latencies.len()
+            );
+        }
         if !self.edit_latencies.is_empty() {
             let _ = writeln!(
                 out,
-                "edit → shown result, ms: {} over {} re-runs",
+                "edit → shown result with metrics, ms: {} over {} re-runs",
                 Stats::of(&self.edit_latencies),
                 self.edit_latencies.len()
             );
