@@ -1246,18 +1246,8 @@ fn row_span(f: &FaceSetup, y: f64, r_c: f64, width: u32) -> Option<(i32, i32)> {
     let (mut lo, mut hi) = (f.x_lo, f.x_hi);
     if !f.degenerate {
         // n · (q − a) ≥ −r_c, with a little slack for rounding.
-        let slack = r_c + 1e-9;
-        for k in 0..3 {
-            let nx = f.n[k].x;
-            let rhs = -slack - f.n[k].y * (y - f.a[k].y) + nx * f.a[k].x;
-            if nx > 1e-12 {
-                lo = lo.max(rhs * f.inv_nx[k]);
-            } else if nx < -1e-12 {
-                hi = hi.min(rhs * f.inv_nx[k]);
-            } else if rhs > 0.0 {
-                return None;
-            }
-        }
+        let (a, b) = depth_interval(f, y, -(r_c + 1e-9))?;
+        (lo, hi) = (lo.max(a), hi.min(b));
     }
     // Pixel i has its centre at i + ½; lo and hi are finite (the corners are).
     let w = width as i32;
