@@ -66,15 +66,13 @@ impl MeshRenderer {
             label: Some("mesh.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
         });
-        let uniform_entry = |size: usize, has_dynamic_offset: bool| wgpu::BindGroupLayoutEntry {
-            binding: 0,
-            visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
+        let uniform_entry = |size: usize, has_dynamic_offset: bool| {
+            super::uniform_entry(
+                0,
+                wgpu::ShaderStages::VERTEX_FRAGMENT,
+                Some(size as u64),
                 has_dynamic_offset,
-                min_binding_size: wgpu::BufferSize::new(size as u64),
-            },
-            count: None,
+            )
         };
         let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("mesh frame"),

@@ -193,16 +193,12 @@ impl OverlayRenderer {
         });
         let view_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("overlay view"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: wgpu::BufferSize::new(size_of::<ViewUniform>() as u64),
-                },
-                count: None,
-            }],
+            entries: &[super::uniform_entry(
+                0,
+                wgpu::ShaderStages::VERTEX,
+                Some(size_of::<ViewUniform>() as u64),
+                false,
+            )],
         });
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("overlay"),
