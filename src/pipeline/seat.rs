@@ -181,7 +181,6 @@ pub fn seat_object(
     let levels = config.grid_levels.max(1);
 
     let skel = model.forward(pose);
-    let mut pair_depths: Vec<(f64, f64)> = Vec::new(); // (z(o_j), z(h_i))
     let mut pair_points: Vec<(Vec3, Vec3)> = Vec::new(); // (o_j, h_i)
     let mut palm: Vec<Vec3> = Vec::new();
     let mut hand: Vec<Vec3> = Vec::new();
@@ -201,9 +200,7 @@ pub fn seat_object(
                 )));
             };
             let h = model.posed_vertex(&skel, hv as usize);
-            let zh = h.z;
-            if o.z > 1e-6 && zh > 1e-6 && h.is_finite() {
-                pair_depths.push((f64::from(o.z), f64::from(zh)));
+            if o.z > 1e-6 && h.z > 1e-6 && h.is_finite() {
                 pair_points.push((o, h));
             } else {
                 dropped += 1;
@@ -223,6 +220,9 @@ pub fn seat_object(
     if dropped > 0 {
         warn(format!("{dropped} pair(s) with a vertex at or behind the camera plane were ignored"));
     }
+    // (z(o_j), z(h_i)) of each pair: what Eq. 6 compares.
+    let pair_depths: Vec<(f64, f64)> =
+        pair_points.iter().map(|(o, h)| (f64::from(o.z), f64::from(h.z))).collect();
     let nearest_surface = pair_depths.is_empty();
     let unseated = |warn: &mut dyn FnMut(String), why: &str| {
         warn(format!("{why}: the object stays at N = 1"));
