@@ -223,12 +223,12 @@ pub fn score_result(
     let (before_score, after_score) = (before_score?, after_score?);
 
     // Visible-object IoU: the object where nothing of the body is in front of it.
-    let visible_iou = || -> Result<f64, StageError> {
+    let visible_iou = move || -> Result<f64, StageError> {
         const BODY: u16 = 1;
         const OBJECT: u16 = 2;
         let raster = rasterize(
             &RasterScene::new(*camera)
-                .with_mesh(RasterMesh::uniform(after_body.clone(), Vec3::ONE, BODY))
+                .with_mesh(RasterMesh::uniform(after_body, Vec3::ONE, BODY))
                 .with_mesh(RasterMesh::uniform(after.object.clone(), Vec3::ONE, OBJECT)),
         );
         let visible =
