@@ -5,6 +5,7 @@ mod app;
 mod bundle;
 mod cli;
 mod geometry;
+mod golden_run;
 mod grasp;
 mod metrics;
 mod pipeline;
