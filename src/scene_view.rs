@@ -17,7 +17,7 @@
 
 use glam::{Affine3A, Vec2, Vec3};
 
-use crate::body::{BodyModel, BodyPose, Side};
+use crate::body::{BodyModel, Side};
 use crate::geometry::{Aabb, TriMesh};
 use crate::io::SceneBundle;
 use crate::io::manifest::HandSide;
@@ -236,39 +236,6 @@ fn shown_stage(run: &PipelineRun, stage: StageId) -> Option<StageId> {
     StageId::ALL.into_iter().filter(|s| *s <= stage).rev().find(|s| run.record(*s).is_some())
 }
 
-/// The body pose after `stage` (which has run).
-fn pose_after(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, stage: StageId) -> BodyPose {
-    if stage >= StageId::Refine
-        && let Some(r) = &run.refine
-    {
-        return r.pose.clone();
-    }
-    if stage >= StageId::Hands
-        && let Some(h) = &run.hands
-    {
-        return h.pose.clone();
-    }
-    bundle_body_pose(bundle, model)
-}
-
-/// The object after `stage` (which has run).
-fn object_after(run: &PipelineRun, stage: StageId) -> Option<TriMesh> {
-    let sphere_scaled = || run.sphere_scaled.as_ref();
-    match stage {
-        s if s < StageId::Pose => None,
-        StageId::Pose => Some(run.pose.as_ref()?.place(sphere_scaled()?)),
-        StageId::Silhouette => Some(run.silhouette.as_ref()?.place(sphere_scaled()?)),
-        StageId::Contact | StageId::Pairs => run.placed_object.clone(),
-        StageId::Seat => run.seat.as_ref().map(|s| s.seated.clone()),
-        _ => {
-            let seated = &run.seat.as_ref()?.seated;
-            let s_o = run.refine.as_ref().map_or(1.0, |r| r.object_scale) as f32;
-            // As `run_stages` builds the refined object, so the two agree bit for bit.
-            Some(seated.transformed(&Affine3A::from_scale(Vec3::splat(s_o))))
-        }
-    }
-}
-
 /// The scene after `stage` of `run` on `bundle`, with `model` the bundle's body model.
 ///
 /// When `stage` has not run, the latest stage before it that has is shown (and named in
@@ -277,7 +244,7 @@ fn object_after(run: &PipelineRun, stage: StageId) -> Option<TriMesh> {
 pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, stage: StageId) -> StageState {
     let shown = shown_stage(run, stage);
     let pose = match shown {
-        Some(s) => pose_after(bundle, model, run, s),
+        Some(s) => run.body_pose_after(s, bundle, model),
         None => bundle_body_pose(bundle, model),
     };
     let skel = model.forward(&pose);
@@ -285,7 +252,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
         (Some(mesh), Some(p)) if *p == pose => mesh.clone(),
         _ => model.posed_mesh(&skel),
     };
-    let object = shown.and_then(|s| object_after(run, s));
+    let object = shown.and_then(|s| run.object_after(s));
 
     let camera = bundle.manifest.camera;
     let mut sides: Vec<Side> = Vec::new();

@@ -66,7 +66,7 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
     // Ground-truth errors of the placed object, when the bundle has them.
     let mut truth = serde_json::Map::new();
     if let Some(t) = crate::pipeline::bundle_truth(&bundle, &model)?
-        && let (Some(true_object), Some(placed)) = (&t.object, &run.object_camera)
+        && let (Some(true_object), Some(placed)) = (&t.object, &run.final_object())
         && let (Some(tb), Some(pb)) = (true_object.aabb(), placed.aabb())
     {
         truth.insert("object_centre_error_m".into(), f64::from((pb.center() - tb.center()).length()).into());
@@ -105,7 +105,7 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         return Ok(());
     }
     for r in &run.records {
-        println!("{:<11} {:>7.3} s  {}", r.stage.name(), r.seconds, summary(r.stage, &r.output));
+        println!("{:<11} {:>7.3} s  {}", r.stage.name(), r.seconds, r.summary);
         for w in &r.warnings {
             println!("{:<11}          warning: {w}", "");
         }
@@ -132,6 +132,7 @@ fn write_meshes(
         written.push(name.to_owned());
         Ok(())
     };
+    let object = run.final_object();
     let mut regions = Vec::new();
     if let (Some(hands), Some(body)) = (&run.hands, &run.body_mesh) {
         for h in &hands.hands {
@@ -144,7 +145,7 @@ fn write_meshes(
             regions.push((name, region));
         }
     }
-    if let Some(obj) = &run.object_camera {
+    if let Some(obj) = &object {
         save_obj(obj, "object.obj", "placed object")?;
     }
     let mut parts = Vec::new();
@@ -154,7 +155,7 @@ fn write_meshes(
     for (name, region) in &regions {
         parts.push(GlbPart { name, mesh: region, colour: [0.9, 0.55, 0.45, 1.0] });
     }
-    if let Some(obj) = &run.object_camera {
+    if let Some(obj) = &object {
         parts.push(GlbPart { name: "object", mesh: obj, colour: [0.3, 0.55, 0.8, 1.0] });
     }
     if !parts.is_empty() {
@@ -163,118 +164,4 @@ fn write_meshes(
         written.push("result.glb".to_owned());
     }
     Ok(written)
-}
-
-fn summary(stage: StageId, v: &serde_json::Value) -> String {
-    let f = |k: &str| v.get(k).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
-    match stage {
-        StageId::Depth => format!("γ = {:.4} from {} vertices", f("gamma"), v["samples"]),
-        StageId::Hands => v
-            .as_array()
-            .map(|hs| {
-                hs.iter()
-                    .map(|h| {
-                        format!(
-                            "{}: wrist {:.1} px, fingers {:.1} px",
-                            h["side"].as_str().unwrap_or("?"),
-                            h["wrist_error_px"][1].as_f64().unwrap_or(f64::NAN),
-                            h["finger_rms_px"][1].as_f64().unwrap_or(f64::NAN)
-                        )
-                    })
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            })
-            .unwrap_or_default(),
-        StageId::Amodal => format!(
-            "S_occ {} px, S_a {} px (cutout: {})",
-            v["occluder_pixels"], v["amodal_pixels"], v["from_cutout"]
-        ),
-        StageId::Scale => format!(
-            "s_sph = {:.4} from {} points (fallback: {})",
-            f("s_sph"),
-            v["points_backprojected"],
-            v["fallback"]
-        ),
-        StageId::Pose => format!("{} pose, IoU {:.3}", v["source"].as_str().unwrap_or("?"), f("iou")),
-        StageId::Silhouette => format!(
-            "IoU {:.3} (reliable: {}), loss {:.1} → {:.1}, scale ×{:.3}",
-            f("iou"),
-            v["reliable"],
-            f("loss_start"),
-            f("loss_end"),
-            f("scale")
-        ),
-        StageId::Contact => v["hands"]
-            .as_array()
-            .map(|hs| {
-                hs.iter()
-                    .map(|h| {
-                        format!(
-                            "{}: {} ({} px of S_a)",
-                            h["side"].as_str().unwrap_or("?"),
-                            if h["in_contact"].as_bool() == Some(true) { "contact" } else { "no contact" },
-                            h["overlap_px"]
-                        )
-                    })
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            })
-            .unwrap_or_default(),
-        StageId::Pairs => v["hands"]
-            .as_array()
-            .map(|hs| {
-                hs.iter()
-                    .map(|h| {
-                        format!(
-                            "{}: {} pairs{}",
-                            h["side"].as_str().unwrap_or("?"),
-                            h["num_pairs"],
-                            if h["nearest_surface"].as_bool() == Some(true) {
-                                " (nearest surface)"
-                            } else {
-                                ""
-                            }
-                        )
-                    })
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            })
-            .unwrap_or_default(),
-        StageId::Seat => format!(
-            "N = {:.4} (c = {:.3}, second pass: {}), max penetration {:.1} mm",
-            f("n"),
-            f("c"),
-            v["second_pass"],
-            f("max_penetration_mm")
-        ),
-        StageId::Refine => format!(
-            "loss {:.3e} → {:.3e} in {} iterations, s_o = {:.4}",
-            v["fine"]["start"]["total"].as_f64().unwrap_or(f64::NAN),
-            v["fine"]["best"]["total"].as_f64().unwrap_or(f64::NAN),
-            v["iterations"],
-            f("object_scale")
-        ),
-        StageId::Metrics => {
-            let a = &v["after"];
-            let b = &v["before"];
-            let g = |x: &serde_json::Value, k: &str| x[k].as_f64().unwrap_or(f64::NAN);
-            let mut s = format!(
-                "IV {:.2} → {:.2} cm³, PD {:.2} → {:.2} mm, CPP {:.1} → {:.1} %, 2D IoU {:.3}",
-                g(b, "iv_cm3"),
-                g(a, "iv_cm3"),
-                g(b, "pd_mean_mm"),
-                g(a, "pd_mean_mm"),
-                g(b, "cpp_percent"),
-                g(a, "cpp_percent"),
-                f("visible_iou")
-            );
-            if let Some(m) = v["body_mpjpe_mm"].as_f64() {
-                s += &format!(", body MPJPE {m:.1} mm");
-            }
-            if let Some(o) = v.get("object").filter(|o| o.is_object()) {
-                s += &format!(", object sF raw {:.3} / norm {:.3}", g(o, "sf_raw"), g(o, "sf_norm"));
-            }
-            s
-        }
-    }
 }

@@ -15,15 +15,22 @@ pub struct PipelineConfig {
     pub pairs: PairsConfig,
     pub seat: SeatConfig,
     pub refine: RefineConfig,
+    pub sdf: SdfConfig,
 }
 
 /// Stage 2 (paper S2.3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HandsConfig {
+    /// Adam iterations of the elbow fit that brings the projected wrist onto the WiLoR wrist.
+    /// Default 60 (supplement S2.3, "Human-hand assembly").
     pub elbow_iterations: u32,
+    /// Learning rate of the elbow fit. Default 1e-2 (S2.3).
     pub elbow_lr: f64,
+    /// Adam iterations of the wrist refit on the 15 finger joints' reprojection. Default 100
+    /// (S2.3).
     pub wrist_iterations: u32,
+    /// Learning rate of the wrist refit. Default 3e-2 (S2.3).
     pub wrist_lr: f64,
 }
 
@@ -31,16 +38,21 @@ pub struct HandsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AmodalConfig {
-    /// The visible box grows by this fraction of its diagonal…
+    /// The visible box grows by this fraction δ of its diagonal (Eq. S2's `B_δ`). Default 0.25
+    /// (S2.2).
     pub grow_fraction: f64,
-    /// …clamped to this range, pixels.
+    /// …clamped to this range, pixels. Defaults 8 and 60 (S2.2).
     pub grow_min_px: f64,
+    /// Upper end of δ's range, pixels. Default 60 (S2.2).
     pub grow_max_px: f64,
-    /// z_far is this percentile of the visible depths.
+    /// z_far is this percentile of the valid depths inside S_vis. Default 90 (S2.2).
     pub far_percentile: f64,
-    /// Width of the narrow dilation band next to the object, pixels.
+    /// Width of the narrow dilation band of the inpainting mask next to the object, pixels.
+    /// Default 3: the supplement asks for "a narrow dilation" without a number; 3 px covers the
+    /// anti-aliased edge of a 512–1024 px photo without reaching distant background.
     pub dilation_px: u32,
-    /// Object-side rim included at the object–occluder boundary, pixels.
+    /// Object-side rim repainted where the object meets the occluder, pixels. Default 2 (S2.2,
+    /// "a 2-pixel object-side rim").
     pub rim_px: u32,
 }
 
@@ -48,12 +60,18 @@ pub struct AmodalConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScaleConfig {
-    /// Robust depth filter: keep depths within this many scaled MADs of the median.
+    /// Robust depth filter before Eq. S3: keep depths within this many scaled MADs of the
+    /// median. Default 3, the usual robust 3σ cut (the supplement names the filter, not its
+    /// width).
     pub depth_mad_k: f64,
-    /// Statistical outlier removal: neighbours per point, and the std-dev multiplier.
+    /// Statistical outlier removal: neighbours per point. Default 8 (Open3D's
+    /// `remove_statistical_outlier` convention; the supplement names the filter only).
     pub outlier_neighbours: u32,
+    /// Statistical outlier removal: points whose mean neighbour distance exceeds the cloud's mean
+    /// by this many standard deviations go. Default 2.
     pub outlier_std_ratio: f64,
-    /// Fewer valid points than this take the mask-extent fallback.
+    /// Fewer valid points than this take the mask-extent fallback (S2.4, "if too few valid
+    /// points remain"). Default 30, enough for a stable median and enclosing radius (Eq. S4).
     pub min_points: u32,
 }
 
@@ -61,17 +79,29 @@ pub struct ScaleConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SilhouetteConfig {
+    /// Side of the mask-centred square crop the silhouette is rendered in, pixels. Default 384
+    /// (S2.4).
     pub crop_px: u32,
+    /// Adam iterations. Default 300 (S2.4).
     pub iterations: u32,
+    /// Learning rate. Default 3e-3 (S2.4).
     pub lr: f64,
-    /// Barrier tolerances as fractions of the target box diagonal.
+    /// ε_s of the scale barrier (Eq. 2) as a fraction of the target box diagonal. Default 0.05
+    /// (§3.2).
     pub scale_tolerance: f64,
+    /// ε_p of the position barrier (Eq. 2) as a fraction of the target box diagonal. Default
+    /// 0.03 (§3.2).
     pub position_tolerance: f64,
+    /// Weight of the two barriers in the object objective (Eq. 5). Default 10 (§3.2).
     pub barrier_weight: f64,
+    /// η of the contour's reverse coverage term (Eq. 4). Default 400 (§3.2).
     pub contour_eta: f64,
+    /// The contour weight w_c at the first iteration (Eq. 5), rising linearly… Default 0.3
+    /// (§3.2, S2.4).
     pub contour_weight_start: f64,
+    /// …to this at the last. Default 1 (§3.2, S2.4).
     pub contour_weight_end: f64,
-    /// A final IoU below this flags the placement as unreliable.
+    /// A final IoU below this flags the placement as unreliable. Default 0.7 (S2.4).
     pub reliable_iou: f64,
 }
 
@@ -79,7 +109,8 @@ pub struct SilhouetteConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ContactConfig {
-    /// A linked hand needs its box to overlap at least this many pixels of S_a.
+    /// A linked hand needs its box to overlap at least this many pixels of S_a. Default 25
+    /// (S2.5, "Contact association").
     pub min_overlap_px: u32,
 }
 
@@ -87,13 +118,16 @@ pub struct ContactConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PairsConfig {
-    /// Object vertices within this many pixels of a ray are candidates.
+    /// Object vertices within this many pixels of a ray are candidates. Default 6 (S2.5).
     pub ray_radius_px: f64,
-    /// Fewer pairs than this fall back to palm vertices and nearest-surface distance.
+    /// Fewer pairs than this fall back to palm vertices and nearest-surface distance. Default 3
+    /// (S2.5, "fewer than three reliable ray pairs").
     pub min_pairs: u32,
     /// Our addition: before contact association the placed object's long edges are split until
     /// none spans more than this many pixels at the object's nearest depth (0 turns it off), so
-    /// that a coarse mesh still has a vertex near every ray. The surface is unchanged.
+    /// that a coarse mesh still has a vertex near every ray. The surface is unchanged. Default 2,
+    /// a third of `ray_radius_px`: measured on the can (12 cm faces), a touching hand vertex's
+    /// partner then lies within 6 mm of where its ray meets the surface (it was centimetres).
     pub object_edge_px: f64,
 }
 
@@ -101,23 +135,34 @@ pub struct PairsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SeatConfig {
-    /// The search range of N as multiples of the current depth c.
+    /// The first pass searches N over `[range_lo c, range_hi c]`, c the median hand/object
+    /// depth ratio. Default 0.2 (S2.5).
     pub range_lo: f64,
+    /// Default 5 (S2.5).
     pub range_hi: f64,
+    /// Levels of each pass's coarse-to-fine grid (21 samples each). Default 4 (S2.5).
     pub grid_levels: u32,
-    /// A first pass penetrating deeper than this (mm) runs the second pass.
+    /// A first pass penetrating deeper than this (mm) runs the second pass. Default 2 (S2.5).
     pub penetration_mm: f64,
-    /// Second-pass range as multiples of N₁, and its penetration weight.
+    /// The second pass searches over `[second_lo N₁, second_hi N₁]`. Default 0.5 (S2.5).
     pub second_lo: f64,
+    /// Default 1.6 (S2.5).
     pub second_hi: f64,
+    /// λ of Eq. 6's penetration term in the second pass. Default 20 (S2.5).
     pub penetration_weight: f64,
-    /// Our addition, the trimmed pass: after the paper's passes, the pairs whose two points lie
-    /// within this distance (mm) of each other are kept and `N` is searched again over
-    /// `[1 − trim_range, 1 + trim_range] N` on their depth residual plus the penetration term
-    /// (0 turns it off).
-    pub trim_mm: f64,
+    /// Our addition: a stage-8 pair whose two points lie within this distance (mm) of each other
+    /// after seating is a contact. The trimmed pass keeps the pairs within it at the paper's N and
+    /// searches `N` again over `[1 − trim_range, 1 + trim_range] N` on their depth residual; the
+    /// refinement's contact term keeps only the pairs within it at the seated N
+    /// (`pipeline::contact_gate`, which says why these are one distance). 0 turns both off.
+    /// Default 5 mm (measured on six noise-free scenes, see `pipeline::seat` and
+    /// `pipeline::contact_gate`). `trim_mm` is accepted as its old name.
+    #[serde(alias = "trim_mm")]
+    pub contact_gate_mm: f64,
+    /// The trimmed pass's range as a fraction of N. Default 0.03: the paper's passes seat the
+    /// noise-free scenes within 0.3 % of the truth, so ±3 % holds the answer with a wide margin.
     pub trim_range: f64,
-    /// The trimmed pass runs only with at least this many pairs kept.
+    /// The trimmed pass runs only with at least this many pairs kept. Default 3, as `min_pairs`.
     pub trim_min_pairs: u32,
 }
 
@@ -125,34 +170,69 @@ pub struct SeatConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
+    /// Adam iterations of the fine stage. Default 500 (S2.6).
     pub iterations: u32,
+    /// Learning rate of the fine stage. Default 3e-3 (S2.6).
     pub lr: f64,
+    /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.01 (S2.6).
     pub w_keypoints: f64,
+    /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e3 (S2.6).
     pub w_penetration: f64,
+    /// Weight of L_pen after `penetration_switch`. Default 1.5e4 (S2.6).
     pub w_penetration_late: f64,
-    /// Iteration after which the late penetration weight applies.
+    /// Iteration after which the late penetration weights apply (both stages). Default 200
+    /// (S2.6, "iterations 1-200").
     pub penetration_switch: u32,
+    /// Weight of L_reg (Eq. 9). Default 100 (S2.6).
     pub w_regularisation: f64,
+    /// Weight of L_cont (Eq. 10). Default 3e4 (S2.6).
     pub w_contact: f64,
+    /// The penetration term's compliance margin ε, mm. Default 2 (S2.6).
     pub penetration_epsilon_mm: f64,
+    /// Lower bound of the object scalar s_o. Default 0.95 (S2.6, `s_o ∈ [0.95, 1.05]`).
     pub object_scale_lo: f64,
+    /// Upper bound of s_o. Default 1.05 (S2.6).
     pub object_scale_hi: f64,
+    /// λ of the arms' geodesic regulariser group. Default 0.5 (S2.6).
     pub reg_arms: f64,
+    /// λ of the fingers' geodesic regulariser group. Default 0.3 (S2.6).
     pub reg_fingers: f64,
+    /// τ, where the fingers' angular barrier begins, degrees. Default 3 (S2.6).
     pub finger_barrier_deg: f64,
+    /// p, the barrier's power. Default 4 (S2.6).
     pub finger_barrier_power: f64,
+    /// α, the barrier's scale. Default 20 (S2.6).
     pub finger_barrier_scale: f64,
+    /// Adam iterations of the coarse two-arm stage (two contacting hands only). Default 500
+    /// (S2.6).
     pub coarse_iterations: u32,
+    /// Learning rate of the coarse stage. Default 1e-2 (S2.6).
     pub coarse_lr: f64,
+    /// Coarse-stage keypoint weight. Default 1 (S2.6, weights (1, 1e4, 1e4, 100)).
     pub coarse_w_keypoints: f64,
+    /// Coarse-stage penetration weight up to `penetration_switch`. Default 1e4 (S2.6).
     pub coarse_w_penetration: f64,
+    /// Coarse-stage penetration weight after it. Default 5e4 (S2.6).
     pub coarse_w_penetration_late: f64,
+    /// Coarse-stage contact weight (mean pair distances, not squared). Default 1e4 (S2.6).
     pub coarse_w_contact: f64,
+    /// Coarse-stage regulariser weight. Default 100 (S2.6).
     pub coarse_w_regularisation: f64,
-    /// Not in the paper: a fixed pair whose hand and seated object vertices are farther apart
-    /// than this (mm) at the start of refinement is not a contact and is left out of the contact
-    /// term (0 keeps every pair). See `pipeline::run` for why.
-    pub pair_gate_mm: f64,
+}
+
+/// The object's signed-distance grid, built once per placement and shared by `seat` and `refine`
+/// (not a stage of the paper; `geometry::sdf` documents the grid).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SdfConfig {
+    /// Cells along the longest axis of the padded box. Default 64: 2.3 mm cells over a 15 cm
+    /// object, which keeps the trilinear error of the penetration terms well under the 2 mm
+    /// compliance margin on the shipped objects.
+    pub resolution: u32,
+    /// Margin on every side as a fraction of the object's largest extent (at least two cells).
+    /// Default 0.25: hand vertices up to a quarter of the object's size outside it still get a
+    /// distance from the grid rather than its clamped border.
+    pub padding: f64,
 }
 
 impl Default for HandsConfig {
@@ -219,7 +299,7 @@ impl Default for SeatConfig {
             second_lo: 0.5,
             second_hi: 1.6,
             penetration_weight: 20.0,
-            trim_mm: 5.0,
+            contact_gate_mm: 5.0,
             trim_range: 0.03,
             trim_min_pairs: 3,
         }
@@ -252,8 +332,21 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
-            pair_gate_mm: 5.0,
         }
+    }
+}
+
+impl Default for SdfConfig {
+    fn default() -> Self {
+        let d = crate::geometry::SdfGridOptions::default();
+        Self { resolution: d.resolution, padding: f64::from(d.padding) }
+    }
+}
+
+impl SdfConfig {
+    /// The grid layout these settings ask for.
+    pub fn grid_options(&self) -> crate::geometry::SdfGridOptions {
+        crate::geometry::SdfGridOptions { resolution: self.resolution, padding: self.padding as f32 }
     }
 }
 
@@ -319,6 +412,21 @@ impl PipelineConfig {
                 message: format!("must be in [0, 100], got {}", self.amodal.far_percentile),
             });
         }
+        if !(8..=512).contains(&self.sdf.resolution) {
+            return Err(ConfigError {
+                path: ".sdf.resolution".into(),
+                message: format!("must be in [8, 512] cells, got {}", self.sdf.resolution),
+            });
+        }
+        if !(self.sdf.padding.is_finite() && (0.0..=4.0).contains(&self.sdf.padding)) {
+            return Err(ConfigError {
+                path: ".sdf.padding".into(),
+                message: format!(
+                    "must be in [0, 4] (a fraction of the object's size), got {}",
+                    self.sdf.padding
+                ),
+            });
+        }
         Ok(())
     }
 }
@@ -347,5 +455,12 @@ mod tests {
         assert_eq!(PipelineConfig::from_overrides(Some(&bad)).unwrap_err().path, ".refine.lr");
         let empty = serde_json::json!({ "seat": { "range_lo": 2.0, "range_hi": 1.0 } });
         assert_eq!(PipelineConfig::from_overrides(Some(&empty)).unwrap_err().path, ".seat.range_hi");
+        // The seat/refine contact gate under its old name, and the SDF grid's layout.
+        let old = serde_json::json!({ "seat": { "trim_mm": 3.0 }, "sdf": { "resolution": 96 } });
+        let c = PipelineConfig::from_overrides(Some(&old)).unwrap();
+        assert_eq!((c.seat.contact_gate_mm, c.sdf.grid_options().resolution), (3.0, 96));
+        assert_eq!(d.sdf.grid_options(), crate::geometry::SdfGridOptions::default());
+        let coarse = serde_json::json!({ "sdf": { "resolution": 2 } });
+        assert_eq!(PipelineConfig::from_overrides(Some(&coarse)).unwrap_err().path, ".sdf.resolution");
     }
 }

@@ -8,6 +8,7 @@
 pub mod amodal;
 pub mod config;
 pub mod contact;
+pub mod contact_gate;
 pub mod depth;
 pub mod evaluate;
 pub mod hands;
@@ -18,6 +19,7 @@ pub mod run;
 pub mod scale;
 pub mod seat;
 pub mod silhouette;
+pub mod summary;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
 pub use config::{ConfigError, PipelineConfig};
@@ -30,8 +32,9 @@ pub use pose::{PoseOutput, PoseSource, initial_pose};
 pub use refine::{LossCurves, LossTerms, RefineHand, RefineOutput, RefinedHand, refine_grasp};
 pub use run::{Overrides, PipelineRun, Progress, StageRecord, run_pipeline, run_stages};
 pub use scale::{ScaleOutput, metric_scale};
-pub use seat::{SeatOutput, seat_object};
+pub use seat::{SeatInputs, SeatOutput, scaled_about_camera, seat_object};
 pub use silhouette::{SilhouetteOutput, refine_silhouette};
+pub use summary::StageSummary;
 
 /// The stages in order, named as on the command line and in `result.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]

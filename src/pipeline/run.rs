@@ -9,23 +9,25 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use glam::{Affine3A, Vec2, Vec3};
+use glam::{Affine3A, Vec3};
 
 use super::amodal::{AmodalOutput, amodal_conditioning};
-use super::config::PipelineConfig;
+use super::config::{PipelineConfig, SdfConfig};
 use super::contact::{ContactOutput, associate_contacts};
+use super::contact_gate::contact_hands;
 use super::depth::{DepthGauge, apply_gauge, depth_gauge};
 use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
-use super::refine::{RefineHand, RefineOutput, refine_grasp_scaled};
+use super::refine::{RefineOutput, refine_grasp_scaled};
 use super::scale::{ScaleOutput, metric_scale};
-use super::seat::{SeatOutput, seat_object};
+use super::seat::{SeatInputs, SeatOutput, scaled_about_camera, seat_object};
 use super::silhouette::{SilhouetteOutput, refine_silhouette};
+use super::summary::StageSummary;
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
-use crate::geometry::{SdfGrid, SdfGridOptions, TriMesh};
+use crate::geometry::{SdfGrid, TriMesh};
 use crate::io::SceneBundle;
 use crate::io::manifest::{BUILTIN_MAKEHUMAN, HandSide};
 use crate::raster::{DepthMap, Mask};
@@ -48,6 +50,9 @@ pub struct StageRecord {
     pub warnings: Vec<String>,
     /// The stage's decisions (γ, s_sph, pose, IoU, …) as JSON.
     pub output: serde_json::Value,
+    /// One line saying what the stage decided ([`StageSummary`]), for the command line.
+    #[serde(skip)]
+    pub summary: String,
 }
 
 /// What [`run_pipeline`] reports while it runs.
@@ -74,8 +79,6 @@ pub struct PipelineRun {
     pub sphere_scaled: Option<TriMesh>,
     pub pose: Option<PoseOutput>,
     pub silhouette: Option<SilhouetteOutput>,
-    /// The object in the camera frame as the last stage left it (placed, seated, refined).
-    pub object_camera: Option<TriMesh>,
     /// The object as placement left it, with the editor's edit applied: what `contact` … `seat`
     /// see.
     pub placed_object: Option<TriMesh>,
@@ -129,7 +132,6 @@ impl PipelineRun {
         }
         if !keep(StageId::Pose) {
             self.pose = None;
-            self.object_camera = None;
         }
         if !keep(StageId::Scale) {
             self.scale = None;
@@ -147,14 +149,7 @@ impl PipelineRun {
             self.body_mesh = None;
             self.body_pose = None;
         }
-        // The object and body as the kept stages left them.
-        self.object_camera = match from {
-            s if s <= StageId::Pose => None,
-            s if s <= StageId::Contact => self.silhouette_or_pose_object(),
-            s if s <= StageId::Seat => self.placed_object.clone(),
-            StageId::Refine => self.seat.as_ref().map(|o| o.seated.clone()),
-            _ => self.object_camera.take(),
-        };
+        // The body as the kept stages left it.
         if from <= StageId::Refine
             && from > StageId::Hands
             && let Some(h) = &self.hands
@@ -166,13 +161,44 @@ impl PipelineRun {
         }
     }
 
-    fn silhouette_or_pose_object(&self) -> Option<TriMesh> {
-        let mesh = self.sphere_scaled.as_ref()?;
-        match (&self.silhouette, &self.pose) {
-            (Some(s), _) => Some(s.place(mesh)),
-            (None, Some(p)) => Some(p.place(mesh)),
-            _ => None,
+    /// The object in the camera frame after `stage` (which has run): placed (`pose`,
+    /// `silhouette`), edited (`contact`, `pairs`), seated (`seat`), refined (`refine` and later);
+    /// `None` before `pose`. The one implementation every view of a run uses.
+    pub fn object_after(&self, stage: StageId) -> Option<TriMesh> {
+        let sphere_scaled = || self.sphere_scaled.as_ref();
+        match stage {
+            s if s < StageId::Pose => None,
+            StageId::Pose => Some(self.pose.as_ref()?.place(sphere_scaled()?)),
+            StageId::Silhouette => Some(self.silhouette.as_ref()?.place(sphere_scaled()?)),
+            StageId::Contact | StageId::Pairs => self.placed_object.clone(),
+            StageId::Seat => self.seat.as_ref().map(|s| s.seated.clone()),
+            _ => {
+                let seated = &self.seat.as_ref()?.seated;
+                let s_o = self.refine.as_ref().map_or(1.0, |r| r.object_scale);
+                Some(scaled_about_camera(seated, s_o))
+            }
         }
+    }
+
+    /// The object as the last stage run left it ([`Self::object_after`] of [`Self::last_stage`]).
+    pub fn final_object(&self) -> Option<TriMesh> {
+        self.object_after(self.last_stage()?)
+    }
+
+    /// The body pose after `stage`: the bundle's estimate, then hand assembly's, then the
+    /// refinement's. The one implementation every view of a run uses.
+    pub fn body_pose_after(&self, stage: StageId, bundle: &SceneBundle, model: &BodyModel) -> BodyPose {
+        if stage >= StageId::Refine
+            && let Some(r) = &self.refine
+        {
+            return r.pose.clone();
+        }
+        if stage >= StageId::Hands
+            && let Some(h) = &self.hands
+        {
+            return h.pose.clone();
+        }
+        bundle_body_pose(bundle, model)
     }
 }
 
@@ -243,7 +269,7 @@ pub fn run_stages(
         progress(Progress::Started(stage));
         let start = Instant::now();
         let mut warnings: Vec<Warning> = Vec::new();
-        let output = match stage {
+        let (output, summary) = match stage {
             StageId::Depth => {
                 let pose = bundle_body_pose(bundle, model);
                 let body = model.pose_mesh(&pose);
@@ -251,9 +277,9 @@ pub fn run_stages(
                 run.gauged_depth = Some(apply_gauge(&bundle.depth, g.gamma));
                 run.body_mesh = Some(body);
                 run.body_pose = Some(pose);
-                let out = serde_json::to_value(&g).unwrap_or_default();
+                let json = recorded(&g);
                 run.depth = Some(g);
-                out
+                json
             }
             StageId::Hands => {
                 let pose = bundle_body_pose(bundle, model);
@@ -267,7 +293,7 @@ pub fn run_stages(
                 )?;
                 run.body_mesh = Some(model.pose_mesh(&out.pose));
                 run.body_pose = Some(out.pose.clone());
-                let json = serde_json::to_value(&out.hands).unwrap_or_default();
+                let json = (serde_json::to_value(&out.hands).unwrap_or_default(), out.summary());
                 run.hands = Some(out);
                 json
             }
@@ -291,6 +317,7 @@ pub fn run_stages(
                     "from_cutout": out.from_cutout,
                     "crop_box": out.crop_box,
                 });
+                let json = (json, out.summary());
                 run.amodal = Some(out);
                 json
             }
@@ -313,7 +340,7 @@ pub fn run_stages(
                         .object_mesh
                         .transformed(&glam::Affine3A::from_scale(Vec3::splat(out.s_sph as f32))),
                 );
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.scale = Some(out);
                 json
             }
@@ -332,8 +359,7 @@ pub fn run_stages(
                     config.scale.min_points as usize,
                     &mut warnings,
                 )?;
-                run.object_camera = Some(out.place(&mesh));
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.pose = Some(out);
                 json
             }
@@ -346,13 +372,12 @@ pub fn run_stages(
                     .ok_or_else(|| StageError { stage, message: "needs the pose stage".into() })?;
                 let out =
                     refine_silhouette(&mesh, &camera, amodal, &init, &config.silhouette, &mut warnings)?;
-                run.object_camera = Some(out.place(&mesh));
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.silhouette = Some(out);
                 json
             }
             StageId::Contact => {
-                let placed = run.object_camera.clone().ok_or_else(|| StageError {
+                let placed = run.object_after(StageId::Silhouette).ok_or_else(|| StageError {
                     stage,
                     message: "needs a placed object (pose stage)".into(),
                 })?;
@@ -364,9 +389,8 @@ pub fn run_stages(
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
                 let out =
                     associate_contacts(&bundle.manifest.hands, hands, amodal, &config.contact, &mut warnings);
-                run.object_camera = Some(placed.clone());
                 run.placed_object = Some(placed);
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.contact = Some(out);
                 json
             }
@@ -387,45 +411,36 @@ pub fn run_stages(
                     &config.pairs,
                     &mut warnings,
                 )?;
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.pairs = Some(out);
                 json
             }
             StageId::Seat => {
-                let sdf = object_sdf(run, overrides.object_edit, stage)?;
+                let sdf = object_sdf(run, overrides.object_edit, &config.sdf, stage)?;
                 let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
-                let mut out = seat_object(model, pose, placed, &sdf, pairs, &config.seat, &mut warnings)?;
-                let searched = out.n;
-                if let Some(n) = overrides.seat_n {
-                    if !(n.is_finite() && n > 0.0) {
-                        return Err(StageError {
-                            stage,
-                            message: format!("the seating depth N must be > 0, got {n}"),
-                        });
-                    }
-                    out.n = n;
-                    out.seated = placed.transformed(&Affine3A::from_scale(Vec3::splat(n as f32)));
-                }
-                let mut json = serde_json::to_value(&out).unwrap_or_default();
-                if overrides.seat_n.is_some() {
-                    json["n_searched"] = searched.into();
-                    json["n_from_edit"] = true.into();
-                }
-                run.object_camera = Some(out.seated.clone());
+                let inputs = SeatInputs { model, pose, object_camera: placed, sdf: &sdf, pairs };
+                let out = seat_object(&inputs, overrides.seat_n, &config.seat, &mut warnings)?;
+                let json = recorded(&out);
                 run.seat = Some(out);
                 json
             }
             StageId::Refine => {
-                let sdf = object_sdf(run, overrides.object_edit, stage)?;
+                let sdf = object_sdf(run, overrides.object_edit, &config.sdf, stage)?;
                 let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose =
                     run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
-                let mut hands: Vec<RefineHand> =
-                    pairs.hands.iter().map(|h| refine_hand(&bundle.manifest.hands[h.entry], h)).collect();
-                gate_pairs(&mut hands, model, &pose, &seat.seated, config, &mut warnings);
+                let hands = contact_hands(
+                    &bundle.manifest.hands,
+                    pairs,
+                    model,
+                    &pose,
+                    &seat.seated,
+                    config,
+                    &mut warnings,
+                );
                 let out = refine_grasp_scaled(
                     model,
                     &pose,
@@ -437,11 +452,9 @@ pub fn run_stages(
                     &config.refine,
                     &mut warnings,
                 )?;
-                let s_o = out.object_scale as f32;
-                run.object_camera = Some(seat.seated.transformed(&Affine3A::from_scale(Vec3::splat(s_o))));
                 run.body_mesh = Some(model.pose_mesh(&out.pose));
                 run.body_pose = Some(out.pose.clone());
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.refine = Some(out);
                 json
             }
@@ -451,7 +464,7 @@ pub fn run_stages(
                 let hands_pose =
                     run.hands.as_ref().map(|h| &h.pose).ok_or_else(|| needs(stage, StageId::Hands))?;
                 let final_pose = run.body_pose.as_ref().unwrap_or(hands_pose);
-                let final_object = run.object_camera.as_ref().unwrap_or(&seat.seated);
+                let final_object = run.object_after(StageId::Refine).unwrap_or_else(|| seat.seated.clone());
                 let contacting: Vec<Side> = run
                     .contact
                     .as_ref()
@@ -463,10 +476,10 @@ pub fn run_stages(
                     &bundle.object_mask,
                     &contacting,
                     SceneState { pose: hands_pose, object: &seat.seated },
-                    SceneState { pose: final_pose, object: final_object },
+                    SceneState { pose: final_pose, object: &final_object },
                     truth.as_ref(),
                 )?;
-                let json = serde_json::to_value(&out).unwrap_or_default();
+                let json = recorded(&out);
                 run.metrics = Some(out);
                 json
             }
@@ -476,12 +489,18 @@ pub fn run_stages(
             seconds: start.elapsed().as_secs_f64(),
             warnings: warnings.into_iter().map(|w| w.message).collect(),
             output,
+            summary,
         });
         if let Some(record) = run.records.last() {
             progress(Progress::Finished(record));
         }
     }
     Ok(())
+}
+
+/// A stage output as its record keeps it: the JSON of `result.json` and the one-line summary.
+fn recorded<T: serde::Serialize + StageSummary>(out: &T) -> (serde_json::Value, String) {
+    (serde_json::to_value(out).unwrap_or_default(), out.summary())
 }
 
 fn needs(stage: StageId, earlier: StageId) -> StageError {
@@ -493,6 +512,7 @@ fn needs(stage: StageId, earlier: StageId) -> StageError {
 fn object_sdf(
     run: &mut PipelineRun,
     edit: Option<Affine3A>,
+    options: &SdfConfig,
     stage: StageId,
 ) -> Result<Arc<SdfGrid>, StageError> {
     if let Some((grid, built_for)) = &run.object_sdf {
@@ -509,87 +529,11 @@ fn object_sdf(
         }
     }
     let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
-    let grid = SdfGrid::build(placed, SdfGridOptions::default())
+    let grid = SdfGrid::build(placed, options.grid_options())
         .map_err(|e| StageError { stage, message: format!("object SDF: {e}") })?;
     let grid = Arc::new(grid);
     run.object_sdf = Some((grid.clone(), edit));
     Ok(grid)
-}
-
-/// Leaves out of the contact term the pairs whose hand vertex and object point are farther
-/// apart than `refine.pair_gate_mm` (5 mm) after seating; a hand left with fewer than
-/// `pairs.min_pairs` takes nearest-surface contact on its palm vertices.
-///
-/// Not in the paper. Stage 8 pairs every palmar hand vertex whose projection falls on the
-/// object, touching or not; on a true grasp (noise `none`) 75–90 % of them hover 5–40 mm off
-/// the surface (the palm of a hand around a can, the sides of the fingers). The contact term
-/// (weight 3·10⁴) would pull all of them in and drag a correct grasp by 5–25 mm. A pair that far
-/// apart after seating is not a contact. Measured on six noise-free synthetic scenes (can,
-/// lemon, ball, milk, gelatin box, mug): with the gate at 15 mm the hand joints moved 4–8 mm,
-/// at 5 mm 0.9–2.8 mm (the mug, seated 2.4 % short by its handle, 4.6 mm); on the `paper`
-/// preset CPP still rises to 90–99 %.
-fn gate_pairs(
-    hands: &mut [RefineHand],
-    model: &BodyModel,
-    pose: &BodyPose,
-    seated: &TriMesh,
-    config: &PipelineConfig,
-    warnings: &mut Vec<Warning>,
-) {
-    let gate = (config.refine.pair_gate_mm * 1e-3) as f32;
-    if gate <= 0.0 {
-        return;
-    }
-    let skel = model.forward(pose);
-    for h in hands.iter_mut().filter(|h| !h.nearest_surface) {
-        let before = h.pairs.len();
-        h.pairs.retain(|&(v, o)| {
-            (v as usize) < model.num_vertices()
-                && o.at(&seated.positions)
-                    .is_some_and(|o| (model.posed_vertex(&skel, v as usize) - o).length() <= gate)
-        });
-        if h.pairs.len() < config.pairs.min_pairs as usize {
-            warnings.push(Warning {
-                stage: StageId::Refine,
-                message: format!(
-                    "{} hand: {} of {before} pairs lie within {} mm after seating: nearest-surface contact on the palm instead",
-                    h.side.name(),
-                    h.pairs.len(),
-                    config.refine.pair_gate_mm
-                ),
-            });
-            h.pairs.clear();
-            h.nearest_surface = true;
-        } else if h.pairs.len() < before {
-            warnings.push(Warning {
-                stage: StageId::Refine,
-                message: format!(
-                    "{} hand: {} of {before} pairs are farther apart than {} mm after seating and are left out",
-                    h.side.name(),
-                    before - h.pairs.len(),
-                    config.refine.pair_gate_mm
-                ),
-            });
-        }
-    }
-}
-
-/// The refinement's view of one paired hand: its bundle keypoints and its fixed pairs.
-fn refine_hand(entry: &crate::io::manifest::HandEntry, pairs: &super::pairs::HandPairs) -> RefineHand {
-    let mut keypoints = [Vec2::ZERO; 21];
-    let mut confidences = [0.0f32; 21];
-    for (k, kp) in entry.keypoints_2d.iter().take(21).enumerate() {
-        keypoints[k] = Vec2::new(kp[0] as f32, kp[1] as f32);
-        confidences[k] = kp[2] as f32;
-    }
-    RefineHand {
-        side: pairs.side,
-        keypoints,
-        confidences,
-        pairs: pairs.pairs.clone(),
-        nearest_surface: pairs.nearest_surface,
-        palm_vertices: pairs.palm_vertices.clone(),
-    }
 }
 
 fn amodal_cutout(bundle: &SceneBundle) -> Option<Mask> {

@@ -21,7 +21,7 @@
 //!    reading 0.1–1.9 % (nine of ten within 0.3 %). The literal penalty jumps as vertices enter
 //!    and leave the object, which a grid search tolerates.
 //! 4. **Our addition, the trimmed pass.** The pairs whose two points lie within
-//!    [`SeatConfig::trim_mm`] (5 mm) of each other at the `N` so found are kept, and with at
+//!    [`SeatConfig::contact_gate_mm`] (5 mm) of each other at the `N` so found are kept, and with at
 //!    least three of them a four-level grid over `[0.97 N, 1.03 N]` minimises their mean squared
 //!    depth residual alone. Stage 8 pairs every palmar hand vertex over the object, touching or
 //!    not, and the hovering ones (most of them: a palm around a can touches along a line) bias
@@ -30,7 +30,7 @@
 //!    and their residual is zero at the true depth. On six noise-free synthetic scenes (can,
 //!    lemon, ball, milk, gelatin box, mug) the paper's passes seat 0.12–0.27 % short (2–5 mm at
 //!    2 m), the trimmed pass 0.0–0.24 % short (the mug, whose handle's pairs pull it 2.4 % short,
-//!    stays there). The same distance gates the refinement's contact term (`pipeline::run`).
+//!    stays there). The same distance gates the refinement's contact term (`pipeline::contact_gate`).
 //!
 //! **Nearest surface** (no hand has enough pairs): the palm vertices `p_k` of the fallback hands
 //! stand in for the pairs, with the data term `mean_k S_N(p_k)²`, the squared distance from each
@@ -59,11 +59,33 @@ use crate::geometry::{SdfGrid, TriMesh};
 /// Samples per level of the coarse-to-fine grid.
 pub const GRID_SAMPLES: usize = 21;
 
+/// What seating works on: the placed object, its signed distance and the pairs of stage 8.
+#[derive(Clone, Copy, Debug)]
+pub struct SeatInputs<'a> {
+    pub model: &'a BodyModel,
+    /// The body pose after hand assembly (stage 2).
+    pub pose: &'a BodyPose,
+    /// The placed object in the camera frame (`N = 1`).
+    pub object_camera: &'a TriMesh,
+    /// The signed distance of `object_camera` itself, built once by the caller
+    /// (`SdfGrid::build(object_camera, …)`) and shared with the refinement.
+    pub sdf: &'a SdfGrid,
+    pub pairs: &'a PairsOutput,
+}
+
 /// What seating decided.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct SeatOutput {
-    /// The chosen scale about the camera origin (`N*`).
+    /// The scale about the camera origin the object is seated at (`N*`): the search's choice, or
+    /// the caller's fixed N. Every diagnostic below is computed at this N.
     pub n: f64,
+    /// What the grid search found, recorded when the caller fixed `n` instead (an editor's edit);
+    /// `None` when `n` is the search's own choice. See [`SeatOutput::searched_n`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub n_searched: Option<f64>,
+    /// True when `n` was fixed by the caller rather than searched.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub n_from_edit: bool,
     /// The depth-ratio centre of the first pass's range.
     pub c: f64,
     /// The first pass's solution `N₁`.
@@ -73,7 +95,8 @@ pub struct SeatOutput {
     /// True when the palm vertices' nearest-surface distance replaced the pairs.
     pub nearest_surface: bool,
     pub pairs_used: usize,
-    /// Pairs the trimmed pass kept (0 when it did not run).
+    /// Pairs the trimmed pass kept (0 when it did not run); with a fixed N, the pairs whose two
+    /// points lie within [`SeatConfig::contact_gate_mm`] of each other at that N.
     pub trimmed_pairs: usize,
     pub palm_vertices_used: usize,
     /// Hand-region vertices checked for penetration.
@@ -91,6 +114,20 @@ pub struct SeatOutput {
     /// The object at `N*`, camera frame.
     #[serde(skip)]
     pub seated: TriMesh,
+}
+
+impl SeatOutput {
+    /// The N the grid search found (the one used unless the caller fixed another).
+    pub fn searched_n(&self) -> f64 {
+        self.n_searched.unwrap_or(self.n)
+    }
+}
+
+/// `mesh` scaled by `n` about the camera origin: every vertex slides along its own camera ray
+/// (`V ← N V`). The one implementation of the seating (and of `s_o`'s) scaling, so every place
+/// that shows a seated or refined object agrees with the pipeline bit for bit.
+pub fn scaled_about_camera(mesh: &TriMesh, n: f64) -> TriMesh {
+    mesh.transformed(&glam::Affine3A::from_scale(Vec3::splat(n as f32)))
 }
 
 /// Coarse-to-fine search of `f` over `[lo, hi]` (`0 < lo ≤ hi`), evenly spaced in `log N`.
@@ -151,19 +188,22 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) })
 }
 
-/// Runs the stage. `sdf` is the signed distance of `object_camera` itself (at `N = 1`), built
-/// once by the caller (`SdfGrid::build(object_camera, SdfGridOptions::default())`) and shared
-/// with the refinement.
+/// Runs the stage. With `fixed_n` (an editor's edit) the search still runs, so its choice is
+/// recorded in [`SeatOutput::n_searched`], but the object is seated at `fixed_n` and every
+/// diagnostic describes that N.
 pub fn seat_object(
-    model: &BodyModel,
-    pose: &BodyPose,
-    object_camera: &TriMesh,
-    sdf: &SdfGrid,
-    pairs: &PairsOutput,
+    inputs: &SeatInputs<'_>,
+    fixed_n: Option<f64>,
     config: &SeatConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<SeatOutput, StageError> {
+    let SeatInputs { model, pose, object_camera, sdf, pairs } = *inputs;
     let err = |message: String| StageError { stage: StageId::Seat, message };
+    if let Some(n) = fixed_n
+        && !(n.is_finite() && n > 0.0)
+    {
+        return Err(err(format!("the seating depth N must be > 0, got {n}")));
+    }
     let mut warn = |message: String| warnings.push(Warning { stage: StageId::Seat, message });
     object_camera.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
     let valid_range = |lo: f64, hi: f64| lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi;
@@ -225,10 +265,18 @@ pub fn seat_object(
         pair_points.iter().map(|(o, h)| (f64::from(o.z), f64::from(h.z))).collect();
     let nearest_surface = pair_depths.is_empty();
     let unseated = |warn: &mut dyn FnMut(String), why: &str| {
-        warn(format!("{why}: the object stays at N = 1"));
-        let (pen, _) = penetration(sdf, &hand, 1.0);
+        let n = fixed_n.unwrap_or(1.0);
+        if fixed_n.is_none() {
+            warn(format!("{why}: the object stays at N = 1"));
+        } else {
+            warn(format!("{why}: nothing to search, the object is seated at the given N"));
+        }
+        let (pen_initial, _) = penetration(sdf, &hand, 1.0);
+        let (pen, _) = penetration(sdf, &hand, n);
         SeatOutput {
-            n: 1.0,
+            n,
+            n_searched: fixed_n.map(|_| 1.0),
+            n_from_edit: fixed_n.is_some(),
             c: 1.0,
             n_first: 1.0,
             second_pass: false,
@@ -240,10 +288,14 @@ pub fn seat_object(
             residual_rms_m_initial: 0.0,
             residual_rms_m_first: 0.0,
             residual_rms_m: 0.0,
-            max_penetration_mm_initial: 1e3 * pen,
-            max_penetration_mm_first: 1e3 * pen,
+            max_penetration_mm_initial: 1e3 * pen_initial,
+            max_penetration_mm_first: 1e3 * pen_initial,
             max_penetration_mm: 1e3 * pen,
-            seated: object_camera.clone(),
+            seated: if fixed_n.is_some() {
+                scaled_about_camera(object_camera, n)
+            } else {
+                object_camera.clone()
+            },
         }
     };
     if pairs.hands.is_empty() {
@@ -291,16 +343,19 @@ pub fn seat_object(
         });
     }
     // Our trimmed pass: the pairs that touch at the paper's N decide it again.
-    let mut trimmed_pairs = 0;
-    if config.trim_mm > 0.0 && !nearest_surface {
-        let gate = (config.trim_mm * 1e-3) as f32;
+    let gate = (config.contact_gate_mm * 1e-3) as f32;
+    let touching = |n: f64| -> Vec<(f64, f64)> {
         let s = n as f32;
-        let kept: Vec<(f64, f64)> = pair_points
+        pair_points
             .iter()
             .zip(&pair_depths)
             .filter(|((o, h), _)| (s * *o - *h).length() <= gate)
             .map(|(_, d)| *d)
-            .collect();
+            .collect()
+    };
+    let mut trimmed_pairs = 0;
+    if config.contact_gate_mm > 0.0 && !nearest_surface {
+        let kept = touching(n);
         if kept.len() >= config.trim_min_pairs.max(1) as usize {
             let r = config.trim_range.clamp(0.0, 0.5);
             let trimmed =
@@ -309,18 +364,22 @@ pub fn seat_object(
             trimmed_pairs = kept.len();
         }
     }
-    let (pen_initial, _) = penetration(sdf, &hand, 1.0);
-    let (pen_final, _) = penetration(sdf, &hand, n);
     if !n.is_finite() || n <= 0.0 {
         return Err(err(format!("the search ended at a non-positive or non-finite N = {n}")));
     }
-    let s = n as f32;
-    let seated = TriMesh {
-        positions: object_camera.positions.iter().map(|&p| s * p).collect(),
-        ..object_camera.clone()
-    };
+    let n_searched = fixed_n.map(|_| n);
+    if let Some(fixed) = fixed_n {
+        n = fixed;
+        if config.contact_gate_mm > 0.0 && !nearest_surface {
+            trimmed_pairs = touching(n).len();
+        }
+    }
+    let (pen_initial, _) = penetration(sdf, &hand, 1.0);
+    let (pen_final, _) = penetration(sdf, &hand, n);
     Ok(SeatOutput {
         n,
+        n_searched,
+        n_from_edit: fixed_n.is_some(),
         c,
         n_first,
         second_pass,
@@ -335,7 +394,7 @@ pub fn seat_object(
         max_penetration_mm_initial: 1e3 * pen_initial,
         max_penetration_mm_first: 1e3 * pen_first,
         max_penetration_mm: 1e3 * pen_final,
-        seated,
+        seated: scaled_about_camera(object_camera, n),
     })
 }
 
@@ -384,8 +443,19 @@ mod tests {
             assert!(!pairs.hands[0].nearest_surface && pairs.hands[0].pairs.len() >= 3);
             let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
             let t = Instant::now();
-            let out =
-                seat_object(&fx.model, &s.body_pose, &object, &sdf, &pairs, &config, &mut warnings).unwrap();
+            let out = seat_object(
+                &SeatInputs {
+                    model: &fx.model,
+                    pose: &s.body_pose,
+                    object_camera: &object,
+                    sdf: &sdf,
+                    pairs: &pairs,
+                },
+                None,
+                &config,
+                &mut warnings,
+            )
+            .unwrap();
             let ms = 1e3 * t.elapsed().as_secs_f64();
             eprintln!(
                 "f = {f}: seated in {ms:.1} ms (debug build): {out:?}",
@@ -421,6 +491,79 @@ mod tests {
     }
 
     #[test]
+    fn a_fixed_n_is_used_and_every_diagnostic_describes_it() {
+        let fx = fixture();
+        let s = &fx.scene;
+        let object = &s.object_camera;
+        let mut warnings = Vec::new();
+        let pairs = pairs_of(fx, object, &s.object_mask, &mut warnings);
+        let sdf = SdfGrid::build(object, SdfGridOptions::default()).unwrap();
+        let inputs = SeatInputs {
+            model: &fx.model,
+            pose: &s.body_pose,
+            object_camera: object,
+            sdf: &sdf,
+            pairs: &pairs,
+        };
+        let config = SeatConfig::default();
+        let searched = seat_object(&inputs, None, &config, &mut warnings).unwrap();
+        assert_eq!(
+            (searched.n_searched, searched.n_from_edit, searched.searched_n()),
+            (None, false, searched.n)
+        );
+        // 4 % nearer the camera: the can moves into the hand in front of it, and the record
+        // must say so.
+        let fixed = 0.96 * searched.n;
+        let out = seat_object(&inputs, Some(fixed), &config, &mut warnings).unwrap();
+        assert_eq!((out.n, out.n_searched, out.n_from_edit), (fixed, Some(searched.n), true));
+        assert_eq!(out.searched_n(), searched.n);
+        assert_eq!(out.seated, scaled_about_camera(object, fixed));
+        assert!(
+            out.residual_rms_m > searched.residual_rms_m,
+            "{} vs {}",
+            out.residual_rms_m,
+            searched.residual_rms_m
+        );
+        assert!(
+            out.max_penetration_mm > searched.max_penetration_mm + 1.0,
+            "{} vs {}",
+            out.max_penetration_mm,
+            searched.max_penetration_mm
+        );
+        // The penetration is that of the hand against the object seated at the fixed N.
+        let skel = fx.model.forward(&s.body_pose);
+        let mut hand = Vec::new();
+        fx.model.posed_vertices_of(&skel, &fx.model.hand_region(pairs.hands[0].side), &mut hand);
+        let deepest = hand
+            .iter()
+            .map(|&p| -sdf.scaled_value_and_gradient(p, fixed as f32).value)
+            .fold(0.0f32, f32::max);
+        assert!((out.max_penetration_mm - 1e3 * f64::from(deepest)).abs() < 1e-6);
+        // Fewer pairs touch at the wrong depth than at the searched one.
+        assert!(
+            out.trimmed_pairs < searched.trimmed_pairs,
+            "{} vs {}",
+            out.trimmed_pairs,
+            searched.trimmed_pairs
+        );
+        // The search's own answer given as the fixed N reproduces the search's record but for the flag.
+        let same = seat_object(&inputs, Some(searched.n), &config, &mut warnings).unwrap();
+        assert_eq!(
+            SeatOutput {
+                n_searched: None,
+                n_from_edit: false,
+                trimmed_pairs: searched.trimmed_pairs,
+                ..same
+            },
+            searched
+        );
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = seat_object(&inputs, Some(bad), &config, &mut warnings).unwrap_err();
+            assert!(e.to_string().contains("seating depth N"), "{e}");
+        }
+    }
+
+    #[test]
     fn a_penetrating_first_pass_runs_the_second_pass_and_reduces_penetration() {
         let fx = fixture();
         let s = &fx.scene;
@@ -440,9 +583,19 @@ mod tests {
         };
         let sdf = SdfGrid::build(object, SdfGridOptions::default()).unwrap();
         let t = Instant::now();
-        let out =
-            seat_object(&fx.model, &s.body_pose, object, &sdf, &bad, &SeatConfig::default(), &mut warnings)
-                .unwrap();
+        let out = seat_object(
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: object,
+                sdf: &sdf,
+                pairs: &bad,
+            },
+            None,
+            &SeatConfig::default(),
+            &mut warnings,
+        )
+        .unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "second pass: {ms:.1} ms (debug build): {:?}",
@@ -463,9 +616,19 @@ mod tests {
         assert!(out.n >= 0.5 * out.n_first && out.n <= 1.6 * out.n_first);
         // The true seating does not run it (the synthetic grasp sinks at most 2 mm; the grid's
         // interpolation may add a little).
-        let out =
-            seat_object(&fx.model, &s.body_pose, object, &sdf, &good, &SeatConfig::default(), &mut warnings)
-                .unwrap();
+        let out = seat_object(
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: object,
+                sdf: &sdf,
+                pairs: &good,
+            },
+            None,
+            &SeatConfig::default(),
+            &mut warnings,
+        )
+        .unwrap();
         assert!(
             (out.n - 1.0).abs() < 0.02 && out.max_penetration_mm_initial < 3.0,
             "{}",
@@ -473,7 +636,19 @@ mod tests {
         );
         // A threshold above any penetration never runs the second pass.
         let lax = SeatConfig { penetration_mm: 1e6, ..SeatConfig::default() };
-        let out = seat_object(&fx.model, &s.body_pose, object, &sdf, &bad, &lax, &mut warnings).unwrap();
+        let out = seat_object(
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: object,
+                sdf: &sdf,
+                pairs: &bad,
+            },
+            None,
+            &lax,
+            &mut warnings,
+        )
+        .unwrap();
         assert!(!out.second_pass && out.n == out.n_first);
     }
 
@@ -491,11 +666,14 @@ mod tests {
         };
         let t = Instant::now();
         let out = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &object,
-            &sdf,
-            &fallback,
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &object,
+                sdf: &sdf,
+                pairs: &fallback,
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )
@@ -523,11 +701,14 @@ mod tests {
             }],
         };
         let out = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &object,
-            &sdf,
-            &empty,
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &object,
+                sdf: &sdf,
+                pairs: &empty,
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )
@@ -538,11 +719,14 @@ mod tests {
             "{warnings:?}"
         );
         let out = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &object,
-            &sdf,
-            &PairsOutput::default(),
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &object,
+                sdf: &sdf,
+                pairs: &PairsOutput::default(),
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )
@@ -606,16 +790,9 @@ mod tests {
             )
             .unwrap();
             let sdf = SdfGrid::build(&object_f, SdfGridOptions::default()).unwrap();
-            let out = seat_object(
-                model,
-                &s.body_pose,
-                &object_f,
-                &sdf,
-                &pairs,
-                &SeatConfig::default(),
-                &mut warnings,
-            )
-            .unwrap();
+            let inputs =
+                SeatInputs { model, pose: &s.body_pose, object_camera: &object_f, sdf: &sdf, pairs: &pairs };
+            let out = seat_object(&inputs, None, &SeatConfig::default(), &mut warnings).unwrap();
             fallbacks += usize::from(out.nearest_surface);
             let recovered = out.n * f64::from(f);
             eprintln!(
@@ -641,11 +818,14 @@ mod tests {
         let good = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
         let mut warnings = Vec::new();
         let e = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &TriMesh::default(),
-            &sdf,
-            &good,
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &TriMesh::default(),
+                sdf: &sdf,
+                pairs: &good,
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )
@@ -659,11 +839,14 @@ mod tests {
             }],
         };
         let e = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &s.object_camera,
-            &sdf,
-            &broken,
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &s.object_camera,
+                sdf: &sdf,
+                pairs: &broken,
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )
@@ -671,16 +854,30 @@ mod tests {
         assert!(e.to_string().contains("does not exist"), "{e}");
         let bad_range = SeatConfig { range_lo: 0.0, ..SeatConfig::default() };
         assert!(
-            seat_object(&fx.model, &s.body_pose, &s.object_camera, &sdf, &good, &bad_range, &mut warnings)
-                .is_err()
+            seat_object(
+                &SeatInputs {
+                    model: &fx.model,
+                    pose: &s.body_pose,
+                    object_camera: &s.object_camera,
+                    sdf: &sdf,
+                    pairs: &good
+                },
+                None,
+                &bad_range,
+                &mut warnings
+            )
+            .is_err()
         );
         // An SDF of some other mesh: a warning, still a finite answer.
         let out = seat_object(
-            &fx.model,
-            &s.body_pose,
-            &s.object_camera,
-            &sdf,
-            &good,
+            &SeatInputs {
+                model: &fx.model,
+                pose: &s.body_pose,
+                object_camera: &s.object_camera,
+                sdf: &sdf,
+                pairs: &good,
+            },
+            None,
             &SeatConfig::default(),
             &mut warnings,
         )

@@ -179,7 +179,7 @@ fn overview_snapshot_and_help() {
 fn dragging_the_object_reruns_refinement_and_undo_redo_restore_it() {
     let mut h = harness();
     let start_centre = h.state().object_centre().expect("a placed object");
-    let start_object = h.state().run().object_camera.clone().expect("a refined object");
+    let start_object = h.state().run().final_object().expect("a refined object");
     let start_refine_pose = h.state().run().refine.as_ref().map(|r| r.pose.clone()).expect("refined");
 
     let view = h.get_by_label("Image view").rect();
@@ -213,7 +213,7 @@ fn dragging_the_object_reruns_refinement_and_undo_redo_restore_it() {
     );
     let refined = run.refine.as_ref().unwrap();
     assert_ne!(refined.pose, start_refine_pose, "refinement re-ran on the moved object");
-    let object = run.object_camera.clone().unwrap();
+    let object = run.final_object().unwrap();
     assert_ne!(object.positions, start_object.positions);
     assert!(app.timings.edit_latency_seconds.back().is_some(), "the edit latency was measured");
     eprintln!("drag → result latency: {:.2} s", app.timings.edit_latency_seconds.back().unwrap());
@@ -227,7 +227,7 @@ fn dragging_the_object_reruns_refinement_and_undo_redo_restore_it() {
     assert!(app.run_edit().is_identity());
     let back = app.object_centre().unwrap();
     assert!(back.abs_diff_eq(start_centre, 1e-5), "{back} vs {start_centre}");
-    let object = app.run().object_camera.clone().unwrap();
+    let object = app.run().final_object().unwrap();
     let max_error = object
         .positions
         .iter()

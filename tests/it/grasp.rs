@@ -93,7 +93,7 @@ fn refinement_improves_contact_on_paper_noise() {
         // refinement moves PA-MPJPE by a few tenths of a millimetre either way (−0.1 … +0.45 mm on
         // these five scenes).
         assert!(pa_a <= pa_b + 0.5, "{object}: hand PA-MPJPE {pa_b} → {pa_a} mm");
-        assert!(run.object_camera.as_ref().unwrap().positions.iter().all(|p| p.is_finite()));
+        assert!(run.final_object().as_ref().unwrap().positions.iter().all(|p| p.is_finite()));
         assert_eq!(run.records.len(), StageId::ALL.len());
     }
 }
@@ -157,7 +157,7 @@ fn a_rejected_link_leaves_the_placement_and_is_flagged() {
     );
     let placed = run.placed_object.as_ref().unwrap();
     assert_eq!(run.seat.as_ref().unwrap().n, 1.0, "nothing to seat against");
-    assert_eq!(run.object_camera.as_ref().unwrap().positions.len(), placed.positions.len());
+    assert_eq!(run.final_object().as_ref().unwrap().positions.len(), placed.positions.len());
     assert!(!warnings(&run, StageId::Refine).is_empty());
 }
 

@@ -322,7 +322,7 @@ fn placed_mask(
     camera: grasphoi::io::manifest::CameraIntrinsics,
 ) -> Mask {
     use grasphoi::synth::raster::{RasterMesh, RasterScene, rasterize};
-    let mesh = run.object_camera.clone().expect("a placed object");
+    let mesh = run.final_object().expect("a placed object");
     let out = rasterize(&RasterScene::new(camera).with_mesh(RasterMesh::uniform(mesh, Vec3::ONE, 1)));
     Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
         .unwrap()
@@ -350,7 +350,7 @@ fn silhouette_placement_meets_size_centre_and_iou_targets_on_paper_noise() {
         let body = load_body_model(&bundle).unwrap();
         let run =
             run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Silhouette, |_| {}).unwrap();
-        let placed = run.object_camera.as_ref().unwrap().aabb().unwrap();
+        let placed = run.final_object().as_ref().unwrap().aabb().unwrap();
         let truth = s.object_camera.aabb().unwrap();
         let size = placed.extent().length() / truth.extent().length();
         let centre = (placed.center() - truth.center()).length();
@@ -381,7 +381,7 @@ fn bad_inputs_end_in_a_clear_error_or_a_flagged_fallback() {
     let body = load_body_model(&good).unwrap();
     let config = PipelineConfig::default();
     let finite_placement = |run: &grasphoi::pipeline::PipelineRun| {
-        run.object_camera.as_ref().is_some_and(|m| m.positions.iter().all(|p| p.is_finite()))
+        run.final_object().as_ref().is_some_and(|m| m.positions.iter().all(|p| p.is_finite()))
     };
     let warnings = |run: &grasphoi::pipeline::PipelineRun| -> Vec<String> {
         run.records.iter().flat_map(|r| r.warnings.iter().cloned()).collect()
@@ -469,7 +469,7 @@ fn silhouette_refinement_fixes_a_wrong_size_and_pose() {
     assert!(sil.iou > pose.iou + 0.3, "IoU {} → {}", pose.iou, sil.iou);
     assert!(sil.loss_end < sil.loss_start);
     assert!(sil.reliable);
-    let placed = run.object_camera.as_ref().unwrap().aabb().unwrap();
+    let placed = run.final_object().as_ref().unwrap().aabb().unwrap();
     let truth = s.object_camera.aabb().unwrap();
     let size = placed.extent().length() / truth.extent().length();
     let centre = (placed.center() - truth.center()).length();

@@ -109,7 +109,7 @@ fn stage_state_follows_the_stages() {
     assert_eq!(object(at(StageId::Seat)).positions, scaled, "seated = N × placed (N = {n})");
     assert_ne!(n, 1.0);
     // From refine on: the run's final object (seated × s_o).
-    assert_eq!(object(at(StageId::Refine)), f.run.object_camera.as_ref().unwrap());
+    assert_eq!(object(at(StageId::Refine)), &f.run.final_object().unwrap());
     assert_eq!(object(at(StageId::Metrics)), object(at(StageId::Refine)));
 
     // Body: the bundle's pose, then the assembled hands', then the refined one.
