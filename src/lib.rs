@@ -6,6 +6,7 @@
 //!
 //! Layers, lowest first (see `ARCHITECTURE.md`):
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
+//! - [`camera`]: the pinhole camera (`scene.json`'s intrinsics): projection, rays, back-projection.
 //! - [`raster`]: binary masks and metric depth maps.
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
 //! - [`body`]: skinned body models on the SMPL-H layout (MakeHuman, glTF), MANO transfer, derivatives.
@@ -23,6 +24,7 @@
 
 pub mod app;
 pub mod body;
+pub mod camera;
 pub mod cli;
 pub mod geometry;
 pub mod io;

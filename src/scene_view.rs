@@ -20,7 +20,6 @@ use glam::{Affine3A, Vec2, Vec3};
 use crate::body::{BodyModel, BodyPose, Side};
 use crate::geometry::{Aabb, TriMesh};
 use crate::io::SceneBundle;
-use crate::io::manifest::HandSide;
 use crate::metrics::SignedDistanceToMesh;
 use crate::pipeline::StageId;
 use crate::pipeline::run::{PipelineRun, bundle_body_pose};
@@ -224,13 +223,6 @@ pub struct StageState {
     pub model_keypoints: Vec<(Side, [Vec3; 21])>,
 }
 
-fn side_of(side: HandSide) -> Side {
-    match side {
-        HandSide::Left => Side::Left,
-        HandSide::Right => Side::Right,
-    }
-}
-
 /// The latest stage at or before `stage` that has a record in `run`.
 fn shown_stage(run: &PipelineRun, stage: StageId) -> Option<StageId> {
     StageId::ALL.into_iter().filter(|s| *s <= stage).rev().find(|s| run.record(*s).is_some())
@@ -291,7 +283,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
     let mut sides: Vec<Side> = Vec::new();
     let mut keypoints = Vec::new();
     for entry in &bundle.manifest.hands {
-        let side = side_of(entry.side);
+        let side = Side::from(entry.side);
         if sides.contains(&side) {
             continue;
         }
@@ -569,8 +561,8 @@ fn body_without(body: &TriMesh, regions: &[&[u32]]) -> TriMesh {
 /// A camera-frame point that projects through the bundle camera onto pixel coordinates `px`, at
 /// depth `z`; NaN for a non-finite `px`.
 fn unproject(bundle: &SceneBundle, px: Vec2, z: f32) -> Vec3 {
-    let c = &bundle.manifest.camera;
-    Vec3::new(((f64::from(px.x) - c.cx) / c.fx) as f32 * z, ((f64::from(px.y) - c.cy) / c.fy) as f32 * z, z)
+    let ray = bundle.manifest.camera.ray_through(px.as_dvec2()).as_vec3();
+    Vec3::new(ray.x * z, ray.y * z, z)
 }
 
 /// Everything to draw: background = the photo with the enabled masks tinted in (S_vis green,

@@ -3,6 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::body::Side;
+/// The `camera` object: pinhole intrinsics, defined with the camera model in [`crate::camera`].
+pub use crate::camera::CameraIntrinsics;
+
 /// The format tag every v1 manifest carries.
 pub const FORMAT_V1: &str = "grasphoi-scene/1";
 
@@ -28,36 +32,6 @@ pub struct SceneManifest {
     /// Overrides of the pipeline's defaults (documented with the pipeline).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<serde_json::Value>,
-}
-
-/// Pinhole intrinsics in pixels (OpenCV convention, origin at the top-left pixel corner).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CameraIntrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: u32,
-    pub height: u32,
-}
-
-impl CameraIntrinsics {
-    /// The image point of a camera-space point, `None` behind (or on) the camera plane.
-    pub fn project(&self, p: glam::Vec3) -> Option<glam::Vec2> {
-        (p.z > 1e-6).then(|| {
-            glam::Vec2::new(
-                (self.fx * f64::from(p.x) / f64::from(p.z) + self.cx) as f32,
-                (self.fy * f64::from(p.y) / f64::from(p.z) + self.cy) as f32,
-            )
-        })
-    }
-
-    /// The pixel a camera-space point projects into, `None` outside the image or behind.
-    pub fn pixel_of(&self, p: glam::Vec3) -> Option<(u32, u32)> {
-        let q = self.project(p)?;
-        (q.x >= 0.0 && q.y >= 0.0 && q.x < self.width as f32 && q.y < self.height as f32)
-            .then(|| (q.x.floor() as u32, q.y.floor() as u32))
-    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,6 +107,15 @@ pub struct BodyEntry {
 pub enum HandSide {
     Left,
     Right,
+}
+
+impl From<HandSide> for Side {
+    fn from(side: HandSide) -> Self {
+        match side {
+            HandSide::Left => Side::Left,
+            HandSide::Right => Side::Right,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

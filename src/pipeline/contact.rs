@@ -15,7 +15,7 @@ use super::config::ContactConfig;
 use super::hands::HandsOutput;
 use super::{StageId, Warning};
 use crate::body::Side;
-use crate::io::manifest::{HandEntry, HandSide};
+use crate::io::manifest::HandEntry;
 use crate::raster::{Mask, PixelBox};
 
 /// The contact decision for one hand of the bundle.
@@ -99,13 +99,7 @@ pub fn associate_contacts(
     let mut out = Vec::with_capacity(hands.len());
     for (entry, hand) in hands.iter().enumerate() {
         let fitted = assembled.hands.iter().find(|a| a.entry == entry);
-        let side = fitted.map_or(
-            match hand.side {
-                HandSide::Left => Side::Left,
-                HandSide::Right => Side::Right,
-            },
-            |a| a.side,
-        );
+        let side = fitted.map_or(Side::from(hand.side), |a| a.side);
         let overlap_px = if mask_ok { box_overlap_px(amodal, hand.bbox) } else { 0 };
         let reason = if !hand.contact {
             Some("no HOI link".to_owned())
@@ -146,7 +140,7 @@ pub fn associate_contacts(
 mod tests {
     use super::*;
     use crate::body::BodyPose;
-    use crate::io::manifest::ManoEntry;
+    use crate::io::manifest::{HandSide, ManoEntry};
     use crate::pipeline::AssembledHand;
 
     fn entry(side: HandSide, bbox: [f64; 4], contact: bool) -> HandEntry {

@@ -6,8 +6,8 @@
 //! The pixel of a vertex is the one containing its projection (nearest pixel centre).
 
 use super::{StageError, StageId};
+use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
-use crate::io::manifest::CameraIntrinsics;
 use crate::raster::DepthMap;
 
 /// Fewer usable vertices than this and γ is not trusted.

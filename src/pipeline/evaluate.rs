@@ -21,9 +21,9 @@ use glam::Vec3;
 use super::StageError;
 use crate::body::layout::{NUM_BODY_JOINTS, NUM_HAND_JOINTS};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
+use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
 use crate::io::SceneBundle;
-use crate::io::manifest::{CameraIntrinsics, HandSide};
 use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
 use crate::metrics::shape::{normalized_scores, raw_scores};
 use crate::metrics::volume::VOXEL_PITCH_M;
@@ -65,7 +65,7 @@ pub fn bundle_truth(bundle: &SceneBundle, model: &BodyModel) -> Result<Option<Tr
             )));
         }
         let fingers: [Vec3; NUM_HAND_JOINTS] = std::array::from_fn(|i| v(h.mano.hand_pose[i]));
-        model.apply_mano(&mut pose, side_of(h.side), v(h.mano.global_orient), &fingers);
+        model.apply_mano(&mut pose, Side::from(h.side), v(h.mano.global_orient), &fingers);
     }
     let object = match &gt.object {
         None => None,
@@ -76,14 +76,7 @@ pub fn bundle_truth(bundle: &SceneBundle, model: &BodyModel) -> Result<Option<Tr
             Some(o.pose.place(&mesh))
         }
     };
-    Ok(Some(Truth { pose, object, contact_hands: gt.contact_hands.iter().map(|s| side_of(*s)).collect() }))
-}
-
-fn side_of(s: HandSide) -> Side {
-    match s {
-        HandSide::Left => Side::Left,
-        HandSide::Right => Side::Right,
-    }
+    Ok(Some(Truth { pose, object, contact_hands: gt.contact_hands.iter().map(|&s| Side::from(s)).collect() }))
 }
 
 /// Hand–object metrics of one hand region.

@@ -19,7 +19,8 @@ use glam::{Vec2, Vec3};
 use super::config::HandsConfig;
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, PosedSkeleton, Side, SkinnedPoint};
-use crate::io::manifest::{CameraIntrinsics, HandEntry, HandSide};
+use crate::camera::CameraIntrinsics;
+use crate::io::manifest::HandEntry;
 use crate::optim::adam::Adam;
 
 /// OpenPose indices of the 15 finger joints (the wrist and the five tips left out).
@@ -159,10 +160,7 @@ pub fn assemble_hands(
             .and_then(|(_, b)| *b)
             .map_or(0.0, |b| box_iou(entries[e].bbox, b))
     };
-    let stated = |e: usize| match entries[e].side {
-        HandSide::Left => Side::Left,
-        HandSide::Right => Side::Right,
-    };
+    let stated = |e: usize| Side::from(entries[e].side);
     let sides: Vec<Side> = match entries.len() {
         0 => Vec::new(),
         1 => {

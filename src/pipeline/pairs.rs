@@ -62,8 +62,9 @@ use super::config::PairsConfig;
 use super::contact::{ContactOutput, box_pixels};
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, PosedSkeleton, Side};
+use crate::camera::CameraIntrinsics;
 use crate::geometry::{MeshBvh, SurfacePoint, TriMesh};
-use crate::io::manifest::{CameraIntrinsics, HandEntry};
+use crate::io::manifest::HandEntry;
 use crate::raster::Mask;
 
 /// Most rays cast per hand; see the module docs.
@@ -220,12 +221,7 @@ pub fn palm_of(
 
 /// Unit direction of the camera ray through image point `q` (pixels).
 fn ray_direction(camera: &CameraIntrinsics, q: Vec2) -> Vec3 {
-    Vec3::new(
-        ((f64::from(q.x) - camera.cx) / camera.fx) as f32,
-        ((f64::from(q.y) - camera.cy) / camera.fy) as f32,
-        1.0,
-    )
-    .normalize()
+    camera.ray_through(q.as_dvec2()).as_vec3().normalize()
 }
 
 /// Object vertices bucketed by their projection, on square image cells of `cell` pixels.

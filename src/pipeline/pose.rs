@@ -15,8 +15,9 @@
 use glam::{Mat3, Quat, Vec3};
 
 use super::{StageError, StageId, Warning};
+use crate::camera::CameraIntrinsics;
 use crate::geometry::{MeshBvh, TriMesh};
-use crate::io::manifest::{CameraIntrinsics, RigidPose};
+use crate::io::manifest::RigidPose;
 use crate::metrics::mask_iou;
 use crate::metrics::pose::similarity_procrustes;
 use crate::raster::Mask;

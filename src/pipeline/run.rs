@@ -27,7 +27,7 @@ use super::{StageError, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
 use crate::geometry::{SdfGrid, SdfGridOptions, TriMesh};
 use crate::io::SceneBundle;
-use crate::io::manifest::{BUILTIN_MAKEHUMAN, HandSide};
+use crate::io::manifest::BUILTIN_MAKEHUMAN;
 use crate::raster::{DepthMap, Mask};
 
 /// What an editor changed, applied when the stages after placement run.
@@ -612,9 +612,6 @@ fn contacting_wrist_depth(
     let hands = hands?;
     let skel = model.forward(&hands.pose);
     let entry = bundle.manifest.hands.iter().position(|h| h.contact)?;
-    let side = match bundle.manifest.hands[entry].side {
-        HandSide::Left => Side::Left,
-        HandSide::Right => Side::Right,
-    };
+    let side = Side::from(bundle.manifest.hands[entry].side);
     Some(skel.joint_position(model.joint(Joint::Wrist(side))).z)
 }

@@ -15,9 +15,9 @@ use glam::{DVec3, Vec3};
 use super::config::ScaleConfig;
 use super::depth::median;
 use super::{StageError, StageId, Warning};
+use crate::camera::{CameraIntrinsics, pixel_centre};
 use crate::geometry::TriMesh;
 use crate::geometry::kdtree::KdTree;
-use crate::io::manifest::CameraIntrinsics;
 use crate::raster::{DepthMap, Mask};
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -63,11 +63,7 @@ pub fn metric_scale(
     let backproject = |k: usize| -> Option<DVec3> {
         let (u, v) = (k as u32 % w, k as u32 / w);
         let d = f64::from(depth.at(u, v)?);
-        Some(DVec3::new(
-            d * ((f64::from(u) + 0.5 - camera.cx) / camera.fx),
-            d * ((f64::from(v) + 0.5 - camera.cy) / camera.fy),
-            d,
-        ))
+        Some(camera.unproject(pixel_centre(u, v), d))
     };
     let raw: Vec<DVec3> =
         (0..visible.data.len()).filter(|&k| visible.data[k]).filter_map(backproject).collect();

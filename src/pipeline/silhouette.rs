@@ -8,8 +8,8 @@ use glam::{DQuat, DVec3, Quat};
 use super::config::SilhouetteConfig;
 use super::pose::PoseOutput;
 use super::{StageError, StageId, Warning};
+use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
-use crate::io::manifest::CameraIntrinsics;
 use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, fit_object};
 use crate::raster::Mask;
 

@@ -17,8 +17,8 @@
 
 use image::{Rgb, RgbImage};
 
+use crate::camera::{CameraIntrinsics, pixel_centre};
 use crate::geometry::TriMesh;
-use crate::io::manifest::CameraIntrinsics;
 use crate::math::{DVec3, Rng, Vec3};
 use crate::raster::{DepthMap, Mask};
 
@@ -179,8 +179,8 @@ pub fn rasterize(scene: &RasterScene) -> RasterOutput {
         let rm = &scene.meshes[m];
         let tri = rm.mesh.triangles[(prim - first_triangle[m]) as usize];
         let z = coverage.depth[k];
-        let (i, j) = (k % width as usize, k / width as usize);
-        let p = DVec3::new((i as f64 + 0.5 - cam.cx) / cam.fx * z, (j as f64 + 0.5 - cam.cy) / cam.fy * z, z);
+        let (i, j) = ((k % width as usize) as u32, (k / width as usize) as u32);
+        let p = cam.unproject(pixel_centre(i, j), z);
         let [a, b, c] = tri.map(|v| rm.mesh.positions[v as usize].as_dvec3());
         let face = (b - a).cross(c - a);
         let lambda = barycentric(a, b, c, face, p);
@@ -414,7 +414,8 @@ struct Screen {
 }
 
 fn project(cam: &CameraIntrinsics, p: DVec3) -> Screen {
-    Screen { u: cam.fx * p.x / p.z + cam.cx, v: cam.fy * p.y / p.z + cam.cy, z: p.z }
+    let q = cam.project_f64(p);
+    Screen { u: q.x, v: q.y, z: p.z }
 }
 
 fn cover(scene: &RasterScene, include: impl Fn(&RasterMesh) -> bool) -> Coverage {
@@ -728,8 +729,8 @@ mod tests {
         let out = rasterize(&scene);
         let facing = DVec3::new(0.5, 0.25, -1.0).normalize();
         for (k, &d) in out.depth_m.iter().enumerate() {
-            let (i, j) = ((k % 64) as f64, (k / 64) as f64);
-            let (a, b) = ((i + 0.5 - cam.cx) / cam.fx, (j + 0.5 - cam.cy) / cam.fy);
+            let ray = cam.ray_through(pixel_centre(k as u32 % 64, k as u32 / 64));
+            let (a, b) = (ray.x, ray.y);
             let z = 2.0 / (1.0 - 0.5 * a - 0.25 * b);
             assert_eq!(out.id[k], 3, "pixel {k} covered");
             assert!((f64::from(d) - z).abs() <= 1e-5 * z, "pixel {k}: depth {d}, plane {z}");
@@ -801,10 +802,10 @@ mod tests {
 
     /// Where the ray through the centre of pixel `(i, j)` meets the floor `y = floor_y`: `(x, z)`.
     fn floor_hit(cam: &CameraIntrinsics, i: usize, j: usize, floor_y: f64) -> Option<(f64, f64)> {
-        let b = (j as f64 + 0.5 - cam.cy) / cam.fy;
-        (b > 0.0).then(|| {
-            let z = floor_y / b;
-            ((i as f64 + 0.5 - cam.cx) / cam.fx * z, z)
+        let ray = cam.ray_through(pixel_centre(i as u32, j as u32));
+        (ray.y > 0.0).then(|| {
+            let z = floor_y / ray.y;
+            (ray.x * z, z)
         })
     }
 
