@@ -2,13 +2,16 @@
 //! refinement, Eq. 2–5), on the CPU, in f64, with analytic gradients.
 //!
 //! - [`adam`]: a plain, deterministic Adam optimiser over a flat parameter vector.
-//! - [`soft_silhouette`]: the mask-centred crop camera, target-mask resampling, and a soft
-//!   (SoftRas-style) silhouette and contour of a camera-space triangle mesh with its backward pass
-//!   to the vertices.
+//! - [`crop`]: the mask-centred crop camera (a [`crate::camera::CameraIntrinsics`] in crop
+//!   pixels), the target's continuous pixel box, and target-mask resampling.
+//! - [`soft_silhouette`]: a soft (SoftRas-style) silhouette and contour of a camera-space triangle
+//!   mesh in the crop camera, with its backward pass to the vertices; its pixel kernels in `f32` or
+//!   `f64`.
 //! - [`object_fit`]: the object transform `V_o = s R(q) Ṽ + t` and its derivatives, the losses
 //!   (barriers, symmetric silhouette, contour), and [`object_fit::fit_object`], the 300-iteration
 //!   refinement that keeps the best iterate.
 
 pub mod adam;
+pub mod crop;
 pub mod object_fit;
 pub mod soft_silhouette;

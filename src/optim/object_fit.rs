@@ -49,12 +49,11 @@
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
 use super::adam::Adam;
-use super::soft_silhouette::{
-    CropCamera, PixelBox, Real, SoftRasterError, SoftRasterParams, SoftRasterizer, resample_mask,
-};
+use super::crop::{CropCamera, PixelBox, resample_mask};
+use super::soft_silhouette::{Real, SoftRasterError, SoftRasterParams, SoftRasterizer};
 use crate::body::so3;
+use crate::camera::CameraIntrinsics;
 use crate::geometry::{MeshError, TriMesh};
-use crate::io::manifest::CameraIntrinsics;
 use crate::raster::Mask;
 
 /// Why the object fit could not run (no input makes it panic or return NaN).
@@ -204,11 +203,8 @@ impl CropTarget {
         if silhouette_sum.is_nan() || silhouette_sum <= 0.0 || !binary.iter().any(|&b| b) {
             return Err(FitError::EmptyMask);
         }
-        let to_crop = |x: f64, y: f64| {
-            let k = DVec2::new(crop.fx / camera.fx, crop.fy / camera.fy);
-            DVec2::new((x - camera.cx) * k.x + crop.cx, (y - camera.cy) * k.y + crop.cy)
-        };
-        let (lo, hi) = (to_crop(full_box.x0, full_box.y0), to_crop(full_box.x1, full_box.y1));
+        let lo = crop.from_full(camera, DVec2::new(full_box.x0, full_box.y0));
+        let hi = crop.from_full(camera, DVec2::new(full_box.x1, full_box.y1));
         let target_box = PixelBox { x0: lo.x, y0: lo.y, x1: hi.x, y1: hi.y };
         let (w, h) = (size as usize, size as usize);
         let mut contour = Vec::new();
