@@ -79,17 +79,25 @@ pub fn reprojection_loss_and_grad(
     (loss, grad.rotations[0])
 }
 
-#[expect(clippy::too_many_arguments, reason = "the fit's inputs and its schedule")]
+/// What a rotation fit moves and where to: `joint` turns so that the skinned `points` project onto
+/// `targets` (pixels, with weights).
+struct RotationFit<'a> {
+    joint: usize,
+    points: &'a [SkinnedPoint],
+    targets: &'a [(Vec2, f32)],
+}
+
+/// Adam on the rotation of `fit.joint` for `iterations` steps of rate `lr`, keeping the best
+/// iterate; the loss before and at the best iterate.
 fn fit_rotation(
     model: &BodyModel,
     pose: &mut BodyPose,
     camera: &CameraIntrinsics,
-    joint: usize,
-    points: &[SkinnedPoint],
-    targets: &[(Vec2, f32)],
+    fit: &RotationFit<'_>,
     iterations: u32,
     lr: f64,
 ) -> [f64; 2] {
+    let RotationFit { joint, points, targets } = *fit;
     let mut theta: Vec<f64> = pose.rotations[joint].to_array().map(f64::from).to_vec();
     let mut adam = Adam::new(3, lr);
     let mut first = None;
@@ -209,17 +217,11 @@ pub fn assemble_hands(
             .collect();
         let elbow = model.joint(Joint::Elbow(side));
         let wrist = model.joint(Joint::Wrist(side));
-        let wrist_error_px = fit_rotation(
-            model,
-            &mut pose,
-            camera,
-            elbow,
-            &[SkinnedPoint::Joint(wrist)],
-            &[(kps[0].0, 1.0)],
-            config.elbow_iterations,
-            config.elbow_lr,
-        )
-        .map(f64::sqrt);
+        let elbow_fit =
+            RotationFit { joint: elbow, points: &[SkinnedPoint::Joint(wrist)], targets: &[(kps[0].0, 1.0)] };
+        let wrist_error_px =
+            fit_rotation(model, &mut pose, camera, &elbow_fit, config.elbow_iterations, config.elbow_lr)
+                .map(f64::sqrt);
         let to_vec3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
         let hand_pose: [Vec3; 15] = std::array::from_fn(|i| to_vec3(entry.mano.hand_pose[i]));
         model.apply_mano(&mut pose, side, to_vec3(entry.mano.global_orient), &hand_pose);
@@ -227,16 +229,9 @@ pub fn assemble_hands(
         let points: Vec<SkinnedPoint> = FINGER_JOINT_KEYPOINTS.iter().map(|&i| all[i]).collect();
         let targets: Vec<(Vec2, f32)> = FINGER_JOINT_KEYPOINTS.iter().map(|&i| kps[i]).collect();
         let total_w: f64 = targets.iter().map(|t| f64::from(t.1)).sum::<f64>().max(1e-9);
-        let finger = fit_rotation(
-            model,
-            &mut pose,
-            camera,
-            wrist,
-            &points,
-            &targets,
-            config.wrist_iterations,
-            config.wrist_lr,
-        );
+        let wrist_fit = RotationFit { joint: wrist, points: &points, targets: &targets };
+        let finger =
+            fit_rotation(model, &mut pose, camera, &wrist_fit, config.wrist_iterations, config.wrist_lr);
         let skel = model.forward(&pose);
         let box_iou = projected_hand_box(model, &skel, camera, side).map_or(0.0, |b| box_iou(entry.bbox, b));
         hands.push(AssembledHand {
