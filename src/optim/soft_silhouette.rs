@@ -31,10 +31,10 @@
 //! there are [`PARALLEL_MIN_FACES`] of them (the factors of `P` commute; each thread keeps its own
 //! copy of `P` or of the vertex gradients, merged after), so results do not depend on timing.
 //!
-//! Kernels (in [`kernel`]): the per-pixel work (squared distance to the nearest of the three
-//! segments, `D̃`, and in the backward pass the gradient sums) is branch-free over chunks of pixels
-//! so that it vectorises, in `f64` or `f32` ([`Real`]); everything else is `f64`. The exponential
-//! is a short polynomial with exponent-bit scaling, accurate to 10⁻¹⁴ in `f64`.
+//! Kernels (in `soft_silhouette/kernel.rs`): the per-pixel work (squared distance to the nearest of
+//! the three segments, `D̃`, and in the backward pass the gradient sums) is branch-free over chunks
+//! of pixels so that it vectorises, in `f64` or `f32` ([`Real`]); everything else is `f64`. The
+//! exponential is a short polynomial with exponent-bit scaling, accurate to 10⁻¹⁴ in `f64`.
 //!
 //! # Soft contour
 //! The soft analogue of the target's contour pixels (mask pixels with a 4-neighbour outside):
