@@ -122,6 +122,46 @@ impl PosedSkeleton {
     pub fn joint_positions(&self) -> Vec<Vec3> {
         self.world_from_joint.iter().map(|a| Vec3::from(a.translation)).collect()
     }
+
+    /// Sets joint `j`'s axis-angle rotation: its local rotation and pose feature, not the
+    /// transforms (see [`Self::update_transforms`]).
+    pub fn set_joint_rotation(&mut self, j: usize, theta: Vec3) {
+        self.axis_angles[j] = theta;
+        let r = so3::exp(theta);
+        self.local_rotations[j] = r;
+        if j >= 1 && self.pose_feature.len() >= 9 * j {
+            let m = Mat3::from(r) - Mat3::IDENTITY;
+            self.pose_feature[9 * (j - 1)..9 * j].copy_from_slice(&m.transpose().to_cols_array());
+        }
+    }
+
+    /// Recomputes the transforms of the joints `dirty` of `model` (ascending, so parents come
+    /// first) from their local rotations exactly as [`BodyModel::forward`] does: after
+    /// [`Self::set_joint_rotation`] on some joints, `dirty` must hold them and every joint below
+    /// them. A root keeps its translation.
+    pub fn update_transforms(&mut self, model: &BodyModel, dirty: &[usize]) {
+        for &j in dirty {
+            let a = match model.parents[j] {
+                Some(p) => {
+                    let parent = self.world_from_joint[p];
+                    Affine3A {
+                        matrix3: parent.matrix3 * self.local_rotations[j],
+                        translation: parent
+                            .transform_point3a(Vec3A::from(self.rest_joints[j] - self.rest_joints[p])),
+                    }
+                }
+                None => Affine3A {
+                    matrix3: self.local_rotations[j],
+                    translation: self.world_from_joint[j].translation,
+                },
+            };
+            self.world_from_joint[j] = a;
+            self.world_from_rest[j] = Affine3A {
+                matrix3: a.matrix3,
+                translation: a.translation - a.matrix3 * Vec3A::from(self.rest_joints[j]),
+            };
+        }
+    }
 }
 
 impl BodyModel {
