@@ -135,17 +135,85 @@ pub struct ScaledSdf {
     pub d_ds: f32,
 }
 
+/// Where the nodes of a regular grid of cubic cells are: node `(i, j, k)` sits at
+/// `origin + cell (i, j, k)` and is stored at index `i + nx (j + ny k)` (x fastest).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridLayout {
+    /// Position of node (0, 0, 0).
+    pub origin: Vec3,
+    /// Edge length of the cubic cells (m).
+    pub cell: f32,
+    /// Nodes along x, y and z (at least 2 each).
+    pub dims: [u32; 3],
+}
+
+impl GridLayout {
+    /// The layout [`SdfGrid::build`] uses for `mesh` (a mesh with vertices): the padded box with
+    /// `options.resolution` cells along its longest axis.
+    fn around(mesh: &TriMesh, options: SdfGridOptions) -> Self {
+        let bounds = mesh.aabb().expect("checked mesh has vertices");
+        let res = options.resolution.max(8);
+        let extent = bounds.extent();
+        let size = extent.max_element().max(1e-6);
+        let padding = if options.padding.is_finite() { options.padding.max(0.0) } else { 0.0 };
+        // At least two cells: pad >= 2 (size + 2 pad) / res  <=>  pad >= 2 size / (res - 4).
+        let pad = (padding * size).max(2.0 * size / (res - 4) as f32);
+        let cell = (size + 2.0 * pad) / res as f32;
+        let mut dims = [0u32; 3];
+        let mut origin = Vec3::ZERO;
+        for a in 0..3 {
+            // The longest axis gets exactly `res` cells; shorter ones what their padded extent needs.
+            let cells = (((extent[a] + 2.0 * pad) / cell) - 1e-3).ceil().max(1.0) as u32;
+            let cells = if extent[a] == extent.max_element() { res } else { cells.min(res) };
+            dims[a] = cells + 1;
+            origin[a] = bounds.center()[a] - 0.5 * cells as f32 * cell;
+        }
+        Self { origin, cell, dims }
+    }
+
+    /// The storage index of node `(i, j, k)`.
+    #[inline]
+    pub fn index(&self, i: u32, j: u32, k: u32) -> usize {
+        let [nx, ny, _] = self.dims.map(|d| d as usize);
+        i as usize + nx * (j as usize + ny * k as usize)
+    }
+
+    /// The position of the node stored at index `n`.
+    #[inline]
+    pub fn node_position(&self, n: usize) -> Vec3 {
+        let [nx, ny, _] = self.dims.map(|d| d as usize);
+        let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
+        self.origin + self.cell * Vec3::new(i as f32, j as f32, k as f32)
+    }
+
+    /// The box spanned by the nodes.
+    pub fn node_box(&self) -> Aabb {
+        let span = Vec3::new((self.dims[0] - 1) as f32, (self.dims[1] - 1) as f32, (self.dims[2] - 1) as f32)
+            * self.cell;
+        Aabb { min: self.origin, max: self.origin + span }
+    }
+
+    /// The cell holding `q` (a point in the box) and the position of `q` in it, in `[0, 1]³`.
+    #[inline]
+    fn locate(&self, q: Vec3) -> ([u32; 3], Vec3) {
+        let u = (q - self.origin) / self.cell;
+        let mut cell = [0u32; 3];
+        let mut t = Vec3::ZERO;
+        for a in 0..3 {
+            let i = (u[a].floor().max(0.0) as u32).min(self.dims[a] - 2);
+            cell[a] = i;
+            t[a] = (u[a] - i as f32).clamp(0.0, 1.0);
+        }
+        (cell, t)
+    }
+}
+
 /// Signed distance to a mesh sampled on a regular grid and interpolated trilinearly: negative
 /// inside. See the module docs for how it is built and how accurate it is.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SdfGrid {
-    /// Position of node (0, 0, 0).
-    origin: Vec3,
-    /// Edge length of the cubic cells (m).
-    cell: f32,
-    /// Nodes along x, y and z.
-    dims: [u32; 3],
-    /// Node values, x fastest: index `i + nx (j + ny k)`.
+    layout: GridLayout,
+    /// Node values in [`GridLayout::index`] order.
     values: Vec<f32>,
     /// When the grid serves a rigidly moved copy of the mesh it was built for: `grid_from_world`
     /// (queries are mapped into the grid's frame) and the rotation `world_from_grid` (gradients
@@ -166,21 +234,20 @@ impl SdfGrid {
         threads: usize,
     ) -> Result<Self, MeshError> {
         mesh.sanity_check()?;
-        let (origin, cell, dims) = layout(mesh, options);
+        let layout = GridLayout::around(mesh, options);
         let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
-        let (mut values, errors) = unsigned_distances(&bvh, origin, cell, dims, threads.max(1));
+        let (mut values, errors) = unsigned_distances(&bvh, &layout, threads.max(1));
         let inside = if is_closed(mesh) {
-            inside_closed(&bvh, &values, &errors, origin, cell, dims, threads)
+            inside_closed(&bvh, &values, &errors, &layout, threads)
         } else {
             let capped = mesh.capped();
             if is_closed(&capped) {
-                inside_open(mesh, &capped, &bvh, &values, &errors, origin, cell, dims, threads)
+                inside_open(mesh, &capped, &bvh, &values, &errors, &layout, threads)
             } else {
                 // Not even closed by capping (inconsistent orientation, non-manifold rims): a
                 // winding number at every node.
                 let wn = WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA);
-                let points: Vec<Vec3> =
-                    (0..values.len()).map(|n| node_position(origin, cell, dims, n)).collect();
+                let points: Vec<Vec3> = (0..values.len()).map(|n| layout.node_position(n)).collect();
                 wn.query_many_with_threads(&points, threads).into_iter().map(|w| w > 0.5).collect()
             }
         };
@@ -189,13 +256,13 @@ impl SdfGrid {
                 *v = -*v;
             }
         }
-        Ok(Self { origin, cell, dims, values, frame: None })
+        Ok(Self { layout, values, frame: None })
     }
 
     /// The grid of the same mesh moved by the rigid motion `world_from_mesh` (a rotation and a
-    /// translation): signed distance is unchanged by rigid motions, so the values are reused and
-    /// only queries are mapped. `None` when the motion scales, shears or mirrors (beyond 1e-4).
-    /// Costs a copy of the values (1 MB at 64³), not a rebuild.
+    /// translation): signed distance is unchanged by rigid motions, so the values and their
+    /// [`GridLayout`] are reused and only queries are mapped. `None` when the motion scales,
+    /// shears or mirrors (beyond 1e-4). Costs a copy of the values (1 MB at 64³), not a rebuild.
     pub fn moved_by(&self, world_from_mesh: &Affine3A) -> Option<Self> {
         let r = world_from_mesh.matrix3;
         let gram = r.transpose() * r;
@@ -211,16 +278,9 @@ impl SdfGrid {
         Some(Self { frame: Some((grid_from_world, world_from_grid)), ..self.clone() })
     }
 
-    /// The box spanned by the grid nodes, in the grid's own frame.
-    fn node_box(&self) -> Aabb {
-        let span = Vec3::new((self.dims[0] - 1) as f32, (self.dims[1] - 1) as f32, (self.dims[2] - 1) as f32)
-            * self.cell;
-        Aabb { min: self.origin, max: self.origin + span }
-    }
-
     /// The box spanned by the grid nodes (for a moved grid, the box around the moved nodes).
     pub fn bounds(&self) -> Aabb {
-        let b = self.node_box();
+        let b = self.layout.node_box();
         match self.frame {
             None => b,
             Some((grid_from_world, _)) => {
@@ -247,14 +307,19 @@ impl SdfGrid {
         }
     }
 
+    /// Where the nodes are, in the grid's own frame (the frame of the mesh it was built for).
+    pub fn layout(&self) -> &GridLayout {
+        &self.layout
+    }
+
     /// Nodes along x, y and z.
     pub fn dims(&self) -> [u32; 3] {
-        self.dims
+        self.layout.dims
     }
 
     /// Edge length of the cubic cells (m).
     pub fn cell_size(&self) -> f32 {
-        self.cell
+        self.layout.cell
     }
 
     /// Node values, x fastest: node `(i, j, k)` is at `i + nx (j + ny k)` and sits at
@@ -265,17 +330,47 @@ impl SdfGrid {
 
     /// The value stored at node `(i, j, k)`.
     pub fn node_value(&self, i: u32, j: u32, k: u32) -> f32 {
-        let [nx, ny, _] = self.dims;
-        self.values[(i + nx * (j + ny * k)) as usize]
+        self.values[self.layout.index(i, j, k)]
+    }
+
+    /// A Lipschitz constant of [`Self::value`] (and so of every scaled `S_s`) over all of space:
+    /// inside the box the trilinear interpolant's gradient has components bounded by the largest
+    /// node difference along each axis over a cell; outside, the distance to the box
+    /// (1-Lipschitz) is added. A moved grid has the same constant (its frame is rigid). Never
+    /// below 2; infinite when a node value is not finite.
+    pub fn lipschitz_bound(&self) -> f32 {
+        let [nx, ny, nz] = self.layout.dims.map(|d| d as usize);
+        let v = &self.values;
+        let mut m = [0f32; 3];
+        for k in 0..nz {
+            for j in 0..ny {
+                for i in 0..nx {
+                    let n = i + nx * (j + ny * k);
+                    let c = v[n];
+                    if i + 1 < nx {
+                        m[0] = m[0].max((v[n + 1] - c).abs());
+                    }
+                    if j + 1 < ny {
+                        m[1] = m[1].max((v[n + nx] - c).abs());
+                    }
+                    if k + 1 < nz {
+                        m[2] = m[2].max((v[n + nx * ny] - c).abs());
+                    }
+                }
+            }
+        }
+        let inside = Vec3::from_array(m).length() / self.layout.cell;
+        // Never below the true SDF's 1 (√3 for a sampled one) plus the outside term, and finite.
+        if inside.is_finite() { inside.max(1.0) * 1.01 + 1.0 } else { f32::INFINITY }
     }
 
     /// The signed distance at `p`: trilinear inside the grid box; outside, the value at the
     /// clamped point plus the distance to the box.
     pub fn value(&self, p: Vec3) -> f32 {
         let p = self.to_grid(p);
-        let b = self.node_box();
+        let b = self.layout.node_box();
         let q = p.clamp(b.min, b.max);
-        let (cell, t) = self.locate(q);
+        let (cell, t) = self.layout.locate(q);
         let c = self.corners(cell);
         let x00 = c[0] + t.x * (c[1] - c[0]);
         let x10 = c[2] + t.x * (c[3] - c[2]);
@@ -301,9 +396,9 @@ impl SdfGrid {
 
     /// [`Self::value_and_gradient`] of a point in the grid's own frame.
     fn value_and_gradient_in_grid(&self, p: Vec3) -> (f32, Vec3) {
-        let b = self.node_box();
+        let b = self.layout.node_box();
         let q = p.clamp(b.min, b.max);
-        let (cell, t) = self.locate(q);
+        let (cell, t) = self.layout.locate(q);
         let c = self.corners(cell);
         let (u, v, w) = (t.x, t.y, t.z);
         let x00 = c[0] + u * (c[1] - c[0]);
@@ -319,7 +414,7 @@ impl SdfGrid {
         let du = dx0 + w * (dx1 - dx0);
         let dv = (x10 - x00) + w * ((x11 - x01) - (x10 - x00));
         let dw = y1 - y0;
-        let grad = Vec3::new(du, dv, dw) / self.cell;
+        let grad = Vec3::new(du, dv, dw) / self.layout.cell;
         if q == p {
             return (value, grad);
         }
@@ -345,25 +440,11 @@ impl SdfGrid {
         ScaledSdf { value: s * v, grad_p: g, d_ds: v - g.dot(q) }
     }
 
-    /// The cell holding `q` (a point in the box) and the position of `q` in it, in `[0, 1]³`.
-    #[inline]
-    fn locate(&self, q: Vec3) -> ([u32; 3], Vec3) {
-        let u = (q - self.origin) / self.cell;
-        let mut cell = [0u32; 3];
-        let mut t = Vec3::ZERO;
-        for a in 0..3 {
-            let i = (u[a].floor().max(0.0) as u32).min(self.dims[a] - 2);
-            cell[a] = i;
-            t[a] = (u[a] - i as f32).clamp(0.0, 1.0);
-        }
-        (cell, t)
-    }
-
     /// The values at the eight corners of `cell`, x fastest then y then z.
     #[inline]
     fn corners(&self, [i, j, k]: [u32; 3]) -> [f32; 8] {
-        let [nx, ny, _] = self.dims.map(|d| d as usize);
-        let base = i as usize + nx * (j as usize + ny * k as usize);
+        let [nx, ny, _] = self.layout.dims.map(|d| d as usize);
+        let base = self.layout.index(i, j, k);
         let (dy, dz) = (nx, nx * ny);
         let v = &self.values;
         [
@@ -377,35 +458,6 @@ impl SdfGrid {
             v[base + dz + dy + 1],
         ]
     }
-}
-
-/// Grid origin, cell size and node counts for `mesh`.
-fn layout(mesh: &TriMesh, options: SdfGridOptions) -> (Vec3, f32, [u32; 3]) {
-    let bounds = mesh.aabb().expect("checked mesh has vertices");
-    let res = options.resolution.max(8);
-    let extent = bounds.extent();
-    let size = extent.max_element().max(1e-6);
-    let padding = if options.padding.is_finite() { options.padding.max(0.0) } else { 0.0 };
-    // At least two cells: pad >= 2 (size + 2 pad) / res  <=>  pad >= 2 size / (res - 4).
-    let pad = (padding * size).max(2.0 * size / (res - 4) as f32);
-    let cell = (size + 2.0 * pad) / res as f32;
-    let mut dims = [0u32; 3];
-    let mut origin = Vec3::ZERO;
-    for a in 0..3 {
-        // The longest axis gets exactly `res` cells; shorter ones what their padded extent needs.
-        let cells = (((extent[a] + 2.0 * pad) / cell) - 1e-3).ceil().max(1.0) as u32;
-        let cells = if extent[a] == extent.max_element() { res } else { cells.min(res) };
-        dims[a] = cells + 1;
-        origin[a] = bounds.center()[a] - 0.5 * cells as f32 * cell;
-    }
-    (origin, cell, dims)
-}
-
-#[inline]
-fn node_position(origin: Vec3, cell: f32, [nx, ny, _]: [u32; 3], n: usize) -> Vec3 {
-    let (nx, ny) = (nx as usize, ny as usize);
-    let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
-    origin + cell * Vec3::new(i as f32, j as f32, k as f32)
 }
 
 /// Levels of the coarse-to-fine distance pass above the finest (see [`unsigned_distances`]).
@@ -437,14 +489,8 @@ const BAND_CELLS: f32 = 3.0;
 /// stretch for its closest triangle, so its minimum is exact. Returns per node the squared
 /// distance (or `band²` when farther) and the closest slot. Threads split the z range, and every
 /// node sees the triangles in slot order, so the result does not depend on the thread count.
-fn band_distances(
-    bvh: &Bvh,
-    origin: Vec3,
-    cell: f32,
-    dims: [u32; 3],
-    band: f32,
-    threads: usize,
-) -> (Vec<f32>, Vec<u32>) {
+fn band_distances(bvh: &Bvh, layout: &GridLayout, band: f32, threads: usize) -> (Vec<f32>, Vec<u32>) {
+    let GridLayout { origin, cell, dims } = *layout;
     let [nx, ny, nz] = dims.map(|d| d as usize);
     let mut d2 = vec![band * band; nx * ny * nz];
     let mut slot = vec![u32::MAX; nx * ny * nz];
@@ -550,16 +596,11 @@ fn band_distances(
 /// last pass, which nothing depends on, within [`CERTIFY_TOLERANCE`]); the slack is carried in
 /// the error bound. Within a pass, nodes depend only on earlier passes. They are processed in z
 /// slices over `threads`, so the result does not depend on the thread count.
-fn unsigned_distances(
-    bvh: &Bvh,
-    origin: Vec3,
-    cell: f32,
-    dims: [u32; 3],
-    threads: usize,
-) -> (Vec<f32>, Vec<f32>) {
+fn unsigned_distances(bvh: &Bvh, layout: &GridLayout, threads: usize) -> (Vec<f32>, Vec<f32>) {
+    let GridLayout { origin, cell, dims } = *layout;
     let [nx, ny, nz] = dims.map(|d| d as usize);
     let band = BAND_CELLS * cell;
-    let (band_d2, band_slot) = band_distances(bvh, origin, cell, dims, band, threads);
+    let (band_d2, band_slot) = band_distances(bvh, layout, band, threads);
     let unknown = NodeDistance { d: f32::NAN, slot: u32::MAX, err: 0.0 };
     let mut nodes: Vec<NodeDistance> = band_d2
         .iter()
@@ -607,7 +648,7 @@ fn unsigned_distances(
                         prev = Some(node.slot);
                         node
                     } else {
-                        certify(bvh, done, p, [i, j, k], split, step, cell, dims, tolerance, search)
+                        certify(bvh, done, p, [i, j, k], split, step, layout, tolerance, search)
                     };
                     out.push((index, node));
                 }
@@ -647,11 +688,11 @@ fn certify(
     ijk: [usize; 3],
     split: [bool; 3],
     step: usize,
-    cell: f32,
-    dims: [u32; 3],
+    layout: &GridLayout,
     tolerance: f32,
     search: Search,
 ) -> NodeDistance {
+    let GridLayout { cell, dims, .. } = *layout;
     let [nx, ny, _] = dims.map(|d| d as usize);
     let axes: Vec<usize> = (0..3).filter(|&a| split[a]).collect();
     if axes.iter().any(|&a| ijk[a] + step >= dims[a] as usize) {
@@ -788,7 +829,8 @@ fn is_closed(mesh: &TriMesh) -> bool {
 /// Components of nodes joined by overlapping surface-free balls (see the module docs): for
 /// every node its component's root, and for every root its node with the largest radius.
 /// `radius` holds lower bounds of each node's distance to the surface.
-fn components(radius: &[f32], cell: f32, dims: [u32; 3]) -> (Vec<u32>, Vec<(u32, u32)>) {
+fn components(radius: &[f32], layout: &GridLayout) -> (Vec<u32>, Vec<(u32, u32)>) {
+    let GridLayout { cell, dims, .. } = *layout;
     let [nx, ny, nz] = dims.map(|d| d as usize);
     let n = radius.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
@@ -841,19 +883,10 @@ fn components(radius: &[f32], cell: f32, dims: [u32; 3]) -> (Vec<u32>, Vec<(u32,
 }
 
 /// Inside flags for a closed mesh: one winding number per component, at its representative.
-fn inside_closed(
-    bvh: &Bvh,
-    dist: &[f32],
-    err: &[f32],
-    origin: Vec3,
-    cell: f32,
-    dims: [u32; 3],
-    threads: usize,
-) -> Vec<bool> {
+fn inside_closed(bvh: &Bvh, dist: &[f32], err: &[f32], layout: &GridLayout, threads: usize) -> Vec<bool> {
     let radius: Vec<f32> = dist.iter().zip(err).map(|(d, e)| d - e).collect();
-    let (root_of, reps) = components(&radius, cell, dims);
-    let points: Vec<Vec3> =
-        reps.iter().map(|&(_, r)| node_position(origin, cell, dims, r as usize)).collect();
+    let (root_of, reps) = components(&radius, layout);
+    let points: Vec<Vec3> = reps.iter().map(|&(_, r)| layout.node_position(r as usize)).collect();
     let wn = WindingNumber::from_bvh(bvh, WindingNumber::DEFAULT_BETA);
     let w = wn.query_many_with_threads(&points, threads);
     let mut inside_root = vec![false; dist.len()];
@@ -873,18 +906,16 @@ fn inside_closed(
 /// bounds sum to less than one half, `|w_cap| < 1/2`, so `w > 1/2` exactly when `w_capped ≥ 1`.
 /// Elsewhere, near a hole, `w_cap` is evaluated. Nodes in components that hug the surface (no
 /// ball as large as a cell) take the open mesh's winding number directly.
-#[allow(clippy::too_many_arguments)]
 fn inside_open(
     mesh: &TriMesh,
     capped: &TriMesh,
     bvh: &Bvh,
     dist: &[f32],
     err: &[f32],
-    origin: Vec3,
-    cell: f32,
-    dims: [u32; 3],
+    layout: &GridLayout,
     threads: usize,
 ) -> Vec<bool> {
+    let cell = layout.cell;
     let n = dist.len();
     let caps = &capped.triangles[mesh.num_triangles()..];
     // Bounding spheres of the cap triangles, and of each loop's fan (about its apex, the third
@@ -908,7 +939,7 @@ fn inside_open(
             None => loops.push((apex, reach)),
         }
     }
-    let position = |a: usize| node_position(origin, cell, dims, a);
+    let position = |a: usize| layout.node_position(a);
     let radius: Vec<f32> = (0..n)
         .map(|a| {
             let p = position(a);
@@ -916,7 +947,7 @@ fn inside_open(
             (dist[a] - err[a]).min(to_caps.max(0.0))
         })
         .collect();
-    let (root_of, reps) = components(&radius, cell, dims);
+    let (root_of, reps) = components(&radius, layout);
     // Components with a real ball: the capped winding number (an integer) at the representative.
     let big: Vec<(u32, u32)> = reps.iter().copied().filter(|&(_, r)| radius[r as usize] >= cell).collect();
     let wn_capped = WindingNumber::new(capped);
@@ -1015,7 +1046,7 @@ mod tests {
         let bvh = MeshBvh::new(&sphere).unwrap();
         let mut excess = 0.0_f32;
         for n in 0..g.values().len() {
-            let p = node_position(g.origin, g.cell, g.dims, n);
+            let p = g.layout.node_position(n);
             let d = bvh.closest_point(p).distance;
             let v = g.values()[n];
             // The inscribed icosphere lies within 1.5e-5 below the sphere.
@@ -1221,10 +1252,10 @@ mod tests {
             let exact = MeshSdf::new(&mesh).unwrap();
             let mut flips = 0;
             for (n, &v) in g.values().iter().enumerate() {
-                let p = node_position(g.origin, g.cell, g.dims, n);
+                let p = g.layout.node_position(n);
                 let e = exact.query(p);
                 let d = e.closest.distance;
-                let tol = CERTIFY_TOLERANCE * g.cell + 1e-6;
+                let tol = CERTIFY_TOLERANCE * g.layout.cell + 1e-6;
                 assert!(v.abs() >= d - 1e-6 && v.abs() <= d + tol, "{name}: node {p}: {v} vs {e:?}");
                 if (v < 0.0) != (e.distance < 0.0) && e.closest.distance > 1e-6 {
                     flips += 1;
