@@ -88,6 +88,9 @@ pub const SMPLH_PARENTS: [i8; NUM_SMPLH_JOINTS] = [
 pub const MANO_TO_OPENPOSE: [usize; NUM_HAND_KEYPOINTS] =
     [0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20];
 
+/// OpenPose indices of the 15 finger joints (the wrist and the five tips left out).
+pub const FINGER_JOINT_KEYPOINTS: [usize; 15] = [1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 14, 15, 17, 18, 19];
+
 /// Left or right, from the person's own point of view.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -22,8 +22,7 @@ use crate::body::{BodyModel, BodyPose, Joint, PosedSkeleton, Side, SkinnedPoint}
 use crate::io::manifest::{CameraIntrinsics, HandEntry, HandSide};
 use crate::optim::adam::Adam;
 
-/// OpenPose indices of the 15 finger joints (the wrist and the five tips left out).
-pub const FINGER_JOINT_KEYPOINTS: [usize; 15] = [1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 14, 15, 17, 18, 19];
+pub use crate::body::layout::FINGER_JOINT_KEYPOINTS;
 
 /// One assembled hand.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]

@@ -27,7 +27,7 @@ pub use evaluate::{MetricsOutput, SceneState, Truth, bundle_truth, score_result}
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
 pub use pairs::{HandPairs, PairsOutput, palmar_pairs};
 pub use pose::{PoseOutput, PoseSource, initial_pose};
-pub use refine::{LossCurves, LossTerms, RefineHand, RefineOutput, RefinedHand, refine_grasp};
+pub use refine::{LossCurves, LossTerms, RefineHand, RefineInputs, RefineOutput, RefinedHand, refine_grasp};
 pub use run::{Overrides, PipelineRun, Progress, StageRecord, run_pipeline, run_stages};
 pub use scale::{ScaleOutput, metric_scale};
 pub use seat::{SeatOutput, seat_object};

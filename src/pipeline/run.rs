@@ -19,7 +19,7 @@ use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
-use super::refine::{RefineHand, RefineOutput, refine_grasp_scaled};
+use super::refine::{RefineHand, RefineInputs, RefineOutput, refine_grasp};
 use super::scale::{ScaleOutput, metric_scale};
 use super::seat::{SeatOutput, seat_object};
 use super::silhouette::{SilhouetteOutput, refine_silhouette};
@@ -426,14 +426,16 @@ pub fn run_stages(
                 let mut hands: Vec<RefineHand> =
                     pairs.hands.iter().map(|h| refine_hand(&bundle.manifest.hands[h.entry], h)).collect();
                 gate_pairs(&mut hands, model, &pose, &seat.seated, config, &mut warnings);
-                let out = refine_grasp_scaled(
-                    model,
-                    &pose,
-                    &camera,
-                    &seat.seated,
-                    &sdf,
-                    seat.n,
-                    &hands,
+                let out = refine_grasp(
+                    &RefineInputs {
+                        model,
+                        pose: &pose,
+                        camera: &camera,
+                        object: &seat.seated,
+                        sdf: &sdf,
+                        sdf_scale: seat.n,
+                        hands: &hands,
+                    },
                     &config.refine,
                     &mut warnings,
                 )?;

@@ -1,0 +1,414 @@
+//! Contact-aware joint refinement of a grasp (the paper's Eq. 7–11; supplement S2.6, Eq. S5).
+//!
+//! Refines, for every contacting hand `g`, the shoulder, elbow and wrist rotations and the 15
+//! finger rotations, together with one bounded object scalar `s_o` that multiplies the
+//! camera-space object (`V_o' = s_o V_o`, which keeps every projected object point). The trunk and
+//! the object orientation stay fixed.
+//!
+//! # The objective
+//! `L = w_kp L_kp + w_pen L_pen + w_reg L_reg + w_cont L_cont` (Eq. 11) with
+//!
+//! - keypoints (Eq. 7) `L_kp = Σ_g [Σ_i c_i ‖Π(J_gi) − p̂_gi‖² / (2 Σ_i c_i) + Σ_a ‖Π(A_ga) −
+//!   Π(A⁰_ga)‖² / 6]` (pixels²): the hand's 15 SMPL-H finger joints against the WiLoR keypoints
+//!   (OpenPose indices [`FINGER_JOINT_KEYPOINTS`], weighted by the keypoint confidences `c_i`; a
+//!   keypoint with a non-finite position or a non-positive confidence is left out), plus the
+//!   projected shoulder, elbow and wrist held at their projections in the stage's starting pose.
+//!   "MSE" is the mean over coordinates, hence the factor 2 (3 joints × 2 for the arm).
+//! - contact (Eq. 8) `L_cont = (1/|H|) Σ_g ℓ_g`, `ℓ_g = (1/|C_g|) Σ_{(i,j)} ‖h_i − s_o o_j‖²` over
+//!   the fixed pairs (the coarse stage averages `‖·‖`, not squared). A hand flagged
+//!   `nearest_surface` (too few pairs) uses its palm vertices instead: `ℓ_g = mean_v [S_{s_o}(v)]₊²`
+//!   (coarse: `[S]₊`). Only the outside part is attracted — inside, the penetration term with its
+//!   compliance margin decides, so the two terms never fight over the 2 mm margin. `|H|` counts
+//!   the hands with a contact term.
+//! - penetration (Eq. 9) `L_pen = Σ_{v ∈ hand regions} [−S_{s_o}(v) − ε]₊²`, `S_s(p) = s S_0(p/s)`
+//!   from the object SDF grid built once by the caller (Eq. S5,
+//!   [`SdfGrid::scaled_value_and_gradient`]).
+//! - regulariser (Eq. 10) `L_reg = Σ_r λ_r/n_r Σ_k [d_rk² + α_r B_r(d_rk)]`, `d` the geodesic angle
+//!   between `R_k` and its value `R⁰_k` at the stage's start, `B(d) = ([d − τ]₊/τ)^p`; groups: each
+//!   arm (shoulder, elbow, wrist; λ 0.5, no barrier) and the fingers of each hand (λ 0.3, τ 3°,
+//!   p 4, α 20). `d` is taken from the quaternion of `R⁰ᵀR` with `atan2` ([`so3::log_f64`]), so
+//!   `d²` is smooth at 0; its gradient is `∇_θ d² = 2 J_l(θ)ᵀ R⁰ φ`, `φ = log(R⁰ᵀR)`.
+//!
+//! # The schedule
+//! Adam. With one contacting hand: the fine stage only, 500 iterations at lr 3e-3 over both arm
+//! chains' and hands' rotations and `s_o`, weights (kp, pen, reg, cont) = (0.01, 3e3 → 1.5e4 from
+//! iteration 200, 100, 3e4). With two: first the coarse stage (both arm chains only, fingers and
+//! `s_o` frozen, 500 iterations at lr 1e-2, weights (1, 1e4 → 5e4, 100, 1e4), mean pair
+//! distances), then the fine stage from its result. Each stage regularises towards, and anchors
+//! the arm projections at, its own starting pose (for the fine stage after a coarse stage: the
+//! coarse result), so the coarse stage's arm correction is not pulled back.
+//!
+//! `s_o` is parametrised as `s_o = lo + (hi − lo) σ(u)` (σ the logistic function), so it stays
+//! inside `[lo, hi]` without clamping and its gradient never vanishes at a bound; `u` starts where
+//! `s_o = 1` (clamped into the range).
+//!
+//! Each stage keeps its best iterate, the initial one included, judged by the stage's *final*
+//! objective (the late penetration weight): losses before and after the weight switch are
+//! otherwise not comparable, and the kept iterate can never be worse under that objective than
+//! either the start or the last iterate. A non-finite loss or gradient ends the stage with its best
+//! finite iterate, and [`StageFit::stopped`] says why.
+//!
+//! # Gradients and cost
+//! Gradients are analytic: the upstream gradients on posed hand vertices and joints, weighted,
+//! go through one vector–Jacobian product per hand and iteration
+//! ([`BodyModel::pose_vjp_with`]); forward kinematics is updated in place for the arm subtrees
+//! only ([`PosedSkeleton::update_transforms`]) and vertices are skinned for the hand regions and
+//! pair vertices only. A hand vertex's SDF is looked up only when a Lipschitz bound
+//! ([`SdfGrid::lipschitz_bound`]) from its last look-up cannot rule out a depth beyond the margin
+//! (exact: the loss and gradient are those of the full sum). Nothing is allocated inside the
+//! iteration loop.
+//!
+//! # Files
+//! - `problem`: the fixed data of one fit (hands, joints, vertices, targets), the parameter
+//!   vector and the reused workspace.
+//! - `loss`: the evaluation loop and one function per loss term.
+//! - `schedule`: a stage's weights over time and the Adam loop keeping the best iterate.
+//! - `measure`: contact, penetration and reprojection measures per hand.
+//!
+//! [`FINGER_JOINT_KEYPOINTS`]: crate::body::layout::FINGER_JOINT_KEYPOINTS
+//! [`so3::log_f64`]: crate::body::so3::log_f64
+//! [`PosedSkeleton::update_transforms`]: crate::body::PosedSkeleton::update_transforms
+
+mod loss;
+mod measure;
+mod problem;
+mod schedule;
+#[cfg(test)]
+pub(crate) mod tests;
+
+use glam::Vec2;
+
+use self::problem::{Problem, Workspace};
+use self::schedule::Schedule;
+use crate::body::{BodyModel, BodyPose, Side};
+use crate::geometry::{SdfGrid, SurfacePoint, TriMesh};
+use crate::io::manifest::CameraIntrinsics;
+
+/// One contacting hand as the refinement sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefineHand {
+    pub side: Side,
+    /// WiLoR keypoints (pixels, OpenPose order) and their confidences.
+    pub keypoints: [Vec2; 21],
+    pub confidences: [f32; 21],
+    /// (body-model vertex index, point on the object mesh) fixed one-to-one pairs.
+    pub pairs: Vec<(u32, SurfacePoint)>,
+    /// True: too few pairs, use nearest-surface contact over `palm_vertices`.
+    pub nearest_surface: bool,
+    /// Body-model vertex indices of the palm (used when `nearest_surface`).
+    pub palm_vertices: Vec<u32>,
+}
+
+/// The four terms of the objective (unweighted) and a weighted total.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LossTerms {
+    pub total: f64,
+    /// Pixels².
+    pub kp: f64,
+    /// Metres² (coarse stage: metres).
+    pub cont: f64,
+    /// Metres², summed over hand vertices.
+    pub pen: f64,
+    /// Radians² (plus the barrier).
+    pub reg: f64,
+}
+
+/// Per-iteration losses of one stage. Entry `t` is the loss at the parameters after `t` Adam
+/// steps (entry 0 the start); `total` uses the weights of that iteration.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LossCurves {
+    pub total: Vec<f32>,
+    pub kp: Vec<f32>,
+    pub cont: Vec<f32>,
+    pub pen: Vec<f32>,
+    pub reg: Vec<f32>,
+    /// Summaries with `total` under the stage's final weights (the selection objective).
+    pub start: LossTerms,
+    pub end: LossTerms,
+    pub best: LossTerms,
+    /// Entry of the kept iterate.
+    pub best_iteration: usize,
+    /// Adam steps taken.
+    pub steps: u32,
+    /// A non-finite loss or gradient stopped the stage.
+    pub stopped_early: bool,
+}
+
+/// The weights of the four terms in the total (Eq. 11).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossWeights {
+    pub kp: f64,
+    pub cont: f64,
+    pub pen: f64,
+    pub reg: f64,
+}
+
+/// One Adam stage of the fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StageOptions {
+    /// Adam steps (the loss is evaluated once more after the last).
+    pub iterations: u32,
+    pub lr: f64,
+    /// The weights before the penetration switch.
+    pub weights: LossWeights,
+    /// The penetration weight from iteration `penetration_switch` on (0-based).
+    pub late_penetration: f64,
+    pub penetration_switch: u32,
+}
+
+/// The numbers of the fit (defaults: the paper's, supplement S2.6).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GraspFitOptions {
+    /// The fine stage: arms, fingers and `s_o`, squared pair distances.
+    pub fine: StageOptions,
+    /// The coarse stage, run first when two or more hands are refined (and `iterations > 0`):
+    /// arm chains only, plain pair distances.
+    pub coarse: StageOptions,
+    /// The range `[lo, hi]` of `s_o`.
+    pub object_scale: (f64, f64),
+    /// The compliance margin `ε` of the penetration term, mm.
+    pub penetration_epsilon_mm: f64,
+    /// `λ` of the arm groups and of the finger groups of the regulariser.
+    pub reg_arms: f64,
+    pub reg_fingers: f64,
+    /// The finger barrier's threshold `τ` (degrees), power `p` and scale `α`.
+    pub finger_barrier_deg: f64,
+    pub finger_barrier_power: f64,
+    pub finger_barrier_scale: f64,
+}
+
+impl Default for GraspFitOptions {
+    fn default() -> Self {
+        Self {
+            fine: StageOptions {
+                iterations: 500,
+                lr: 3e-3,
+                weights: LossWeights { kp: 0.01, cont: 3e4, pen: 3e3, reg: 100.0 },
+                late_penetration: 1.5e4,
+                penetration_switch: 200,
+            },
+            coarse: StageOptions {
+                iterations: 500,
+                lr: 1e-2,
+                weights: LossWeights { kp: 1.0, cont: 1e4, pen: 1e4, reg: 100.0 },
+                late_penetration: 5e4,
+                penetration_switch: 200,
+            },
+            object_scale: (0.95, 1.05),
+            penetration_epsilon_mm: 2.0,
+            reg_arms: 0.5,
+            reg_fingers: 0.3,
+            finger_barrier_deg: 3.0,
+            finger_barrier_power: 4.0,
+            finger_barrier_scale: 20.0,
+        }
+    }
+}
+
+/// The two stages of the fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FitStage {
+    Coarse,
+    Fine,
+}
+
+impl FitStage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Coarse => "coarse",
+            Self::Fine => "fine",
+        }
+    }
+
+    /// The name of the stage's learning rate in messages (as the pipeline configuration has it).
+    fn lr_name(self) -> &'static str {
+        match self {
+            Self::Coarse => "coarse_lr",
+            Self::Fine => "lr",
+        }
+    }
+}
+
+impl std::fmt::Display for FitStage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Why the fit could not run, or why a stage stopped early ([`StageFit::stopped`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GraspFitError {
+    #[error("the SDF scale must be finite and > 0, got {0}")]
+    BadSdfScale(f64),
+    #[error("object scale range [{lo}, {hi}] must be positive and ordered")]
+    BadObjectScaleRange { lo: f64, hi: f64 },
+    #[error("{} must be positive, got {lr}", .stage.lr_name())]
+    BadLearningRate { stage: FitStage, lr: f64 },
+    #[error("penetration_epsilon_mm must be non-negative, got {0}")]
+    BadPenetrationMargin(f64),
+    #[error("finger_barrier_deg must be positive, got {0}")]
+    BadFingerBarrier(f64),
+    #[error("the input pose is not finite")]
+    PoseNotFinite,
+    #[error("the {} hand is listed twice", .0.name())]
+    HandListedTwice(Side),
+    #[error(
+        "{} hand: pair ({vertex}, object vertices {object_vertices:?}) out of range ({body_vertices} body \
+         vertices, {object_len} object vertices)",
+        .side.name()
+    )]
+    PairOutOfRange {
+        side: Side,
+        vertex: u32,
+        object_vertices: [u32; 3],
+        body_vertices: usize,
+        object_len: usize,
+    },
+    #[error("{} hand: palm vertex {vertex} out of range ({body_vertices} body vertices)", .side.name())]
+    PalmVertexOutOfRange { side: Side, vertex: u32, body_vertices: usize },
+    #[error(
+        "{stage} stage: non-finite loss at iteration {iteration} (kp {}, cont {}, pen {}, reg {})",
+        .terms.kp, .terms.cont, .terms.pen, .terms.reg
+    )]
+    NonFiniteLoss { stage: FitStage, iteration: u32, terms: LossTerms },
+    #[error("{stage} stage: non-finite gradient at iteration {iteration}")]
+    NonFiniteGradient { stage: FitStage, iteration: u32 },
+}
+
+/// What the fit works on.
+#[derive(Clone, Copy, Debug)]
+pub struct GraspFitInputs<'a> {
+    pub model: &'a BodyModel,
+    /// `Θ⁰`, the pose the fit starts from.
+    pub pose: &'a BodyPose,
+    pub camera: &'a CameraIntrinsics,
+    /// The camera-space object the hands' pairs point into.
+    pub object: &'a TriMesh,
+    /// The SDF grid of `object / sdf_scale`: the fit looks it up with the scale `sdf_scale · s_o`
+    /// (Eq. S5), so one grid serves every seating depth.
+    pub sdf: &'a SdfGrid,
+    pub sdf_scale: f64,
+    /// The contacting hands, each side at most once.
+    pub hands: &'a [RefineHand],
+}
+
+/// How a hand's contact term was formed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ContactTerm {
+    /// Its fixed pairs.
+    Pairs,
+    /// Nearest-surface distance of its palm vertices (too few pairs, or none).
+    Surface,
+    /// Neither pairs nor palm vertices: no contact term.
+    None,
+}
+
+/// Contact, penetration and reprojection of one hand at one iterate, measured with the fit's own
+/// SDF grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HandMeasure {
+    /// Mean pair distance `‖h_i − s_o o_j‖` (nearest-surface hands: mean `[S]₊` over the palm), mm.
+    pub contact_mean_mm: f64,
+    /// Deepest and mean depth of the penetrating hand-region vertices, mm, and their number.
+    pub pd_max_mm: f64,
+    pub pd_mean_mm: f64,
+    pub penetrating: usize,
+    /// Confidence-weighted RMS reprojection error of the 15 finger joints, px.
+    pub finger_rms_px: f64,
+}
+
+/// What the fit did to one hand.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandFit {
+    pub side: Side,
+    pub contact: ContactTerm,
+    /// Pairs in the contact term (0 unless [`ContactTerm::Pairs`]).
+    pub pairs: usize,
+    /// At the start of the fit and at its result.
+    pub start: HandMeasure,
+    pub end: HandMeasure,
+    /// Largest rotation of a finger joint and of an arm joint away from the input pose, degrees.
+    pub max_finger_rotation_deg: f64,
+    pub max_arm_rotation_deg: f64,
+}
+
+/// One stage's losses and, when it stopped early, why.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StageFit {
+    pub curves: LossCurves,
+    /// A non-finite loss or gradient ([`GraspFitError::NonFiniteLoss`],
+    /// [`GraspFitError::NonFiniteGradient`]); the stage kept its best finite iterate.
+    pub stopped: Option<GraspFitError>,
+}
+
+/// Result of [`fit_grasp`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GraspFit {
+    /// The input pose with the refined arm and finger rotations.
+    pub pose: BodyPose,
+    /// `s_o`: the refined object is `s_o` times the camera-space input object.
+    pub object_scale: f64,
+    /// The coarse two-arm stage, when it ran.
+    pub coarse: Option<StageFit>,
+    pub fine: StageFit,
+    /// In the order of the input hands.
+    pub hands: Vec<HandFit>,
+}
+
+/// Refines the arms and fingers of `inputs.hands` and the object scale `s_o` (see the module
+/// docs). Without hands the inputs are still checked, and the pose comes back unchanged with
+/// `s_o = 1` (clamped into its range).
+pub fn fit_grasp(inputs: &GraspFitInputs<'_>, options: &GraspFitOptions) -> Result<GraspFit, GraspFitError> {
+    let sdf_scale = inputs.sdf_scale;
+    if !(sdf_scale.is_finite() && sdf_scale > 0.0) {
+        return Err(GraspFitError::BadSdfScale(sdf_scale));
+    }
+    let mut problem = Problem::new(inputs, options)?;
+    let (lo, hi) = options.object_scale;
+    if inputs.hands.is_empty() {
+        return Ok(GraspFit {
+            pose: inputs.pose.clone(),
+            object_scale: 1.0_f64.clamp(lo, hi),
+            coarse: None,
+            fine: StageFit::default(),
+            hands: Vec::new(),
+        });
+    }
+    let pose = inputs.pose;
+    let mut ws = Workspace::new(inputs.model, pose, &problem);
+    let mut params = problem.params_from_pose(pose);
+    let start = problem.measure(&params, &mut ws);
+
+    let coarse = if problem.hands.len() >= 2 && options.coarse.iterations > 0 {
+        problem.set_reference(&params, &mut ws);
+        let schedule = Schedule::coarse(&options.coarse);
+        Some(problem.run_stage(&schedule, &mut params, &mut ws))
+    } else {
+        None
+    };
+    problem.set_reference(&params, &mut ws);
+    let fine = problem.run_stage(&Schedule::fine(&options.fine), &mut params, &mut ws);
+
+    let end = problem.measure(&params, &mut ws);
+    let refined = problem.pose_from_params(pose, &params);
+    let object_scale = problem.scale.value(params[problem.scale_index()]);
+    let hands = problem
+        .hands
+        .iter()
+        .zip(start.into_iter().zip(end))
+        .map(|(hand, (start, end))| {
+            let (max_arm_rotation_deg, max_finger_rotation_deg) =
+                measure::max_rotations_deg(hand, pose, &refined);
+            HandFit {
+                side: hand.side,
+                contact: hand.contact,
+                pairs: hand.pairs.len(),
+                start,
+                end,
+                max_finger_rotation_deg,
+                max_arm_rotation_deg,
+            }
+        })
+        .collect();
+    Ok(GraspFit { pose: refined, object_scale, coarse, fine, hands })
+}

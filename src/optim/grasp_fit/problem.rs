@@ -1,0 +1,384 @@
+//! The fixed data of one grasp fit, its parameter vector and the buffers reused by every
+//! evaluation.
+//!
+//! Parameters: per hand, the axis-angle vectors of its [`JOINTS_PER_HAND`] joints (shoulder,
+//! elbow, wrist, then the 15 finger joints in MANO order), hands in input order; last, the `u` of
+//! the object scale `s_o = lo + (hi − lo) σ(u)` ([`ScaleParam`]).
+
+use glam::{DQuat, DVec3, Vec2, Vec3};
+
+use super::{ContactTerm, FitStage, GraspFitError, GraspFitInputs, GraspFitOptions, RefineHand};
+use crate::body::layout::FINGER_JOINT_KEYPOINTS;
+use crate::body::{BodyModel, BodyPose, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch};
+use crate::geometry::SdfGrid;
+use crate::io::manifest::CameraIntrinsics;
+
+/// Joints refined per hand: shoulder, elbow, wrist, then the 15 finger joints in MANO order.
+pub(super) const JOINTS_PER_HAND: usize = 18;
+/// Parameters per hand (axis-angle of each joint).
+pub(super) const PARAMS_PER_HAND: usize = 3 * JOINTS_PER_HAND;
+/// Arm joints at the front of each hand's joint list.
+pub(super) const ARM_JOINTS: usize = 3;
+/// Keypoint-like points per hand: the 15 finger joints, then shoulder, elbow, wrist.
+pub(super) const POINTS_PER_HAND: usize = 18;
+
+/// The bounded object scale `s = lo + (hi − lo) σ(u)`.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ScaleParam {
+    lo: f64,
+    hi: f64,
+}
+
+impl ScaleParam {
+    pub(super) fn value(self, u: f64) -> f64 {
+        self.lo + (self.hi - self.lo) * sigmoid(u)
+    }
+
+    /// `ds/du`.
+    pub(super) fn derivative(self, u: f64) -> f64 {
+        let s = sigmoid(u);
+        (self.hi - self.lo) * s * (1.0 - s)
+    }
+
+    /// The `u` of scale `s` (clamped into the open range).
+    fn inverse(self, s: f64) -> f64 {
+        let span = self.hi - self.lo;
+        if span <= 0.0 {
+            return 0.0;
+        }
+        let f = ((s - self.lo) / span).clamp(1e-6, 1.0 - 1e-6);
+        (f / (1.0 - f)).ln()
+    }
+}
+
+fn sigmoid(u: f64) -> f64 {
+    1.0 / (1.0 + (-u).exp())
+}
+
+/// One hand's fixed data.
+#[derive(Clone, Debug)]
+pub(super) struct HandProblem {
+    pub(super) side: Side,
+    /// Shoulder, elbow, wrist, 15 finger joints (model indices).
+    pub(super) joints: [usize; JOINTS_PER_HAND],
+    /// Body-model vertices posed each iteration: the hand region, pair and palm vertices.
+    pub(super) vertices: Vec<u32>,
+    /// Positions in `vertices` of the hand region (penetration).
+    pub(super) region: Vec<u32>,
+    /// Pairs: position in `vertices`, unscaled object vertex.
+    pub(super) pairs: Vec<(u32, Vec3)>,
+    /// Positions in `vertices` of the palm (nearest-surface contact).
+    pub(super) palm: Vec<u32>,
+    pub(super) contact: ContactTerm,
+    /// Finger joints (15) then shoulder, elbow, wrist.
+    pub(super) points: [SkinnedPoint; POINTS_PER_HAND],
+    /// WiLoR keypoints for the fingers; the stage's starting projections for the arm.
+    pub(super) targets: [Vec2; POINTS_PER_HAND],
+    /// MSE weights (0 for a keypoint left out).
+    pub(super) point_weights: [f32; POINTS_PER_HAND],
+    /// `R⁰` of each joint (the stage's start).
+    pub(super) reference: [DQuat; JOINTS_PER_HAND],
+}
+
+/// Everything the loss needs, fixed over a run.
+pub(super) struct Problem<'a> {
+    pub(super) model: &'a BodyModel,
+    pub(super) camera: &'a CameraIntrinsics,
+    pub(super) sdf: &'a SdfGrid,
+    /// The grid is of the object divided by this: lookups use the scale `sdf_base · s_o`.
+    pub(super) sdf_base: f32,
+    pub(super) hands: Vec<HandProblem>,
+    /// Joints whose transforms depend on a refined rotation, ascending (parents first).
+    pub(super) dirty: Vec<usize>,
+    pub(super) epsilon: f32,
+    /// A Lipschitz constant of the grid SDF ([`SdfGrid::lipschitz_bound`]), for skipping vertices
+    /// that cannot be deeper than the margin.
+    pub(super) lipschitz: f32,
+    pub(super) scale: ScaleParam,
+    pub(super) reg_arms: f64,
+    pub(super) reg_fingers: f64,
+    pub(super) barrier_tau: f64,
+    pub(super) barrier_power: f64,
+    pub(super) barrier_alpha: f64,
+    pub(super) contact_hands: usize,
+}
+
+/// Reused buffers.
+pub(super) struct Workspace {
+    pub(super) skel: PosedSkeleton,
+    pub(super) posed: Vec<Vec3>,
+    pub(super) d_vertices: Vec<Vec3>,
+    pub(super) active_ids: Vec<u32>,
+    pub(super) active_grads: Vec<Vec3>,
+    pub(super) d_points: [Vec3; POINTS_PER_HAND],
+    pub(super) scratch: VjpScratch,
+    pub(super) vjp: PoseGradient,
+    pub(super) grad: Vec<f64>,
+    /// Per hand and hand-region vertex: the unscaled-object point `q = v / s_o` and `S_0(q)` where
+    /// its SDF was last evaluated (`−∞`: never).
+    pub(super) pen_cache: Vec<Vec<(Vec3, f32)>>,
+}
+
+impl Workspace {
+    pub(super) fn new(model: &BodyModel, pose: &BodyPose, problem: &Problem<'_>) -> Self {
+        let n = problem.hands.iter().map(|h| h.vertices.len()).max().unwrap_or(0);
+        Self {
+            skel: model.forward(pose),
+            posed: Vec::with_capacity(n),
+            d_vertices: Vec::with_capacity(n),
+            active_ids: Vec::with_capacity(n),
+            active_grads: Vec::with_capacity(n),
+            d_points: [Vec3::ZERO; POINTS_PER_HAND],
+            scratch: VjpScratch::default(),
+            vjp: PoseGradient::default(),
+            grad: vec![0.0; problem.num_params()],
+            pen_cache: problem
+                .hands
+                .iter()
+                .map(|h| vec![(Vec3::ZERO, f32::NEG_INFINITY); h.region.len()])
+                .collect(),
+        }
+    }
+}
+
+/// Checks the options and the pose.
+fn check_options(options: &GraspFitOptions, pose: &BodyPose) -> Result<(), GraspFitError> {
+    let (lo, hi) = options.object_scale;
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi) {
+        return Err(GraspFitError::BadObjectScaleRange { lo, hi });
+    }
+    for (stage, lr) in [(FitStage::Fine, options.fine.lr), (FitStage::Coarse, options.coarse.lr)] {
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(GraspFitError::BadLearningRate { stage, lr });
+        }
+    }
+    let eps = options.penetration_epsilon_mm;
+    if !(eps.is_finite() && eps >= 0.0) {
+        return Err(GraspFitError::BadPenetrationMargin(eps));
+    }
+    let tau = options.finger_barrier_deg.to_radians();
+    if !(tau.is_finite() && tau > 0.0) {
+        return Err(GraspFitError::BadFingerBarrier(options.finger_barrier_deg));
+    }
+    if pose.rotations.iter().any(|r| !r.is_finite()) || !pose.translation.is_finite() {
+        return Err(GraspFitError::PoseNotFinite);
+    }
+    Ok(())
+}
+
+/// Checks that `hand`'s pair and palm vertices exist and that its side is not taken by `earlier`.
+fn check_hand(
+    hand: &RefineHand,
+    earlier: &[RefineHand],
+    body_vertices: usize,
+    object_len: usize,
+) -> Result<(), GraspFitError> {
+    let side = hand.side;
+    if earlier.iter().any(|o| o.side == side) {
+        return Err(GraspFitError::HandListedTwice(side));
+    }
+    if let Some(&(vertex, o)) = hand.pairs.iter().find(|&&(v, o)| {
+        v as usize >= body_vertices
+            || o.vertices.iter().any(|&j| j as usize >= object_len)
+            || !o.weights.iter().all(|w| w.is_finite())
+    }) {
+        return Err(GraspFitError::PairOutOfRange {
+            side,
+            vertex,
+            object_vertices: o.vertices,
+            body_vertices,
+            object_len,
+        });
+    }
+    if let Some(&vertex) = hand.palm_vertices.iter().find(|&&v| v as usize >= body_vertices) {
+        return Err(GraspFitError::PalmVertexOutOfRange { side, vertex, body_vertices });
+    }
+    Ok(())
+}
+
+impl<'a> Problem<'a> {
+    pub(super) fn new(inputs: &GraspFitInputs<'a>, options: &GraspFitOptions) -> Result<Self, GraspFitError> {
+        let GraspFitInputs { model, pose, camera, object, sdf, sdf_scale, hands } = *inputs;
+        check_options(options, pose)?;
+        let nv = model.num_vertices();
+        let no = object.positions.len();
+        let mut dirty_flags = vec![false; model.num_joints()];
+        let mut out = Vec::with_capacity(hands.len());
+        for (h, hand) in hands.iter().enumerate() {
+            check_hand(hand, &hands[..h], nv, no)?;
+            let side = hand.side;
+            let hand_joints = model.hand_joints(side);
+            let mut joints = [0usize; JOINTS_PER_HAND];
+            joints[0] = model.joint(Joint::Shoulder(side));
+            joints[1] = model.joint(Joint::Elbow(side));
+            joints[2..].copy_from_slice(&hand_joints);
+            for (j, flag) in dirty_flags.iter_mut().enumerate() {
+                *flag |= model.is_ancestor_or_self(joints[0], j);
+            }
+
+            let contact = if !hand.pairs.is_empty() && !hand.nearest_surface {
+                ContactTerm::Pairs
+            } else if !hand.palm_vertices.is_empty() {
+                ContactTerm::Surface
+            } else if !hand.pairs.is_empty() {
+                ContactTerm::Pairs
+            } else {
+                ContactTerm::None
+            };
+            let region_ids = model.hand_region(side);
+            let mut vertices: Vec<u32> = region_ids.clone();
+            if contact == ContactTerm::Pairs {
+                vertices.extend(hand.pairs.iter().map(|p| p.0));
+            }
+            if contact == ContactTerm::Surface {
+                vertices.extend_from_slice(&hand.palm_vertices);
+            }
+            vertices.sort_unstable();
+            vertices.dedup();
+            let local = |v: u32| vertices.binary_search(&v).expect("vertex listed") as u32;
+            let region: Vec<u32> = region_ids.iter().map(|&v| local(v)).collect();
+            let pairs: Vec<(u32, Vec3)> = if contact == ContactTerm::Pairs {
+                hand.pairs
+                    .iter()
+                    .map(|&(v, o)| (local(v), o.at(&object.positions).expect("checked above")))
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let palm: Vec<u32> = if contact == ContactTerm::Surface {
+                let mut p: Vec<u32> = hand.palm_vertices.iter().map(|&v| local(v)).collect();
+                p.sort_unstable();
+                p.dedup();
+                p
+            } else {
+                Vec::new()
+            };
+
+            let kp_points = model.hand_keypoint_points(side);
+            let mut points = [SkinnedPoint::Joint(joints[0]); POINTS_PER_HAND];
+            let mut targets = [Vec2::ZERO; POINTS_PER_HAND];
+            let mut point_weights = [0f32; POINTS_PER_HAND];
+            let valid = |i: usize| {
+                let c = hand.confidences[i];
+                c.is_finite() && c > 0.0 && hand.keypoints[i].is_finite()
+            };
+            let total_c: f32 =
+                FINGER_JOINT_KEYPOINTS.iter().filter(|&&i| valid(i)).map(|&i| hand.confidences[i]).sum();
+            for (k, &i) in FINGER_JOINT_KEYPOINTS.iter().enumerate() {
+                points[k] = kp_points[i];
+                if valid(i) && total_c > 0.0 {
+                    targets[k] = hand.keypoints[i];
+                    point_weights[k] = hand.confidences[i] / (2.0 * total_c);
+                }
+            }
+            for a in 0..ARM_JOINTS {
+                points[15 + a] = SkinnedPoint::Joint(joints[a]);
+                point_weights[15 + a] = 1.0 / (2.0 * ARM_JOINTS as f32);
+            }
+            out.push(HandProblem {
+                side,
+                joints,
+                vertices,
+                region,
+                pairs,
+                palm,
+                contact,
+                points,
+                targets,
+                point_weights,
+                reference: [DQuat::IDENTITY; JOINTS_PER_HAND],
+            });
+        }
+        let dirty = dirty_flags.iter().enumerate().filter(|(_, d)| **d).map(|(j, _)| j).collect();
+        let contact_hands = out.iter().filter(|h| h.contact != ContactTerm::None).count();
+        let (lo, hi) = options.object_scale;
+        Ok(Self {
+            model,
+            camera,
+            sdf,
+            sdf_base: sdf_scale as f32,
+            hands: out,
+            dirty,
+            epsilon: (options.penetration_epsilon_mm * 1e-3) as f32,
+            lipschitz: sdf.lipschitz_bound(),
+            scale: ScaleParam { lo, hi },
+            reg_arms: options.reg_arms,
+            reg_fingers: options.reg_fingers,
+            barrier_tau: options.finger_barrier_deg.to_radians(),
+            barrier_power: options.finger_barrier_power,
+            barrier_alpha: options.finger_barrier_scale,
+            contact_hands,
+        })
+    }
+
+    pub(super) fn num_params(&self) -> usize {
+        PARAMS_PER_HAND * self.hands.len() + 1
+    }
+
+    pub(super) fn scale_index(&self) -> usize {
+        PARAMS_PER_HAND * self.hands.len()
+    }
+
+    pub(super) fn params_from_pose(&self, pose: &BodyPose) -> Vec<f64> {
+        let mut p = vec![0.0; self.num_params()];
+        for (h, hand) in self.hands.iter().enumerate() {
+            for (k, &j) in hand.joints.iter().enumerate() {
+                let r = pose.rotations.get(j).copied().unwrap_or(Vec3::ZERO);
+                for c in 0..3 {
+                    p[PARAMS_PER_HAND * h + 3 * k + c] = f64::from(r[c]);
+                }
+            }
+        }
+        p[self.scale_index()] = self.scale.inverse(1.0);
+        p
+    }
+
+    pub(super) fn pose_from_params(&self, pose: &BodyPose, params: &[f64]) -> BodyPose {
+        let mut out = pose.clone();
+        for (h, hand) in self.hands.iter().enumerate() {
+            for (k, &j) in hand.joints.iter().enumerate() {
+                out.set_model_joint(j, joint_param(params, h, k));
+            }
+        }
+        out
+    }
+
+    /// Poses `ws.skel` at `params`.
+    pub(super) fn set_skeleton(&self, params: &[f64], ws: &mut Workspace) {
+        for (h, hand) in self.hands.iter().enumerate() {
+            for (k, &j) in hand.joints.iter().enumerate() {
+                ws.skel.set_joint_rotation(j, joint_param(params, h, k));
+            }
+        }
+        ws.skel.update_transforms(self.model, &self.dirty);
+    }
+
+    /// Makes `params` the stage's start: the regularisation reference and the arm anchors.
+    pub(super) fn set_reference(&mut self, params: &[f64], ws: &mut Workspace) {
+        self.set_skeleton(params, ws);
+        for (h, hand) in self.hands.iter_mut().enumerate() {
+            for k in 0..JOINTS_PER_HAND {
+                hand.reference[k] = DQuat::from_scaled_axis(joint_param_f64(params, h, k));
+            }
+            for a in 0..ARM_JOINTS {
+                let p = self.model.point_position(&ws.skel, hand.points[15 + a]);
+                match self.camera.project(p) {
+                    Some(q) => {
+                        hand.targets[15 + a] = q;
+                        hand.point_weights[15 + a] = 1.0 / (2.0 * ARM_JOINTS as f32);
+                    }
+                    None => hand.point_weights[15 + a] = 0.0,
+                }
+            }
+        }
+    }
+}
+
+pub(super) fn joint_param(params: &[f64], h: usize, k: usize) -> Vec3 {
+    joint_param_f64(params, h, k).as_vec3()
+}
+
+pub(super) fn joint_param_f64(params: &[f64], h: usize, k: usize) -> DVec3 {
+    let i = PARAMS_PER_HAND * h + 3 * k;
+    DVec3::new(params[i], params[i + 1], params[i + 2])
+}

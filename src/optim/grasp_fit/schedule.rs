@@ -1,0 +1,114 @@
+//! One stage of the grasp fit: its weights over the iterations, what it may move, and the Adam
+//! loop that keeps the best iterate under the stage's final weights.
+
+use super::problem::{ARM_JOINTS, PARAMS_PER_HAND, Problem, Workspace};
+use super::{FitStage, GraspFitError, LossCurves, LossTerms, LossWeights, StageFit, StageOptions};
+use crate::optim::adam::Adam;
+
+/// One stage's schedule.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Schedule {
+    pub(super) stage: FitStage,
+    pub(super) options: StageOptions,
+    /// Squared pair distances (fine) or plain ones (coarse).
+    pub(super) squared: bool,
+    pub(super) fingers: bool,
+    pub(super) scale: bool,
+}
+
+impl Schedule {
+    /// Arms, fingers and `s_o`, squared pair distances.
+    pub(super) fn fine(options: &StageOptions) -> Self {
+        Self { stage: FitStage::Fine, options: *options, squared: true, fingers: true, scale: true }
+    }
+
+    /// Arm chains only, plain pair distances.
+    pub(super) fn coarse(options: &StageOptions) -> Self {
+        Self { stage: FitStage::Coarse, options: *options, squared: false, fingers: false, scale: false }
+    }
+
+    /// The weights at iteration `t` (0-based: the paper's iterations 1–200 are `t < 200`).
+    pub(super) fn weights(&self, t: u32) -> LossWeights {
+        if t < self.options.penetration_switch { self.options.weights } else { self.final_weights() }
+    }
+
+    pub(super) fn final_weights(&self) -> LossWeights {
+        LossWeights { pen: self.options.late_penetration, ..self.options.weights }
+    }
+}
+
+impl Problem<'_> {
+    /// Runs one stage from `params`, leaving its best iterate in `params`.
+    pub(super) fn run_stage(&self, schedule: &Schedule, params: &mut [f64], ws: &mut Workspace) -> StageFit {
+        let n = params.len();
+        let iterations = schedule.options.iterations;
+        let cap = iterations as usize + 1;
+        let mut curves = LossCurves {
+            total: Vec::with_capacity(cap),
+            kp: Vec::with_capacity(cap),
+            cont: Vec::with_capacity(cap),
+            pen: Vec::with_capacity(cap),
+            reg: Vec::with_capacity(cap),
+            ..LossCurves::default()
+        };
+        let mut stopped = None;
+        let mut adam = Adam::new(n, schedule.options.lr);
+        let mut best = params.to_vec();
+        let mut best_value = f64::INFINITY;
+        let final_w = schedule.final_weights();
+        let scale_index = self.scale_index();
+        let frozen = |i: usize| {
+            if i == scale_index {
+                !schedule.scale
+            } else {
+                !schedule.fingers && (i % PARAMS_PER_HAND) >= 3 * ARM_JOINTS
+            }
+        };
+        for t in 0..=iterations {
+            let w = schedule.weights(t);
+            let want_grad = t < iterations;
+            let terms = self.evaluate(params, w, schedule.squared, ws, want_grad);
+            let finite =
+                [terms.kp, terms.cont, terms.pen, terms.reg, terms.total].iter().all(|x| x.is_finite());
+            if !finite {
+                stopped = Some(GraspFitError::NonFiniteLoss { stage: schedule.stage, iteration: t, terms });
+                curves.stopped_early = true;
+                break;
+            }
+            curves.total.push(terms.total as f32);
+            curves.kp.push(terms.kp as f32);
+            curves.cont.push(terms.cont as f32);
+            curves.pen.push(terms.pen as f32);
+            curves.reg.push(terms.reg as f32);
+            let summary = LossTerms { total: final_w.total(&terms), ..terms };
+            if t == 0 {
+                curves.start = summary;
+            }
+            curves.end = summary;
+            if summary.total < best_value {
+                best_value = summary.total;
+                best.copy_from_slice(params);
+                curves.best = summary;
+                curves.best_iteration = t as usize;
+            }
+            if !want_grad {
+                break;
+            }
+            for (i, g) in ws.grad.iter_mut().enumerate() {
+                if frozen(i) {
+                    *g = 0.0;
+                }
+            }
+            if ws.grad.iter().any(|g| !g.is_finite()) {
+                stopped = Some(GraspFitError::NonFiniteGradient { stage: schedule.stage, iteration: t });
+                curves.stopped_early = true;
+                break;
+            }
+            adam.step(params, &ws.grad);
+            curves.steps += 1;
+        }
+        // The start when nothing beat it (a non-finite selection objective included).
+        params.copy_from_slice(&best);
+        StageFit { curves, stopped }
+    }
+}

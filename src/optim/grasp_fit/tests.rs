@@ -1,0 +1,462 @@
+//! Unit tests of the grasp fit on synthetic grasps (the built-in body and the ball), and the
+//! shared fixtures of the refinement stage's tests (`pipeline::refine`).
+
+use std::sync::OnceLock;
+
+use glam::{DQuat, Vec2, Vec3};
+
+use super::problem::{ARM_JOINTS, JOINTS_PER_HAND, PARAMS_PER_HAND, Problem, Workspace, joint_param_f64};
+use super::schedule::Schedule;
+use super::*;
+use crate::body::{BodyModel, BodyPose, Joint, Side, so3};
+use crate::geometry::{MeshSdf, SdfGrid, SdfGridOptions, SurfacePoint, TriMesh};
+use crate::synth::noise::NoisePreset;
+use crate::synth::scene::{HandsChoice, SynthOptions, SynthScene, generate};
+
+pub(crate) struct Fixture {
+    pub(crate) model: BodyModel,
+    pub(crate) scene: SynthScene,
+    pub(crate) sdf: SdfGrid,
+    pub(crate) hands: Vec<RefineHand>,
+}
+
+/// Hand-region vertices within 5 mm of the surface, each paired with its nearest object vertex
+/// not taken yet (closest first), when that is within 6 mm.
+fn true_pairs(model: &BodyModel, pose: &BodyPose, side: Side, object: &TriMesh) -> Vec<(u32, SurfacePoint)> {
+    let sdf = MeshSdf::new(object).unwrap();
+    let region = model.hand_region(side);
+    let mut posed = Vec::new();
+    model.posed_vertices_of(&model.forward(pose), &region, &mut posed);
+    let nearest = |p: Vec3, taken: &[bool]| {
+        object
+            .positions
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| !taken[*j])
+            .map(|(j, o)| (j, (*o - p).length()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    };
+    let none = vec![false; object.positions.len()];
+    let mut cands: Vec<(f32, usize)> = posed
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| sdf.signed_distance(**p).abs() <= 0.005)
+        .filter_map(|(i, p)| nearest(*p, &none).map(|(_, d)| (d, i)))
+        .collect();
+    cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut taken = none;
+    let mut pairs = Vec::new();
+    for (_, i) in cands {
+        if let Some((j, d)) = nearest(posed[i], &taken)
+            && d <= 0.006
+        {
+            taken[j] = true;
+            pairs.push((region[i], SurfacePoint::vertex(j as u32)));
+        }
+    }
+    pairs
+}
+
+fn build(choice: HandsChoice) -> Fixture {
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let opts = SynthOptions {
+        object: "ball".into(),
+        seed: 3,
+        hands: choice,
+        noise: NoisePreset::None,
+        pose_init: false,
+        amodal: true,
+    };
+    let scene = generate(&model, &opts).unwrap();
+    let sdf = SdfGrid::build(&scene.object_camera, SdfGridOptions::default()).unwrap();
+    let hands = scene
+        .hands
+        .iter()
+        .map(|h| RefineHand {
+            side: h.side,
+            keypoints: h.true_keypoints,
+            confidences: [1.0; 21],
+            pairs: true_pairs(&model, &scene.body_pose, h.side, &scene.object_camera),
+            nearest_surface: false,
+            palm_vertices: Vec::new(),
+        })
+        .collect();
+    Fixture { model, scene, sdf, hands }
+}
+
+pub(crate) fn right() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| build(HandsChoice::Right))
+}
+
+pub(crate) fn both() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| build(HandsChoice::Both))
+}
+
+/// `mesh` scaled by `k` about its box centre.
+pub(crate) fn scaled_about_centre(mesh: &TriMesh, k: f32) -> TriMesh {
+    let c = mesh.aabb().unwrap().center();
+    TriMesh::new(mesh.positions.iter().map(|&p| c + k * (p - c)).collect(), mesh.triangles.clone())
+}
+
+/// Every finger joint of `side` rotated `deg` degrees back towards rest (not past it).
+pub(crate) fn opened(model: &BodyModel, pose: &BodyPose, side: Side, deg: f32) -> BodyPose {
+    let mut p = pose.clone();
+    for j in Joint::hand(side) {
+        let t = p.get(model, j);
+        let a = t.length();
+        let k = if a > 0.0 { (a - deg.to_radians()).max(0.0) / a } else { 0.0 };
+        p.set(model, j, t * k);
+    }
+    p
+}
+
+pub(crate) fn pose_is_finite(p: &BodyPose) -> bool {
+    p.rotations.iter().all(|r| r.is_finite()) && p.translation.is_finite()
+}
+
+/// The fit's inputs for `f`'s model and camera (the grid of `object` itself).
+fn inputs<'a>(
+    f: &'a Fixture,
+    pose: &'a BodyPose,
+    object: &'a TriMesh,
+    sdf: &'a SdfGrid,
+    hands: &'a [RefineHand],
+) -> GraspFitInputs<'a> {
+    GraspFitInputs { model: &f.model, pose, camera: &f.scene.camera, object, sdf, sdf_scale: 1.0, hands }
+}
+
+#[test]
+fn incremental_kinematics_matches_forward() {
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    let problem = Problem::new(
+        &inputs(f, pose0, &f.scene.object_camera, &f.sdf, &f.hands),
+        &GraspFitOptions::default(),
+    )
+    .unwrap();
+    let mut ws = Workspace::new(&f.model, pose0, &problem);
+    let mut params = problem.params_from_pose(pose0);
+    for (i, p) in params.iter_mut().enumerate().take(PARAMS_PER_HAND) {
+        *p += 0.05 * ((i * 7 % 11) as f64 - 5.0) / 5.0;
+    }
+    problem.set_skeleton(&params, &mut ws);
+    let full = f.model.forward(&problem.pose_from_params(pose0, &params));
+    for j in 0..f.model.num_joints() {
+        assert!(
+            ws.skel.world_from_rest[j].abs_diff_eq(full.world_from_rest[j], 1e-6),
+            "joint {j}: {:?} vs {:?}",
+            ws.skel.world_from_rest[j],
+            full.world_from_rest[j]
+        );
+    }
+    assert!(problem.dirty.len() >= JOINTS_PER_HAND && problem.dirty.len() < f.model.num_joints());
+}
+
+/// Central differences of the weighted total, with the step actually seen after rounding
+/// the rotation to f32.
+fn fd(
+    problem: &Problem<'_>,
+    params: &[f64],
+    w: LossWeights,
+    squared: bool,
+    ws: &mut Workspace,
+    i: usize,
+    h: f64,
+) -> f64 {
+    let mut p = params.to_vec();
+    let is_rot = i != problem.scale_index();
+    let (plus, minus) = if is_rot {
+        (f64::from((params[i] + h) as f32), f64::from((params[i] - h) as f32))
+    } else {
+        (params[i] + h, params[i] - h)
+    };
+    p[i] = plus;
+    let lp = problem.evaluate(&p, w, squared, ws, false).total;
+    p[i] = minus;
+    let lm = problem.evaluate(&p, w, squared, ws, false).total;
+    (lp - lm) / (plus - minus)
+}
+
+/// Checks the gradient blocks of the arm joints, two finger joints and s_o.
+fn check_gradient(
+    problem: &Problem<'_>,
+    params: &[f64],
+    w: LossWeights,
+    squared: bool,
+    ws: &mut Workspace,
+    label: &str,
+) {
+    problem.evaluate(params, w, squared, ws, true);
+    let grad = ws.grad.clone();
+    // (label, first parameter, count, step)
+    let groups = [
+        ("shoulder", 0, 3, 1e-4),
+        ("elbow", 3, 3, 1e-4),
+        ("wrist", 6, 3, 2e-4),
+        ("index1", 9, 3, 5e-4),
+        ("thumb2", 9 + 3 * 13, 3, 5e-4),
+        ("s_o", problem.scale_index(), 1, 2e-3),
+    ];
+    for (name, first, count, h) in groups {
+        let a: Vec<f64> = grad[first..first + count].to_vec();
+        let n: Vec<f64> = (first..first + count).map(|i| fd(problem, params, w, squared, ws, i, h)).collect();
+        let err = a.iter().zip(&n).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+        let norm = n.iter().map(|y| y * y).sum::<f64>().sqrt();
+        assert!(norm > 1e-9, "{label} {name}: zero gradient {n:?}");
+        eprintln!("{label} {name}: relative error {:.2e}", err / norm);
+        assert!(err <= 1e-2 * norm, "{label} {name}: analytic {a:?} vs numeric {n:?} (rel {})", err / norm);
+    }
+}
+
+#[test]
+fn loss_gradient_matches_finite_differences() {
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    // A slightly bigger object: hand vertices sit inside by more than the margin.
+    let object = scaled_about_centre(&f.scene.object_camera, 1.1);
+    let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
+    let mut hands = f.hands.clone();
+    for (i, k) in hands[0].keypoints.iter_mut().enumerate() {
+        *k += Vec2::new(3.0 * (i as f32 * 0.7).sin(), 2.5 * (i as f32 * 1.3).cos());
+    }
+    let options = GraspFitOptions::default();
+    let mut problem = Problem::new(&inputs(f, pose0, &object, &sdf, &hands), &options).unwrap();
+    let mut ws = Workspace::new(&f.model, pose0, &problem);
+    let reference = problem.params_from_pose(pose0);
+    problem.set_reference(&reference, &mut ws);
+    // Away from the reference: arm by ~2°, fingers by ~6° (past the 3° barrier), s_o ≠ 1.
+    let mut params = reference.clone();
+    for k in 0..JOINTS_PER_HAND {
+        let mag = if k < ARM_JOINTS { 0.035 } else { 0.1 };
+        for c in 0..3 {
+            params[3 * k + c] += mag * ((3 * k + c) as f64 * 2.1).sin() / 3f64.sqrt();
+        }
+    }
+    params[problem.scale_index()] = 0.4;
+    // The terms are all active.
+    problem.set_skeleton(&params, &mut ws);
+    let s = problem.scale.value(0.4) as f32;
+    let hand = &problem.hands[0];
+    f.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
+    let inside = hand
+        .region
+        .iter()
+        .filter(|&&li| sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value < -problem.epsilon)
+        .count();
+    assert!(inside >= 5, "only {inside} vertices deeper than the margin");
+    let beyond = (ARM_JOINTS..JOINTS_PER_HAND)
+        .filter(|&k| {
+            so3::log_f64(
+                hand.reference[k].conjugate() * DQuat::from_scaled_axis(joint_param_f64(&params, 0, k)),
+            )
+            .length()
+                > problem.barrier_tau
+        })
+        .count();
+    assert!(beyond >= 10, "only {beyond} finger joints past the barrier");
+
+    let fine = Schedule::fine(&options.fine).weights(0);
+    check_gradient(&problem, &params, fine, true, &mut ws, "fine");
+    let coarse = Schedule::coarse(&options.coarse).final_weights();
+    check_gradient(&problem, &params, coarse, false, &mut ws, "coarse");
+    // Each term alone.
+    let zero = LossWeights { kp: 0.0, cont: 0.0, pen: 0.0, reg: 0.0 };
+    for (label, w) in [
+        ("kp", LossWeights { kp: 1.0, ..zero }),
+        ("cont", LossWeights { cont: 1.0, ..zero }),
+        ("pen", LossWeights { pen: 1.0, ..zero }),
+    ] {
+        problem.evaluate(&params, w, true, &mut ws, true);
+        let a = ws.grad[9..12].to_vec();
+        let n: Vec<f64> = (9..12).map(|i| fd(&problem, &params, w, true, &mut ws, i, 5e-4)).collect();
+        let err = a.iter().zip(&n).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+        let norm = n.iter().map(|y| y * y).sum::<f64>().sqrt();
+        assert!(err <= 1e-2 * norm, "{label} alone: {a:?} vs {n:?}");
+    }
+    // Regularisation alone, arm (no barrier) and finger (barrier), and smooth at d = 0.
+    let w = LossWeights { reg: 1.0, ..zero };
+    problem.evaluate(&params, w, true, &mut ws, true);
+    let a = ws.grad.clone();
+    for i in [0, 1, 2, 4, 10, 20, 40, 53] {
+        let n = fd(&problem, &params, w, true, &mut ws, i, 1e-4);
+        assert!((a[i] - n).abs() <= 1e-3 * n.abs().max(1e-3), "reg param {i}: {} vs {n}", a[i]);
+    }
+    let mut at_ref = reference.clone();
+    at_ref[problem.scale_index()] = 0.4;
+    let t = problem.evaluate(&at_ref, w, true, &mut ws, true);
+    assert!(t.reg.abs() < 1e-12 && ws.grad.iter().all(|g| g.is_finite() && g.abs() < 1e-9), "{t:?}");
+}
+
+#[test]
+fn skipping_far_vertices_changes_nothing() {
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    let object = scaled_about_centre(&f.scene.object_camera, 1.08);
+    let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
+    let options = GraspFitOptions::default();
+    let mut problem = Problem::new(&inputs(f, pose0, &object, &sdf, &f.hands), &options).unwrap();
+    assert!(problem.lipschitz.is_finite() && problem.lipschitz >= 2.0, "{}", problem.lipschitz);
+    let mut ws = Workspace::new(&f.model, pose0, &problem);
+    let mut params = problem.params_from_pose(pose0);
+    problem.set_reference(&params, &mut ws);
+    let w = Schedule::fine(&options.fine).weights(0);
+    let mut skipped = 0;
+    for step in 0..40 {
+        let culled = problem.evaluate(&params, w, true, &mut ws, true);
+        let culled_grad = ws.grad.clone();
+        let mut fresh_ws = Workspace::new(&f.model, pose0, &problem);
+        let fresh = problem.evaluate(&params, w, true, &mut fresh_ws, true);
+        assert_eq!(culled, fresh, "step {step}");
+        assert_eq!(culled_grad, fresh_ws.grad, "step {step}");
+        // Vertices not looked up this time keep an older cached point.
+        let s = problem.scale.value(params[problem.scale_index()]) as f32;
+        skipped = problem.hands[0]
+            .region
+            .iter()
+            .zip(&ws.pen_cache[0])
+            .filter(|&(&li, &(q, _))| q != ws.posed[li as usize] * (1.0 / s))
+            .count();
+        // Drift every parameter by up to 0.005 per step (Adam's fine steps are ≤ lr = 0.003).
+        for (i, p) in params.iter_mut().enumerate() {
+            *p += 0.005 * ((i * 31 + step * 17) as f64).sin();
+        }
+    }
+    let n = problem.hands[0].region.len();
+    eprintln!("SDF look-ups skipped: {skipped} of {n}");
+    assert!(skipped > n / 3, "only {skipped} of {n} skipped");
+}
+
+#[test]
+fn nearest_surface_gradient_matches_finite_differences() {
+    let f = right();
+    let pose0 = opened(&f.model, &f.scene.body_pose, Side::Right, 8.0);
+    let mut hands = f.hands.clone();
+    // Palm stand-ins: the pair vertices of the true grasp.
+    hands[0].palm_vertices = hands[0].pairs.iter().map(|p| p.0).collect();
+    hands[0].pairs.clear();
+    hands[0].nearest_surface = true;
+    let options = GraspFitOptions::default();
+    let mut problem =
+        Problem::new(&inputs(f, &pose0, &f.scene.object_camera, &f.sdf, &hands), &options).unwrap();
+    assert_eq!(problem.hands[0].contact, ContactTerm::Surface);
+    let mut ws = Workspace::new(&f.model, &pose0, &problem);
+    let mut params = problem.params_from_pose(&pose0);
+    problem.set_reference(&params, &mut ws);
+    params[problem.scale_index()] = -0.3;
+    let zero = LossWeights { kp: 0.0, cont: 0.0, pen: 0.0, reg: 0.0 };
+    let t = problem.evaluate(&params, LossWeights { cont: 1.0, ..zero }, true, &mut ws, false);
+    assert!(t.cont > 1e-7, "palm not off the surface: {t:?}");
+    for squared in [true, false] {
+        check_gradient(&problem, &params, LossWeights { cont: 1.0, ..zero }, squared, &mut ws, "surface");
+    }
+}
+
+#[test]
+fn errors_and_stops_read_as_the_stage_always_wrote_them() {
+    use GraspFitError as E;
+    let terms = LossTerms { total: f64::NAN, kp: 1.5, cont: f64::NAN, pen: 0.0, reg: 2.0 };
+    let cases = [
+        (E::BadSdfScale(-1.0), "the SDF scale must be finite and > 0, got -1"),
+        (
+            E::BadObjectScaleRange { lo: 1.1, hi: 0.9 },
+            "object scale range [1.1, 0.9] must be positive and ordered",
+        ),
+        (E::BadLearningRate { stage: FitStage::Fine, lr: 0.0 }, "lr must be positive, got 0"),
+        (E::BadLearningRate { stage: FitStage::Coarse, lr: -1.0 }, "coarse_lr must be positive, got -1"),
+        (E::BadPenetrationMargin(-2.0), "penetration_epsilon_mm must be non-negative, got -2"),
+        (E::BadFingerBarrier(0.0), "finger_barrier_deg must be positive, got 0"),
+        (E::PoseNotFinite, "the input pose is not finite"),
+        (E::HandListedTwice(Side::Right), "the right hand is listed twice"),
+        (
+            E::PairOutOfRange {
+                side: Side::Left,
+                vertex: 3,
+                object_vertices: [1, 2, 3],
+                body_vertices: 10,
+                object_len: 2,
+            },
+            "left hand: pair (3, object vertices [1, 2, 3]) out of range (10 body vertices, 2 object vertices)",
+        ),
+        (
+            E::PalmVertexOutOfRange { side: Side::Right, vertex: 12, body_vertices: 10 },
+            "right hand: palm vertex 12 out of range (10 body vertices)",
+        ),
+        (
+            E::NonFiniteLoss { stage: FitStage::Fine, iteration: 30, terms },
+            "fine stage: non-finite loss at iteration 30 (kp 1.5, cont NaN, pen 0, reg 2)",
+        ),
+        (
+            E::NonFiniteGradient { stage: FitStage::Coarse, iteration: 4 },
+            "coarse stage: non-finite gradient at iteration 4",
+        ),
+    ];
+    for (e, text) in cases {
+        assert_eq!(e.to_string(), text);
+    }
+}
+
+/// `cargo test --release --lib optim::grasp_fit -- --ignored timing --nocapture`
+#[test]
+#[ignore]
+fn timing() {
+    for (label, f) in [("one hand", right()), ("two hands", both())] {
+        let mut pose0 = f.scene.body_pose.clone();
+        for h in &f.hands {
+            pose0 = opened(&f.model, &pose0, h.side, 10.0);
+        }
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let out = fit_grasp(
+                &inputs(f, &pose0, &f.scene.object_camera, &f.sdf, &f.hands),
+                &GraspFitOptions::default(),
+            )
+            .unwrap();
+            best = best.min(t.elapsed().as_secs_f64());
+            assert!(pose_is_finite(&out.pose));
+        }
+        let n: usize = f.hands.iter().map(|h| f.model.hand_region(h.side).len()).sum();
+        eprintln!("{label}: {:.1} ms ({n} hand-region vertices)", 1e3 * best);
+    }
+    // Where one fine iteration of one hand goes.
+    let f = right();
+    let options = GraspFitOptions::default();
+    let problem =
+        Problem::new(&inputs(f, &f.scene.body_pose, &f.scene.object_camera, &f.sdf, &f.hands), &options)
+            .unwrap();
+    let mut ws = Workspace::new(&f.model, &f.scene.body_pose, &problem);
+    let params = problem.params_from_pose(&f.scene.body_pose);
+    let n = 2000;
+    let time = |label: &str, ws: &mut Workspace, run: &mut dyn FnMut(&mut Workspace)| {
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            run(ws);
+        }
+        eprintln!("{label}: {:.2} µs", 1e6 * t.elapsed().as_secs_f64() / n as f64);
+    };
+    let hand = &problem.hands[0];
+    time("set_skeleton", &mut ws, &mut |ws| problem.set_skeleton(&params, ws));
+    time("skin", &mut ws, &mut |ws| f.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed));
+    time("sdf", &mut ws, &mut |ws| {
+        let mut acc = 0.0;
+        for &li in &hand.region {
+            acc += f.sdf.scaled_value_and_gradient(ws.posed[li as usize], 1.0).value;
+        }
+        std::hint::black_box(acc);
+    });
+    let w = Schedule::fine(&options.fine).weights(0);
+    time("evaluate", &mut ws, &mut |ws| {
+        problem.evaluate(&params, w, true, ws, false);
+    });
+    time("evaluate + gradient", &mut ws, &mut |ws| {
+        problem.evaluate(&params, w, true, ws, true);
+    });
+    eprintln!(
+        "{} joints, {} dirty, {} vertices",
+        f.model.num_joints(),
+        problem.dirty.len(),
+        hand.vertices.len()
+    );
+}
