@@ -20,7 +20,7 @@ use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
-use super::refine::{RefineOutput, refine_grasp_scaled};
+use super::refine::{RefineInputs, RefineOutput, refine_grasp};
 use super::scale::{ScaleOutput, metric_scale};
 use super::seat::{SeatInputs, SeatOutput, scaled_about_camera, seat_object};
 use super::silhouette::{SilhouetteOutput, refine_silhouette};
@@ -441,14 +441,16 @@ pub fn run_stages(
                     config,
                     &mut warnings,
                 );
-                let out = refine_grasp_scaled(
-                    model,
-                    &pose,
-                    &camera,
-                    &seat.seated,
-                    &sdf,
-                    seat.n,
-                    &hands,
+                let out = refine_grasp(
+                    &RefineInputs {
+                        model,
+                        pose: &pose,
+                        camera: &camera,
+                        object: &seat.seated,
+                        sdf: &sdf,
+                        sdf_scale: seat.n,
+                        hands: &hands,
+                    },
                     &config.refine,
                     &mut warnings,
                 )?;
