@@ -9,13 +9,10 @@
 //! registered; the photo is then resampled with the chosen [`ImageFilter`].
 
 use super::error::RenderError;
-use super::mesh_renderer::DEPTH_FORMAT;
+use super::formats::{DEPTH_FORMAT, IMAGE_FORMAT};
+use super::pipeline_builder::texture_entry;
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/background.wgsl");
-
-/// The texture format of a [`GpuImage`]: 8-bit RGBA without sRGB decoding, so that the photo's
-/// bytes reach a non-sRGB target unchanged (as mesh colours do).
-pub const IMAGE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
 /// An image uploaded to a texture, for [`BackgroundRenderer`]. Immutable; upload again to change
 /// it. Cheap to clone (the texture is shared).
@@ -174,7 +171,7 @@ impl BackgroundRenderer {
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("background"),
             entries: &[
-                super::texture_entry(0, true),
+                texture_entry(0, true),
                 wgpu::BindGroupLayoutEntry {
                     binding: 1,
                     visibility: wgpu::ShaderStages::FRAGMENT,

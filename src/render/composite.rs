@@ -14,6 +14,8 @@
 
 use wgpu::util::DeviceExt as _;
 
+use super::pipeline_builder::{texture_entry, uniform_entry};
+
 const SHADER_SOURCE: &str = include_str!("../../shaders/composite.wgsl");
 
 /// One vertex in egui's layout (`pos`, `uv`, `color` of `epaint::Vertex`).
@@ -61,11 +63,11 @@ impl CompositeRenderer {
         });
         let screen_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("composite screen"),
-            entries: &[super::uniform_entry(0, wgpu::ShaderStages::VERTEX, None, false)],
+            entries: &[uniform_entry(0, wgpu::ShaderStages::VERTEX, None, false)],
         });
         let texture_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("composite texture"),
-            entries: &[super::texture_entry(0, false)],
+            entries: &[texture_entry(0, false)],
         });
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("composite"),

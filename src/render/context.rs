@@ -3,9 +3,9 @@
 use std::sync::OnceLock;
 
 use super::error::RenderError;
+use super::formats::OFFSCREEN_COLOUR_FORMAT;
 use super::mesh_renderer::MeshRenderer;
 use super::scene::SceneRenderer;
-use super::target::OFFSCREEN_COLOUR_FORMAT;
 
 /// A wgpu device and queue plus what the logs need to know about the adapter behind them.
 ///

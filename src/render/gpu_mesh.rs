@@ -4,10 +4,8 @@ use glam::Vec3;
 use wgpu::util::DeviceExt as _;
 
 use super::error::RenderError;
+use super::formats::Rgba8;
 use crate::geometry::{Aabb, TriMesh};
-
-/// An 8-bit RGBA colour, written to an `Rgba8Unorm` target as is (no sRGB conversion).
-pub type Rgba8 = [u8; 4];
 
 /// What the mesh pipeline draws: per-vertex positions, normals and colours, and triangles.
 ///

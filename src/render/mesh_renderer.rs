@@ -6,10 +6,9 @@ use wgpu::util::DeviceExt as _;
 use super::camera::Camera;
 use super::draw::{Lighting, MeshDraw};
 use super::error::RenderError;
+use super::formats::DEPTH_FORMAT;
 use super::gpu_mesh::MeshVertex;
-
-/// The depth format every target drawn by the mesh pipeline must have.
-pub const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+use super::pipeline_builder::uniform_entry;
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/mesh.wgsl");
 
@@ -66,21 +65,16 @@ impl MeshRenderer {
             label: Some("mesh.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
         });
-        let uniform_entry = |size: usize, has_dynamic_offset: bool| {
-            super::uniform_entry(
-                0,
-                wgpu::ShaderStages::VERTEX_FRAGMENT,
-                Some(size as u64),
-                has_dynamic_offset,
-            )
+        let uniform = |size: usize, has_dynamic_offset: bool| {
+            uniform_entry(0, wgpu::ShaderStages::VERTEX_FRAGMENT, Some(size as u64), has_dynamic_offset)
         };
         let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("mesh frame"),
-            entries: &[uniform_entry(size_of::<FrameUniform>(), false)],
+            entries: &[uniform(size_of::<FrameUniform>(), false)],
         });
         let draw_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("mesh draw"),
-            entries: &[uniform_entry(size_of::<DrawUniform>(), true)],
+            entries: &[uniform(size_of::<DrawUniform>(), true)],
         });
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("mesh"),

@@ -13,8 +13,8 @@ use wgpu::util::DeviceExt as _;
 
 use super::camera::Camera;
 use super::error::RenderError;
-use super::gpu_mesh::Rgba8;
-use super::mesh_renderer::DEPTH_FORMAT;
+use super::formats::{DEPTH_FORMAT, Rgba8};
+use super::pipeline_builder::uniform_entry;
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/overlay.wgsl");
 
@@ -193,7 +193,7 @@ impl OverlayRenderer {
         });
         let view_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("overlay view"),
-            entries: &[super::uniform_entry(
+            entries: &[uniform_entry(
                 0,
                 wgpu::ShaderStages::VERTEX,
                 Some(size_of::<ViewUniform>() as u64),

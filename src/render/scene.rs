@@ -6,25 +6,24 @@
 //!   [`SceneRenderer::paint`] records it into one — an offscreen target's or, in the editor, a
 //!   pass inside an egui paint callback.
 //! - [`SceneDraw`] is the same frame as plain CPU data (CPU meshes, an [`image::RgbImage`]
-//!   photo), and [`render_scene_to_image`] uploads, renders and reads it back in one call, for
-//!   the command line and tests.
+//!   photo), for [`super::render_scene_to_image`], which uploads, renders and reads it back in one
+//!   call, for the command line and tests.
 
 use glam::Affine3A;
 
-use super::background::{BackgroundDraw, BackgroundRenderer, GpuImage, PreparedBackground};
+use super::background::{BackgroundDraw, BackgroundRenderer, PreparedBackground};
 use super::camera::Camera;
-use super::context::RenderContext;
 use super::draw::{Lighting, MeshDraw};
 use super::error::RenderError;
-use super::gpu_mesh::{CpuMesh, GpuMesh, Rgba8};
+use super::formats::{DEFAULT_CLEAR_COLOUR, Rgba8};
+use super::gpu_mesh::CpuMesh;
 use super::mesh_renderer::{MeshRenderer, PreparedMeshes};
 use super::overlay::{LineDraw, OverlayRenderer, PointDraw, PreparedOverlay};
-use super::target::{DEFAULT_CLEAR_COLOUR, OffscreenTarget};
 use crate::geometry::TriMesh;
 
 /// What one frame draws, in paint order: the background photo (covering the viewport, no
 /// depth), the meshes (depth-tested, lit by `lighting`), then lines and points (depth-tested
-/// against the meshes unless [`super::Occlusion::OnTop`]).
+/// against the meshes unless [`super::overlay::Occlusion::OnTop`]).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SceneFrame<'a> {
     pub background: Option<BackgroundDraw<'a>>,
@@ -35,8 +34,9 @@ pub struct SceneFrame<'a> {
 }
 
 /// The background, mesh and overlay renderers for one colour format (with
-/// [`super::DEPTH_FORMAT`] depth). Long-lived: build it once per target format (for offscreen
-/// targets, [`RenderContext::offscreen_scene_renderer`]).
+/// [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT) depth). Long-lived: build it once per target
+/// format (for offscreen targets,
+/// [`RenderContext::offscreen_scene_renderer`](super::context::RenderContext::offscreen_scene_renderer)).
 #[derive(Debug)]
 pub struct SceneRenderer {
     background: BackgroundRenderer,
@@ -102,8 +102,9 @@ impl SceneRenderer {
     }
 
     /// Records `prepared` into `pass`, whose colour target must have [`Self::colour_format`] and
-    /// whose depth target [`super::DEPTH_FORMAT`], cleared to 1: background, meshes, overlays.
-    /// Only records draws, so it can run inside an egui paint callback.
+    /// whose depth target [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT), cleared to 1:
+    /// background, meshes, overlays. Only records draws, so it can run inside an egui paint
+    /// callback.
     pub fn paint(&self, pass: &mut wgpu::RenderPass<'_>, prepared: &PreparedScene) {
         if let Some(background) = &prepared.background {
             self.background.paint(pass, background);
@@ -133,7 +134,7 @@ impl SceneMesh {
     }
 }
 
-/// A whole frame as plain data, for [`render_scene_to_image`]: no GPU objects, nothing borrowed.
+/// A whole frame as plain data, for [`super::render_scene_to_image`]: no GPU objects, nothing borrowed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SceneDraw {
     /// The input photo, drawn behind everything and covering the image: with a camera of the
@@ -159,36 +160,4 @@ impl Default for SceneDraw {
             clear_colour: DEFAULT_CLEAR_COLOUR,
         }
     }
-}
-
-/// Uploads `scene`, renders it through `camera` into a target of the camera's image size and
-/// reads the image back.
-pub fn render_scene_to_image(
-    ctx: &RenderContext,
-    camera: &Camera,
-    scene: &SceneDraw,
-) -> Result<image::RgbaImage, RenderError> {
-    camera.validate()?;
-    let SceneDraw { background, meshes, lighting, lines, points, clear_colour } = scene;
-    let device = ctx.device();
-    let gpu_meshes = meshes
-        .iter()
-        .map(|m| Ok((GpuMesh::new(device, &m.mesh)?, m.world_from_object)))
-        .collect::<Result<Vec<_>, RenderError>>()?;
-    let mesh_draws: Vec<MeshDraw<'_>> = gpu_meshes
-        .iter()
-        .map(|(mesh, world_from_object)| MeshDraw { mesh, world_from_object: *world_from_object })
-        .collect();
-    let photo =
-        background.as_ref().map(|image| GpuImage::from_rgb(device, ctx.queue(), image)).transpose()?;
-    let frame = SceneFrame {
-        background: photo.as_ref().map(BackgroundDraw::new),
-        meshes: &mesh_draws,
-        lighting: *lighting,
-        lines,
-        points,
-    };
-    let target = OffscreenTarget::new(ctx, camera.width, camera.height, *clear_colour)?;
-    target.render_scene(ctx, ctx.offscreen_scene_renderer(), camera, &frame)?;
-    target.read_rgba(ctx)
 }

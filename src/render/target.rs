@@ -4,17 +4,10 @@ use super::camera::Camera;
 use super::context::RenderContext;
 use super::draw::{Lighting, MeshDraw};
 use super::error::RenderError;
-use super::gpu_mesh::Rgba8;
-use super::mesh_renderer::{DEPTH_FORMAT, MeshRenderer};
+use super::formats::{DEPTH_FORMAT, OFFSCREEN_COLOUR_FORMAT, Rgba8};
+use super::mesh_renderer::MeshRenderer;
 use super::readback::read_rgba8_texture;
 use super::scene::{PreparedScene, SceneFrame, SceneRenderer};
-
-/// Colour format of offscreen targets: plain 8-bit RGBA, no sRGB encoding, so that shader
-/// outputs are stored as they are and read back byte for byte.
-pub const OFFSCREEN_COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
-
-/// A mid-grey background, distinct from black and white meshes.
-pub const DEFAULT_CLEAR_COLOUR: Rgba8 = [64, 64, 72, 255];
 
 /// An [`OFFSCREEN_COLOUR_FORMAT`] colour texture with a [`DEPTH_FORMAT`] depth texture of the same
 /// size, cleared to `clear_colour` at the start of every [`Self::render`].
