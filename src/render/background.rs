@@ -9,8 +9,8 @@
 //! registered; the photo is then resampled with the chosen [`ImageFilter`].
 
 use super::error::RenderError;
-use super::formats::{DEPTH_FORMAT, IMAGE_FORMAT};
-use super::pipeline_builder::texture_entry;
+use super::formats::IMAGE_FORMAT;
+use super::pipeline_builder::{DepthTest, PipelineDesc, pipeline_layout, texture_entry, wgsl_module};
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/background.wgsl");
 
@@ -145,8 +145,9 @@ impl<'a> BackgroundDraw<'a> {
     }
 }
 
-/// The background pipeline for one colour format (with [`DEPTH_FORMAT`] depth, neither tested
-/// nor written), its layout and samplers. Long-lived: build it once per target format.
+/// The background pipeline for one colour format (with
+/// [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT) depth, neither tested nor written), its layout and
+/// samplers. Long-lived: build it once per target format.
 #[derive(Debug)]
 pub struct BackgroundRenderer {
     pipeline: wgpu::RenderPipeline,
@@ -164,10 +165,7 @@ pub struct PreparedBackground {
 
 impl BackgroundRenderer {
     pub fn new(device: &wgpu::Device, colour_format: wgpu::TextureFormat) -> Self {
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("background.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
-        });
+        let shader = wgsl_module(device, "background.wgsl", SHADER_SOURCE);
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("background"),
             entries: &[
@@ -180,47 +178,14 @@ impl BackgroundRenderer {
                 },
             ],
         });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("background"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("background"),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                cull_mode: None,
-                ..Default::default()
-            },
+        let pipeline_layout = pipeline_layout(device, "background", &[&layout]);
+        // No vertex buffers: the shader makes a triangle covering the viewport from the vertex index.
+        let pipeline = PipelineDesc {
             // Behind everything: whatever is drawn later covers it.
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(false),
-                depth_compare: Some(wgpu::CompareFunction::Always),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: colour_format,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+            depth: Some(DepthTest { write: false, compare: wgpu::CompareFunction::Always }),
+            ..PipelineDesc::new("background", &pipeline_layout, &shader, colour_format)
+        }
+        .build(device);
         let sampler = |label, filter| {
             device.create_sampler(&wgpu::SamplerDescriptor {
                 label: Some(label),
@@ -266,8 +231,9 @@ impl BackgroundRenderer {
         PreparedBackground { bind_group }
     }
 
-    /// Records the background into `pass` (colour target [`Self::colour_format`], depth target
-    /// [`DEPTH_FORMAT`]). Call it first: it overwrites every pixel of the viewport.
+    /// Records the background into `pass` (colour target [`Self::colour_format`], depth
+    /// target [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT)). Call it first: it overwrites every pixel
+    /// of the viewport.
     pub fn paint(&self, pass: &mut wgpu::RenderPass<'_>, prepared: &PreparedBackground) {
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &prepared.bind_group, &[]);

@@ -14,7 +14,7 @@
 
 use wgpu::util::DeviceExt as _;
 
-use super::pipeline_builder::{texture_entry, uniform_entry};
+use super::pipeline_builder::{PipelineDesc, pipeline_layout, texture_entry, uniform_entry, wgsl_module};
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/composite.wgsl");
 
@@ -34,6 +34,20 @@ impl CompositeVertex {
     const ATTRIBUTES: [wgpu::VertexAttribute; 3] =
         wgpu::vertex_attr_array![0 => Float32x2, 1 => Float32x2, 2 => Uint32];
 }
+
+/// egui-wgpu's blending: premultiplied colour, alpha accumulated towards opaque.
+const COMPOSITE_BLEND: wgpu::BlendState = wgpu::BlendState {
+    color: wgpu::BlendComponent {
+        src_factor: wgpu::BlendFactor::One,
+        dst_factor: wgpu::BlendFactor::OneMinusSrcAlpha,
+        operation: wgpu::BlendOperation::Add,
+    },
+    alpha: wgpu::BlendComponent {
+        src_factor: wgpu::BlendFactor::OneMinusDstAlpha,
+        dst_factor: wgpu::BlendFactor::One,
+        operation: wgpu::BlendOperation::Add,
+    },
+};
 
 /// The pipeline for one colour format, its layouts, the screen uniform and a white texture.
 #[derive(Debug)]
@@ -57,10 +71,7 @@ pub struct PreparedMesh {
 
 impl CompositeRenderer {
     pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, colour_format: wgpu::TextureFormat) -> Self {
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("composite.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
-        });
+        let shader = wgsl_module(device, "composite.wgsl", SHADER_SOURCE);
         let screen_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("composite screen"),
             entries: &[uniform_entry(0, wgpu::ShaderStages::VERTEX, None, false)],
@@ -69,56 +80,18 @@ impl CompositeRenderer {
             label: Some("composite texture"),
             entries: &[texture_entry(0, false)],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("composite"),
-            bind_group_layouts: &[Some(&screen_layout), Some(&texture_layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("composite"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: size_of::<CompositeVertex>() as wgpu::BufferAddress,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &CompositeVertex::ATTRIBUTES,
-                })],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: None,
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: colour_format,
-                    // egui-wgpu's: premultiplied colour, alpha accumulated towards opaque.
-                    blend: Some(wgpu::BlendState {
-                        color: wgpu::BlendComponent {
-                            src_factor: wgpu::BlendFactor::One,
-                            dst_factor: wgpu::BlendFactor::OneMinusSrcAlpha,
-                            operation: wgpu::BlendOperation::Add,
-                        },
-                        alpha: wgpu::BlendComponent {
-                            src_factor: wgpu::BlendFactor::OneMinusDstAlpha,
-                            dst_factor: wgpu::BlendFactor::One,
-                            operation: wgpu::BlendOperation::Add,
-                        },
-                    }),
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let layout = pipeline_layout(device, "composite", &[&screen_layout, &texture_layout]);
+        // No depth attachment (the default), as in egui's pass.
+        let pipeline = PipelineDesc {
+            vertex_buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: size_of::<CompositeVertex>() as wgpu::BufferAddress,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &CompositeVertex::ATTRIBUTES,
+            })],
+            blend: Some(COMPOSITE_BLEND),
+            ..PipelineDesc::new("composite", &layout, &shader, colour_format)
+        }
+        .build(device);
         let screen = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("composite screen"),
             size: 16,

@@ -6,9 +6,8 @@ use wgpu::util::DeviceExt as _;
 use super::camera::Camera;
 use super::draw::{Lighting, MeshDraw};
 use super::error::RenderError;
-use super::formats::DEPTH_FORMAT;
 use super::gpu_mesh::MeshVertex;
-use super::pipeline_builder::uniform_entry;
+use super::pipeline_builder::{DepthTest, PipelineDesc, pipeline_layout, uniform_entry, wgsl_module};
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/mesh.wgsl");
 
@@ -29,7 +28,8 @@ struct DrawUniform {
     normal_camera_from_object: [[f32; 4]; 4],
 }
 
-/// The mesh pipeline for one colour format (with [`DEPTH_FORMAT`] depth), and its layouts.
+/// The mesh pipeline for one colour format (with
+/// [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT) depth), and its layouts.
 ///
 /// Long-lived: build it once per target format and reuse it every frame.
 #[derive(Debug)]
@@ -61,10 +61,7 @@ struct PreparedDraw {
 
 impl MeshRenderer {
     pub fn new(device: &wgpu::Device, colour_format: wgpu::TextureFormat) -> Self {
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("mesh.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
-        });
+        let shader = wgsl_module(device, "mesh.wgsl", SHADER_SOURCE);
         let uniform = |size: usize, has_dynamic_offset: bool| {
             uniform_entry(0, wgpu::ShaderStages::VERTEX_FRAGMENT, Some(size as u64), has_dynamic_offset)
         };
@@ -76,47 +73,14 @@ impl MeshRenderer {
             label: Some("mesh draw"),
             entries: &[uniform(size_of::<DrawUniform>(), true)],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("mesh"),
-            bind_group_layouts: &[Some(&frame_layout), Some(&draw_layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("mesh"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[Some(MeshVertex::layout())],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                // Meshes may be open or inconsistently wound: draw both sides.
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: colour_format,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let layout = pipeline_layout(device, "mesh", &[&frame_layout, &draw_layout]);
+        // Not culled (the default): meshes may be open or inconsistently wound, both sides are drawn.
+        let pipeline = PipelineDesc {
+            vertex_buffers: &[Some(MeshVertex::layout())],
+            depth: Some(DepthTest { write: true, compare: wgpu::CompareFunction::Less }),
+            ..PipelineDesc::new("mesh", &layout, &shader, colour_format)
+        }
+        .build(device);
         let alignment = u64::from(device.limits().min_uniform_buffer_offset_alignment);
         let draw_stride = (size_of::<DrawUniform>() as u64).next_multiple_of(alignment);
         Self { pipeline, frame_layout, draw_layout, colour_format, draw_stride }
@@ -203,7 +167,8 @@ impl MeshRenderer {
     }
 
     /// Records the draws of `prepared` into `pass`, whose colour target must have
-    /// [`Self::colour_format`] and whose depth target [`DEPTH_FORMAT`].
+    /// [`Self::colour_format`] and whose depth target
+    /// [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT).
     pub fn paint(&self, pass: &mut wgpu::RenderPass<'_>, prepared: &PreparedMeshes) {
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &prepared.frame_bind_group, &[]);

@@ -20,7 +20,8 @@
 //! - One renderer per kind, each built once per colour format with [`DEPTH_FORMAT`] depth, each
 //!   split in two: `prepare` creates every buffer and bind group before a render pass, `paint`
 //!   only records draws into one, so the same code serves an offscreen target and a pass inside
-//!   an egui paint callback.
+//!   an egui paint callback. Their pipelines are all built from one description
+//!   (`pipeline_builder`), so each states only how it differs from the others.
 //!   - [`BackgroundRenderer`] (`shaders/background.wgsl`): the photo stretched over the viewport,
 //!     first, without depth. With the camera's image size equal to the photo's, photo pixel
 //!     (u, v) is target pixel (u, v), so everything projected through the camera lines up with
@@ -66,10 +67,10 @@
 //! error             —
 //! camera            error
 //! gpu_mesh          error, formats
-//! pipeline_builder  —
+//! pipeline_builder  formats
 //! draw              gpu_mesh
 //! background        error, formats, pipeline_builder
-//! mesh_renderer     camera, draw, error, formats, gpu_mesh, pipeline_builder
+//! mesh_renderer     camera, draw, error, gpu_mesh, pipeline_builder
 //! overlay           camera, error, formats, pipeline_builder
 //! composite         pipeline_builder
 //! scene             background, camera, draw, error, formats, gpu_mesh, mesh_renderer, overlay

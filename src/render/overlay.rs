@@ -13,8 +13,8 @@ use wgpu::util::DeviceExt as _;
 
 use super::camera::Camera;
 use super::error::RenderError;
-use super::formats::{DEPTH_FORMAT, Rgba8};
-use super::pipeline_builder::uniform_entry;
+use super::formats::Rgba8;
+use super::pipeline_builder::{DepthTest, PipelineDesc, pipeline_layout, uniform_entry, wgsl_module};
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/overlay.wgsl");
 
@@ -144,8 +144,9 @@ const OVERLAY_BLEND: wgpu::BlendState = wgpu::BlendState {
     },
 };
 
-/// The line and point pipelines for one colour format (with [`DEPTH_FORMAT`] depth), in both
-/// [`Occlusion`] modes. Long-lived: build it once per target format.
+/// The line and point pipelines for one colour format (with
+/// [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT) depth), in both [`Occlusion`] modes. Long-lived:
+/// build it once per target format.
 #[derive(Debug)]
 pub struct OverlayRenderer {
     lines_hidden: wgpu::RenderPipeline,
@@ -187,10 +188,7 @@ impl PreparedOverlay {
 
 impl OverlayRenderer {
     pub fn new(device: &wgpu::Device, colour_format: wgpu::TextureFormat) -> Self {
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("overlay.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
-        });
+        let shader = wgsl_module(device, "overlay.wgsl", SHADER_SOURCE);
         let view_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("overlay view"),
             entries: &[uniform_entry(
@@ -200,60 +198,30 @@ impl OverlayRenderer {
                 false,
             )],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("overlay"),
-            bind_group_layouts: &[Some(&view_layout)],
-            immediate_size: 0,
-        });
+        let layout = pipeline_layout(device, "overlay", &[&view_layout]);
+        // Not culled (the default): the quads' winding depends on the segment's direction.
         let pipeline = |label: &str, kind: Kind, occlusion: Occlusion| {
             let (vs, fs, stride, attributes): (_, _, usize, &[wgpu::VertexAttribute]) = match kind {
                 Kind::Line => ("vs_line", "fs_line", size_of::<LineInstance>(), &LINE_ATTRIBUTES),
                 Kind::Point => ("vs_point", "fs_point", size_of::<PointInstance>(), &POINT_ATTRIBUTES),
             };
-            let (depth_write, compare) = match occlusion {
-                Occlusion::Hidden => (true, wgpu::CompareFunction::LessEqual),
-                Occlusion::OnTop => (false, wgpu::CompareFunction::Always),
+            let depth = match occlusion {
+                Occlusion::Hidden => DepthTest { write: true, compare: wgpu::CompareFunction::LessEqual },
+                Occlusion::OnTop => DepthTest { write: false, compare: wgpu::CompareFunction::Always },
             };
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                vertex: wgpu::VertexState {
-                    module: &shader,
-                    entry_point: Some(vs),
-                    compilation_options: Default::default(),
-                    buffers: &[Some(wgpu::VertexBufferLayout {
-                        array_stride: stride as wgpu::BufferAddress,
-                        step_mode: wgpu::VertexStepMode::Instance,
-                        attributes,
-                    })],
-                },
-                primitive: wgpu::PrimitiveState {
-                    topology: wgpu::PrimitiveTopology::TriangleList,
-                    // The quads' winding depends on the segment's direction.
-                    cull_mode: None,
-                    ..Default::default()
-                },
-                depth_stencil: Some(wgpu::DepthStencilState {
-                    format: DEPTH_FORMAT,
-                    depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(compare),
-                    stencil: Default::default(),
-                    bias: Default::default(),
-                }),
-                multisample: Default::default(),
-                fragment: Some(wgpu::FragmentState {
-                    module: &shader,
-                    entry_point: Some(fs),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: colour_format,
-                        blend: Some(OVERLAY_BLEND),
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
+            PipelineDesc {
+                vertex_entry: vs,
+                fragment_entry: fs,
+                vertex_buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: stride as wgpu::BufferAddress,
+                    step_mode: wgpu::VertexStepMode::Instance,
+                    attributes,
+                })],
+                blend: Some(OVERLAY_BLEND),
+                depth: Some(depth),
+                ..PipelineDesc::new(label, &layout, &shader, colour_format)
+            }
+            .build(device)
         };
         Self {
             lines_hidden: pipeline("overlay lines", Kind::Line, Occlusion::Hidden),
@@ -322,8 +290,8 @@ impl OverlayRenderer {
     }
 
     /// Records the overlays of `prepared` into `pass` (colour target [`Self::colour_format`],
-    /// depth target [`DEPTH_FORMAT`]), after the meshes: depth-tested lines, depth-tested points,
-    /// then lines and points on top.
+    /// depth target [`DEPTH_FORMAT`](super::formats::DEPTH_FORMAT)), after the meshes: depth-tested
+    /// lines, depth-tested points, then lines and points on top.
     pub fn paint(&self, pass: &mut wgpu::RenderPass<'_>, prepared: &PreparedOverlay) {
         pass.set_bind_group(0, &prepared.view_bind_group, &[]);
         let batches = [
