@@ -9,8 +9,9 @@
 //! Meshes without a texture read a white texel (as egui's fills read the font atlas's).
 //!
 //! Like the other renderers: build once per target format, prepare before the pass
-//! ([`Self::prepare_mesh`], [`Self::set_screen`]), paint inside it ([`Self::paint_mesh`]). The
-//! pass must have no depth attachment and one sample per pixel.
+//! ([`CompositeRenderer::prepare_mesh`], [`CompositeRenderer::set_screen`]), paint inside it
+//! ([`CompositeRenderer::paint_mesh`]). The pass must have no depth attachment and one sample
+//! per pixel.
 
 use wgpu::util::DeviceExt as _;
 

@@ -1,4 +1,5 @@
-//! The wgpu renderer: offscreen today, inside the editor window later.
+//! The wgpu renderer: offscreen targets for the command line, the tests and the editor's views,
+//! and meshes drawn into the editor window's own pass ([`CompositeRenderer`]).
 //!
 //! It knows meshes, photos, lines, points, cameras and lights as plain data and nothing of the
 //! pipeline stages, the app or egui; callers turn their results into draws.
@@ -37,7 +38,8 @@
 //!   `read_rgba` returns an [`image::RgbaImage`] through [`readback`].
 //! - [`CompositeRenderer`] ([`composite`], `shaders/composite.wgsl`): meshes in egui's
 //!   conventions ([`CompositeVertex`]) drawn into a window pass somebody else owns (the editor's
-//!   egui pass, from paint callbacks) with a cheap fragment shader, giving egui's pixels.
+//!   egui pass, from paint callbacks: the views' images and the panels' fills) with a cheap
+//!   fragment shader, giving egui's pixels.
 //!
 //! [`render_mesh_to_image`] strings all of it together for one mesh, [`render_scene_to_image`]
 //! for a [`SceneDraw`] (the frame as CPU data: meshes, photo, lines, points).
