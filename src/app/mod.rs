@@ -451,7 +451,7 @@ impl EditorApp {
         if let Some(f) = &self.failure
             && f.stage == stage
         {
-            return StageStatus::Failed(f.message.clone());
+            return StageStatus::Failed(f.kind.to_string());
         }
         match self.run.record(stage) {
             Some(r) => StageStatus::Done { seconds: r.seconds, warnings: r.warnings.clone() },

@@ -47,7 +47,7 @@ pub fn amodal_conditioning(
     config: &AmodalConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<AmodalOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Amodal, message };
+    let err = |message: String| StageError::input(StageId::Amodal, message);
     let (w, h) = (visible.width, visible.height);
     if (depth.width, depth.height) != (w, h) || image.dimensions() != (w, h) {
         return Err(err(format!(
@@ -105,7 +105,9 @@ pub fn amodal_conditioning(
     let inpaint = Mask { width: w, height: h, data: inpaint_data };
 
     let (amodal, from_cutout) = match cutout {
-        Some(c) if (c.width, c.height) == (w, h) => (c.union(visible).map_err(|e| err(e.to_string()))?, true),
+        Some(c) if (c.width, c.height) == (w, h) => {
+            (c.union(visible).map_err(|e| StageError::new(StageId::Amodal, e))?, true)
+        }
         Some(c) => {
             return Err(err(format!(
                 "the amodal cutout is {}×{} but the image is {w}×{h}",
@@ -121,7 +123,7 @@ pub fn amodal_conditioning(
         }
     };
 
-    let support = visible.union(&occluder).map_err(|e| err(e.to_string()))?;
+    let support = visible.union(&occluder).map_err(|e| StageError::new(StageId::Amodal, e))?;
     let crop_box = square_box(support.bounding_box().unwrap_or(vis_box), w, h);
     let (cw, ch) = (crop_box.width(), crop_box.height());
     let crop_image = image::RgbImage::from_fn(cw, ch, |x, y| {

@@ -30,7 +30,7 @@ pub fn depth_gauge(
     camera: &CameraIntrinsics,
     depth: &DepthMap,
 ) -> Result<DepthGauge, StageError> {
-    let err = |message: String| StageError { stage: StageId::Depth, message };
+    let err = |message: String| StageError::input(StageId::Depth, message);
     if (depth.width, depth.height) != (camera.width, camera.height) {
         return Err(err(format!(
             "depth is {}×{} but the camera is {}×{}",

@@ -50,7 +50,7 @@ pub struct Truth {
 pub fn bundle_truth(bundle: &SceneBundle, model: &BodyModel) -> Result<Option<Truth>, StageError> {
     let Some(gt) = &bundle.manifest.ground_truth else { return Ok(None) };
     let Some(body) = &gt.body else { return Ok(None) };
-    let err = |message: String| StageError { stage: super::StageId::Metrics, message };
+    let err = |message: String| StageError::input(super::StageId::Metrics, message);
     let v = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
     let body_pose: Vec<Vec3> = body.body_pose.iter().map(|r| v(*r)).collect();
     let betas: Vec<f32> = body.betas.iter().map(|&x| x as f32).collect();
@@ -72,7 +72,7 @@ pub fn bundle_truth(bundle: &SceneBundle, model: &BodyModel) -> Result<Option<Tr
         Some(o) => {
             let path = bundle.root.join(&o.mesh);
             let mesh = crate::geometry::load_mesh(&path, crate::geometry::LoadOptions::default())
-                .map_err(|e| err(format!("ground_truth.object.mesh: {e}")))?;
+                .map_err(|e| StageError::new(super::StageId::Metrics, e))?;
             Some(o.pose.place(&mesh))
         }
     };
@@ -150,7 +150,7 @@ pub fn score_result(
     after: SceneState<'_>,
     truth: Option<&Truth>,
 ) -> Result<MetricsOutput, StageError> {
-    let err = |message: String| StageError { stage: super::StageId::Metrics, message };
+    let err = |message: String| StageError::input(super::StageId::Metrics, message);
     let (scored, from_truth) = match truth {
         Some(t) if !t.contact_hands.is_empty() => (t.contact_hands.clone(), true),
         _ => (contacting.to_vec(), false),
@@ -167,7 +167,8 @@ pub fn score_result(
     let before_body = model.pose_mesh(before.pose);
     let after_body = model.pose_mesh(after.pose);
     let score_state = |state: SceneState<'_>, body: &TriMesh| -> Result<StateScore, StageError> {
-        let sdf = SignedDistanceToMesh::new(state.object).map_err(|e| err(format!("object mesh: {e}")))?;
+        let sdf = SignedDistanceToMesh::new(state.object)
+            .map_err(|e| StageError::mesh(super::StageId::Metrics, "object mesh", e))?;
         let skel = model.forward(state.pose);
         let mut hands = Vec::new();
         for (k, &side) in scored.iter().enumerate() {
@@ -226,8 +227,8 @@ pub fn score_result(
         );
         let visible =
             Mask::new(camera.width, camera.height, raster.id.iter().map(|&i| i == OBJECT).collect())
-                .map_err(|e| err(e.to_string()))?;
-        mask_iou(&visible, s_vis).map_err(|e| err(format!("S_vis: {e}")))
+                .map_err(|e| StageError::new(super::StageId::Metrics, e))?;
+        mask_iou(&visible, s_vis).map_err(|e| StageError::new(super::StageId::Metrics, e))
     };
     let skel = model.forward(after.pose);
     let pelvis = model.joint(Joint::Pelvis);

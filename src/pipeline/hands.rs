@@ -149,7 +149,7 @@ pub fn assemble_hands(
     config: &HandsConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<HandsOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Hands, message };
+    let err = |message: String| StageError::input(StageId::Hands, message);
     let mut pose = pose.clone();
     let skel = model.forward(&pose);
     let body_boxes: Vec<(Side, Option<[f64; 4]>)> = [Side::Left, Side::Right]

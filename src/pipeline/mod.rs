@@ -22,6 +22,12 @@ pub mod silhouette;
 pub mod summary;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};
+
+use crate::body::BodyError;
+use crate::geometry::{LoadError, MeshError};
+use crate::optim::grasp_fit::GraspFitError;
+use crate::optim::object_fit::FitError;
+use crate::raster::MaskError;
 pub use config::{ConfigError, PipelineConfig};
 pub use contact::{ContactOutput, HandContact, associate_contacts};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
@@ -118,12 +124,97 @@ pub struct Warning {
     pub message: String,
 }
 
-/// Why a stage could not produce an output.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("stage `{stage}`: {message}")]
+/// Why a stage could not produce an output: which stage, and what went wrong there.
+///
+/// Its `Display` is one line for people (`stage `seat`: object mesh: …`); its
+/// [`source`](std::error::Error::source) is the underlying typed error, when there is one (a
+/// [`MeshError`], [`FitError`], [`GraspFitError`], [`BodyError`]), for programs.
+#[derive(Clone, Debug)]
 pub struct StageError {
     pub stage: StageId,
-    pub message: String,
+    pub kind: StageErrorKind,
+}
+
+impl std::fmt::Display for StageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "stage `{}`: {}", self.stage, self.kind)
+    }
+}
+
+impl std::error::Error for StageError {
+    /// The kind's own cause: the kind is already part of this error's message.
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        std::error::Error::source(&self.kind)
+    }
+}
+
+impl StageError {
+    pub fn new(stage: StageId, kind: impl Into<StageErrorKind>) -> Self {
+        Self { stage, kind: kind.into() }
+    }
+
+    /// The stage's inputs do not allow an answer; `message` says which and why.
+    pub fn input(stage: StageId, message: impl Into<String>) -> Self {
+        Self::new(stage, StageErrorKind::Input(message.into()))
+    }
+
+    /// A mesh the stage works on is unusable; `what` names it (`object mesh`, `right hand region`).
+    pub fn mesh(stage: StageId, what: impl Into<String>, source: MeshError) -> Self {
+        Self::new(stage, StageErrorKind::Mesh { what: what.into(), source })
+    }
+
+    /// The stage needs the output of `earlier`, which is missing.
+    pub fn needs(stage: StageId, earlier: StageId) -> Self {
+        Self::new(stage, StageErrorKind::Needs(earlier))
+    }
+}
+
+/// What went wrong in a stage.
+#[derive(Clone, Debug, thiserror::Error)]
+pub enum StageErrorKind {
+    /// The output of an earlier stage is missing.
+    #[error("needs the `{0}` stage's output")]
+    Needs(StageId),
+    /// A run cannot resume at `from`: `missing`, before it, has not run.
+    #[error("cannot start at `{from}`: stage `{missing}` has not run")]
+    NotRun { from: StageId, missing: StageId },
+    /// A mesh the stage works on is unusable.
+    #[error("{what}: {source}")]
+    Mesh {
+        what: String,
+        #[source]
+        source: MeshError,
+    },
+    /// A mask the stage combines does not fit another (sizes).
+    #[error(transparent)]
+    Mask(#[from] MaskError),
+    /// The object silhouette fit (stage 6) failed.
+    #[error(transparent)]
+    ObjectFit(#[from] FitError),
+    /// The grasp fit (stage 10) failed.
+    #[error(transparent)]
+    GraspFit(#[from] GraspFitError),
+    /// A mesh file the stage reads (ground truth) could not be loaded; the error names the file.
+    #[error(transparent)]
+    MeshFile(std::sync::Arc<LoadError>),
+    /// The bundle's body model could not be loaded.
+    #[error("body model: {0}")]
+    Body(#[source] std::sync::Arc<BodyError>),
+    /// The inputs do not allow an answer (too few valid pixels, an empty range, …).
+    #[error("{0}")]
+    Input(String),
+}
+
+impl From<LoadError> for StageErrorKind {
+    fn from(e: LoadError) -> Self {
+        Self::MeshFile(std::sync::Arc::new(e))
+    }
+}
+
+impl From<BodyError> for StageErrorKind {
+    fn from(e: BodyError) -> Self {
+        Self::Body(std::sync::Arc::new(e))
+    }
 }
 
 #[cfg(test)]
@@ -139,5 +230,26 @@ mod tests {
         }
         assert!(StageId::Depth < StageId::Metrics);
         assert_eq!(StageId::from_name("nope"), None);
+    }
+
+    #[test]
+    fn stage_errors_keep_their_typed_source_and_say_it_once() {
+        use std::error::Error as _;
+        let mesh = crate::geometry::TriMesh::default().sanity_check().unwrap_err();
+        let e = StageError::mesh(StageId::Seat, "object mesh", mesh.clone());
+        assert_eq!(e.to_string(), format!("stage `seat`: object mesh: {mesh}"));
+        // The typed cause is reachable, and the kind itself is not repeated as a cause.
+        let source = e.source().expect("a source");
+        assert_eq!(source.downcast_ref::<MeshError>(), Some(&mesh));
+        assert!(source.source().is_none());
+        let needs = StageError::needs(StageId::Refine, StageId::Seat);
+        assert_eq!(needs.to_string(), "stage `refine`: needs the `seat` stage's output");
+        assert!(needs.source().is_none());
+        assert!(matches!(needs.kind, StageErrorKind::Needs(StageId::Seat)));
+        // A wrapped fit error is transparent: its message once, its own source beneath.
+        let fit = GraspFitError::PoseNotFinite;
+        let e = StageError::new(StageId::Refine, fit.clone());
+        assert_eq!(e.to_string(), format!("stage `refine`: {fit}"));
+        assert!(matches!(e.kind, StageErrorKind::GraspFit(_)));
     }
 }

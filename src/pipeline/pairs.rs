@@ -331,8 +331,8 @@ pub(crate) fn pairs_with(
     opposed_cos: f32,
     warnings: &mut Vec<Warning>,
 ) -> Result<PairsOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Pairs, message };
-    object_camera.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
+    let err = |message: String| StageError::input(StageId::Pairs, message);
+    object_camera.sanity_check().map_err(|e| StageError::mesh(StageId::Pairs, "object mesh", e))?;
     let (w, h) = (camera.width, camera.height);
     for (name, m) in [("S_vis", s_vis), ("S_a", amodal)] {
         if (m.width, m.height) != (w, h) || m.data.len() != w as usize * h as usize {
@@ -410,7 +410,8 @@ pub(crate) fn pairs_with(
         }
 
         // 2. Hits snapped to the nearest corner.
-        let bvh = MeshBvh::new(&sub).map_err(|e| err(format!("{} hand region: {e}", side.name())))?;
+        let bvh = MeshBvh::new(&sub)
+            .map_err(|e| StageError::mesh(StageId::Pairs, format!("{} hand region", side.name()), e))?;
         let mut snapped = vec![false; sub.num_vertices()];
         let mut hits = 0;
         for &(x, y) in &pixels {

@@ -119,13 +119,13 @@ pub fn initial_pose(
     min_points: usize,
     warnings: &mut Vec<Warning>,
 ) -> Result<PoseOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Pose, message };
-    sphere_scaled.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
+    let err = |message: String| StageError::input(StageId::Pose, message);
+    sphere_scaled.sanity_check().map_err(|e| StageError::mesh(StageId::Pose, "object mesh", e))?;
     if amodal.count() == 0 {
         return Err(err("the amodal mask is empty".into()));
     }
     let radius = sphere_scaled.positions.iter().map(|p| p.length()).fold(0.0_f32, f32::max);
-    let bvh = MeshBvh::new(sphere_scaled).map_err(|e| err(e.to_string()))?;
+    let bvh = MeshBvh::new(sphere_scaled).map_err(|e| StageError::mesh(StageId::Pose, "object mesh", e))?;
     let residual_of = |r: Quat, t: Vec3| -> Option<f64> {
         (!cloud.is_empty()).then(|| {
             let inv = r.inverse();

@@ -81,7 +81,7 @@ pub struct RefineOutput {
 
 /// The one place a fit error becomes the stage's error.
 fn stage_error(e: GraspFitError) -> StageError {
-    StageError { stage: StageId::Refine, message: e.to_string() }
+    StageError::new(StageId::Refine, e)
 }
 
 fn warn(warnings: &mut Vec<Warning>, message: impl Into<String>) {

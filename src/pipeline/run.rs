@@ -25,7 +25,7 @@ use super::scale::{ScaleOutput, metric_scale};
 use super::seat::{SeatInputs, SeatOutput, scaled_about_camera, seat_object};
 use super::silhouette::{SilhouetteOutput, refine_silhouette};
 use super::summary::StageSummary;
-use super::{StageError, StageId, Warning};
+use super::{StageError, StageErrorKind, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
 use crate::geometry::{SdfGrid, TriMesh};
 use crate::io::SceneBundle;
@@ -204,18 +204,18 @@ impl PipelineRun {
 
 /// Loads the body model a bundle names.
 pub fn load_body_model(bundle: &SceneBundle) -> Result<BodyModel, StageError> {
-    let err = |message: String| StageError { stage: StageId::Depth, message };
+    let err = |e: crate::body::BodyError| StageError::new(StageId::Depth, e);
     let name = &bundle.manifest.body.model;
     if name == BUILTIN_MAKEHUMAN {
-        return BodyModel::builtin_makehuman().map_err(|e| err(e.to_string()));
+        return BodyModel::builtin_makehuman().map_err(err);
     }
     let path = bundle.root.join(name);
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-        Some("npz") => BodyModel::load_smplh_npz(&path).map_err(|e| err(e.to_string())),
+        Some("npz") => BodyModel::load_smplh_npz(&path).map_err(err),
         Some("glb" | "gltf") => crate::body::load_gltf_skin(&path, &crate::body::makehuman_name_map())
             .map(|(m, _)| m)
-            .map_err(|e| err(e.to_string())),
-        _ => Err(err(format!("unknown body model {name:?}"))),
+            .map_err(err),
+        _ => Err(StageError::input(StageId::Depth, format!("unknown body model {name:?}"))),
     }
 }
 
@@ -258,10 +258,7 @@ pub fn run_stages(
     if let Some(missing) =
         StageId::ALL.into_iter().take_while(|s| *s < from).find(|s| run.record(*s).is_none())
     {
-        return Err(StageError {
-            stage: from,
-            message: format!("cannot start at `{from}`: stage `{missing}` has not run"),
-        });
+        return Err(StageError::new(from, StageErrorKind::NotRun { from, missing }));
     }
     run.truncate(from, model);
     let camera = bundle.manifest.camera;
@@ -366,10 +363,7 @@ pub fn run_stages(
             StageId::Silhouette => {
                 let mesh = run.sphere_scaled.clone().unwrap_or_else(|| bundle.object_mesh.clone());
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
-                let init = run
-                    .pose
-                    .clone()
-                    .ok_or_else(|| StageError { stage, message: "needs the pose stage".into() })?;
+                let init = run.pose.clone().ok_or_else(|| StageError::needs(stage, StageId::Pose))?;
                 let out =
                     refine_silhouette(&mesh, &camera, amodal, &init, &config.silhouette, &mut warnings)?;
                 let json = recorded(&out);
@@ -377,10 +371,8 @@ pub fn run_stages(
                 json
             }
             StageId::Contact => {
-                let placed = run.object_after(StageId::Silhouette).ok_or_else(|| StageError {
-                    stage,
-                    message: "needs a placed object (pose stage)".into(),
-                })?;
+                let placed =
+                    run.object_after(StageId::Silhouette).ok_or_else(|| needs(stage, StageId::Pose))?;
                 let placed = match overrides.object_edit {
                     Some(edit) => placed.transformed(&edit),
                     None => placed,
@@ -506,7 +498,7 @@ fn recorded<T: serde::Serialize + StageSummary>(out: &T) -> (serde_json::Value, 
 }
 
 fn needs(stage: StageId, earlier: StageId) -> StageError {
-    StageError { stage, message: format!("needs the `{earlier}` stage's output") }
+    StageError::needs(stage, earlier)
 }
 
 /// The SDF grid of the placed object: built on first use, then reused for this and every other
@@ -532,7 +524,7 @@ fn object_sdf(
     }
     let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
     let grid = SdfGrid::build(placed, options.grid_options())
-        .map_err(|e| StageError { stage, message: format!("object SDF: {e}") })?;
+        .map_err(|e| StageError::mesh(stage, "object SDF", e))?;
     let grid = Arc::new(grid);
     run.object_sdf = Some((grid.clone(), edit));
     Ok(grid)

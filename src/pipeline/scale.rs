@@ -49,8 +49,8 @@ pub fn metric_scale(
     config: &ScaleConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<ScaleOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Scale, message };
-    mesh.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
+    let err = |message: String| StageError::input(StageId::Scale, message);
+    mesh.sanity_check().map_err(|e| StageError::mesh(StageId::Scale, "object mesh", e))?;
     let mesh_pts: Vec<DVec3> = mesh.positions.iter().map(|p| p.as_dvec3()).collect();
     let mesh_radius = enclosing_radius(&mesh_pts);
     if mesh_radius.is_nan() || mesh_radius <= 1e-9 {

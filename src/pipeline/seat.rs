@@ -198,14 +198,14 @@ pub fn seat_object(
     warnings: &mut Vec<Warning>,
 ) -> Result<SeatOutput, StageError> {
     let SeatInputs { model, pose, object_camera, sdf, pairs } = *inputs;
-    let err = |message: String| StageError { stage: StageId::Seat, message };
+    let err = |message: String| StageError::input(StageId::Seat, message);
     if let Some(n) = fixed_n
         && !(n.is_finite() && n > 0.0)
     {
         return Err(err(format!("the seating depth N must be > 0, got {n}")));
     }
     let mut warn = |message: String| warnings.push(Warning { stage: StageId::Seat, message });
-    object_camera.sanity_check().map_err(|e| err(format!("object mesh: {e}")))?;
+    object_camera.sanity_check().map_err(|e| StageError::mesh(StageId::Seat, "object mesh", e))?;
     let valid_range = |lo: f64, hi: f64| lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi;
     if !valid_range(config.range_lo, config.range_hi) || !valid_range(config.second_lo, config.second_hi) {
         return Err(err(format!(

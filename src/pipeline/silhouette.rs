@@ -49,7 +49,7 @@ pub fn refine_silhouette(
     config: &SilhouetteConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<SilhouetteOutput, StageError> {
-    let err = |message: String| StageError { stage: StageId::Silhouette, message };
+    let err = |message: String| StageError::input(StageId::Silhouette, message);
     let q: Quat = init.rotation;
     let start = ObjectPose {
         q: q.as_dquat().to_scaled_axis(),
@@ -68,7 +68,8 @@ pub fn refine_silhouette(
         },
         ..FitOptions::default()
     };
-    let fit = fit_object(sphere_scaled, camera, amodal, &start, &options).map_err(|e| err(e.to_string()))?;
+    let fit = fit_object(sphere_scaled, camera, amodal, &start, &options)
+        .map_err(|e| StageError::new(StageId::Silhouette, e))?;
     if let Some(stop) = &fit.stopped {
         warnings.push(Warning {
             stage: StageId::Silhouette,

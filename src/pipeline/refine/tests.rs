@@ -228,7 +228,7 @@ fn bad_inputs_are_errors_and_no_hand_is_a_no_op() {
     bad[0].pairs.push((0, SurfacePoint::vertex(obj.positions.len() as u32)));
     let e = refine_grasp(&inputs(f, pose, obj, sdf, &bad), &config, &mut w).unwrap_err();
     assert_eq!(e.stage, StageId::Refine);
-    assert!(e.message.contains("out of range"), "{e}");
+    assert!(e.kind.to_string().contains("out of range"), "{e}");
     let twice = vec![f.hands[0].clone(), f.hands[0].clone()];
     assert!(refine_grasp(&inputs(f, pose, obj, sdf, &twice), &config, &mut w).is_err());
     let swapped = RefineConfig { object_scale_lo: 1.1, object_scale_hi: 0.9, ..config.clone() };
