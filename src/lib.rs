@@ -13,10 +13,12 @@
 //! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
 //! - [`metrics`]: the paper's hand–object and shape metrics, pure functions over meshes.
 //! - [`synth`]: synthetic scenes with exact ground truth (CPU rasterizer: image, masks, depth).
-//! - [`optim`]: Adam, the soft silhouette and contour with gradients, the object silhouette fit.
-//! - [`pipeline`]: the eleven stages (stage list, paper-default config, stages so far).
+//! - [`optim`]: Adam, the soft silhouette and contour with gradients, the object silhouette fit
+//!   (Eq. 2–5) and the grasp fit (Eq. 7–11).
+//! - [`pipeline`]: the eleven stages, each a thin function of the bundle, the configuration and
+//!   earlier outputs; `run` orchestrates them and `PipelineRun` owns their state.
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
-//! - [`render`]: the wgpu renderer, offscreen and (later) inside the editor; knows no pipeline types.
+//! - [`render`]: the wgpu renderer, offscreen and inside the editor's window; knows no pipeline types.
 //! - [`scene_view`]: pipeline state after any stage → what to draw (meshes, overlays, cameras).
 //! - [`app`]: the editor (eframe + egui): stage list, image and 3D views, live edits on a
 //!   background thread, undo/redo.

@@ -1,9 +1,11 @@
 //! The pipeline: eleven stages from a scene bundle to a seated, refined grasp.
 //!
 //! Each stage is a pure function of the bundle, the [`PipelineConfig`] and earlier stages'
-//! outputs, returning a typed output plus structured warnings. This module holds the stage list
-//! ([`StageId`]), the configuration (every number of the paper as a named default) and the
-//! stages written so far.
+//! outputs, returning a typed output (with its one-line [`StageSummary`]) plus structured
+//! warnings, or a [`StageError`]. This module holds the stage list ([`StageId`]), the
+//! configuration (every number of the paper as a named default), one file per stage, the
+//! seat/refine boundary ([`contact_gate`]) and the runner ([`run`]), whose [`PipelineRun`] owns
+//! every stage's output and answers "the object / body after stage S" for every view.
 
 pub mod amodal;
 pub mod config;
