@@ -7,6 +7,8 @@
 //! Layers, lowest first (see `ARCHITECTURE.md`):
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
 //! - [`raster`]: binary masks and metric depth maps.
+//! - [`input`]: opening user files safely (regular files only, paths confined to their folder,
+//!   bounded JSON, `.npy`/`.npz` headers checked before allocating).
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
 //! - [`body`]: skinned body models on the SMPL-H layout (MakeHuman, glTF), MANO transfer, derivatives.
 //! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
@@ -25,6 +27,7 @@ pub mod app;
 pub mod body;
 pub mod cli;
 pub mod geometry;
+pub mod input;
 pub mod io;
 pub mod math;
 pub mod metrics;
