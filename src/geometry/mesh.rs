@@ -13,6 +13,13 @@ pub enum MeshError {
     NonFiniteVertex { index: usize, position: [f32; 3] },
     #[error("triangle {triangle} refers to vertex {index}, but the mesh has {num_vertices} vertices")]
     IndexOutOfBounds { triangle: usize, index: u32, num_vertices: usize },
+    #[error(
+        "none of the {triangles} triangles has a positive area (all corners collinear or repeated): \
+         the mesh has no surface"
+    )]
+    NoArea { triangles: usize },
+    #[error("vertex {index} is at {position:?}, farther than {limit:e} from the origin")]
+    VertexTooFar { index: usize, position: [f32; 3], limit: f32 },
 }
 
 /// An indexed triangle mesh in metres.
@@ -141,7 +148,9 @@ impl TriMesh {
         self.triangles.len()
     }
 
-    /// Checks what every query relies on: at least one triangle, finite vertices, indices in range.
+    /// Checks what every query relies on: at least one triangle, finite vertices, indices in
+    /// range, and at least one triangle of positive area (a mesh of only degenerate triangles has
+    /// no surface to measure, sample or be inside of).
     pub fn sanity_check(&self) -> Result<(), MeshError> {
         let Self { positions, triangles } = self;
         if triangles.is_empty() {
@@ -159,7 +168,36 @@ impl TriMesh {
                 });
             }
         }
+        // In f64, so that a small but real triangle does not underflow to zero area.
+        let has_area = triangles.iter().any(|t| {
+            let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
+            (b - a).cross(c - a).length_squared() > 0.0
+        });
+        if !has_area {
+            return Err(MeshError::NoArea { triangles: triangles.len() });
+        }
         Ok(())
+    }
+
+    /// Whether every edge is shared by exactly two triangles that run it in opposite directions:
+    /// a closed surface whose faces are consistently oriented (all outward or all inward).
+    pub fn is_closed_and_consistently_oriented(&self) -> bool {
+        let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(3 * self.triangles.len());
+        for t in &self.triangles {
+            for k in 0..3 {
+                *directed.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
+            }
+        }
+        !directed.is_empty()
+            && directed.iter().all(|(&(a, b), &n)| n == 1 && directed.get(&(b, a)) == Some(&1))
+    }
+
+    /// The same surface with every face's orientation reversed (`[a, b, c]` → `[a, c, b]`).
+    pub fn flipped(&self) -> Self {
+        Self {
+            positions: self.positions.clone(),
+            triangles: self.triangles.iter().map(|&[a, b, c]| [a, c, b]).collect(),
+        }
     }
 
     /// The three corners of triangle `t`.
@@ -598,6 +636,31 @@ mod tests {
         m.triangles[3][1] = 0;
         assert!(matches!(m.sanity_check(), Err(MeshError::NonFiniteVertex { index: 2, .. })));
         assert_eq!(TriMesh::default().sanity_check(), Err(MeshError::NoTriangles));
+        // Collinear and repeated corners only: no surface.
+        let line = TriMesh::new(vec![Vec3::ZERO, Vec3::X, 2.0 * Vec3::X], vec![[0, 1, 2], [0, 0, 1]]);
+        assert_eq!(line.sanity_check(), Err(MeshError::NoArea { triangles: 2 }));
+        // One real triangle among degenerate ones is enough, however small.
+        let mut tiny = line.clone();
+        tiny.positions.push(Vec3::new(0.0, 1e-20, 0.0));
+        tiny.triangles.push([0, 1, 3]);
+        assert_eq!(tiny.sanity_check(), Ok(()));
+    }
+
+    #[test]
+    fn orientation_is_recognised_and_flipping_reverses_the_volume() {
+        let cube = TriMesh::cuboid(Vec3::ZERO, Vec3::ONE);
+        assert!(cube.is_closed_and_consistently_oriented());
+        let inside_out = cube.flipped();
+        assert!(inside_out.is_closed_and_consistently_oriented());
+        assert!((inside_out.signed_volume() + 1.0).abs() < 1e-9);
+        assert_eq!(inside_out.flipped(), cube);
+        // One face turned the other way, or a face missing: not consistent, not closed.
+        let mut mixed = cube.clone();
+        mixed.triangles[0] = [mixed.triangles[0][0], mixed.triangles[0][2], mixed.triangles[0][1]];
+        assert!(!mixed.is_closed_and_consistently_oriented());
+        let mut open = cube;
+        open.triangles.pop();
+        assert!(!open.is_closed_and_consistently_oriented());
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //!
 //! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
 //! - [`kdtree`]: a static 3-D kd-tree: nearest and k-nearest distances between point sets.
-//! - [`load`]: GLB/glTF and OBJ loaders.
+//! - [`load`]: GLB/glTF and OBJ loaders, hardened against hostile files (checked accessors,
+//!   node forests, URIs confined to the glTF's folder).
 //! - [`save`]: OBJ and binary glTF writers and atomic file writes.
 //! - [`sample`]: area-uniform, seeded surface sampling.
 //! - [`query`]: BVH queries through parry3d: closest point on a mesh, all hits along a ray.
@@ -19,7 +20,7 @@ pub mod save;
 pub mod sdf;
 pub mod winding;
 
-pub use load::{LoadError, LoadOptions, load_mesh, load_mesh_bytes};
+pub use load::{LoadError, LoadOptions, LoadWarning, load_mesh, load_mesh_bytes, load_mesh_with_warnings};
 pub use mesh::{Aabb, MeshError, SurfacePoint, TriMesh};
 pub use query::{ClosestPoint, MeshBvh, RayHit};
 pub use sample::{SurfaceSample, sample_surface};
