@@ -7,6 +7,10 @@
 //! aligned with the world axes, as in SMPL: pose rotations act about the rest joint positions in
 //! model axes, and the file's own joint orientations are not kept.
 //!
+//! The file is read under the geometry loader's rules ([`crate::geometry::load`]): buffers only
+//! from the GLB chunk, `data:` URIs or files inside the glTF's folder, a node forest checked for
+//! cycles and depth, and every accessor checked before it is read.
+//!
 //! Joints keep the skin's order when parents already come first; otherwise they are reordered.
 //! Skin joints that are ancestors of the mapped pelvis (an armature `Root`) stay in the tree, but
 //! their skinning weight is moved to the pelvis, so the SMPL global orientation (on the pelvis)
@@ -16,11 +20,14 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use glam::{Affine3A, Mat4, Quat, Vec3};
+use gltf::Semantic;
+use gltf::accessor::{DataType, Dimensions};
 
 use super::error::BodyError;
 use super::layout::{Finger, Joint, NUM_SMPLH_JOINTS, Side};
 use super::mano::rest_hand_alignment;
 use super::model::{BodyModel, Influences, SkinnedPoint, SmplhMap};
+use crate::geometry::load::{self, accessor_types as types};
 
 /// One JOINTS_n / WEIGHTS_n attribute pair.
 type JointsAndWeights = (Vec<[u16; 4]>, Vec<[f32; 4]>);
@@ -58,7 +65,9 @@ pub fn load_gltf_skin(
     map: &SkinNameMap,
 ) -> Result<(BodyModel, SkinReport), BodyError> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
+    let bytes = crate::input::regular_file(path)
+        .and_then(|_| std::fs::read(path))
+        .map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
     gltf_skin_from_slice(&bytes, path, path.parent(), map)
 }
 
@@ -71,20 +80,19 @@ pub fn gltf_skin_from_slice(
     map: &SkinNameMap,
 ) -> Result<(BodyModel, SkinReport), BodyError> {
     let gerr = |message: String| BodyError::Gltf { path: path.to_owned(), message };
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
+    let gltf = load::parse_gltf(bytes).map_err(gerr)?;
     let doc = &gltf.document;
     let buffers =
-        gltf::import_buffers(doc, base, gltf.blob.clone()).map_err(|e| gerr(format!("buffers: {e}")))?;
+        load::gltf_buffers(doc, base, gltf.blob.clone()).map_err(|e| gerr(format!("buffers: {e}")))?;
     let get = |b: gltf::Buffer<'_>| buffers.get(b.index()).map(|d| &d.0[..]);
+    let check = |a: Option<gltf::Accessor<'_>>, what: &str, dims: Dimensions, types: &[DataType]| match a {
+        Some(a) => load::check_accessor(&a, &buffers, what, dims, types).map_err(gerr),
+        None => Ok(()),
+    };
 
-    // Node tree and world transforms.
+    // Node tree (a checked forest: no cycles, one parent each, bounded depth) and world transforms.
     let num_nodes = doc.nodes().len();
-    let mut node_parent: Vec<Option<usize>> = vec![None; num_nodes];
-    for n in doc.nodes() {
-        for c in n.children() {
-            node_parent[c.index()] = Some(n.index());
-        }
-    }
+    let node_parent = load::gltf_node_parents(doc).map_err(gerr)?;
     let locals: Vec<Mat4> = doc.nodes().map(|n| Mat4::from_cols_array_2d(&n.transform().matrix())).collect();
     let world = |node: usize| -> Result<Mat4, BodyError> {
         let mut m = Mat4::IDENTITY;
@@ -115,6 +123,7 @@ pub fn gltf_skin_from_slice(
     if nj > usize::from(u16::MAX) {
         return Err(gerr(format!("the skin has {nj} joints, more than {}", u16::MAX)));
     }
+    check(skin.inverse_bind_matrices(), "inverse bind matrices", Dimensions::Mat4, types::MATRIX)?;
     let ibms: Vec<Mat4> = match skin.reader(get).read_inverse_bind_matrices() {
         Some(it) => it.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
         None => vec![Mat4::IDENTITY; nj],
@@ -197,6 +206,12 @@ pub fn gltf_skin_from_slice(
     for prim in mesh.primitives() {
         if prim.mode() != gltf::mesh::Mode::Triangles {
             continue;
+        }
+        check(prim.get(&Semantic::Positions), "POSITION", Dimensions::Vec3, types::POSITION)?;
+        check(prim.indices(), "indices", Dimensions::Scalar, types::INDEX)?;
+        for set in 0..2 {
+            check(prim.get(&Semantic::Joints(set)), "JOINTS", Dimensions::Vec4, types::JOINTS)?;
+            check(prim.get(&Semantic::Weights(set)), "WEIGHTS", Dimensions::Vec4, types::WEIGHTS)?;
         }
         let reader = prim.reader(get);
         let base_vertex = rest_vertices.len();

@@ -29,19 +29,23 @@
 //! ([`SkinnedPoint::Rigid`]), so it ignores the blend shapes and the vertex's other weights.
 //!
 //! SMPL-H's hands are MANO's, so [`BodyModel::mano_from_rest_hand`] is the identity.
+//!
+//! The archive is read through [`crate::input::npy::NpzArchive`]: each entry's sizes and `.npy`
+//! header are checked against each other before its array is allocated, so a small file cannot
+//! claim a huge array.
 
-use std::fs::File;
 use std::io::{BufReader, Cursor, Read, Seek};
 use std::path::{Path, PathBuf};
 
 use glam::{Quat, Vec3};
-use ndarray::{ArrayD, IxDyn, OwnedRepr};
-use ndarray_npy::{NpzReader, ReadNpyError, ReadNpzError, ReadableElement};
+use ndarray::ArrayD;
+use ndarray_npy::{ReadNpyError, ReadableElement};
 
 use super::error::BodyError;
 use super::gltf_skin::WEIGHT_SUM_TOLERANCE;
 use super::layout::{Finger, NUM_SMPLH_JOINTS, SMPLH_JOINT_NAMES, SMPLH_PARENTS, Side};
 use super::model::{BodyModel, Influences, PoseBlend, ShapeBlend, SkinnedPoint, SmplhMap};
+use crate::input::npy::{NpyError, NpzArchive};
 
 /// The arrays a SMPL-H `.npz` file must hold.
 pub const SMPLH_NPZ_ARRAYS: [&str; 7] =
@@ -62,7 +66,8 @@ impl BodyModel {
     /// Loads the user's SMPL-H model from an `.npz` file (compressed or not).
     pub fn load_smplh_npz(path: impl AsRef<Path>) -> Result<BodyModel, BodyError> {
         let path = path.as_ref();
-        let file = File::open(path).map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
+        let file = crate::input::open_regular(path)
+            .map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
         Self::smplh_npz_from_reader(BufReader::new(file), path)
     }
 
@@ -312,15 +317,15 @@ enum Dim {
 type Attempt<R, T> = fn(&mut Archive<R>, &'static str) -> Result<Result<Dense<T>, String>, BodyError>;
 
 struct Archive<R: Read + Seek> {
-    zip: NpzReader<R>,
+    zip: NpzArchive<R>,
     names: Vec<String>,
     path: PathBuf,
 }
 
 impl<R: Read + Seek> Archive<R> {
     fn open(reader: R, path: &Path) -> Result<Self, BodyError> {
-        let npz = |e: ReadNpzError| BodyError::Npz { message: e.to_string(), path: path.to_owned() };
-        let mut zip = NpzReader::new(reader).map_err(npz)?;
+        let npz = |e: NpyError| BodyError::Npz { message: e.to_string(), path: path.to_owned() };
+        let mut zip = NpzArchive::new(reader).map_err(npz)?;
         let names = zip.names().map_err(npz)?;
         Ok(Self { zip, names, path: path.to_owned() })
     }
@@ -358,9 +363,9 @@ impl<R: Read + Seek> Archive<R> {
     where
         T: ReadableElement + Copy + Into<U>,
     {
-        match self.zip.by_name::<OwnedRepr<T>, IxDyn>(array) {
+        match self.zip.by_name::<ArrayD<T>>(array) {
             Ok(a) => Ok(Ok(dense(a))),
-            Err(ReadNpzError::Npy(e @ ReadNpyError::WrongDescriptor(_))) => Ok(Err(e.to_string())),
+            Err(NpyError::Read(e @ ReadNpyError::WrongDescriptor(_))) => Ok(Err(e.to_string())),
             Err(e) => Err(BodyError::ArrayType {
                 array,
                 expected: "a numeric array",
