@@ -18,6 +18,12 @@
 //! as placement (`silhouette`) left it; `seat_n` replaces the seating stage's search (`null`: the
 //! search decides). The file is written atomically and only over an earlier `edits.json` this tool
 //! wrote; no other file of the bundle is touched.
+//!
+//! Reading validates physically sensible values, reporting every problem with its field:
+//! `rotation_xyzw` a finite quaternion of length 0.5–2 (normalised on load), `translation_m`
+//! within [`MAX_EDIT_TRANSLATION_M`] of the camera, `seat_n` in `(0, MAX_SEAT_N]`. The file may
+//! start with a UTF-8 byte-order mark and must be a regular file of at most
+//! [`crate::input::MAX_JSON_BYTES`].
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -30,6 +36,14 @@ use crate::pipeline::{Overrides, StageId};
 pub const EDITS_FILE: &str = "edits.json";
 const GENERATOR: &str = "grasphoi";
 const FORMAT: u32 = 1;
+
+/// Largest accepted seating depth N in `edits.json`. N scales the object's distance from the camera;
+/// the search covers `[0.2c, 5c]` about the depth ratio `c` (near 1 for a sound estimate), so 10 is
+/// far beyond any real edit.
+pub const MAX_SEAT_N: f64 = 10.0;
+
+/// Largest accepted object translation in `edits.json`, metres (as `scene.json`'s translations).
+pub const MAX_EDIT_TRANSLATION_M: f64 = 1000.0;
 
 /// Everything the user changed, applied when the stages from `contact` on run.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -239,7 +253,7 @@ pub enum EditsFileError {
 /// Reads `edits.json` from `bundle_root`; `Ok(None)` when there is none.
 pub fn load_edits(bundle_root: &Path) -> Result<Option<Edit>, EditsFileError> {
     let path = bundle_root.join(EDITS_FILE);
-    let text = match std::fs::read_to_string(&path) {
+    let text = match crate::input::read_json_text(&path, crate::input::MAX_JSON_BYTES) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(source) => return Err(EditsFileError::Read { source, path }),
@@ -247,19 +261,36 @@ pub fn load_edits(bundle_root: &Path) -> Result<Option<Edit>, EditsFileError> {
     let invalid = |message: String| EditsFileError::Invalid { message, path: path.clone() };
     let file: EditsJson =
         serde_json::from_str(&text).map_err(|e| invalid(format!("not an edits file ({e})")))?;
+    let mut problems = Vec::new();
     if file.format != FORMAT {
-        return Err(invalid(format!("unknown edits format {}", file.format)));
+        problems.push(format!("field `format`: unknown edits format {}", file.format));
     }
     let [x, y, z, w] = file.object_edit.rotation_xyzw.map(|v| v as f32);
     let rotation = Quat::from_xyzw(x, y, z, w);
     let translation = Vec3::from_array(file.object_edit.translation_m.map(|v| v as f32));
-    if !(rotation.is_finite() && rotation.length() > 0.5 && translation.is_finite()) {
-        return Err(invalid("object_edit is not a finite rigid transform".into()));
+    if !(rotation.is_finite() && (0.5..=2.0).contains(&rotation.length())) {
+        problems.push(format!(
+            "field `object_edit.rotation_xyzw`: must be a rotation quaternion (finite, length about 1), got {:?}",
+            file.object_edit.rotation_xyzw
+        ));
+    }
+    let t = file.object_edit.translation_m;
+    let distance = t.iter().fold(0.0_f64, |a, v| a.hypot(*v));
+    if !(translation.is_finite() && distance <= MAX_EDIT_TRANSLATION_M) {
+        problems.push(format!(
+            "field `object_edit.translation_m`: must be finite and within {MAX_EDIT_TRANSLATION_M} m, got {t:?}"
+        ));
     }
     if let Some(n) = file.seat_n
-        && !(n.is_finite() && n > 0.0)
+        && !(n.is_finite() && n > 0.0 && n <= MAX_SEAT_N)
     {
-        return Err(invalid(format!("seat_n must be > 0, got {n}")));
+        problems.push(format!(
+            "field `seat_n`: must be in (0, {MAX_SEAT_N}] (`null` lets the seating search decide), got {}",
+            if n.is_finite() && n.abs() >= 1e7 { format!("{n:e}") } else { n.to_string() }
+        ));
+    }
+    if !problems.is_empty() {
+        return Err(invalid(format!("invalid edits file: {}", problems.join("; "))));
     }
     Ok(Some(Edit {
         object_edit: Affine3A::from_rotation_translation(rotation.normalize(), translation),
@@ -271,14 +302,16 @@ pub fn load_edits(bundle_root: &Path) -> Result<Option<Edit>, EditsFileError> {
 /// name that this tool did not write. Returns the path written.
 pub fn save_edits(bundle_root: &Path, edit: &Edit) -> Result<std::path::PathBuf, EditsFileError> {
     let path = bundle_root.join(EDITS_FILE);
-    if let Ok(old) = std::fs::read_to_string(&path) {
-        let ours = serde_json::from_str::<serde_json::Value>(&old)
-            .is_ok_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
-        if !ours {
-            return Err(EditsFileError::NotOurs { path });
+    match crate::input::read_json_text(&path, crate::input::MAX_JSON_BYTES) {
+        Ok(old) => {
+            let ours = serde_json::from_str::<serde_json::Value>(&old)
+                .is_ok_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
+            if !ours {
+                return Err(EditsFileError::NotOurs { path });
+            }
         }
-    } else if path.exists() {
-        return Err(EditsFileError::NotOurs { path });
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(_) => return Err(EditsFileError::NotOurs { path }),
     }
     let (_, rotation, translation) = edit.object_edit.to_scale_rotation_translation();
     let file = EditsJson {
@@ -389,6 +422,27 @@ mod tests {
         std::fs::write(dir.join(EDITS_FILE), "{\"mine\": true}").unwrap();
         assert!(matches!(save_edits(&dir, &edit), Err(EditsFileError::NotOurs { .. })));
         assert_eq!(std::fs::read_to_string(dir.join(EDITS_FILE)).unwrap(), "{\"mine\": true}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn absurd_edits_are_refused_with_every_field_and_a_bom_is_fine() {
+        let dir = std::env::temp_dir().join(format!("grasphoi-edits-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |text: &str| std::fs::write(dir.join(EDITS_FILE), text).unwrap();
+        write(
+            "\u{feff}{ \"generator\": \"grasphoi\", \"format\": 1, \"object_edit\": \
+             { \"rotation_xyzw\": [0, 0, 0, 1], \"translation_m\": [0.01, 0, 0] }, \"seat_n\": 1.02 }",
+        );
+        assert_eq!(load_edits(&dir).unwrap().unwrap().seat_n, Some(1.02));
+        write(
+            "{ \"generator\": \"grasphoi\", \"format\": 1, \"object_edit\": \
+             { \"rotation_xyzw\": [0, 0, 0, 1e30], \"translation_m\": [5000, 0, 0] }, \"seat_n\": 1e300 }",
+        );
+        let message = load_edits(&dir).unwrap_err().to_string();
+        for field in ["seat_n", "object_edit.translation_m", "object_edit.rotation_xyzw", EDITS_FILE] {
+            assert!(message.contains(field), "{field} in {message}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use glam::Vec3;
 
-use crate::geometry::{LoadOptions, TriMesh, load_mesh};
+use crate::geometry::{LoadOptions, TriMesh, load_mesh_with_warnings};
 use crate::metrics::hand_object_report;
 use crate::render::{Camera, CpuMesh, GpuMesh, Lighting, MeshDraw, OffscreenTarget, Orbit, RenderContext};
 use crate::viz::signed_distance_colour;
@@ -27,8 +27,12 @@ pub fn run(
     if !offset.is_finite() {
         anyhow::bail!("--offset must be three finite numbers (metres), got {offset}");
     }
-    let hand = load_mesh(hand_path, LoadOptions::default())?;
-    let object = load_mesh(object_path, LoadOptions::default())?.translated(offset);
+    let (hand, hand_warnings) = load_mesh_with_warnings(hand_path, LoadOptions::default())?;
+    let (object, object_warnings) = load_mesh_with_warnings(object_path, LoadOptions::default())?;
+    for warning in hand_warnings.iter().chain(&object_warnings) {
+        eprintln!("warning: {warning}");
+    }
+    let object = object.translated(offset);
     let report = hand_object_report(&hand, &object).with_context(|| {
         format!("cannot measure {} against {}", hand_path.display(), object_path.display())
     })?;

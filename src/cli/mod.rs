@@ -174,10 +174,28 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes on one line, `outer: cause: …`, each cause once: our errors spell
+/// their source out in their own message (`cannot read mesh file F: No such file`) and also
+/// return it as `source()`, so anyhow's `{:#}` would print it twice.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = cause.to_string();
+        if text.contains(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
 }
 
 /// Runs one parsed command.
@@ -191,7 +209,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match command {
         Command::View { bundle, profile } => {
             // Fail on the command line, not in a window, when the bundle does not load.
-            crate::io::SceneBundle::load(&bundle)?;
+            for warning in crate::io::SceneBundle::load(&bundle)?.warnings {
+                eprintln!("warning: {warning}");
+            }
             crate::app::run_editor(crate::app::Startup::Bundle(bundle), profile.options())
         }
         Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch } => {
@@ -225,5 +245,24 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             synth::run(&out, &options, json)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot read mesh file m.obj: {source}")]
+    struct Outer {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn each_cause_prints_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory");
+        let e = anyhow::Error::new(Outer { source: io }).context("in scene.json");
+        assert_eq!(format!("{e:#}").matches("No such file").count(), 2, "anyhow alone repeats it");
+        assert_eq!(error_text(&e), "in scene.json: cannot read mesh file m.obj: No such file or directory");
     }
 }
