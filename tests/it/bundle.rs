@@ -17,12 +17,12 @@ fn documented_example() -> String {
 }
 
 /// A fresh folder holding the documented example and generated files of the right sizes.
-struct Fixture {
-    dir: PathBuf,
+pub(crate) struct Fixture {
+    pub(crate) dir: PathBuf,
 }
 
 impl Fixture {
-    fn new(tag: &str) -> Self {
+    pub(crate) fn new(tag: &str) -> Self {
         let dir = std::env::temp_dir().join(format!("grasphoi-bundle-{tag}-{}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
         std::fs::create_dir_all(&dir).unwrap();
@@ -41,11 +41,11 @@ impl Fixture {
         Self { dir }
     }
 
-    fn write_depth(path: &Path, w: usize, h: usize, value: f32) {
+    pub(crate) fn write_depth(path: &Path, w: usize, h: usize, value: f32) {
         ndarray_npy::write_npy(path, &ndarray::Array2::<f32>::from_elem((h, w), value)).unwrap();
     }
 
-    fn edit_manifest(&self, edit: impl FnOnce(&mut serde_json::Value)) {
+    pub(crate) fn edit_manifest(&self, edit: impl FnOnce(&mut serde_json::Value)) {
         let path = self.dir.join("scene.json");
         let mut v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
@@ -54,7 +54,7 @@ impl Fixture {
     }
 
     /// Loads and expects failure; returns (file, field, problem) of every issue.
-    fn issues(&self) -> Vec<(String, String, String)> {
+    pub(crate) fn issues(&self) -> Vec<(String, String, String)> {
         match SceneBundle::load(&self.dir) {
             Ok(_) => panic!("the bundle should be invalid"),
             Err(e) => {

@@ -7,6 +7,7 @@ mod cli;
 mod geometry;
 mod golden_run;
 mod grasp;
+mod hostile;
 mod metrics;
 mod pipeline;
 mod render;
