@@ -8,6 +8,8 @@
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
 //! - [`camera`]: the pinhole camera (`scene.json`'s intrinsics): projection, rays, back-projection.
 //! - [`raster`]: binary masks and metric depth maps.
+//! - [`input`]: opening user files safely (regular files only, paths confined to their folder,
+//!   bounded JSON, `.npy`/`.npz` headers checked before allocating).
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
 //! - [`body`]: skinned body models on the SMPL-H layout (MakeHuman, glTF), MANO transfer, derivatives.
 //! - [`io`]: the scene bundle (`scene.json` and its files): load, validate, save.
@@ -29,6 +31,7 @@ pub mod body;
 pub mod camera;
 pub mod cli;
 pub mod geometry;
+pub mod input;
 pub mod io;
 pub mod math;
 pub mod metrics;
