@@ -1,10 +1,16 @@
 //! The editor's panels: menu bar, stage list (left), edit / metrics / loss / pairs (right), the
 //! two views (centre), the status bar and the help window.
+//!
+//! Layout only reads the app (`&EditorApp`): what the user asks for is pushed as an [`Action`]
+//! for the app to apply once every panel is laid out, and the views are left as [`ViewSlot`]s
+//! for the app to paint (see [`super::view_cache`]). Within a frame the panels show the state
+//! the frame began with; the app repaints after applying actions.
 
 use glam::Vec2;
 
+use super::actions::{Action, Export};
 use super::edits::Gesture;
-use super::viewport::OrbitControl;
+use super::view_cache::{View, ViewSlot};
 use super::{DragMode, EditorApp, StageStatus};
 use crate::pipeline::StageId;
 
@@ -31,20 +37,27 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
     ("scroll over the N slider", "fine steps of N"),
 ];
 
-/// Lays out the whole window.
-pub fn ui(app: &mut EditorApp, ui: &mut egui::Ui) {
+/// What the layout leaves to paint: the panels' fills (when the cheap pipeline paints them) and
+/// the views (image, 3D) that were laid out.
+pub struct Layout {
+    pub fills: Vec<PanelFill>,
+    pub views: [Option<ViewSlot>; 2],
+}
+
+/// Lays out the whole window, pushing what the user asked for onto `actions`.
+pub fn ui(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> Layout {
     let side = egui::Frame::side_top_panel(ui.style());
     let central = egui::Frame::central_panel(ui.style());
     // With the GPU views, the panels' fills are painted by their cheap pipeline (see `viewport`):
     // the frames go unfilled and `on_fill` hands their shapes over. (Frames that are only a
     // fill, as the style's panel frames are: a stroke would be painted under it.)
     let plain = |f: &egui::Frame| f.stroke.is_empty() && f.shadow == egui::Shadow::NONE;
-    let cheap = app.gpu.is_some() && plain(&side) && plain(&central);
+    let cheap = app.views.has_gpu() && plain(&side) && plain(&central);
     let unfilled = |frame: egui::Frame| if cheap { frame.fill(egui::Color32::TRANSPARENT) } else { frame };
     let mut fills = Vec::new();
     let r = egui::Panel::top("menu")
         .frame(unfilled(side))
-        .show(ui, |ui| on_fill(ui, side, cheap, |ui| menu_bar(app, ui)));
+        .show(ui, |ui| on_fill(ui, side, cheap, |ui| menu_bar(app, ui, actions)));
     fills.extend(r.inner);
     let r = egui::Panel::bottom("status")
         .frame(unfilled(side))
@@ -54,37 +67,35 @@ pub fn ui(app: &mut EditorApp, ui: &mut egui::Ui) {
         .frame(unfilled(side))
         .resizable(false)
         .exact_size(205.0)
-        .show(ui, |ui| on_fill(ui, side, cheap, |ui| stage_list(app, ui)));
+        .show(ui, |ui| on_fill(ui, side, cheap, |ui| stage_list(app, ui, actions)));
     fills.extend(r.inner);
     let r = egui::Panel::right("inspector").frame(unfilled(side)).resizable(false).exact_size(250.0).show(
         ui,
         |ui| {
             on_fill(ui, side, cheap, |ui| {
-                egui::ScrollArea::vertical().show(ui, |ui| inspector(app, ui));
+                egui::ScrollArea::vertical().show(ui, |ui| inspector(app, ui, actions));
             })
         },
     );
     fills.extend(r.inner);
+    let mut slots = [None, None];
     let r = egui::CentralPanel::default()
         .frame(unfilled(central))
-        .show(ui, |ui| on_fill(ui, central, cheap, |ui| views(app, ui)));
+        .show(ui, |ui| on_fill(ui, central, cheap, |ui| slots = views(app, ui, actions)));
     fills.extend(r.inner);
-    if let Some(gpu) = &mut app.gpu {
-        for fill in fills {
-            gpu.paint_shape(&fill.painter, fill.slot, fill.shape);
-        }
-        gpu.end_frame();
-    }
     let mut open = app.show_help;
     egui::Window::new("Help").open(&mut open).resizable(false).collapsible(false).show(ui.ctx(), help);
-    app.show_help = open;
+    if open != app.show_help {
+        actions.push(Action::ShowHelp(open));
+    }
+    Layout { fills, views: slots }
 }
 
 /// A panel's fill, to be painted at `slot` of `painter`.
-struct PanelFill {
-    painter: egui::Painter,
-    slot: egui::layers::ShapeIdx,
-    shape: egui::Shape,
+pub struct PanelFill {
+    pub painter: egui::Painter,
+    pub slot: egui::layers::ShapeIdx,
+    pub shape: egui::Shape,
 }
 
 /// The contents of a panel whose `frame` is shown unfilled when `cheap`: `add` runs in a child of
@@ -109,71 +120,52 @@ fn on_fill(
     Some(PanelFill { painter: ui.painter().clone(), slot, shape })
 }
 
-fn menu_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn menu_bar(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     egui::MenuBar::new().ui(ui, |ui| {
         ui.menu_button("File", |ui| {
             if ui.button("Open bundle…").clicked() {
-                app.open_dialog();
+                actions.push(Action::OpenDialog);
             }
-            if ui.add_enabled(app.scene.is_some(), egui::Button::new("Save edits")).clicked()
-                && let Err(e) = app.save_edits()
-            {
-                app.status = format!("cannot save: {e:#}");
+            if ui.add_enabled(app.scene.is_some(), egui::Button::new("Save edits")).clicked() {
+                actions.push(Action::SaveEdits);
             }
             ui.separator();
             let can_export = app.scene.is_some();
-            if ui.add_enabled(can_export, egui::Button::new("Export glTF…")).clicked()
-                && let Some(path) = rfd::FileDialog::new()
-                    .add_filter("glTF binary", &["glb"])
-                    .set_file_name("result.glb")
-                    .save_file()
-                && let Err(e) = app.export_glb(&path)
-            {
-                app.status = format!("cannot export: {e:#}");
-            }
-            if ui.add_enabled(can_export, egui::Button::new("Export OBJ…")).clicked()
-                && let Some(dir) = rfd::FileDialog::new().set_title("Folder for the OBJ files").pick_folder()
-                && let Err(e) = app.export_obj(&dir)
-            {
-                app.status = format!("cannot export: {e:#}");
-            }
-            for (label, image_view) in [("Export 3D view PNG…", false), ("Export image view PNG…", true)]
-            {
-                if ui.add_enabled(can_export, egui::Button::new(label)).clicked()
-                    && let Some(path) = rfd::FileDialog::new()
-                        .add_filter("PNG", &["png"])
-                        .set_file_name("view.png")
-                        .save_file()
-                    && let Err(e) = app.export_png(image_view, &path)
-                {
-                    app.status = format!("cannot export: {e:#}");
+            for (label, what) in [
+                ("Export glTF…", Export::Glb),
+                ("Export OBJ…", Export::Obj),
+                ("Export 3D view PNG…", Export::Png(View::Orbit)),
+                ("Export image view PNG…", Export::Png(View::Image)),
+            ] {
+                if ui.add_enabled(can_export, egui::Button::new(label)).clicked() {
+                    actions.push(Action::Export(what));
                 }
             }
         });
         ui.menu_button("Edit", |ui| {
             if ui.add_enabled(app.history.can_undo(), egui::Button::new("Undo")).clicked() {
-                app.undo();
+                actions.push(Action::Undo);
             }
             if ui.add_enabled(app.history.can_redo(), egui::Button::new("Redo")).clicked() {
-                app.redo();
+                actions.push(Action::Redo);
             }
             if ui.button("Reset edits").clicked() {
-                app.reset_edits();
+                actions.push(Action::ResetEdits);
             }
         });
         ui.menu_button("View", |ui| {
             if ui.button("Reset 3D view").clicked() {
-                app.orbit = OrbitControl::default();
+                actions.push(Action::ResetOrbit { keep_focus_hands: false });
             }
             egui::global_theme_preference_buttons(ui);
         });
         if ui.button("Help").clicked() {
-            app.show_help = !app.show_help;
+            actions.push(Action::ToggleHelp);
         }
     });
 }
 
-fn status_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn status_bar(app: &EditorApp, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         if app.is_busy() {
             ui.add(egui::Spinner::new());
@@ -185,7 +177,7 @@ fn status_bar(app: &mut EditorApp, ui: &mut egui::Ui) {
             {
                 ui.weak(format!("edit to result {:.0} ms", 1e3 * latency));
             }
-            if let Some(seconds) = app.last_job_seconds
+            if let Some(seconds) = app.jobs.last_job_seconds()
                 && !app.hide_timings
             {
                 ui.weak(format!("last run {seconds:.2} s"));
@@ -206,12 +198,12 @@ fn status_text(status: &StageStatus, hide_timings: bool) -> String {
     }
 }
 
-fn stage_list(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn stage_list(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     ui.heading("Stages");
     ui.horizontal(|ui| {
         let enabled = app.scene.is_some();
         if ui.add_enabled(enabled, egui::Button::new("Run all")).on_hover_text("Space").clicked() {
-            app.run_all();
+            actions.push(Action::RunAll);
         }
     });
     ui.separator();
@@ -221,7 +213,7 @@ fn stage_list(app: &mut EditorApp, ui: &mut egui::Ui) {
             ui.weak(format!("{:>2}", stage.index() + 1));
             let selected = app.selected_stage == stage;
             if ui.selectable_label(selected, stage.name()).clicked() {
-                app.selected_stage = stage;
+                actions.push(Action::SelectStage(stage));
             }
             ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| match &status {
                 StageStatus::Running => {
@@ -235,7 +227,7 @@ fn stage_list(app: &mut EditorApp, ui: &mut egui::Ui) {
                     let text = egui::RichText::new(format!("{} warn", warnings.len()))
                         .color(ui.visuals().warn_fg_color);
                     if ui.selectable_label(open, text).on_hover_text("show the warnings").clicked() {
-                        app.expanded_warnings = if open { None } else { Some(stage) };
+                        actions.push(Action::ExpandWarnings(if open { None } else { Some(stage) }));
                     }
                     ui.weak(status_text(&status, app.hide_timings));
                 }
@@ -262,29 +254,29 @@ fn stage_list(app: &mut EditorApp, ui: &mut egui::Ui) {
     ui.horizontal_wrapped(|ui| {
         let enabled = app.scene.is_some();
         if ui.add_enabled(enabled, egui::Button::new("Run to here")).clicked() {
-            app.run_to(stage);
+            actions.push(Action::RunTo(stage));
         }
         if ui.add_enabled(enabled, egui::Button::new("Re-run from here")).clicked() {
-            app.rerun_from(stage);
+            actions.push(Action::RerunFrom(stage));
         }
     });
 }
 
-fn inspector(app: &mut EditorApp, ui: &mut egui::Ui) {
-    edit_panel(app, ui);
+fn inspector(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
+    edit_panel(app, ui, actions);
     ui.separator();
     metrics_panel(app, ui);
     ui.separator();
     loss_panel(app, ui);
     ui.separator();
-    pairs_panel(app, ui);
+    pairs_panel(app, ui, actions);
     if app.orbit_layers.heatmap || app.image_layers.heatmap {
         ui.separator();
         heat_legend(app, ui);
     }
 }
 
-fn edit_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn edit_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     ui.strong("Edit");
     let edit = app.edit();
     let Some(searched) = app.searched_n() else {
@@ -298,23 +290,23 @@ fn edit_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
     let response = ui.add(slider).on_hover_text("seating depth N: drag, type, or scroll over it");
     if response.changed() {
         let gesture = if response.dragged() { Gesture::SeatSlider } else { Gesture::Single };
-        app.set_seat_n(Some(n), gesture);
+        actions.push(Action::SetSeatN(Some(n), gesture));
     }
     if response.drag_stopped() {
-        app.end_gesture();
+        actions.push(Action::EndGesture);
     }
     if response.hovered() {
         let scroll = ui.input(|i| i.smooth_scroll_delta.y + i.smooth_scroll_delta.x);
         if scroll != 0.0 {
             ui.input_mut(|i| i.smooth_scroll_delta = egui::Vec2::ZERO);
             let step = (1.0 + 2e-4 * f64::from(scroll)).max(0.5);
-            app.set_seat_n(Some(n * step), Gesture::SeatScroll);
+            actions.push(Action::SetSeatN(Some(n * step), Gesture::SeatScroll));
         }
     }
     ui.horizontal(|ui| {
         ui.weak(format!("search: {searched:.3}"));
         if ui.add_enabled(edit.seat_n.is_some(), egui::Button::new("Use search")).clicked() {
-            app.set_seat_n(None, Gesture::Single);
+            actions.push(Action::SetSeatN(None, Gesture::Single));
         }
     });
     let (_, rotation, translation) = edit.object_edit.to_scale_rotation_translation();
@@ -326,22 +318,22 @@ fn edit_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
     ));
     ui.horizontal(|ui| {
         if ui.add_enabled(app.history.can_undo(), egui::Button::new("Undo")).clicked() {
-            app.undo();
+            actions.push(Action::Undo);
         }
         if ui.add_enabled(app.history.can_redo(), egui::Button::new("Redo")).clicked() {
-            app.redo();
+            actions.push(Action::Redo);
         }
         if ui
             .add_enabled(!edit.is_identity(), egui::Button::new("Reset"))
             .on_hover_text("back to the stages' output")
             .clicked()
         {
-            app.reset_edits();
+            actions.push(Action::ResetEdits);
         }
     });
 }
 
-fn metrics_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         ui.strong("Hand–object metrics");
         if app.metrics_updating() {
@@ -385,7 +377,7 @@ fn metrics_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
 
 /// The refinement's loss curves: total (log scale) of the fine stage and, when it ran, the
 /// coarse stage before it.
-fn loss_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn loss_panel(app: &EditorApp, ui: &mut egui::Ui) {
     ui.strong("Refinement loss");
     let Some(refine) = app.run.refine.clone() else {
         ui.weak("run the refine stage to see it");
@@ -450,8 +442,8 @@ fn loss_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
     });
 }
 
-fn pairs_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
-    let Some(state) = app.stage_state() else { return };
+fn pairs_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
+    let Some(state) = app.views.state(app.selected_stage) else { return };
     ui.strong(format!("Contact pairs ({})", state.pairs.len()));
     if state.pairs.is_empty() {
         ui.weak("none at this stage");
@@ -467,14 +459,15 @@ fn pairs_panel(app: &mut EditorApp, ui: &mut egui::Ui) {
             let selected = app.selected_pair == Some(i);
             let text = format!("#{i} {:?} {:.1} mm", p.side, p.distance_mm).to_lowercase();
             if ui.selectable_label(selected, text).clicked() {
-                app.selected_pair = if selected { None } else { Some(i) };
+                actions.push(Action::SelectPair(if selected { None } else { Some(i) }));
             }
         }
     });
 }
 
-fn heat_legend(app: &mut EditorApp, ui: &mut egui::Ui) {
-    let range = app.stage_heat().map_or(crate::viz::SIGNED_DISTANCE_RANGE_MM as f32, |h| h.range_mm);
+fn heat_legend(app: &EditorApp, ui: &mut egui::Ui) {
+    let heat = app.views.heat(app.selected_stage);
+    let range = heat.map_or(crate::viz::SIGNED_DISTANCE_RANGE_MM as f32, |h| h.range_mm);
     ui.strong("Signed distance to the object");
     let (rect, _) = ui.allocate_exact_size(egui::vec2(ui.available_width(), 14.0), egui::Sense::hover());
     let steps = 48;
@@ -508,12 +501,12 @@ fn help(ui: &mut egui::Ui) {
     ui.label("Save edits writes edits.json beside scene.json; nothing else in the bundle is changed.");
 }
 
-fn views(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn views(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> [Option<ViewSlot>; 2] {
     if app.scene.is_none() {
         ui.centered_and_justified(|ui| {
             ui.label("Open a scene bundle (File > Open bundle…, or drop its folder here)");
         });
-        return;
+        return [None, None];
     }
     let area = ui.available_rect_before_wrap();
     let side_by_side = area.width() > 1.6 * area.height();
@@ -523,16 +516,23 @@ fn views(app: &mut EditorApp, ui: &mut egui::Ui) {
         area.split_top_bottom_at_fraction(0.5)
     };
     let mut first_ui = ui.new_child(egui::UiBuilder::new().max_rect(first.shrink(2.0)));
-    image_view(app, &mut first_ui);
+    let image = image_view(app, &mut first_ui, actions);
     let mut second_ui = ui.new_child(egui::UiBuilder::new().max_rect(second.shrink(2.0)));
-    orbit_view(app, &mut second_ui);
+    let orbit = orbit_view(app, &mut second_ui, actions);
     ui.allocate_rect(area, egui::Sense::hover());
+    [image, orbit]
 }
 
-fn image_view(app: &mut EditorApp, ui: &mut egui::Ui) {
+/// A placeholder for the view at `rect`, at this place in `ui`'s paint order.
+fn view_slot(ui: &egui::Ui, rect: egui::Rect) -> ViewSlot {
+    let slot = ui.painter().add(egui::Shape::Noop);
+    ViewSlot { painter: ui.painter().clone(), slot, rect, pixels_per_point: ui.ctx().pixels_per_point() }
+}
+
+fn image_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> Option<ViewSlot> {
     ui.horizontal_wrapped(|ui| {
         ui.strong("Image");
-        let l = &mut app.image_layers;
+        let mut l = app.image_layers;
         ui.toggle_value(&mut l.background, "Photo");
         let mut meshes = l.body || l.hands || l.object;
         if ui.toggle_value(&mut meshes, "Mesh").changed() {
@@ -544,8 +544,11 @@ fn image_view(app: &mut EditorApp, ui: &mut egui::Ui) {
         ui.toggle_value(&mut l.keypoints, "Keypoints");
         ui.toggle_value(&mut l.skeleton, "Skeleton");
         ui.toggle_value(&mut l.pairs, "Pairs");
+        if l != app.image_layers {
+            actions.push(Action::SetLayers(View::Image, l));
+        }
     });
-    let Some(scene) = app.scene.clone() else { return };
+    let scene = app.scene.as_ref()?;
     let (pw, ph) = scene.bundle.image.dimensions();
     let avail = ui.available_rect_before_wrap();
     let scale = (avail.width() / pw as f32).min(avail.height() / ph as f32).max(1e-3);
@@ -553,77 +556,80 @@ fn image_view(app: &mut EditorApp, ui: &mut egui::Ui) {
     let rect = egui::Rect::from_center_size(avail.center(), size);
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "Image view"));
-    app.view_rects[0] = Some(rect);
-    let camera = app.paint_view(ui, rect, true);
+    let slot = view_slot(ui, rect);
     if response.drag_started() {
-        app.drag_mode = DragMode::from_modifiers(ui.input(|i| i.modifiers));
+        actions.push(Action::SetDragMode(DragMode::from_modifiers(ui.input(|i| i.modifiers))));
     }
     if response.dragged() {
         let delta = response.drag_delta();
         if delta != egui::Vec2::ZERO {
             let px = Vec2::new(delta.x, delta.y) * (pw as f32 / rect.width());
-            app.drag_object(app.drag_mode, px);
+            actions.push(Action::DragObject(px));
         }
     }
     if response.drag_stopped() {
-        app.end_gesture();
+        actions.push(Action::EndGesture);
     }
     if response.clicked()
-        && let (Some(camera), Some(pos)) = (camera, response.interact_pointer_pos())
+        && let Some(pos) = response.interact_pointer_pos()
     {
-        app.selected_pair = app.pick_pair(&camera, rect, ui.ctx().pixels_per_point(), pos);
+        actions.push(Action::PickPair(View::Image, pos));
     }
     response
         .on_hover_text("drag: move the object · Shift: depth · Ctrl: turn · Alt: roll · click a pair line");
+    Some(slot)
 }
 
-fn orbit_view(app: &mut EditorApp, ui: &mut egui::Ui) {
+fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> Option<ViewSlot> {
     ui.horizontal_wrapped(|ui| {
         ui.strong("3D");
-        let l = &mut app.orbit_layers;
+        let mut l = app.orbit_layers;
         ui.toggle_value(&mut l.body, "Body");
         ui.toggle_value(&mut l.hands, "Hands");
         ui.toggle_value(&mut l.object, "Object");
         ui.toggle_value(&mut l.heatmap, "Heatmap");
         ui.toggle_value(&mut l.pairs, "Pair lines");
-        ui.toggle_value(&mut app.orbit.focus_hands, "Close-up")
-            .on_hover_text("frame the hands and the object");
+        if l != app.orbit_layers {
+            actions.push(Action::SetLayers(View::Orbit, l));
+        }
+        let mut focus_hands = app.orbit.focus_hands;
+        if ui
+            .toggle_value(&mut focus_hands, "Close-up")
+            .on_hover_text("frame the hands and the object")
+            .changed()
+        {
+            actions.push(Action::SetFocusHands(focus_hands));
+        }
         if ui.button("Reset view").on_hover_text("R").clicked() {
-            let focus_hands = app.orbit.focus_hands;
-            app.orbit = OrbitControl { focus_hands, ..OrbitControl::default() };
+            actions.push(Action::ResetOrbit { keep_focus_hands: true });
         }
     });
     let rect = ui.available_rect_before_wrap();
     if rect.width() < 8.0 || rect.height() < 8.0 {
-        return;
+        return None;
     }
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
-    app.view_rects[1] = Some(rect);
-    let camera = app.paint_view(ui, rect, false);
-    let ppp = ui.ctx().pixels_per_point();
+    let slot = view_slot(ui, rect);
     if response.dragged_by(egui::PointerButton::Primary) {
-        app.orbit.rotate(response.drag_delta());
+        actions.push(Action::RotateOrbit(response.drag_delta()));
     }
-    if (response.dragged_by(egui::PointerButton::Secondary)
-        || response.dragged_by(egui::PointerButton::Middle))
-        && let Some(camera) = &camera
+    if response.dragged_by(egui::PointerButton::Secondary) || response.dragged_by(egui::PointerButton::Middle)
     {
-        let focus = app.object_centre().unwrap_or(glam::Vec3::new(0.0, 0.0, 1.0));
-        let depth = camera.camera_from_world.transform_point3(focus).z.max(0.05);
-        app.orbit.pan_by(response.drag_delta(), depth * ppp / camera.fy);
+        actions.push(Action::PanOrbit(response.drag_delta()));
     }
     if response.hovered() {
         let scroll = ui.input(|i| i.smooth_scroll_delta.y);
         if scroll != 0.0 {
-            app.orbit.zoom(scroll);
+            actions.push(Action::ZoomOrbit(scroll));
         }
     }
     if response.double_clicked() {
-        app.orbit = OrbitControl::default();
+        actions.push(Action::ResetOrbit { keep_focus_hands: false });
     } else if response.clicked()
-        && let (Some(camera), Some(pos)) = (camera, response.interact_pointer_pos())
+        && let Some(pos) = response.interact_pointer_pos()
     {
-        app.selected_pair = app.pick_pair(&camera, rect, ppp, pos);
+        actions.push(Action::PickPair(View::Orbit, pos));
     }
+    Some(slot)
 }

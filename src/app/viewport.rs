@@ -3,12 +3,13 @@
 //! attachment) on egui's wgpu device, and an egui paint callback copies the colour texture into
 //! the window, one target pixel per screen pixel ([`Viewport::paint`]).
 //!
-//! Nothing is redone that did not change: meshes are uploaded once per [`MeshKey`] (the stage
-//! state's content, stage, mesh layers), lines and points rebuilt once per [`SceneKey`] (all layers,
-//! highlighted pair, the previewed edit), the photo uploaded once per bundle, and a frame is
-//! rendered only when a key, the camera, the object's placement or the size changed. Orbiting
-//! the 3D view re-renders with the uploaded meshes; dragging the object moves its uploaded mesh
-//! (a transform) and rebuilds only the overlays.
+//! Nothing is redone that did not change (the keys are [`super::view_cache`]'s): meshes are
+//! uploaded once per [`MeshKey`] (the stage state's content, stage, mesh layers), lines and points
+//! rebuilt once per [`SceneKey`] (all layers, highlighted pair, the previewed edit), the photo
+//! uploaded once per [`PhotoKey`] (bundle, mask tints), and a frame is rendered only when a key,
+//! the camera, the object's placement or the size changed. Orbiting the 3D view re-renders with
+//! the uploaded meshes; dragging the object moves its uploaded mesh (a transform) and rebuilds
+//! only the overlays.
 //!
 //! The window itself costs per pixel what egui's fragment shader costs, which on a CPU
 //! rasterizer (lavapipe) is most of a frame: it carries every filtering mode and runs all of
@@ -24,36 +25,11 @@ use std::sync::Arc;
 
 use glam::{Affine3A, Vec2, Vec3};
 
+use super::view_cache::{MeshKey, PhotoKey, SceneKey};
 use crate::render::{
     BackgroundDraw, Camera, CompositeRenderer, CompositeVertex, GpuImage, GpuMesh, LineDraw, MeshDraw,
     OffscreenTarget, Orbit, PointDraw, PreparedMesh, RenderContext, RenderError, SceneDraw, SceneFrame,
 };
-
-/// What a view's meshes depend on (not the kind of view: both views draw the same meshes): when
-/// it is unchanged, the uploaded meshes are reused, also by the other view.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct MeshKey {
-    /// Names the content of the stage state drawn (bumped when a run or the bundle changes it).
-    pub state_generation: u64,
-    pub stage: crate::pipeline::StageId,
-    /// The mesh layer toggles (body, hands, object, heatmap) as bits.
-    pub layers: u32,
-}
-
-/// Everything a view's picture depends on besides the meshes' key, the camera and the object's
-/// placement: when it is unchanged, the lines and points are reused.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct SceneKey {
-    /// Bumped whenever the shown run or the bundle changes.
-    pub run_generation: u64,
-    pub stage: crate::pipeline::StageId,
-    /// The layer toggles as bits.
-    pub layers: u32,
-    pub image_view: bool,
-    pub selected_pair: Option<usize>,
-    /// Non-zero while the views preview an edit whose re-run has not come back.
-    pub preview: u64,
-}
 
 /// The GPU side shared by the views: the crate's renderer on egui's device.
 pub struct GpuViews {
@@ -65,7 +41,7 @@ pub struct GpuViews {
     /// The views' meshes last uploaded, newest last (one per distinct [`MeshKey`] of the views).
     meshes: Vec<Arc<UploadedMeshes>>,
     /// The photo (with any mask tints), uploaded once per key.
-    photo: Option<(u64, GpuImage)>,
+    photo: Option<(PhotoKey, GpuImage)>,
 }
 
 impl std::fmt::Debug for GpuViews {
@@ -168,15 +144,15 @@ impl GpuViews {
         Ok((uploaded, true))
     }
 
-    /// The photo cached under `generation`, uploading it when the key is new.
-    fn photo(&mut self, generation: u64, image: &image::RgbImage) -> Result<GpuImage, RenderError> {
-        if let Some((g, photo)) = &self.photo
-            && *g == generation
+    /// The photo cached under `key`, uploading it when the key is new.
+    fn photo(&mut self, key: PhotoKey, image: &image::RgbImage) -> Result<GpuImage, RenderError> {
+        if let Some((k, photo)) = &self.photo
+            && *k == key
         {
             return Ok(photo.clone());
         }
         let photo = GpuImage::from_rgb(self.ctx.device(), self.ctx.queue(), image)?;
-        self.photo = Some((generation, photo.clone()));
+        self.photo = Some((key, photo.clone()));
         Ok(photo)
     }
 }
@@ -277,7 +253,7 @@ impl Viewport {
         keys: (MeshKey, SceneKey),
         object_transform: Affine3A,
         camera: &Camera,
-        photo: Option<(u64, &image::RgbImage)>,
+        photo: Option<(PhotoKey, &image::RgbImage)>,
         draw_meshes: impl FnOnce() -> ViewMeshes,
         draw_overlays: impl FnOnce() -> SceneDraw,
     ) -> Result<bool, RenderError> {
@@ -297,7 +273,7 @@ impl Viewport {
             self.overlays = Some(Overlays { key: overlay_key, lines: scene.lines, points: scene.points });
         }
         let (Some(up), Some(overlays)) = (&self.meshes, &self.overlays) else { return Ok(false) };
-        let photo = photo.map(|(generation, image)| gpu.photo(generation, image)).transpose()?;
+        let photo = photo.map(|(key, image)| gpu.photo(key, image)).transpose()?;
         let (width, height) = (camera.width, camera.height);
         let resized = self.target.as_ref().is_none_or(|t| (t.width(), t.height()) != (width, height));
         if resized {
@@ -339,10 +315,16 @@ impl Viewport {
         Ok(true)
     }
 
-    /// Shows the rendered picture on `rect` (points) with a paint callback: the pixels egui would
-    /// draw for the target's texture as an image on `rect` with nearest filtering (its mesh, drawn
-    /// with the cheap pipeline).
-    pub fn paint(&mut self, gpu: &GpuViews, painter: &egui::Painter, rect: egui::Rect) {
+    /// Shows the rendered picture on `rect` (points) with a paint callback at `slot` of `painter`:
+    /// the pixels egui would draw for the target's texture as an image on `rect` with nearest
+    /// filtering (its mesh, drawn with the cheap pipeline).
+    pub fn paint(
+        &mut self,
+        gpu: &GpuViews,
+        painter: &egui::Painter,
+        slot: egui::layers::ShapeIdx,
+        rect: egui::Rect,
+    ) {
         let Some(target) = &self.target else { return };
         let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
         // `Shape::image`'s mesh (the texture id is not used).
@@ -360,7 +342,7 @@ impl Viewport {
             }
         };
         let callback = MeshCallback { renderer: gpu.composite.clone(), mesh: prepared };
-        painter.add(egui_wgpu::Callback::new_paint_callback(rect, callback));
+        painter.set(slot, egui_wgpu::Callback::new_paint_callback(rect, callback));
     }
 
     /// Forgets the uploaded scene (the next frame uploads again).

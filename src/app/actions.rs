@@ -1,0 +1,210 @@
+//! What the user asked for in a frame, as [`Action`]s: the panels read the app and push them
+//! while they are laid out, the keyboard shortcuts are read into them before, and
+//! [`EditorApp::apply`] carries them out in order, so no panel changes the app mid-layout.
+//!
+//! An action that depends on state another action of the same frame may change says so rather
+//! than carrying a value read during layout: [`Action::NextStage`] steps from the stage selected
+//! when it is applied, [`Action::DragObject`] uses the drag mode set by an
+//! [`Action::SetDragMode`] of the same drag, [`Action::PickPair`] and [`Action::PanOrbit`] use the
+//! camera the view was painted with in this frame.
+
+use glam::Vec2;
+
+use super::edits::Gesture;
+use super::view_cache::View;
+use super::viewport::OrbitControl;
+use super::{DragMode, EditorApp};
+use crate::pipeline::StageId;
+use crate::scene_view as sv;
+
+/// One thing the user asked for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Action {
+    /// "Open bundle…": a folder dialog.
+    OpenDialog,
+    SaveEdits,
+    /// A file dialog, then the export.
+    Export(Export),
+    RunAll,
+    /// "Run to here".
+    RunTo(StageId),
+    /// "Re-run from here".
+    RerunFrom(StageId),
+    /// Sets N (`None`: the seating search decides) as part of a gesture.
+    SetSeatN(Option<f64>, Gesture),
+    /// How the object drag that starts moves the object.
+    SetDragMode(DragMode),
+    /// Moves the object by an image-view drag of this many photo pixels.
+    DragObject(Vec2),
+    /// A drag or slider gesture ended: the next change is a new undo step.
+    EndGesture,
+    Undo,
+    Redo,
+    ResetEdits,
+    SelectStage(StageId),
+    PreviousStage,
+    NextStage,
+    SelectPair(Option<usize>),
+    /// A click on a view at this position (points): selects the pair line under it, if any.
+    PickPair(View, egui::Pos2),
+    /// Shows the warnings of this stage in the stage list (`None`: of none).
+    ExpandWarnings(Option<StageId>),
+    SetLayers(View, sv::Layers),
+    /// The 3D view frames the hands and the object (else the whole body).
+    SetFocusHands(bool),
+    /// Orbits the 3D view by a drag of this many points.
+    RotateOrbit(egui::Vec2),
+    /// Pans the 3D view by a drag of this many points.
+    PanOrbit(egui::Vec2),
+    /// Zooms the 3D view by this scroll.
+    ZoomOrbit(f32),
+    /// Back to the default 3D view, keeping the close-up setting or not.
+    ResetOrbit {
+        keep_focus_hands: bool,
+    },
+    ShowHelp(bool),
+    ToggleHelp,
+}
+
+/// What to export.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Export {
+    Glb,
+    Obj,
+    /// What one view shows.
+    Png(View),
+}
+
+impl EditorApp {
+    /// Carries out `action`.
+    pub fn apply(&mut self, action: Action) {
+        match action {
+            Action::OpenDialog => self.open_dialog(),
+            Action::SaveEdits => {
+                if let Err(e) = self.save_edits() {
+                    self.status = format!("cannot save: {e:#}");
+                }
+            }
+            Action::Export(what) => self.export_dialog(what),
+            Action::RunAll => self.run_all(),
+            Action::RunTo(stage) => self.run_to(stage),
+            Action::RerunFrom(stage) => self.rerun_from(stage),
+            Action::SetSeatN(n, gesture) => self.set_seat_n(n, gesture),
+            Action::SetDragMode(mode) => self.drag_mode = mode,
+            Action::DragObject(delta_px) => self.drag_object(self.drag_mode, delta_px),
+            Action::EndGesture => self.end_gesture(),
+            Action::Undo => self.undo(),
+            Action::Redo => self.redo(),
+            Action::ResetEdits => self.reset_edits(),
+            Action::SelectStage(stage) => self.selected_stage = stage,
+            Action::PreviousStage => {
+                let i = self.selected_stage.index();
+                if i > 0 {
+                    self.selected_stage = StageId::ALL[i - 1];
+                }
+            }
+            Action::NextStage => {
+                let i = self.selected_stage.index();
+                if i + 1 < StageId::ALL.len() {
+                    self.selected_stage = StageId::ALL[i + 1];
+                }
+            }
+            Action::SelectPair(pair) => self.selected_pair = pair,
+            Action::PickPair(view, pos) => {
+                if let Some(drawn) = self.views.drawn(view) {
+                    self.selected_pair = self.views.pick_pair(&drawn, pos);
+                }
+            }
+            Action::ExpandWarnings(stage) => self.expanded_warnings = stage,
+            Action::SetLayers(View::Image, layers) => self.image_layers = layers,
+            Action::SetLayers(View::Orbit, layers) => self.orbit_layers = layers,
+            Action::SetFocusHands(on) => self.orbit.focus_hands = on,
+            Action::RotateOrbit(delta) => self.orbit.rotate(delta),
+            Action::PanOrbit(delta) => {
+                if let Some(drawn) = self.views.drawn(View::Orbit) {
+                    let camera = &drawn.camera;
+                    let focus = self.object_centre().unwrap_or(glam::Vec3::new(0.0, 0.0, 1.0));
+                    let depth = camera.camera_from_world.transform_point3(focus).z.max(0.05);
+                    self.orbit.pan_by(delta, depth * drawn.pixels_per_point / camera.fy);
+                }
+            }
+            Action::ZoomOrbit(scroll) => self.orbit.zoom(scroll),
+            Action::ResetOrbit { keep_focus_hands } => {
+                let focus_hands = if keep_focus_hands {
+                    self.orbit.focus_hands
+                } else {
+                    OrbitControl::default().focus_hands
+                };
+                self.orbit = OrbitControl { focus_hands, ..OrbitControl::default() };
+            }
+            Action::ShowHelp(show) => self.show_help = show,
+            Action::ToggleHelp => self.show_help = !self.show_help,
+        }
+    }
+}
+
+/// The keyboard shortcuts pressed in this frame (none while a text field has the keyboard); see
+/// [`super::panels::SHORTCUTS`].
+pub fn shortcuts(ctx: &egui::Context) -> Vec<Action> {
+    let mut actions = Vec::new();
+    if ctx.egui_wants_keyboard_input() {
+        return actions;
+    }
+    use egui::{Key, KeyboardShortcut, Modifiers};
+    let redo_shift = KeyboardShortcut::new(Modifiers::COMMAND | Modifiers::SHIFT, Key::Z);
+    let redo_y = KeyboardShortcut::new(Modifiers::COMMAND, Key::Y);
+    let undo = KeyboardShortcut::new(Modifiers::COMMAND, Key::Z);
+    let save = KeyboardShortcut::new(Modifiers::COMMAND, Key::S);
+    let open = KeyboardShortcut::new(Modifiers::COMMAND, Key::O);
+    let reset_edits = KeyboardShortcut::new(Modifiers::COMMAND, Key::Backspace);
+    // Longest combination first: Ctrl+Shift+Z must not also count as Ctrl+Z.
+    let consumed = |shortcut: &KeyboardShortcut| ctx.input_mut(|i| i.consume_shortcut(shortcut));
+    if consumed(&redo_shift) || consumed(&redo_y) {
+        actions.push(Action::Redo);
+    }
+    for (shortcut, action) in [
+        (undo, Action::Undo),
+        (save, Action::SaveEdits),
+        (open, Action::OpenDialog),
+        (reset_edits, Action::ResetEdits),
+    ] {
+        if consumed(&shortcut) {
+            actions.push(action);
+        }
+    }
+    let pressed = |key: Key| ctx.input(|i| i.modifiers.is_none() && i.key_pressed(key));
+    if pressed(Key::R) {
+        actions.push(Action::ResetOrbit { keep_focus_hands: false });
+    }
+    if pressed(Key::H) || pressed(Key::F1) {
+        actions.push(Action::ToggleHelp);
+    }
+    if pressed(Key::Space) {
+        actions.push(Action::RunAll);
+    }
+    let digits = [
+        Key::Num1,
+        Key::Num2,
+        Key::Num3,
+        Key::Num4,
+        Key::Num5,
+        Key::Num6,
+        Key::Num7,
+        Key::Num8,
+        Key::Num9,
+        Key::Num0,
+        Key::Minus,
+    ];
+    for (key, stage) in digits.into_iter().zip(StageId::ALL) {
+        if pressed(key) {
+            actions.push(Action::SelectStage(stage));
+        }
+    }
+    if pressed(Key::ArrowDown) {
+        actions.push(Action::NextStage);
+    }
+    if pressed(Key::ArrowUp) {
+        actions.push(Action::PreviousStage);
+    }
+    actions
+}
