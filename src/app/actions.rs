@@ -208,3 +208,52 @@ pub fn shortcuts(ctx: &egui::Context) -> Vec<Action> {
     }
     actions
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shortcut actions of one frame whose input is `events`, with `modifiers` held.
+    fn shortcuts_of(mut events: Vec<egui::Event>, modifiers: egui::Modifiers) -> Vec<Action> {
+        let ctx = egui::Context::default();
+        let mut actions = Vec::new();
+        events.insert(0, egui::Event::ModifiersChanged(modifiers));
+        let input = egui::RawInput { events, ..Default::default() };
+        let mut output = ctx.run_ui(input, |ui| actions = shortcuts(ui.ctx()));
+        // Nothing paints the frame (egui insists its font texture is taken care of).
+        output.textures_delta.clear();
+        actions
+    }
+
+    fn press(key: egui::Key, modifiers: egui::Modifiers) -> Vec<Action> {
+        let event = egui::Event::Key { key, physical_key: None, pressed: true, repeat: false, modifiers };
+        shortcuts_of(vec![event], modifiers)
+    }
+
+    #[test]
+    fn undo_and_redo_shortcuts_do_not_overlap() {
+        use egui::{Key, Modifiers};
+        assert_eq!(press(Key::Z, Modifiers::COMMAND), [Action::Undo]);
+        assert_eq!(press(Key::Z, Modifiers::COMMAND | Modifiers::SHIFT), [Action::Redo]);
+        assert_eq!(press(Key::Y, Modifiers::COMMAND), [Action::Redo]);
+        assert_eq!(press(Key::S, Modifiers::COMMAND), [Action::SaveEdits]);
+        assert_eq!(press(Key::Backspace, Modifiers::COMMAND), [Action::ResetEdits]);
+    }
+
+    #[test]
+    fn plain_keys_select_stages_and_toggle_help() {
+        use egui::{Key, Modifiers};
+        assert_eq!(press(Key::Num1, Modifiers::NONE), [Action::SelectStage(StageId::ALL[0])]);
+        assert_eq!(press(Key::Num0, Modifiers::NONE), [Action::SelectStage(StageId::ALL[9])]);
+        assert_eq!(press(Key::Minus, Modifiers::NONE), [Action::SelectStage(StageId::Metrics)]);
+        assert_eq!(press(Key::ArrowDown, Modifiers::NONE), [Action::NextStage]);
+        assert_eq!(press(Key::ArrowUp, Modifiers::NONE), [Action::PreviousStage]);
+        assert_eq!(press(Key::H, Modifiers::NONE), [Action::ToggleHelp]);
+        assert_eq!(press(Key::F1, Modifiers::NONE), [Action::ToggleHelp]);
+        assert_eq!(press(Key::Space, Modifiers::NONE), [Action::RunAll]);
+        assert_eq!(press(Key::R, Modifiers::NONE), [Action::ResetOrbit { keep_focus_hands: false }]);
+        // A held modifier makes them no shortcut.
+        assert_eq!(press(Key::Num1, Modifiers::SHIFT), []);
+        assert_eq!(shortcuts_of(Vec::new(), Modifiers::NONE), []);
+    }
+}

@@ -1,5 +1,5 @@
-//! What the artist changed ([`Edit`]), its undo history ([`History`]), the object-drag maths and
-//! the `edits.json` side file.
+//! What the artist changed ([`Edit`]), its undo history ([`History`]), the object-drag maths (a
+//! [`DragMode`] per drag) and the `edits.json` side file.
 //!
 //! An [`Edit`] is the whole state of the user's changes, not a delta: the rigid transform applied
 //! to the placed object (camera frame, [`crate::pipeline::Overrides::object_edit`]) and the
@@ -164,6 +164,34 @@ impl History {
         self.current = next;
         self.open = None;
         Some(next)
+    }
+}
+
+/// A drag of the object in the image view: how it moves the object.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DragMode {
+    /// Plain drag: in the image plane.
+    Plane,
+    /// Shift-drag: along the viewing ray (up: away from the camera).
+    Depth,
+    /// Ctrl-drag: turn about the object's centre (horizontal motion: about image y; vertical:
+    /// about image x).
+    Rotate,
+    /// Alt-drag: turn about the viewing ray.
+    Roll,
+}
+
+impl DragMode {
+    pub fn from_modifiers(m: egui::Modifiers) -> Self {
+        if m.shift {
+            Self::Depth
+        } else if m.command || m.ctrl {
+            Self::Rotate
+        } else if m.alt {
+            Self::Roll
+        } else {
+            Self::Plane
+        }
     }
 }
 

@@ -54,6 +54,7 @@ use std::time::Instant;
 use anyhow::Context as _;
 use glam::{Affine3A, Vec2, Vec3};
 
+pub use self::edits::DragMode;
 use self::edits::{Edit, Gesture, History, Pinhole};
 pub use self::jobs::StageStatus;
 use self::jobs::{JobKind, JobUpdate, Jobs, Request};
@@ -76,34 +77,6 @@ pub enum Startup {
     Bundle(PathBuf),
     /// An already loaded scene, with a run to show (tests and callers with their own run).
     Loaded { scene: Arc<Scene>, run: Option<Arc<PipelineRun>> },
-}
-
-/// A drag of the object in the image view: how it moves the object.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DragMode {
-    /// Plain drag: in the image plane.
-    Plane,
-    /// Shift-drag: along the viewing ray (up: away from the camera).
-    Depth,
-    /// Ctrl-drag: turn about the object's centre (horizontal motion: about image y; vertical:
-    /// about image x).
-    Rotate,
-    /// Alt-drag: turn about the viewing ray.
-    Roll,
-}
-
-impl DragMode {
-    pub fn from_modifiers(m: egui::Modifiers) -> Self {
-        if m.shift {
-            Self::Depth
-        } else if m.command || m.ctrl {
-            Self::Rotate
-        } else if m.alt {
-            Self::Roll
-        } else {
-            Self::Plane
-        }
-    }
 }
 
 /// Timings for the status bar and the profile.
@@ -272,37 +245,6 @@ impl EditorApp {
             Startup::Loaded { scene, run } => app.set_scene(scene, run),
         }
         app
-    }
-
-    /// Turns on `--profile` (see [`profile`]); `surface` describes the window surface for the
-    /// summary.
-    pub fn enable_profile(&mut self, options: ProfileOptions, surface: String) {
-        let adapter = self.views.adapter_summary().unwrap_or_else(|| "none".to_owned());
-        self.profiler = Some(Profiler::new(options, adapter, surface));
-    }
-
-    /// The `--profile` summary so far (`None` without `--profile`).
-    pub fn profile_summary(&mut self) -> Option<String> {
-        let latencies = self.timings.edit_latency_seconds.clone();
-        let grasp = self.timings.edit_grasp_latency_seconds.clone();
-        let profiler = self.profiler.as_mut()?;
-        profiler.set_edit_latencies(latencies, grasp);
-        Some(profiler.summary())
-    }
-
-    /// What `--profile` needs to know about the app at a frame boundary.
-    fn profile_state(&self) -> profile::AppState {
-        let busy = self.is_busy();
-        let views = match self.view_rects {
-            [Some(image), Some(orbit)] => Some(profile::Views { image, orbit }),
-            _ => None,
-        };
-        profile::AppState {
-            ready: self.scene.is_some() && !busy,
-            busy,
-            counters: self.view_counters(),
-            views,
-        }
     }
 
     // ---- state the tests and panels read ----

@@ -21,6 +21,36 @@
 use std::fmt::Write as _;
 use std::time::Instant;
 
+use super::EditorApp;
+
+impl EditorApp {
+    /// Turns on `--profile` (see the module doc); `surface` describes the window surface for
+    /// the summary.
+    pub fn enable_profile(&mut self, options: ProfileOptions, surface: String) {
+        let adapter = self.views.adapter_summary().unwrap_or_else(|| "none".to_owned());
+        self.profiler = Some(Profiler::new(options, adapter, surface));
+    }
+
+    /// The `--profile` summary so far (`None` without `--profile`).
+    pub fn profile_summary(&mut self) -> Option<String> {
+        let latencies = self.timings.edit_latency_seconds.clone();
+        let grasp = self.timings.edit_grasp_latency_seconds.clone();
+        let profiler = self.profiler.as_mut()?;
+        profiler.set_edit_latencies(latencies, grasp);
+        Some(profiler.summary())
+    }
+
+    /// What `--profile` needs to know about the app at a frame boundary.
+    pub(super) fn profile_state(&self) -> AppState {
+        let busy = self.is_busy();
+        let views = match self.view_rects {
+            [Some(image), Some(orbit)] => Some(Views { image, orbit }),
+            _ => None,
+        };
+        AppState { ready: self.scene.is_some() && !busy, busy, counters: self.view_counters(), views }
+    }
+}
+
 /// Frames per script phase.
 pub const PHASE_FRAMES: usize = 100;
 

@@ -123,6 +123,20 @@ pub struct PhotoKey {
     pub tints: Option<TintKey>,
 }
 
+impl PhotoKey {
+    /// The photo of the bundle of `bundle_generation` with the tints `layers` enable, of the run
+    /// of `run_generation`.
+    pub fn of(bundle_generation: u64, run_generation: u64, layers: &sv::Layers) -> Self {
+        let tints = (layers.s_vis || layers.s_occ || layers.s_a).then_some(TintKey {
+            s_vis: layers.s_vis,
+            s_occ: layers.s_occ,
+            s_a: layers.s_a,
+            run_generation,
+        });
+        Self { bundle_generation, tints }
+    }
+}
+
 /// The mask tints blended into the photo (at least one on), and the run whose masks they are.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct TintKey {
@@ -395,16 +409,10 @@ impl ViewCache {
         };
         // Behind the image view when its layer is on: the bundle's photo, with the enabled mask
         // tints blended in (made once per bundle, run and set of masks).
-        let tints = (layers.s_vis || layers.s_occ || layers.s_a).then_some(TintKey {
-            s_vis: layers.s_vis,
-            s_occ: layers.s_occ,
-            s_a: layers.s_a,
-            run_generation: self.run_generation,
-        });
-        let photo_key = PhotoKey { bundle_generation: self.bundle_generation, tints };
+        let photo_key = PhotoKey::of(self.bundle_generation, self.run_generation, &layers);
         if image_view
             && layers.background
-            && tints.is_some()
+            && photo_key.tints.is_some()
             && self.tinted_photo.as_ref().map(|t| t.0) != Some(photo_key)
         {
             self.tinted_photo = Some((photo_key, sv::tinted_photo(&scene.bundle, run, &layers)));
@@ -519,4 +527,72 @@ fn same_drawing(a: &sv::StageState, b: &sv::StageState) -> bool {
         && *keypoints == b.keypoints
         && *projected_keypoints == b.projected_keypoints
         && *model_keypoints == b.model_keypoints
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashSet;
+
+    use super::*;
+
+    /// Turns one layer on.
+    type Toggle = fn(&mut sv::Layers);
+
+    /// Every layer toggle, by name.
+    const TOGGLES: [(&str, Toggle); 11] = [
+        ("background", |l| l.background = true),
+        ("body", |l| l.body = true),
+        ("hands", |l| l.hands = true),
+        ("object", |l| l.object = true),
+        ("heatmap", |l| l.heatmap = true),
+        ("pairs", |l| l.pairs = true),
+        ("keypoints", |l| l.keypoints = true),
+        ("skeleton", |l| l.skeleton = true),
+        ("s_vis", |l| l.s_vis = true),
+        ("s_occ", |l| l.s_occ = true),
+        ("s_a", |l| l.s_a = true),
+    ];
+
+    fn with(toggle: Toggle) -> sv::Layers {
+        let mut layers = sv::Layers::none();
+        toggle(&mut layers);
+        layers
+    }
+
+    #[test]
+    fn every_layer_toggle_is_its_own_key() {
+        let mut keys: HashSet<LayerKey> = TOGGLES.iter().map(|(_, t)| LayerKey::from(&with(*t))).collect();
+        assert_eq!(keys.len(), TOGGLES.len());
+        assert!(keys.insert(LayerKey::from(&sv::Layers::none())), "no layer on is a key of its own");
+    }
+
+    #[test]
+    fn mesh_layers_are_the_mesh_toggles_only() {
+        let mesh_keys = |layers: &sv::Layers| {
+            let [fixed, object, _] = split_layers(layers);
+            (LayerKey::from(&fixed), LayerKey::from(&object))
+        };
+        let none = mesh_keys(&sv::Layers::none());
+        for (name, toggle) in TOGGLES {
+            let draws_meshes = matches!(name, "body" | "hands" | "object" | "heatmap");
+            assert_eq!(mesh_keys(&with(toggle)) != none, draws_meshes, "{name}");
+        }
+    }
+
+    #[test]
+    fn the_tinted_photo_is_keyed_by_its_run_and_tints_the_plain_one_by_its_bundle_only() {
+        let plain = sv::Layers { background: true, ..sv::Layers::none() };
+        assert_eq!(PhotoKey::of(3, 1, &plain), PhotoKey::of(3, 2, &plain));
+        assert_ne!(PhotoKey::of(3, 1, &plain), PhotoKey::of(4, 1, &plain));
+        let mut keys = HashSet::new();
+        for (name, toggle) in TOGGLES {
+            let key = PhotoKey::of(3, 1, &with(toggle));
+            assert_eq!(key.tints.is_some(), name.starts_with("s_"), "{name}");
+            if key.tints.is_some() {
+                assert_ne!(key, PhotoKey::of(3, 2, &with(toggle)), "{name}: the masks are the run's");
+                keys.insert(key);
+            }
+        }
+        assert_eq!(keys.len(), 3, "each tint its own photo");
+    }
 }
