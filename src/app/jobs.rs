@@ -3,10 +3,11 @@
 //!
 //! Every job takes the next generation of one counter, and three numbers decide what is shown:
 //! - the shown job: the generation whose run the views show (0: a run given at start);
-//! - the first accepted job: results of older jobs are dropped. A pipeline command ([`JobKind::Command`]:
-//!   "run all", "run to here", opening a bundle) moves it to its own generation, so edits asked for
-//!   before it never replace its result; so does an edit back to the shown one (an undo to it) and
-//!   a new bundle, which move it past every job sent;
+//! - the first accepted job: results of older jobs are dropped. A pipeline command
+//!   ([`JobKind::Command`]: "run all", "run to here", opening a bundle) moves it to its own
+//!   generation, so edits asked for before it never replace its result; a new bundle and an edit
+//!   back to the shown one (an undo to it) move it past every job sent
+//!   ([`Jobs::forget_in_flight`]);
 //! - the pending job: the newest asked for, whose stages the stage list follows (queued, running,
 //!   done) until it is over.
 //!

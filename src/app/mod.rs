@@ -545,6 +545,7 @@ impl EditorApp {
 
     /// Paints the views into the places the layout left them, then the panels' fills.
     fn paint(&mut self, layout: panels::Layout) {
+        let preview = self.preview_transform();
         for (view, slot) in View::ALL.into_iter().zip(&layout.views) {
             let Some(slot) = slot else { continue };
             self.view_rects[view.index()] = Some(slot.rect);
@@ -556,7 +557,7 @@ impl EditorApp {
                 layers: if view == View::Image { self.image_layers } else { self.orbit_layers },
                 orbit: &self.orbit,
                 selected_pair: self.selected_pair,
-                preview: self.preview_transform(),
+                preview,
             };
             if let Err(e) = self.views.paint(view, &source, slot) {
                 self.status = format!("cannot draw the view: {e}");
