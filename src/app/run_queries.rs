@@ -1,42 +1,33 @@
-//! What the editor reads off a [`PipelineRun`] by hand: the placed object's centre, the seating
-//! search's own N, and how an edit not re-run yet moves the object at a stage.
+//! What the editor asks of a [`PipelineRun`] beyond its own queries: the placed object's centre
+//! before an edit, the seating search's own N, and how an edit not re-run yet moves the object at
+//! a stage (the preview shown until the worker's answer arrives).
 //!
-//! Each reads the run's fields (and the seat record's JSON) directly, the way the stages left
-//! them; they are kept apart, each in one function, to be replaced by the run's own queries.
+//! The object and its seating come from the run itself ([`PipelineRun::object_after`],
+//! [`SeatOutput::searched_n`]), the one implementation the runner, `scene_view` and the command
+//! line use.
 
 use glam::{Affine3A, Vec3};
 
 use super::edits::Edit;
-use crate::pipeline::{PipelineRun, StageId};
+use crate::pipeline::{PipelineRun, SeatOutput, StageId};
 
 /// The centre of the placed object before `edit` (the edit `run` was made with), camera frame:
-/// from the placed object when the run has it, else from the scaled sphere placed by
-/// `silhouette` or `pose`.
+/// from the edited placement when contact has run, else from the placement `silhouette` or `pose`
+/// left.
 pub fn placed_object_centre(run: &PipelineRun, edit: &Edit) -> Option<Vec3> {
-    run.placed_object
-        .as_ref()
-        .and_then(crate::geometry::TriMesh::aabb)
-        .map(|b| edit.object_edit.inverse().transform_point3(b.center()))
-        .or_else(|| {
-            let mesh = run.sphere_scaled.as_ref()?;
-            let placed = match (&run.silhouette, &run.pose) {
-                (Some(s), _) => s.place(mesh),
-                (None, Some(p)) => p.place(mesh),
-                _ => return None,
-            };
-            placed.aabb().map(|b| b.center())
-        })
+    match run.placed_object.as_ref().and_then(crate::geometry::TriMesh::aabb) {
+        Some(b) => Some(edit.object_edit.inverse().transform_point3(b.center())),
+        None => {
+            let placement = run.last_stage()?.min(StageId::Silhouette);
+            run.object_after(placement)?.aabb().map(|b| b.center())
+        }
+    }
 }
 
-/// The seating search's own N for `run` (the seat record's `n_searched`; the seated N when the
-/// record lacks it), `None` before `seat`.
+/// The seating search's own N for `run` (the one used unless an edit fixed another), `None`
+/// before `seat`.
 pub fn searched_n(run: &PipelineRun) -> Option<f64> {
-    run.seat.as_ref().map(|s| {
-        run.record(StageId::Seat)
-            .and_then(|r| r.output.get("n_searched"))
-            .and_then(serde_json::Value::as_f64)
-            .unwrap_or(s.n)
-    })
+    run.seat.as_ref().map(SeatOutput::searched_n)
 }
 
 /// How `edit` moves the object relative to `run` (made with `run_edit`, its seating search's N
