@@ -11,9 +11,7 @@
 
 use super::config::RefineConfig;
 use super::{StageError, StageId, Warning};
-use crate::body::{BodyModel, BodyPose, Side};
-use crate::camera::CameraIntrinsics;
-use crate::geometry::{SdfGrid, TriMesh};
+use crate::body::{BodyPose, Side};
 use crate::optim::grasp_fit::{
     ContactTerm, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
     StageOptions, fit_grasp,
@@ -24,23 +22,10 @@ pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
 /// each) inside the object gets a warning.
 pub const PENETRATION_WARN_MARGINS: f64 = 2.5;
 
-/// What stage 10 refines.
-#[derive(Clone, Copy, Debug)]
-pub struct RefineInputs<'a> {
-    pub model: &'a BodyModel,
-    /// `Θ⁰`, the pose after seating.
-    pub pose: &'a BodyPose,
-    pub camera: &'a CameraIntrinsics,
-    /// The seated camera-space object.
-    pub object: &'a TriMesh,
-    /// The SDF grid of `object / sdf_scale`: the seated object is `N V_o` and the grid of `V_o`
-    /// serves it unchanged through Eq. S5 with the scale `N s_o` (so moving N in the editor never
-    /// rebuilds the grid). A grid of `object` itself has `sdf_scale` 1.
-    pub sdf: &'a SdfGrid,
-    pub sdf_scale: f64,
-    /// The contacting hands.
-    pub hands: &'a [RefineHand],
-}
+/// What stage 10 refines: the seated object (`N V_o`) with the SDF grid of `V_o` and
+/// `sdf_scale = N` (so moving N in the editor never rebuilds the grid), the pose after seating,
+/// and the contacting hands with their gated pairs. The grasp fit's own inputs.
+pub type RefineInputs<'a> = GraspFitInputs<'a>;
 
 /// What refinement did to one hand, measured with the optimiser's own SDF grid.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -132,9 +117,8 @@ pub fn refine_grasp(
     config: &RefineConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<RefineOutput, StageError> {
-    let RefineInputs { model, pose, camera, object, sdf, sdf_scale, hands } = *inputs;
-    let problem = GraspFitInputs { model, pose, camera, object, sdf, sdf_scale, hands };
-    let fit = fit_grasp(&problem, &fit_options(config)).map_err(stage_error)?;
+    let hands = inputs.hands;
+    let fit = fit_grasp(inputs, &fit_options(config)).map_err(stage_error)?;
     if fit.hands.is_empty() {
         warn(warnings, "no contacting hand: nothing refined");
     } else {

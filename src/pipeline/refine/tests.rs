@@ -4,6 +4,7 @@
 use glam::Vec3;
 
 use super::*;
+use crate::body::BodyModel;
 use crate::body::{Joint, Side};
 use crate::geometry::{SdfGrid, SdfGridOptions, SurfacePoint, TriMesh};
 use crate::metrics::{SignedDistanceToMesh, contact_metrics};
