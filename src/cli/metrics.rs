@@ -6,9 +6,14 @@ use anyhow::Context as _;
 use glam::Vec3;
 
 use crate::geometry::{LoadOptions, TriMesh, load_mesh};
-use crate::metrics::hand_object_report;
+use crate::metrics::extent::unit_warning_message;
+use crate::metrics::{hand_object_report, unit_warning};
 use crate::render::{Camera, CpuMesh, GpuMesh, Lighting, MeshDraw, OffscreenTarget, Orbit, RenderContext};
 use crate::viz::signed_distance_colour;
+
+/// The largest `--offset` component (metres): a kilometre is beyond any grasp, and keeps the
+/// moved object well inside the metrics' coordinate range.
+pub const MAX_OFFSET_M: f32 = 1e3;
 
 /// Where and how to render the picture of a pair.
 pub struct PngRequest {
@@ -24,11 +29,23 @@ pub fn run(
     json: bool,
     png: Option<&PngRequest>,
 ) -> anyhow::Result<()> {
-    if !offset.is_finite() {
-        anyhow::bail!("--offset must be three finite numbers (metres), got {offset}");
+    if !(offset.is_finite() && offset.abs().max_element() <= MAX_OFFSET_M) {
+        anyhow::bail!(
+            "--offset must be three finite numbers within ±{MAX_OFFSET_M} m, got {} {} {}",
+            offset.x,
+            offset.y,
+            offset.z
+        );
     }
     let hand = load_mesh(hand_path, LoadOptions::default())?;
-    let object = load_mesh(object_path, LoadOptions::default())?.translated(offset);
+    let object = load_mesh(object_path, LoadOptions::default())?;
+    // The unit check is on the meshes as read, before the offset moves the object.
+    for (path, mesh) in [(hand_path, &hand), (object_path, &object)] {
+        if let Some(extent) = unit_warning(mesh) {
+            eprintln!("{}", unit_warning_message(&path.display().to_string(), extent));
+        }
+    }
+    let object = object.translated(offset);
     let report = hand_object_report(&hand, &object).with_context(|| {
         format!("cannot measure {} against {}", hand_path.display(), object_path.display())
     })?;

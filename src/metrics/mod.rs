@@ -10,6 +10,8 @@
 //!   (shared-translation), diameter-normalised and centroid-aligned variants.
 //! - [`pose`]: MPJPE and PA-MPJPE (similarity Procrustes).
 //! - [`mask`]: 2D mask IoU and projected-hand coverage.
+//! - [`extent`]: the coordinates the metrics accept (finite, within 10 km), [`MetricsError`],
+//!   and the wrong-unit warning (a hand or object beyond 5 m or under 5 mm).
 //! - [`report`]: all hand–object metrics of one pair in one struct, as `grasphoi metrics` prints.
 //!
 //! Inside/outside is always decided by the generalized winding number (> 0.5) of the mesh with
@@ -17,6 +19,7 @@
 //! and volume queries only); distances are always to the original surface.
 
 pub mod contact;
+pub mod extent;
 pub mod mask;
 pub mod pose;
 pub mod report;
@@ -24,6 +27,7 @@ pub mod shape;
 pub mod volume;
 
 pub use contact::{ContactMetrics, SignedDistanceToMesh, contact_metrics};
+pub use extent::{MetricsError, unit_warning};
 pub use mask::{Mask, MaskError, mask_iou, projected_coverage};
 pub use pose::{mpjpe, pa_mpjpe, similarity_procrustes};
 pub use report::{HandObjectReport, hand_object_report};

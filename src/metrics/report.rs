@@ -3,9 +3,10 @@
 use glam::Vec3;
 
 use super::contact::{ContactMetrics, SignedDistanceToMesh, contact_metrics};
+use super::extent::{MetricsError, check_mesh, unit_warning};
 use super::shape::{ShapeScores, raw_scores};
 use super::volume::{VOXEL_PITCH_M, intersection_volume_cm3, intersection_volume_obman_cm3};
-use crate::geometry::{MeshError, TriMesh};
+use crate::geometry::TriMesh;
 
 /// The F-score threshold of the pair report: 5 mm.
 pub const PAIR_FSCORE_THRESHOLD_M: f64 = 0.005;
@@ -31,6 +32,12 @@ pub struct HandObjectReport {
     pub hand_faces: usize,
     pub object_vertices: usize,
     pub object_faces: usize,
+    /// Bounding-box extents (m) of the hand and the object when they look like the wrong unit
+    /// (longest side beyond 5 m or under 5 mm; see [`super::extent`]); absent when they look right.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hand_extent_warning_m: Option<[f32; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub object_extent_warning_m: Option<[f32; 3]>,
     #[serde(skip)]
     pub contact_detail: ContactMetrics,
     #[serde(skip)]
@@ -38,15 +45,25 @@ pub struct HandObjectReport {
 }
 
 /// Every hand–object metric of `hand` (its whole mesh is the hand region) against `object`.
-pub fn hand_object_report(hand: &TriMesh, object: &TriMesh) -> Result<HandObjectReport, MeshError> {
-    hand.sanity_check()?;
-    object.sanity_check()?;
-    let sdf = SignedDistanceToMesh::new(object)?;
+///
+/// Both meshes must pass [`TriMesh::sanity_check`] and lie within
+/// [`MAX_COORDINATE_M`](super::extent::MAX_COORDINATE_M); the cost is bounded by the hand's size
+/// (IV visits only the region near the hand), and a mesh that looks like the wrong unit is
+/// measured and flagged in `*_extent_warning_m`. The Chamfer distance is `NaN` only when a mesh
+/// has no area to sample.
+pub fn hand_object_report(hand: &TriMesh, object: &TriMesh) -> Result<HandObjectReport, MetricsError> {
+    check_mesh("hand", hand)?;
+    check_mesh("object", object)?;
+    let sdf = SignedDistanceToMesh::new(object).map_err(|source| MetricsError::Mesh { what: "object", source })?;
     let contact = contact_metrics(&hand.positions, &sdf);
-    let shape = raw_scores(hand, Vec3::ZERO, object, Vec3::ZERO, PAIR_FSCORE_THRESHOLD_M);
+    let shape = match raw_scores(hand, Vec3::ZERO, object, Vec3::ZERO, PAIR_FSCORE_THRESHOLD_M) {
+        Ok(s) => Some(s),
+        Err(MetricsError::NoPoints { .. }) => None,
+        Err(e) => return Err(e),
+    };
     Ok(HandObjectReport {
-        iv_cm3: intersection_volume_cm3(hand, object, VOXEL_PITCH_M),
-        iv_obman_cm3: intersection_volume_obman_cm3(hand, object, VOXEL_PITCH_M),
+        iv_cm3: intersection_volume_cm3(hand, object, VOXEL_PITCH_M)?,
+        iv_obman_cm3: intersection_volume_obman_cm3(hand, object, VOXEL_PITCH_M)?,
         pd_mean_mm: contact.pd_mean_mm,
         pd_max_mm: contact.pd_max_mm,
         cpp_percent: contact.cpp_percent,
@@ -58,6 +75,8 @@ pub fn hand_object_report(hand: &TriMesh, object: &TriMesh) -> Result<HandObject
         hand_faces: hand.num_triangles(),
         object_vertices: object.num_vertices(),
         object_faces: object.num_triangles(),
+        hand_extent_warning_m: unit_warning(hand).map(|e| e.to_array()),
+        object_extent_warning_m: unit_warning(object).map(|e| e.to_array()),
         contact_detail: contact,
         shape_detail: shape,
     })

@@ -8,6 +8,7 @@
 
 use glam::Vec3;
 
+use super::extent::{MetricsError, check_points};
 use crate::geometry::TriMesh;
 use crate::geometry::kdtree::KdTree;
 use crate::geometry::sample::sample_surface_points;
@@ -17,6 +18,10 @@ pub const SAMPLES: usize = 10_000;
 /// Seeds of the prediction's and the truth's samples (fixed, so every run gives the same number).
 pub const SEED_PREDICTED: u64 = 0x5eed_0001;
 pub const SEED_TRUTH: u64 = 0x5eed_0002;
+/// The largest coordinate magnitude [`chamfer_fscore`] accepts: differences stay below `2·10¹⁸`
+/// and their squares, summed over three axes, below `1.2·10³⁷`, inside `f32` (`3.4·10³⁸`), so
+/// every nearest-neighbour distance is finite, however far apart the two sets are.
+pub const MAX_POINT_COORDINATE: f32 = 1e18;
 
 /// Chamfer distance and F-score of one comparison, in the units of the input.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -34,10 +39,15 @@ pub struct ShapeScores {
     pub threshold: f64,
 }
 
-/// Chamfer distance and F-score at `threshold` between two point sets. `None` if either is empty.
-pub fn chamfer_fscore(predicted: &[Vec3], truth: &[Vec3], threshold: f64) -> Option<ShapeScores> {
-    if predicted.is_empty() || truth.is_empty() {
-        return None;
+/// Chamfer distance and F-score at `threshold` between two point sets. An error if either is
+/// empty, or has a point that is not finite or beyond [`MAX_POINT_COORDINATE`] (whose squared
+/// distances would overflow `f32` into an infinite, unreportable Chamfer distance).
+pub fn chamfer_fscore(predicted: &[Vec3], truth: &[Vec3], threshold: f64) -> Result<ShapeScores, MetricsError> {
+    for (what, points) in [("predicted points", predicted), ("true points", truth)] {
+        if points.is_empty() {
+            return Err(MetricsError::NoPoints { what });
+        }
+        check_points(what, points, MAX_POINT_COORDINATE)?;
     }
     // The queries run in the spatial order of a tree over them, each seeded with the previous
     // query's answer: far-apart clouds then cost ~10× less than in sample order. The two
@@ -63,7 +73,7 @@ pub fn chamfer_fscore(predicted: &[Vec3], truth: &[Vec3], threshold: f64) -> Opt
         (forward, back.join().unwrap_or((f64::NAN, f64::NAN)))
     });
     let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
-    Some(ShapeScores {
+    Ok(ShapeScores {
         chamfer: 0.5 * (to_truth + to_predicted),
         chamfer_predicted_to_truth: to_truth,
         chamfer_truth_to_predicted: to_predicted,
@@ -91,7 +101,7 @@ pub fn raw_scores(
     truth: &TriMesh,
     truth_origin: Vec3,
     threshold: f64,
-) -> Option<ShapeScores> {
+) -> Result<ShapeScores, MetricsError> {
     let (p, t) = sample_pair(predicted, truth);
     let p: Vec<Vec3> = p.into_iter().map(|x| x - predicted_origin).collect();
     let t: Vec<Vec3> = t.into_iter().map(|x| x - truth_origin).collect();
@@ -101,18 +111,27 @@ pub fn raw_scores(
 /// The diameter-normalised variant for object shape: each sample set is centred on its own
 /// minimal enclosing sphere and divided by that sphere's diameter, then compared at a threshold
 /// of 0.05 (of the diameter) as in the paper. Scores are in diameters.
-pub fn normalized_scores(predicted: &TriMesh, truth: &TriMesh) -> Option<ShapeScores> {
+pub fn normalized_scores(predicted: &TriMesh, truth: &TriMesh) -> Result<ShapeScores, MetricsError> {
     let (p, t) = sample_pair(predicted, truth);
-    let normalize = |pts: Vec<Vec3>| -> Option<Vec<Vec3>> {
-        let (c, r) = enclosing_sphere(&pts)?;
-        (r > 0.0).then(|| pts.into_iter().map(|x| (x - c) / (2.0 * r)).collect())
+    let normalize = |what: &'static str, pts: Vec<Vec3>| -> Result<Vec<Vec3>, MetricsError> {
+        check_points(what, &pts, MAX_POINT_COORDINATE)?;
+        let (c, r) = enclosing_sphere(&pts).ok_or(MetricsError::NoPoints { what })?;
+        if r > 0.0 {
+            Ok(pts.into_iter().map(|x| (x - c) / (2.0 * r)).collect())
+        } else {
+            Err(MetricsError::NoExtent { what })
+        }
     };
-    chamfer_fscore(&normalize(p)?, &normalize(t)?, 0.05)
+    chamfer_fscore(&normalize("predicted points", p)?, &normalize("true points", t)?, 0.05)
 }
 
 /// The centroid-aligned variant: each sample set loses its own centroid translation, keeping
 /// rotation and scale (the paper's standalone comparison, threshold 2 cm).
-pub fn centroid_aligned_scores(predicted: &TriMesh, truth: &TriMesh, threshold: f64) -> Option<ShapeScores> {
+pub fn centroid_aligned_scores(
+    predicted: &TriMesh,
+    truth: &TriMesh,
+    threshold: f64,
+) -> Result<ShapeScores, MetricsError> {
     let (p, t) = sample_pair(predicted, truth);
     let center = |pts: Vec<Vec3>| {
         let c = pts.iter().copied().sum::<Vec3>() / pts.len().max(1) as f32;
@@ -290,6 +309,23 @@ mod tests {
         // Centroid alignment removes translation only: the radius gap remains.
         let s = centroid_aligned_scores(&a, &moved, 0.02).unwrap();
         assert!((s.chamfer - 0.01).abs() < 0.0006, "{s:?}");
+    }
+
+    #[test]
+    fn far_apart_sets_give_a_large_finite_chamfer_and_bad_points_an_error() {
+        // Two unit squares' corners 10¹⁷ apart: every distance is 10¹⁷ (to f32 precision), finite.
+        let square = [Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)];
+        let far: Vec<Vec3> = square.iter().map(|&p| p + Vec3::new(1e17, 0.0, 0.0)).collect();
+        let s = chamfer_fscore(&square, &far, 0.005).unwrap();
+        assert!(s.chamfer.is_finite() && (s.chamfer / 1e17 - 1.0).abs() < 1e-6, "{s:?}");
+        assert_eq!((s.fscore, s.precision, s.recall), (0.0, 0.0, 0.0));
+        // Beyond the limit, or not finite: an error naming the set, never a number.
+        let beyond: Vec<Vec3> = square.iter().map(|&p| p + Vec3::new(1e20, 0.0, 0.0)).collect();
+        let err = chamfer_fscore(&square, &beyond, 0.005).unwrap_err();
+        assert!(matches!(err, MetricsError::OutOfRange { what: "true points", index: 0, .. }), "{err}");
+        let nan = [Vec3::new(f32::NAN, 0.0, 0.0)];
+        assert!(matches!(chamfer_fscore(&nan, &square, 0.005), Err(MetricsError::OutOfRange { .. })));
+        assert!(matches!(chamfer_fscore(&[], &square, 0.005), Err(MetricsError::NoPoints { .. })));
     }
 }
 

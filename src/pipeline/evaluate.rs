@@ -27,7 +27,7 @@ use crate::io::SceneBundle;
 use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
 use crate::metrics::shape::{normalized_scores, raw_scores};
 use crate::metrics::volume::VOXEL_PITCH_M;
-use crate::metrics::{intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe};
+use crate::metrics::{MetricsError, intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe};
 use crate::raster::Mask;
 use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
 
@@ -151,6 +151,7 @@ pub fn score_result(
     truth: Option<&Truth>,
 ) -> Result<MetricsOutput, StageError> {
     let err = |message: String| StageError::input(super::StageId::Metrics, message);
+    let metric_err = |e: MetricsError| StageError::new(super::StageId::Metrics, e);
     let (scored, from_truth) = match truth {
         Some(t) if !t.contact_hands.is_empty() => (t.contact_hands.clone(), true),
         _ => (contacting.to_vec(), false),
@@ -186,8 +187,9 @@ pub fn score_result(
             });
             hands.push(HandScore {
                 side,
-                iv_cm3: intersection_volume_cm3(&region, state.object, VOXEL_PITCH_M),
-                iv_obman_cm3: intersection_volume_obman_cm3(&region, state.object, VOXEL_PITCH_M),
+                iv_cm3: intersection_volume_cm3(&region, state.object, VOXEL_PITCH_M).map_err(metric_err)?,
+                iv_obman_cm3: intersection_volume_obman_cm3(&region, state.object, VOXEL_PITCH_M)
+                    .map_err(metric_err)?,
                 pd_mean_mm: c.pd_mean_mm,
                 pd_max_mm: c.pd_max_mm,
                 cpp_percent: c.cpp_percent,
@@ -249,23 +251,28 @@ pub fn score_result(
             );
             let norm = normalized_scores(after.object, true_object);
             match (raw, norm) {
-                (Some(r), Some(n)) => Some(ObjectScore {
+                (Ok(r), Ok(n)) => Ok(Some(ObjectScore {
                     scd_raw_cm: 100.0 * r.chamfer,
                     sf_raw: r.fscore,
                     scd_norm: n.chamfer,
                     sf_norm: n.fscore,
-                }),
-                _ => None,
+                })),
+                // A mesh without area or extent to compare has no shape scores; coordinates
+                // out of range are an error, never a number.
+                (Err(e @ MetricsError::OutOfRange { .. }), _) | (_, Err(e @ MetricsError::OutOfRange { .. })) => {
+                    Err(metric_err(e))
+                }
+                _ => Ok(None),
             }
         }
-        _ => None,
+        _ => Ok(None),
     };
     let (visible_iou, object) = std::thread::scope(|scope| {
         let iou_thread = scope.spawn(visible_iou);
         let object = object_scores();
         (iou_thread.join().unwrap_or_else(|_| Err(err("the visible-object raster failed".into()))), object)
     });
-    let visible_iou = visible_iou?;
+    let (visible_iou, object) = (visible_iou?, object?);
     Ok(MetricsOutput {
         scored_hands: scored,
         hands_from_ground_truth: from_truth,

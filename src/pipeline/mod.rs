@@ -196,6 +196,9 @@ pub enum StageErrorKind {
     /// The grasp fit (stage 10) failed.
     #[error(transparent)]
     GraspFit(#[from] GraspFitError),
+    /// A metric (stage 11) has no answer: coordinates out of range, a lattice too large.
+    #[error(transparent)]
+    Metrics(#[from] crate::metrics::MetricsError),
     /// A mesh file the stage reads (ground truth) could not be loaded; the error names the file.
     #[error(transparent)]
     MeshFile(std::sync::Arc<LoadError>),

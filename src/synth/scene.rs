@@ -113,6 +113,8 @@ pub enum SynthError {
     Body(#[from] BodyError),
     #[error("invalid object mesh: {0}")]
     Mesh(#[from] MeshError),
+    #[error("cannot score the true grasp: {0}")]
+    Metrics(#[from] crate::metrics::MetricsError),
     #[error("cannot write the bundle to {path}: {message}")]
     Write { path: PathBuf, message: String },
 }
@@ -435,7 +437,7 @@ pub fn generate(model: &BodyModel, options: &SynthOptions) -> Result<SynthScene,
         let true_sdf = SignedDistanceToMesh::new(&object_camera)?;
         let contact = contact_metrics(&region_mesh.positions, &true_sdf);
         let iv_cm3 =
-            intersection_volume_cm3(&region_mesh, &object_camera, crate::metrics::volume::VOXEL_PITCH_M);
+            intersection_volume_cm3(&region_mesh, &object_camera, crate::metrics::volume::VOXEL_PITCH_M)?;
         let true_global_orient = model.mano_global_orient(&skel, side);
         let true_hand_pose = model.mano_hand_pose(&pose, side);
         let est_global_orient = arm_noise(&mut rng, true_global_orient);

@@ -37,6 +37,6 @@ fn iv_of_nested_spheres_is_the_inner_volume() {
     let big = TriMesh::icosphere(Vec3::new(0.003, -0.002, 0.001), 0.06, 5);
     let small = TriMesh::icosphere(Vec3::new(0.01, 0.0, 0.0), 0.02, 5);
     let exact = 4.0 / 3.0 * std::f64::consts::PI * 8.0;
-    let iv = intersection_volume_cm3(&big, &small, 0.005);
+    let iv = intersection_volume_cm3(&big, &small, 0.005).unwrap();
     assert!((iv - exact).abs() / exact < 0.05, "{iv} vs {exact}");
 }
