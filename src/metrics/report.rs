@@ -54,7 +54,8 @@ pub struct HandObjectReport {
 pub fn hand_object_report(hand: &TriMesh, object: &TriMesh) -> Result<HandObjectReport, MetricsError> {
     check_mesh("hand", hand)?;
     check_mesh("object", object)?;
-    let sdf = SignedDistanceToMesh::new(object).map_err(|source| MetricsError::Mesh { what: "object", source })?;
+    let sdf =
+        SignedDistanceToMesh::new(object).map_err(|source| MetricsError::Mesh { what: "object", source })?;
     let contact = contact_metrics(&hand.positions, &sdf);
     let shape = match raw_scores(hand, Vec3::ZERO, object, Vec3::ZERO, PAIR_FSCORE_THRESHOLD_M) {
         Ok(s) => Some(s),

@@ -42,7 +42,11 @@ pub struct ShapeScores {
 /// Chamfer distance and F-score at `threshold` between two point sets. An error if either is
 /// empty, or has a point that is not finite or beyond [`MAX_POINT_COORDINATE`] (whose squared
 /// distances would overflow `f32` into an infinite, unreportable Chamfer distance).
-pub fn chamfer_fscore(predicted: &[Vec3], truth: &[Vec3], threshold: f64) -> Result<ShapeScores, MetricsError> {
+pub fn chamfer_fscore(
+    predicted: &[Vec3],
+    truth: &[Vec3],
+    threshold: f64,
+) -> Result<ShapeScores, MetricsError> {
     for (what, points) in [("predicted points", predicted), ("true points", truth)] {
         if points.is_empty() {
             return Err(MetricsError::NoPoints { what });

@@ -151,7 +151,8 @@ struct TriangleWindow {
 impl TriangleWindow {
     /// `None` when the triangle's box misses the box `region` padded by `h` (and rounding).
     fn new([a, b, c]: [Vec3; 3], n: u32, h: f64, region: &Aabb) -> Option<Self> {
-        let scale = [a, b, c, region.min, region.max].iter().map(|p| p.abs().max_element()).fold(0.0, f32::max);
+        let scale =
+            [a, b, c, region.min, region.max].iter().map(|p| p.abs().max_element()).fold(0.0, f32::max);
         let pad = h + 64.0 * f64::from(f32::EPSILON) * f64::from(scale);
         let (lo, hi) = (region.min.as_dvec3() - pad, region.max.as_dvec3() + pad);
         let (a, b, c) = (a.as_dvec3(), b.as_dvec3(), c.as_dvec3());
@@ -269,7 +270,10 @@ mod tests {
         // Symmetric in its arguments.
         assert_eq!(iv, intersection_volume_cm3(&b, &a, VOXEL_PITCH_M).unwrap());
         // Apart: nothing in common.
-        assert_eq!(intersection_volume_cm3(&a, &a.translated(Vec3::new(0.11, 0.0, 0.0)), VOXEL_PITCH_M).unwrap(), 0.0);
+        assert_eq!(
+            intersection_volume_cm3(&a, &a.translated(Vec3::new(0.11, 0.0, 0.0)), VOXEL_PITCH_M).unwrap(),
+            0.0
+        );
     }
 
     #[test]

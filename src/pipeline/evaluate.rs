@@ -27,7 +27,9 @@ use crate::io::SceneBundle;
 use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
 use crate::metrics::shape::{normalized_scores, raw_scores};
 use crate::metrics::volume::VOXEL_PITCH_M;
-use crate::metrics::{MetricsError, intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe};
+use crate::metrics::{
+    MetricsError, intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe,
+};
 use crate::raster::Mask;
 use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
 
@@ -259,9 +261,8 @@ pub fn score_result(
                 })),
                 // A mesh without area or extent to compare has no shape scores; coordinates
                 // out of range are an error, never a number.
-                (Err(e @ MetricsError::OutOfRange { .. }), _) | (_, Err(e @ MetricsError::OutOfRange { .. })) => {
-                    Err(metric_err(e))
-                }
+                (Err(e @ MetricsError::OutOfRange { .. }), _)
+                | (_, Err(e @ MetricsError::OutOfRange { .. })) => Err(metric_err(e)),
                 _ => Ok(None),
             }
         }

@@ -459,6 +459,13 @@ pub fn run_stages(
                     run.hands.as_ref().map(|h| &h.pose).ok_or_else(|| needs(stage, StageId::Hands))?;
                 let final_pose = run.body_pose.as_ref().unwrap_or(hands_pose);
                 let final_object = run.object_after(StageId::Refine).unwrap_or_else(|| seat.seated.clone());
+                // A seated object beyond 5 m or under 5 mm (a fixed N far off, a mesh in the wrong
+                // unit) is still scored, the cost bounded by the hand; say so.
+                if let Some(extent) = crate::metrics::unit_warning(&final_object) {
+                    let name = format!("the seated object (N = {})", seat.n);
+                    let message = crate::metrics::extent::unit_warning_message(&name, extent);
+                    warnings.push(Warning { stage, message });
+                }
                 let contacting: Vec<Side> = run
                     .contact
                     .as_ref()

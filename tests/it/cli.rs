@@ -190,3 +190,95 @@ fn run_applies_the_editors_saved_edits() {
     assert!(!dir.join("other").join("result.json").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn metrics_refuses_an_offset_that_is_not_a_plausible_distance() {
+    for bad in ["1e20", "2000", "inf", "NaN"] {
+        let out = grasphoi()
+            .args(["metrics", "--json", "--offset", bad, "0", "0"])
+            .arg(asset("makehuman_cc0/makehuman_hand_right.glb"))
+            .arg(asset("robosuite_objects/lemon.obj"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{bad}: {err}");
+        assert!(err.contains("--offset") && !err.contains("panicked"), "{bad}: {err}");
+        assert!(out.stdout.is_empty(), "{bad}: no numbers on a refused offset");
+    }
+    // A kilometre is accepted, and far apart means a large finite Chamfer distance, no contact.
+    let out = grasphoi()
+        .args(["metrics", "--json", "--offset", "1000", "0", "0"])
+        .arg(asset("makehuman_cc0/makehuman_hand_right.glb"))
+        .arg(asset("robosuite_objects/lemon.obj"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let chamfer = v["chamfer_mm"].as_f64().expect("a number, not null");
+    assert!((chamfer - 1e6).abs() < 1e4, "{chamfer}");
+    assert_eq!((v["contact"].as_bool(), v["cpp_percent"].as_f64()), (Some(false), Some(0.0)));
+}
+
+#[test]
+fn metrics_of_a_mesh_in_millimetres_finishes_and_says_so() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-mm-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // The can in millimetres: 1000 times too large in metres.
+    let can = std::fs::read_to_string(asset("robosuite_objects/can.obj")).unwrap();
+    let scaled: String = can
+        .lines()
+        .map(|line| match line.strip_prefix("v ") {
+            Some(rest) => {
+                let xyz: Vec<String> = rest
+                    .split_whitespace()
+                    .map(|x| (1000.0 * x.parse::<f64>().unwrap()).to_string())
+                    .collect();
+                format!("v {}\n", xyz.join(" "))
+            }
+            None => format!("{line}\n"),
+        })
+        .collect();
+    let mm = dir.join("can_mm.obj");
+    std::fs::write(&mm, scaled).unwrap();
+    let start = std::time::Instant::now();
+    let out = grasphoi()
+        .args(["metrics", "--json"])
+        .arg(asset("makehuman_cc0/makehuman_hand_right.glb"))
+        .arg(&mm)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(start.elapsed().as_secs() < 60, "bounded by the hand: {:?}", start.elapsed());
+    assert!(err.contains("can_mm.obj") && err.contains("mm → m"), "{err}");
+    assert!(!err.contains("makehuman_hand_right"), "the hand is in metres: {err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["object_extent_warning_m"].is_array() && v.get("hand_extent_warning_m").is_none(), "{v}");
+    assert!(v["chamfer_mm"].as_f64().is_some_and(f64::is_finite), "{v}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn run_with_a_seating_depth_far_off_finishes_and_says_so() {
+    // N = 1000 seats the object a thousand times larger and farther: the metrics stage is
+    // bounded by the hands and warns about the object's size.
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-far-n-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = dir.join("scene");
+    let synth =
+        grasphoi().args(["synth", "--seed", "2", "--noise", "none", "--out"]).arg(&scene).output().unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let edits = r#"{ "generator": "grasphoi", "format": 1,
+        "object_edit": { "rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0] }, "seat_n": 1000 }"#;
+    std::fs::write(scene.join("edits.json"), edits).unwrap();
+    let start = std::time::Instant::now();
+    let out = grasphoi().args(["run", "--json", "--out"]).arg(dir.join("out")).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(start.elapsed().as_secs() < 300, "{:?}", start.elapsed());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let text = v.to_string();
+    assert!(text.contains("the seated object (N = 1000)"), "{text}");
+    let metrics = v["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "metrics").unwrap();
+    assert!(metrics["output"]["after"]["iv_cm3"].as_f64().is_some(), "{metrics}");
+    std::fs::remove_dir_all(&dir).ok();
+}
