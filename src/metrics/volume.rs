@@ -127,7 +127,8 @@ fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
             continue;
         };
         let Some(window) = TriangleWindow::new([a, b, c], n, h, region) else { continue };
-        for i in window.i_range() {
+        let Some(rows) = window.i_range() else { continue };
+        for i in rows {
             if let Some(js) = window.j_range(i) {
                 for j in js {
                     add(i, j);
@@ -163,8 +164,9 @@ impl TriangleWindow {
         Some(Self { a, e1: b - a, e2: c - a, lo, hi, n })
     }
 
-    /// The `i` (u = i/n) of the triangle's part inside the padded box, widened by one.
-    fn i_range(&self) -> std::ops::RangeInclusive<u32> {
+    /// The `i` (u = i/n) of the triangle's part inside the padded box, widened by one; `None`
+    /// when the triangle misses the box.
+    fn i_range(&self) -> Option<std::ops::RangeInclusive<u32>> {
         let mut poly = vec![(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)];
         for axis in 0..3 {
             let (a, e1, e2) = (self.a[axis], self.e1[axis], self.e2[axis]);
@@ -172,15 +174,15 @@ impl TriangleWindow {
             poly = clip(&poly, |(u, v)| a + u * e1 + v * e2 - self.lo[axis]);
             poly = clip(&poly, |(u, v)| self.hi[axis] - (a + u * e1 + v * e2));
         }
+        if poly.is_empty() {
+            return None;
+        }
         let (u_min, u_max) =
             poly.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(u, _)| (lo.min(u), hi.max(u)));
-        if poly.is_empty() {
-            return 1..=0;
-        }
         let n = f64::from(self.n);
         let first = ((u_min * n).floor() - 1.0).clamp(0.0, n) as u32;
         let last = ((u_max * n).ceil() + 1.0).clamp(0.0, n) as u32;
-        first..=last
+        Some(first..=last)
     }
 
     /// The `j` of row `i` inside the padded box, widened by one; `None` when there are none.
