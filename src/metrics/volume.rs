@@ -10,6 +10,12 @@
 //!   voxels — the mesh subdivided until every edge is shorter than `h`, its vertices rounded to
 //!   the nearest lattice point `k·h` — counted when their centre is inside the hand. It counts a
 //!   shell, not the solid, so it is smaller than the paper's IV for deep penetrations.
+//!
+//! Both are bounded by the hand, not the object: the solid IV visits only the common part of the
+//! two bounding boxes, and the obman shell is built only where it can land in the hand's box
+//! ([`surface_shell_voxels_near`]), so a kilometre mesh, or an object read in millimetres, costs
+//! what the hand covers. Coordinates beyond [`MAX_COORDINATE_M`] and lattices beyond
+//! [`MAX_GRID_POINTS`] (a hand in the wrong unit) are [`MetricsError`]s (see [`super::extent`]).
 
 use std::collections::BTreeSet;
 
@@ -34,9 +40,9 @@ fn centre_range(lo: f32, hi: f32, h: f64) -> std::ops::RangeInclusive<i32> {
 /// Boundary loops are capped for the inside test, so an open hand (wrist) still encloses volume.
 ///
 /// Only the common part of the two bounding boxes is visited, so the cost is bounded by the
-/// hand's box whatever the object's size. Coordinates beyond
-/// [`MAX_COORDINATE_M`](super::extent::MAX_COORDINATE_M), and a lattice over that common box of more than
-/// [`MAX_GRID_POINTS`] points (a hand in millimetres), are errors.
+/// hand's box whatever the object's size. Coordinates beyond [`MAX_COORDINATE_M`], and a lattice
+/// over that common box of more than [`MAX_GRID_POINTS`] points (a hand in millimetres), are
+/// errors.
 pub fn intersection_volume_cm3(hand: &TriMesh, object: &TriMesh, pitch_m: f64) -> Result<f64, MetricsError> {
     check_points("hand", &hand.positions, MAX_COORDINATE_M)?;
     check_points("object", &object.positions, MAX_COORDINATE_M)?;
