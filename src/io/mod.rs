@@ -4,9 +4,14 @@
 //! - [`manifest`]: the serde types of `scene.json`.
 //! - [`bundle`]: [`SceneBundle::load`] (validates everything, reports every problem with its file
 //!   and field) and [`SceneBundle::save_as`] (a new folder, written atomically).
+//! - [`results`]: the results folder of `grasphoi run`, written whole (temporary sibling, one
+//!   rename), locked, never over a file grasphoi did not write; `result.json`'s `files` section.
+//! - [`finite`]: the non-finite numbers of a typed value, by JSON path, before it is written.
 
 pub mod bundle;
+pub mod finite;
 pub mod manifest;
+pub mod results;
 
 pub use bundle::{BundleError, BundleIssue, MANIFEST_FILE, SceneBundle, read_depth};
 pub use manifest::{FORMAT_V1, SceneManifest};
