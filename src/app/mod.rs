@@ -781,6 +781,7 @@ impl EditorApp {
     /// Writes the selected stage's body, hands and object as one binary glTF (camera frame,
     /// metres).
     pub fn export_glb(&mut self, path: &Path) -> anyhow::Result<()> {
+        self.refuse_bundle_file(path)?;
         let parts = self.export_parts()?;
         let glb: Vec<_> = parts
             .iter()
@@ -815,12 +816,30 @@ impl EditorApp {
 
     /// Saves what the 3D view (`image_view == false`) or the image view shows as a PNG.
     pub fn export_png(&mut self, image_view: bool, path: &Path) -> anyhow::Result<()> {
+        self.refuse_bundle_file(path)?;
         let gpu = self.gpu.as_ref().context("no GPU renderer")?;
         let view = if image_view { &self.image_view } else { &self.orbit_view };
         let image = view.read_image(gpu).context("the view has not been drawn yet")??;
-        image.save(path).with_context(|| format!("cannot write {}", path.display()))?;
+        let mut png = Vec::new();
+        image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+        crate::geometry::save::write_atomic(path, &png)
+            .with_context(|| format!("cannot write {}", path.display()))?;
         self.status = format!("exported {}", path.display());
         Ok(())
+    }
+
+    /// Exports never replace a file the open bundle reads (the save dialog's "replace?" covers
+    /// every other file).
+    fn refuse_bundle_file(&self, path: &Path) -> anyhow::Result<()> {
+        let Some(scene) = &self.scene else { return Ok(()) };
+        let manifest = scene.bundle.root.join(crate::io::MANIFEST_FILE);
+        let inputs = crate::io::results::bundle_inputs(&manifest, &scene.bundle, &[edits::EDITS_FILE]);
+        match crate::io::results::same_file_as(path, &inputs) {
+            Some(input) => {
+                anyhow::bail!("{} is a file of the open bundle: export somewhere else", input.display())
+            }
+            None => Ok(()),
+        }
     }
 
     // ---- what the views draw ----

@@ -1,4 +1,4 @@
-//! `grasphoi metrics HAND_MESH OBJECT_MESH [--offset X Y Z] [--json]`.
+//! `grasphoi metrics HAND_MESH OBJECT_MESH [--offset X Y Z] [--json] [--png OUT [--force]]`.
 
 use std::path::{Path, PathBuf};
 
@@ -15,6 +15,8 @@ pub struct PngRequest {
     pub path: PathBuf,
     pub yaw_deg: f32,
     pub pitch_deg: f32,
+    /// Overwrite `path` if it exists.
+    pub force: bool,
 }
 
 pub fn run(
@@ -26,6 +28,16 @@ pub fn run(
 ) -> anyhow::Result<()> {
     if !offset.is_finite() {
         anyhow::bail!("--offset must be three finite numbers (metres), got {offset}");
+    }
+    // The output is checked before anything is measured or rendered.
+    if let Some(req) = png {
+        super::refuse_input(&req.path, &[hand_path.to_owned(), object_path.to_owned()])?;
+        if req.path.exists() && !req.force {
+            anyhow::bail!(
+                "{} exists: pass --force to overwrite it, or choose another --png",
+                req.path.display()
+            );
+        }
     }
     let hand = load_mesh(hand_path, LoadOptions::default())?;
     let object = load_mesh(object_path, LoadOptions::default())?.translated(offset);
@@ -92,8 +104,8 @@ fn render_pair_png(
         let img = target.read_rgba(&ctx)?;
         image::imageops::replace(&mut out, &img, i64::from(width) * panel as i64, 0);
     }
-    let tmp = req.path.with_extension("png.tmp");
-    out.save_with_format(&tmp, image::ImageFormat::Png)?;
-    std::fs::rename(&tmp, &req.path)?;
+    let mut png = Vec::new();
+    out.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    crate::geometry::save::write_atomic(&req.path, &png)?;
     Ok(())
 }

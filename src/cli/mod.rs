@@ -71,6 +71,9 @@ pub enum Command {
         /// View direction of the PNG: elevation, degrees.
         #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
         pitch: f32,
+        /// Overwrite the PNG if it exists (never one of the two meshes).
+        #[arg(long, requires = "png")]
+        force: bool,
     },
     /// Open the editor on a scene bundle: stage list, image and 3D views, live edits.
     ///
@@ -88,10 +91,13 @@ pub enum Command {
     /// Stages run in order: depth, hands, amodal, scale, pose, silhouette, contact, pairs, seat,
     /// refine, metrics. Results go to OUT (default BUNDLE/results): result.json, result.glb,
     /// object.obj and hand_{right,left}.obj in camera space (metres), and the inpainting crop.
+    /// The folder is written as a whole (a temporary folder beside it, then one rename),
+    /// replacing an earlier grasphoi result there; other files in it are kept. A second run on
+    /// the same OUT at once is refused (OUT's lock file, `.OUT.lock`, beside it).
     Run {
         /// The bundle folder (or its scene.json).
         bundle: PathBuf,
-        /// Output folder for result.json and the meshes.
+        /// Output folder for result.json and the meshes; never the bundle's folder.
         #[arg(long)]
         out: Option<PathBuf>,
         /// Stop after this stage.
@@ -100,6 +106,10 @@ pub enum Command {
         /// Print result.json to stdout instead of a summary.
         #[arg(long)]
         json: bool,
+        /// Replace files in OUT under the result's names (result.json, object.obj, …) that
+        /// grasphoi did not write.
+        #[arg(long)]
+        force: bool,
     },
     /// Render the scene after a stage to a PNG: the photo with the reconstruction overlaid
     /// (image view) or an orbit view of body, hands and object.
@@ -168,6 +178,25 @@ pub enum Command {
     },
 }
 
+/// Every file a command reads from the bundle given as `arg` (its folder or manifest): the
+/// manifest, each file it names and the editor's `edits.json`. No command writes over one.
+fn bundle_inputs(arg: &std::path::Path, bundle: &crate::io::SceneBundle) -> Vec<PathBuf> {
+    let manifest = if arg.is_dir() { arg.join(crate::io::MANIFEST_FILE) } else { arg.to_owned() };
+    crate::io::results::bundle_inputs(&manifest, bundle, &[crate::app::edits::EDITS_FILE])
+}
+
+/// Refuses to write `out` over one of `inputs`, whatever `--force` says.
+fn refuse_input(out: &std::path::Path, inputs: &[PathBuf]) -> anyhow::Result<()> {
+    if let Some(input) = crate::io::results::same_file_as(out, inputs) {
+        anyhow::bail!(
+            "{} is an input of this command ({}): choose another output; nothing is written over an input",
+            out.display(),
+            input.display()
+        );
+    }
+    Ok(())
+}
+
 /// Parses the process arguments and runs the command; errors are printed to stderr.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -194,12 +223,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             crate::io::SceneBundle::load(&bundle)?;
             crate::app::run_editor(crate::app::Startup::Bundle(bundle), profile.options())
         }
-        Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch } => {
+        Command::Metrics { hand_mesh, object_mesh, offset, json, png, yaw, pitch, force } => {
             let offset = offset.map_or(glam::Vec3::ZERO, |v| glam::Vec3::new(v[0], v[1], v[2]));
-            let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch });
+            let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch, force });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
-        Command::Run { bundle, out, to, json } => run::run(&bundle, out.as_deref(), &to, json),
+        Command::Run { bundle, out, to, json, force } => {
+            run::run(&run::RunRequest { bundle: &bundle, out: out.as_deref(), to: &to, json, force })
+        }
         Command::Render { bundle, stage, view, out, layers, size, yaw, pitch, focus_hands, force } => {
             render::run(&render::RenderRequest {
                 bundle: &bundle,

@@ -105,6 +105,8 @@ pub fn run(req: &RenderRequest<'_>) -> anyhow::Result<()> {
     }
 
     let bundle = SceneBundle::load(req.bundle)?;
+    // Never over a file of the bundle, --force or not.
+    super::refuse_input(&out, &super::bundle_inputs(req.bundle, &bundle))?;
     let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
         .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
     let model = load_body_model(&bundle)?;

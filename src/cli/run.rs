@@ -1,44 +1,60 @@
-//! `grasphoi run BUNDLE [--out DIR] [--to STAGE] [--json]`.
+//! `grasphoi run BUNDLE [--out DIR] [--to STAGE] [--json] [--force]`.
+//!
+//! The result folder is claimed (checked and locked) before the pipeline runs and written as a
+//! whole after it (`io::results`); `result.json` lists every other file with its size and
+//! SHA-256 and never holds a non-finite number.
 
 use std::io::Write as _;
 use std::path::Path;
 
 use anyhow::Context as _;
 
-use crate::geometry::save::{GlbPart, write_atomic, write_glb, write_obj};
+use crate::geometry::TriMesh;
+use crate::geometry::save::{GlbPart, glb_bytes, obj_bytes};
 use crate::io::SceneBundle;
+use crate::io::finite::{NonFinite, check_finite, find_non_finite};
+use crate::io::results::{GENERATOR, RESULT_FILE, ResultFile, ResultFolder, files_section};
 use crate::pipeline::run::{load_body_model, run_stages};
 use crate::pipeline::{PipelineConfig, PipelineRun, Progress, StageId};
 
-/// Marks result files as written by this tool, so a later run may replace them.
-const GENERATOR: &str = "grasphoi";
+/// What `grasphoi run` was asked for, as typed.
+#[derive(Debug)]
+pub struct RunRequest<'a> {
+    pub bundle: &'a Path,
+    pub out: Option<&'a Path>,
+    pub to: &'a str,
+    pub json: bool,
+    /// Replace files in the output folder that grasphoi did not write.
+    pub force: bool,
+}
 
-pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyhow::Result<()> {
-    let to = StageId::from_name(to).ok_or_else(|| {
-        anyhow::anyhow!("unknown stage {to:?}: one of {}", StageId::ALL.map(StageId::name).join(", "))
+/// The ground-truth errors of the placed object, when the bundle has them.
+#[derive(Debug, serde::Serialize)]
+struct TruthErrors {
+    object_centre_error_m: f64,
+    object_size_ratio: f64,
+}
+
+pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
+    let json = req.json;
+    let to = StageId::from_name(req.to).ok_or_else(|| {
+        anyhow::anyhow!("unknown stage {:?}: one of {}", req.to, StageId::ALL.map(StageId::name).join(", "))
     })?;
-    let bundle = SceneBundle::load(bundle_path)?;
+    let bundle = SceneBundle::load(req.bundle)?;
     let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
         .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
     let model = load_body_model(&bundle)?;
-    let out_dir = out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let result_path = out_dir.join("result.json");
-    if result_path.exists() {
-        let old = std::fs::read_to_string(&result_path).unwrap_or_default();
-        let ours = serde_json::from_str::<serde_json::Value>(&old)
-            .is_ok_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
-        if !ours {
-            anyhow::bail!(
-                "{} exists and was not written by grasphoi: choose another --out",
-                result_path.display()
-            );
-        }
+    // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
+    let edit = crate::app::edits::load_edits(&bundle.root)?;
+    let out_dir = req.out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
+    // Everything about the output folder is checked (and the folder locked) before the pipeline
+    // runs.
+    let folder = ResultFolder::claim(&out_dir, &super::bundle_inputs(req.bundle, &bundle), req.force)?;
+    for note in folder.notes() {
+        eprintln!("note: {note}");
     }
     let start = std::time::Instant::now();
     let last = StageId::ALL.iter().position(|s| *s == to).map_or(0, |i| i + 1);
-    // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
-    let edit = crate::app::edits::load_edits(&bundle.root)?;
     let overrides = edit.map(|e| e.overrides()).unwrap_or_default();
     if edit.is_some() && !json {
         eprintln!(
@@ -63,42 +79,45 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         eprintln!("done in {:.2} s", start.elapsed().as_secs_f64());
     }
 
-    // Ground-truth errors of the placed object, when the bundle has them.
-    let mut truth = serde_json::Map::new();
+    let mut truth = None;
     if let Some(t) = crate::pipeline::bundle_truth(&bundle, &model)?
         && let (Some(true_object), Some(placed)) = (&t.object, &run.final_object())
         && let (Some(tb), Some(pb)) = (true_object.aabb(), placed.aabb())
     {
-        truth.insert("object_centre_error_m".into(), f64::from((pb.center() - tb.center()).length()).into());
-        truth.insert(
-            "object_size_ratio".into(),
-            f64::from(pb.extent().length() / tb.extent().length()).into(),
+        truth = Some(TruthErrors {
+            object_centre_error_m: f64::from((pb.center() - tb.center()).length()),
+            object_size_ratio: f64::from(pb.extent().length() / tb.extent().length()),
+        });
+    }
+    let edits = edit.map(|e| EditsRecord { object_edit: e.object_edit.to_cols_array(), seat_n: e.seat_n });
+    // serde_json writes a non-finite number as `null`: the typed values are checked first.
+    let finite = check_stage_outputs(&run)
+        .and_then(|()| check_finite("ground_truth_errors", &truth))
+        .and_then(|()| check_finite("edits", &edits));
+    if let Err(e) = finite {
+        anyhow::bail!(
+            "{RESULT_FILE} would hold a non-finite number, which is a bug; nothing was written to {}: {e}",
+            folder.dir().display()
         );
     }
+
+    let mut files = result_files(&run, &model)?;
     let result = serde_json::json!({
         "generator": GENERATOR,
         "version": env!("CARGO_PKG_VERSION"),
         "bundle": bundle.root.display().to_string(),
         "to": to,
-        "edits": edit.map(|e| serde_json::json!({
-            "object_edit": e.object_edit.to_cols_array(),
-            "seat_n": e.seat_n,
-        })),
+        "edits": edits,
         "stages": run.records,
-        "ground_truth_errors": truth,
+        "ground_truth_errors": truth.as_ref().map_or_else(|| serde_json::json!({}), |t| serde_json::json!(t)),
+        "files": files_section(&files),
     });
     let text = serde_json::to_string_pretty(&result)? + "\n";
-    write_atomic(&result_path, text.as_bytes())
-        .with_context(|| format!("cannot write {}", result_path.display()))?;
-    let written = write_meshes(&run, &model, &out_dir)?;
-    if let Some(a) = &run.amodal {
-        // What an inpainter takes: the square grey-background crop and the region to fill.
-        for (name, result) in [
-            ("amodal_crop.png", a.crop_image.save(out_dir.join("amodal_crop.png"))),
-            ("amodal_crop_mask.png", a.crop_mask.save(out_dir.join("amodal_crop_mask.png"))),
-        ] {
-            result.with_context(|| format!("cannot write {}", out_dir.join(name).display()))?;
-        }
+    let written: Vec<String> = files.iter().map(|f| f.name.clone()).collect();
+    files.push(ResultFile { name: RESULT_FILE.into(), bytes: text.clone().into_bytes() });
+    let out_dir = folder.dir().to_owned();
+    for note in folder.commit(&files)? {
+        eprintln!("note: {note}");
     }
     if json {
         print!("{text}");
@@ -110,26 +129,74 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
             println!("{:<11}          warning: {w}", "");
         }
     }
-    for (k, v) in &truth {
-        println!("ground truth: {k} = {v}");
+    if let Some(t) = &truth {
+        println!("ground truth: object_centre_error_m = {}", t.object_centre_error_m);
+        println!("ground truth: object_size_ratio = {}", t.object_size_ratio);
     }
-    println!("wrote {} and {} in {}", result_path.display(), written.join(", "), out_dir.display());
+    let written = if written.is_empty() { String::new() } else { format!(" and {}", written.join(", ")) };
+    println!("wrote {RESULT_FILE}{written} in {}", out_dir.display());
     Ok(())
 }
 
-/// Writes `object.obj`, `hand_right.obj` / `hand_left.obj` (hand regions) and `result.glb`
-/// (body, hands, object) in camera space, metres; returns the file names written.
-fn write_meshes(
-    run: &crate::pipeline::PipelineRun,
-    model: &crate::body::BodyModel,
-    out_dir: &Path,
-) -> anyhow::Result<Vec<String>> {
-    let mut written = Vec::new();
-    let mut save_obj = |mesh: &crate::geometry::TriMesh, name: &str, what: &str| -> anyhow::Result<()> {
-        let path = out_dir.join(name);
-        write_obj(mesh, &path, &format!("grasphoi: {what}, camera space, metres"))
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        written.push(name.to_owned());
+/// The editor's edit as `result.json` records it.
+#[derive(Debug, serde::Serialize)]
+struct EditsRecord {
+    object_edit: [f32; 12],
+    seat_n: Option<f64>,
+}
+
+/// The first non-finite number of the stage records, found on the typed outputs the records
+/// were made from (the records themselves already hold `null` for one).
+fn check_stage_outputs(run: &PipelineRun) -> Result<(), NonFinite> {
+    /// The numbers of the amodal stage's record.
+    #[derive(serde::Serialize)]
+    struct AmodalNumbers {
+        z_far_m: f64,
+        grow_px: f64,
+    }
+    for (i, record) in run.records.iter().enumerate() {
+        let root = format!("stages[{i}].output");
+        let root = root.as_str();
+        let found = match record.stage {
+            StageId::Depth => run.depth.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Hands => run.hands.as_ref().and_then(|o| find_non_finite(root, &o.hands)),
+            StageId::Amodal => run.amodal.as_ref().and_then(|o| {
+                find_non_finite(root, &AmodalNumbers { z_far_m: o.z_far_m, grow_px: o.grow_px })
+            }),
+            StageId::Scale => run.scale.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Pose => run.pose.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Silhouette => run.silhouette.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Contact => run.contact.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Pairs => run.pairs.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Seat => run.seat.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Refine => run.refine.as_ref().and_then(|o| find_non_finite(root, o)),
+            StageId::Metrics => run.metrics.as_ref().and_then(|o| find_non_finite(root, o)),
+        };
+        if let Some(f) = found {
+            return Err(f);
+        }
+    }
+    Ok(())
+}
+
+/// The result's files besides `result.json`: `hand_right.obj` / `hand_left.obj` (hand regions),
+/// `object.obj` and `result.glb` (body, hands, object) in camera space, metres, and the
+/// inpainting crop (`amodal_crop.png`, `amodal_crop_mask.png`).
+fn result_files(run: &PipelineRun, model: &crate::body::BodyModel) -> anyhow::Result<Vec<ResultFile>> {
+    let mut files = Vec::new();
+    let finite = |mesh: &TriMesh, name: &str| -> anyhow::Result<()> {
+        if let Some(k) = mesh.positions.iter().position(|p| !p.is_finite()) {
+            anyhow::bail!(
+                "{name} would hold a non-finite vertex ({k}: {}), which is a bug",
+                mesh.positions[k]
+            );
+        }
+        Ok(())
+    };
+    let mut obj = |mesh: &TriMesh, name: &str, what: &str| -> anyhow::Result<()> {
+        finite(mesh, name)?;
+        let bytes = obj_bytes(mesh, &format!("grasphoi: {what}, camera space, metres"));
+        files.push(ResultFile { name: name.to_owned(), bytes });
         Ok(())
     };
     let object = run.final_object();
@@ -141,27 +208,45 @@ fn write_meshes(
                 crate::body::Side::Left => "hand_left",
             };
             let region = body.submesh(&model.hand_region(h.side));
-            save_obj(&region, &format!("{name}.obj"), "hand region")?;
+            obj(&region, &format!("{name}.obj"), "hand region")?;
             regions.push((name, region));
         }
     }
-    if let Some(obj) = &object {
-        save_obj(obj, "object.obj", "placed object")?;
+    if let Some(o) = &object {
+        obj(o, "object.obj", "placed object")?;
     }
     let mut parts = Vec::new();
     if let Some(body) = &run.body_mesh {
+        finite(body, "result.glb")?;
         parts.push(GlbPart { name: "body", mesh: body, colour: [0.8, 0.62, 0.52, 1.0] });
     }
     for (name, region) in &regions {
         parts.push(GlbPart { name, mesh: region, colour: [0.9, 0.55, 0.45, 1.0] });
     }
-    if let Some(obj) = &object {
-        parts.push(GlbPart { name: "object", mesh: obj, colour: [0.3, 0.55, 0.8, 1.0] });
+    if let Some(o) = &object {
+        parts.push(GlbPart { name: "object", mesh: o, colour: [0.3, 0.55, 0.8, 1.0] });
     }
     if !parts.is_empty() {
-        let path = out_dir.join("result.glb");
-        write_glb(&parts, &path).with_context(|| format!("cannot write {}", path.display()))?;
-        written.push("result.glb".to_owned());
+        let bytes = glb_bytes(&parts).context("cannot encode result.glb")?;
+        files.push(ResultFile { name: "result.glb".into(), bytes });
     }
-    Ok(written)
+    if let Some(a) = &run.amodal {
+        // What an inpainter takes: the square grey-background crop and the region to fill.
+        files.push(ResultFile { name: "amodal_crop.png".into(), bytes: png_bytes(&a.crop_image)? });
+        files.push(ResultFile { name: "amodal_crop_mask.png".into(), bytes: png_bytes(&a.crop_mask)? });
+    }
+    Ok(files)
+}
+
+fn png_bytes<P, C>(image: &image::ImageBuffer<P, C>) -> anyhow::Result<Vec<u8>>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+    C: std::ops::Deref<Target = [P::Subpixel]>,
+{
+    let mut bytes = Vec::new();
+    image
+        .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .context("cannot encode a PNG")?;
+    Ok(bytes)
 }

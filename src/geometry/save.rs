@@ -1,25 +1,32 @@
 //! Writing meshes, atomically: Wavefront OBJ (positions and triangles, metres) and binary glTF
-//! (several named, coloured meshes in one scene).
+//! (several named, coloured meshes in one scene), as bytes or as files.
 
 use std::io::Write as _;
 use std::path::Path;
 
 use super::mesh::TriMesh;
 
-/// Writes `mesh` as OBJ text to `path`: written to a temporary file beside it and renamed into
-/// place, so a reader never sees half a file. `header` lines become `#` comments.
-pub fn write_obj(mesh: &TriMesh, path: &Path, header: &str) -> std::io::Result<()> {
+/// The OBJ text of `mesh`: `header` lines as `#` comments, then positions (Rust's shortest
+/// round-trip formatting, so they read back bit-exactly) and 1-based triangles.
+pub fn obj_bytes(mesh: &TriMesh, header: &str) -> Vec<u8> {
     let mut out = Vec::with_capacity(mesh.num_vertices() * 40 + mesh.num_triangles() * 24);
+    // Writing into a Vec cannot fail.
     for line in header.lines() {
-        writeln!(out, "# {line}")?;
+        writeln!(out, "# {line}").ok();
     }
     for p in &mesh.positions {
-        writeln!(out, "v {} {} {}", p.x, p.y, p.z)?;
+        writeln!(out, "v {} {} {}", p.x, p.y, p.z).ok();
     }
     for [a, b, c] in &mesh.triangles {
-        writeln!(out, "f {} {} {}", a + 1, b + 1, c + 1)?;
+        writeln!(out, "f {} {} {}", a + 1, b + 1, c + 1).ok();
     }
-    write_atomic(path, &out)
+    out
+}
+
+/// Writes [`obj_bytes`] of `mesh` to `path`: written to a temporary file beside it and renamed
+/// into place, so a reader never sees half a file.
+pub fn write_obj(mesh: &TriMesh, path: &Path, header: &str) -> std::io::Result<()> {
+    write_atomic(path, &obj_bytes(mesh, header))
 }
 
 /// One mesh of a [`write_glb`] scene.

@@ -315,6 +315,7 @@ fn validate_manifest_numbers(m: &SceneManifest, issues: &mut Issues) {
     let mut sides = std::collections::BTreeSet::new();
     for (i, hand) in m.hands.iter().enumerate() {
         validate_hand(&format!("hands[{i}]"), hand, issues);
+        validate_keypoint_range(&format!("hands[{i}].keypoints_2d"), &hand.keypoints_2d, c, issues);
         if !sides.insert(hand.side) {
             issues.manifest(format!("hands[{i}].side"), format!("a second {:?} hand", hand.side));
         }
@@ -371,6 +372,32 @@ fn validate_hand(field: &str, h: &HandEntry, issues: &mut Issues) {
     }
     for (j, k) in h.keypoints_2d.iter().enumerate() {
         issues.finite(&format!("{field}.keypoints_2d[{j}]"), k);
+    }
+}
+
+/// How far outside the image a keypoint may lie, in image sizes: a hand partly out of the frame
+/// has keypoints a little beyond its border, a detector's garbage (−1e30) lies far beyond this.
+pub const KEYPOINT_RANGE_IMAGE_SIZES: f64 = 10.0;
+
+/// Keypoints must lie within [`KEYPOINT_RANGE_IMAGE_SIZES`] times the image size of its origin:
+/// `|x| ≤ 10 W`, `|y| ≤ 10 H`. (Non-finite ones are reported by `validate_hand`.)
+fn validate_keypoint_range(
+    field: &str,
+    keypoints: &[[f64; 3]],
+    c: &crate::camera::CameraIntrinsics,
+    issues: &mut Issues,
+) {
+    let limit = [f64::from(c.width), f64::from(c.height)].map(|s| KEYPOINT_RANGE_IMAGE_SIZES * s);
+    for (j, k) in keypoints.iter().enumerate() {
+        if (0..2).any(|a| k[a].is_finite() && k[a].abs() > limit[a]) {
+            issues.manifest(
+                format!("{field}[{j}]"),
+                format!(
+                    "keypoint ({}, {}) lies far outside the {}×{} image (|x| ≤ {}, |y| ≤ {} px)",
+                    k[0], k[1], c.width, c.height, limit[0], limit[1]
+                ),
+            );
+        }
     }
 }
 

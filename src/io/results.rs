@@ -90,6 +90,22 @@ pub fn files_section(files: &[ResultFile]) -> BTreeMap<String, FileRecord> {
         .collect()
 }
 
+/// Every file a run of `bundle` reads, which no output may replace: the manifest (`manifest`,
+/// its path as given), each file it names, and the files named `beside` in the bundle folder
+/// (the editor's `edits.json`).
+pub fn bundle_inputs(manifest: &Path, bundle: &super::SceneBundle, beside: &[&str]) -> Vec<PathBuf> {
+    let mut files = vec![manifest.to_owned()];
+    files.extend(beside.iter().map(|name| bundle.root.join(name)));
+    files.extend(super::bundle::referenced_files(&bundle.manifest).iter().map(|f| bundle.root.join(f)));
+    files
+}
+
+/// The entry of `inputs` that `path` is (the same file once links are resolved), if any.
+pub fn same_file_as<'a>(path: &Path, inputs: &'a [PathBuf]) -> Option<&'a PathBuf> {
+    let real = path.canonicalize().ok()?;
+    inputs.iter().find(|i| i.canonicalize().is_ok_and(|i| i == real))
+}
+
 /// Why a result folder cannot be claimed or written.
 #[derive(Debug, thiserror::Error)]
 pub enum ResultsError {

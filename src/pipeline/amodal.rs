@@ -1,7 +1,11 @@
 //! Stage 3, occlusion-localized amodal conditioning (paper S2.2, Eq. S2).
 //!
 //! - The visible box grows by δ = 25 % of its diagonal, clamped to [8, 60] px.
-//! - z_far is the 90th percentile of the valid depths inside S_vis.
+//! - z_far is the 90th percentile of the valid depths inside S_vis. When none is valid (the
+//!   sensor dropped out over the object), z_far falls back to the farthest valid depth of the
+//!   whole map, with a warning: nothing is known to be behind the object, so every pixel of the
+//!   grown box with a valid depth counts as a possible occluder, and pixels without one do not
+//!   (Eq. S2's `0 < D`). A depth map without any valid pixel is an error.
 //! - S_occ = (B_δ(S_vis) \ S_vis) ∩ {0 < D ≤ z_far}: only pixels in front of the object's far
 //!   side can hide part of it.
 //! - The inpainting mask is S_occ, widened by a narrow dilation that stays within that band of the
@@ -68,11 +72,18 @@ pub fn amodal_conditioning(
         .map(f64::from)
         .collect();
     let z_far_m = if depths.is_empty() {
+        let farthest = (0..depth.values_m.len())
+            .filter_map(|k| depth.at(k as u32 % w, k as u32 / w))
+            .map(f64::from)
+            .max_by(f64::total_cmp)
+            .ok_or_else(|| err("the depth map has no valid pixel".into()))?;
         warnings.push(Warning {
             stage: StageId::Amodal,
-            message: "no valid depth inside the visible mask: S_occ uses the whole grown box".into(),
+            message: format!(
+                "no valid depth inside the visible mask: z_far falls back to the farthest valid depth in the image ({farthest:.3} m), so S_occ is every pixel of the grown box with a valid depth"
+            ),
         });
-        f64::INFINITY
+        farthest
     } else {
         depths.sort_by(f64::total_cmp);
         percentile(&depths, config.far_percentile)
@@ -84,7 +95,7 @@ pub fn amodal_conditioning(
                 return false;
             }
             let d = depth.values_m[k];
-            if z_far_m.is_finite() { d.is_finite() && d > 0.0 && f64::from(d) <= z_far_m } else { true }
+            d.is_finite() && d > 0.0 && f64::from(d) <= z_far_m
         })
         .collect();
     let occluder = Mask { width: w, height: h, data: occluder_data };
@@ -248,12 +259,25 @@ mod tests {
             &mut Vec::new(),
         );
         assert!(e.unwrap_err().to_string().contains("empty"));
-        let no_depth = DepthMap { values_m: vec![0.0; 8000], ..depth.clone() };
+        // A sensor dropout over the object: z_far is the farthest valid depth (the 5 m
+        // background), a finite number, and S_occ is every pixel of the grown box with a depth.
+        let dropout = DepthMap {
+            values_m: (0..8000).map(|k| if vis.data[k] { 0.0 } else { depth.values_m[k] }).collect(),
+            ..depth.clone()
+        };
         let mut warnings = Vec::new();
-        let out = amodal_conditioning(&img, &vis, &no_depth, None, &AmodalConfig::default(), &mut warnings)
-            .unwrap();
-        assert!(warnings.iter().any(|w| w.message.contains("no valid depth")));
-        assert!(out.occluder.count() > 0);
+        let out =
+            amodal_conditioning(&img, &vis, &dropout, None, &AmodalConfig::default(), &mut warnings).unwrap();
+        assert!(
+            warnings.iter().any(|w| w.message.contains("no valid depth") && w.message.contains("5.000 m"))
+        );
+        assert_eq!(out.z_far_m, 5.0);
+        let ring =
+            (0..8000).filter(|&k| !vis.data[k] && out.grown_box.contains(k as u32 % 100, k as u32 / 100));
+        assert_eq!(out.occluder.count(), ring.count());
+        let no_depth = DepthMap { values_m: vec![0.0; 8000], ..depth.clone() };
+        let e = amodal_conditioning(&img, &vis, &no_depth, None, &AmodalConfig::default(), &mut Vec::new());
+        assert!(e.unwrap_err().to_string().contains("no valid pixel"));
         let small = Mask::empty(10, 10);
         assert!(
             amodal_conditioning(&img, &vis, &depth, Some(&small), &AmodalConfig::default(), &mut Vec::new())

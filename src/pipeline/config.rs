@@ -359,7 +359,38 @@ pub struct ConfigError {
     pub message: String,
 }
 
+/// The largest loss weight a configuration may set. The paper's largest is 5·10⁴; a million
+/// times that still leaves the weighted losses (squared pixels and millimetres over a few
+/// thousand vertices) far below `f64`'s range, while an absurd weight (1e300) turns them into ∞.
+pub const MAX_WEIGHT: f64 = 1e9;
+
 impl PipelineConfig {
+    /// Every loss weight, by its `config` path: the terms' weights and λs of the silhouette fit
+    /// (Eq. 2–5), the seating (Eq. 6) and the refinement (Eq. 7–11).
+    pub fn weights(&self) -> [(&'static str, f64); 18] {
+        let (s, r) = (&self.silhouette, &self.refine);
+        [
+            (".silhouette.barrier_weight", s.barrier_weight),
+            (".silhouette.contour_eta", s.contour_eta),
+            (".silhouette.contour_weight_start", s.contour_weight_start),
+            (".silhouette.contour_weight_end", s.contour_weight_end),
+            (".seat.penetration_weight", self.seat.penetration_weight),
+            (".refine.w_keypoints", r.w_keypoints),
+            (".refine.w_penetration", r.w_penetration),
+            (".refine.w_penetration_late", r.w_penetration_late),
+            (".refine.w_regularisation", r.w_regularisation),
+            (".refine.w_contact", r.w_contact),
+            (".refine.reg_arms", r.reg_arms),
+            (".refine.reg_fingers", r.reg_fingers),
+            (".refine.finger_barrier_scale", r.finger_barrier_scale),
+            (".refine.coarse_w_keypoints", r.coarse_w_keypoints),
+            (".refine.coarse_w_penetration", r.coarse_w_penetration),
+            (".refine.coarse_w_penetration_late", r.coarse_w_penetration_late),
+            (".refine.coarse_w_contact", r.coarse_w_contact),
+            (".refine.coarse_w_regularisation", r.coarse_w_regularisation),
+        ]
+    }
+
     /// The defaults with the overrides of a bundle's `config` section (`None`: the defaults).
     pub fn from_overrides(overrides: Option<&serde_json::Value>) -> Result<Self, ConfigError> {
         let Some(v) = overrides else { return Ok(Self::default()) };
@@ -403,6 +434,16 @@ impl PipelineConfig {
                 return Err(ConfigError {
                     path: path.into(),
                     message: format!("range [{lo}, {hi}] is empty"),
+                });
+            }
+        }
+        // A weight is finite, ≥ 0 (0 switches its term off) and at most MAX_WEIGHT: larger ones
+        // overflow the losses they scale into ∞ and NaN.
+        for (path, w) in self.weights() {
+            if !(w.is_finite() && (0.0..=MAX_WEIGHT).contains(&w)) {
+                return Err(ConfigError {
+                    path: path.into(),
+                    message: format!("a loss weight must be finite and in [0, {MAX_WEIGHT:e}], got {w}"),
                 });
             }
         }
@@ -462,5 +503,24 @@ mod tests {
         assert_eq!(d.sdf.grid_options(), crate::geometry::SdfGridOptions::default());
         let coarse = serde_json::json!({ "sdf": { "resolution": 2 } });
         assert_eq!(PipelineConfig::from_overrides(Some(&coarse)).unwrap_err().path, ".sdf.resolution");
+    }
+
+    #[test]
+    fn loss_weights_are_finite_non_negative_and_bounded() {
+        assert!(PipelineConfig::default().weights().iter().all(|(_, w)| (0.0..=MAX_WEIGHT).contains(w)));
+        for (path, _) in PipelineConfig::default().weights() {
+            let mut parts = path.trim_start_matches('.').split('.');
+            let (section, key) = (parts.next().unwrap(), parts.next().unwrap());
+            for bad in [1e300, -1.0, 1.000_001e9] {
+                let v = serde_json::json!({ (section): { (key): bad } });
+                let e = PipelineConfig::from_overrides(Some(&v)).unwrap_err();
+                assert_eq!(e.path, path, "{bad}: {e}");
+                assert!(e.to_string().contains("finite and in [0, 1e9]"), "{e}");
+            }
+            for fine in [0.0, 1e9] {
+                let v = serde_json::json!({ (section): { (key): fine } });
+                assert!(PipelineConfig::from_overrides(Some(&v)).is_ok(), "{path} = {fine}");
+            }
+        }
     }
 }

@@ -115,6 +115,17 @@ pub enum SynthError {
     Mesh(#[from] MeshError),
     #[error("cannot write the bundle to {path}: {message}")]
     Write { path: PathBuf, message: String },
+    /// The finished bundle failed the writer's check (nothing was left behind).
+    #[error("the bundle for {path} was rejected: {reason}")]
+    Rejected { path: PathBuf, reason: String },
+}
+
+/// The seed of the `attempt`-th placement tried for `seed` (attempt 0 is `seed` itself): the
+/// `attempt`-th output of a SplitMix64 stream seeded with it, so a retry is as reproducible as
+/// the first try (`--seed` with the seed it reports gives the same scene).
+pub fn retry_seed(seed: u64, attempt: u32) -> u64 {
+    let mut rng = Rng::new(seed);
+    (0..attempt).fold(seed, |_, _| rng.next_u64())
 }
 
 fn builtin_names() -> String {

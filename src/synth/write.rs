@@ -109,18 +109,41 @@ fn save_depth(values: &[f32], w: u32, h: u32, path: &Path) -> Result<(), String>
     ndarray_npy::write_npy(path, &a).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// Writes `scene` as a bundle folder `out`. `out` must not exist or be an empty folder: nothing is
-/// overwritten. The bundle is written under a temporary name beside `out` and renamed into place.
-pub fn write_bundle(scene: &SynthScene, model: &BodyModel, out: &Path) -> Result<(), SynthError> {
-    let err = |message: String| SynthError::Write { path: out.to_owned(), message };
+/// Refuses an output folder that exists and is not empty: nothing is overwritten. Cheap, so a
+/// caller checks it before generating a scene.
+pub fn check_new_folder(out: &Path) -> Result<(), SynthError> {
     if out.exists() {
         let empty = std::fs::read_dir(out).map(|mut d| d.next().is_none()).unwrap_or(false);
         if !empty {
-            return Err(err("it exists and is not an empty folder; nothing is overwritten".into()));
+            return Err(SynthError::Write {
+                path: out.to_owned(),
+                message: "it exists and is not an empty folder; nothing is overwritten".into(),
+            });
         }
     }
+    Ok(())
+}
+
+/// Writes `scene` as a bundle folder `out`. `out` must not exist or be an empty folder: nothing is
+/// overwritten. The bundle is written under a temporary name beside `out` and renamed into place.
+pub fn write_bundle(scene: &SynthScene, model: &BodyModel, out: &Path) -> Result<(), SynthError> {
+    write_bundle_checked(scene, model, out, |_| Ok(()))
+}
+
+/// [`write_bundle`], with `check` run on the finished bundle under its temporary name before it
+/// is moved into place. When `check` refuses it, nothing is left behind and the error is
+/// [`SynthError::Rejected`] with its reason.
+pub fn write_bundle_checked(
+    scene: &SynthScene,
+    model: &BodyModel,
+    out: &Path,
+    check: impl FnOnce(&Path) -> Result<(), String>,
+) -> Result<(), SynthError> {
+    let err = |message: String| SynthError::Write { path: out.to_owned(), message };
+    check_new_folder(out)?;
     let name = out.file_name().ok_or_else(|| err("not a folder name".into()))?.to_string_lossy().into_owned();
     let tmp: PathBuf = out.with_file_name(format!(".{name}.partial-{}", std::process::id()));
+    let mut rejected = None;
     let write = || -> Result<(), String> {
         let gt = tmp.join("gt");
         std::fs::create_dir_all(&gt).map_err(|e| format!("{}: {e}", gt.display()))?;
@@ -180,13 +203,22 @@ pub fn write_bundle(scene: &SynthScene, model: &BodyModel, out: &Path) -> Result
         .map_err(io)?;
         let json = serde_json::to_string_pretty(&manifest(scene, model)).map_err(|e| e.to_string())?;
         std::fs::write(tmp.join("scene.json"), json + "\n").map_err(io)?;
+        if let Err(reason) = check(&tmp) {
+            rejected = Some(reason);
+            return Err(String::new());
+        }
         if out.exists() {
             std::fs::remove_dir(out).map_err(io)?;
         }
         std::fs::rename(&tmp, out).map_err(|e| format!("cannot move the finished bundle into place: {e}"))
     };
-    write().map_err(|message| {
+    let written = write();
+    if written.is_err() {
         std::fs::remove_dir_all(&tmp).ok();
-        err(message)
-    })
+    }
+    match (written, rejected) {
+        (_, Some(reason)) => Err(SynthError::Rejected { path: out.to_owned(), reason }),
+        (Err(message), None) => Err(err(message)),
+        (Ok(()), None) => Ok(()),
+    }
 }
