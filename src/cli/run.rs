@@ -101,7 +101,8 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         );
     }
 
-    let mut files = result_files(&run, &model)?;
+    let mut files = result_files(&run, &model)
+        .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
     let result = serde_json::json!({
         "generator": GENERATOR,
         "version": env!("CARGO_PKG_VERSION"),

@@ -10,6 +10,7 @@ mod grasp;
 mod metrics;
 mod pipeline;
 mod render;
+mod results;
 mod shaders;
 mod snapshot;
 mod synth;
