@@ -631,6 +631,23 @@ mod tests {
     }
 
     #[test]
+    fn a_result_from_before_the_files_section_is_replaced_too() {
+        let root = temp("legacy");
+        let dir = root.join("out");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(RESULT_FILE), r#"{ "generator": "grasphoi", "stages": [] }"#).unwrap();
+        std::fs::write(dir.join("object.obj"), b"v 0 0 0\n").unwrap();
+        std::fs::write(dir.join("notes.txt"), b"mine").unwrap();
+        ResultFolder::claim(&dir, &[], false).unwrap().commit(&result("depth", &[])).unwrap();
+        assert_eq!(names(&dir), ["notes.txt", "result.json"]);
+        // A result.json another tool wrote is not grasphoi's, and neither is anything beside it.
+        std::fs::write(dir.join(RESULT_FILE), r#"{ "mine": true }"#).unwrap();
+        let e = ResultFolder::claim(&dir, &[], false).unwrap_err();
+        assert!(matches!(&e, ResultsError::NotOurs { names, .. } if names == &[RESULT_FILE]), "{e}");
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
     fn the_bundle_files_are_never_in_the_result_folder() {
         let root = temp("bundle");
         std::fs::write(root.join("scene.json"), b"{}").unwrap();
