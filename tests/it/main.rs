@@ -11,6 +11,7 @@ mod hostile;
 mod metrics;
 mod pipeline;
 mod render;
+mod results;
 mod shaders;
 mod snapshot;
 mod synth;
