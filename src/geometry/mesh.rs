@@ -13,6 +13,11 @@ pub enum MeshError {
     NonFiniteVertex { index: usize, position: [f32; 3] },
     #[error("triangle {triangle} refers to vertex {index}, but the mesh has {num_vertices} vertices")]
     IndexOutOfBounds { triangle: usize, index: u32, num_vertices: usize },
+    #[error(
+        "vertex {index} at {position:?} is more than {limit} m from the origin: distances to the mesh \
+         would overflow (is the object's scale absurd?)"
+    )]
+    OutOfRange { index: usize, position: [f32; 3], limit: f32 },
 }
 
 /// An indexed triangle mesh in metres.

@@ -85,7 +85,10 @@ pub struct SignedDistance {
 }
 
 impl MeshSdf {
+    /// Fails on a mesh [`TriMesh::sanity_check`] rejects and on one with a vertex farther than
+    /// [`MAX_SDF_COORDINATE`] from the origin.
     pub fn new(mesh: &TriMesh) -> Result<Self, MeshError> {
+        check_sdf_range(mesh)?;
         Ok(Self { bvh: MeshBvh::new(mesh)?, winding: WindingNumber::new(mesh) })
     }
 
@@ -151,7 +154,7 @@ impl GridLayout {
     /// The layout [`SdfGrid::build`] uses for `mesh` (a mesh with vertices): the padded box with
     /// `options.resolution` cells along its longest axis.
     fn around(mesh: &TriMesh, options: SdfGridOptions) -> Self {
-        let bounds = mesh.aabb().expect("checked mesh has vertices");
+        let bounds = mesh.aabb().unwrap_or(Aabb { min: Vec3::ZERO, max: Vec3::ZERO });
         let res = options.resolution.max(8);
         let extent = bounds.extent();
         let size = extent.max_element().max(1e-6);
@@ -169,6 +172,35 @@ impl GridLayout {
             origin[a] = bounds.center()[a] - 0.5 * cells as f32 * cell;
         }
         Self { origin, cell, dims }
+    }
+
+    /// The layout of a refined grid for `mesh` (in its principal frame) whose thinnest
+    /// dimension is `thickness`: the [`Self::around`] layout with the fewest cells along the
+    /// longest axis that give `thickness` [`THIN_TARGET_CELLS`] cells, or the most that keep the
+    /// nodes within [`MAX_REFINED_NODES`]; never coarser than `options` asks.
+    fn refined(mesh: &TriMesh, options: SdfGridOptions, thickness: f32) -> Self {
+        let base = options.resolution.max(8);
+        let size = mesh.aabb().map_or(0.0, |b| b.extent().max_element()).max(1e-6);
+        let padding = if options.padding.is_finite() { options.padding.max(0.0) } else { 0.0 };
+        let target = thickness / THIN_TARGET_CELLS;
+        let wanted = f64::from(size) * (1.0 + 2.0 * f64::from(padding)) / f64::from(target);
+        // NaN (a flat mesh: zero thickness) and huge counts go to the largest, then the cap.
+        let mut res = if wanted.is_finite() {
+            wanted.ceil().min(MAX_REFINED_RESOLUTION as f64) as u32
+        } else {
+            MAX_REFINED_RESOLUTION
+        };
+        res = res.max(base);
+        loop {
+            let layout = Self::around(mesh, SdfGridOptions { resolution: res, padding });
+            let nodes: u64 = layout.dims.iter().map(|&d| u64::from(d)).product();
+            if nodes <= MAX_REFINED_NODES || res <= base {
+                return layout;
+            }
+            // Nodes scale as the cube of the resolution; shrink at least one cell per step.
+            let shrink = (MAX_REFINED_NODES as f64 / nodes as f64).cbrt();
+            res = ((f64::from(res) * shrink).floor() as u32).min(res - 1).max(base);
+        }
     }
 
     /// The storage index of node `(i, j, k)`.
@@ -233,8 +265,25 @@ impl SdfGrid {
         options: SdfGridOptions,
         threads: usize,
     ) -> Result<Self, MeshError> {
-        mesh.sanity_check()?;
+        check_sdf_range(mesh)?;
         let layout = GridLayout::around(mesh, options);
+        match thin_object_frame(mesh, layout.cell) {
+            None => Ok(Self::sample(mesh, layout, threads)),
+            Some((mesh_from_frame, thickness)) => {
+                // Built on the mesh turned into its principal frame, then served for the mesh
+                // through the (rigid) turn back.
+                let frame_from_mesh = mesh_from_frame.inverse();
+                let turned = mesh.transformed(&frame_from_mesh);
+                let fine = GridLayout::refined(&turned, options, thickness);
+                let grid = Self::sample(&turned, fine, threads);
+                // The turn is a rotation to f32 rounding, so `moved_by` takes it.
+                Ok(grid.moved_by(&mesh_from_frame).unwrap_or_else(|| Self::sample(mesh, layout, threads)))
+            }
+        }
+    }
+
+    /// Samples the signed distance to `mesh` (checked) on the nodes of `layout`.
+    fn sample(mesh: &TriMesh, layout: GridLayout, threads: usize) -> Self {
         let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
         let (mut values, errors) = unsigned_distances(&bvh, &layout, threads.max(1));
         let inside = if is_closed(mesh) {
@@ -256,7 +305,7 @@ impl SdfGrid {
                 *v = -*v;
             }
         }
-        Ok(Self { layout, values, frame: None })
+        Self { layout, values, frame: None }
     }
 
     /// The grid of the same mesh moved by the rigid motion `world_from_mesh` (a rotation and a
@@ -432,9 +481,9 @@ impl SdfGrid {
 
     /// The SDF of the object scaled by `s` about the origin, `S_s(p) = s S_0(p / s)` (paper
     /// Eq. S5), with its gradient in `p` and its derivative in `s`, from the unscaled grid.
-    /// `s` must be positive.
+    /// `s` must be positive; any other `s` gives a meaningless (possibly non-finite) answer, not
+    /// a panic.
     pub fn scaled_value_and_gradient(&self, p: Vec3, s: f32) -> ScaledSdf {
-        debug_assert!(s > 0.0, "scale must be positive, got {s}");
         let q = p / s;
         let (v, g) = self.value_and_gradient(q);
         ScaledSdf { value: s * v, grad_p: g, d_ds: v - g.dot(q) }
@@ -458,6 +507,116 @@ impl SdfGrid {
             v[base + dz + dy + 1],
         ]
     }
+}
+
+/// Largest distance from the origin of a vertex the signed-distance queries accept (m): far
+/// beyond any object (a kilometre-sized one a thousand kilometres away), and far below where
+/// squared distances and the winding number's products of three lengths overflow `f32`.
+pub const MAX_SDF_COORDINATE: f32 = 1e6;
+
+/// The checks both signed-distance types make before building anything: the mesh's own
+/// ([`TriMesh::sanity_check`]) and every vertex within [`MAX_SDF_COORDINATE`] of the origin.
+fn check_sdf_range(mesh: &TriMesh) -> Result<(), MeshError> {
+    mesh.sanity_check()?;
+    let far = mesh.positions.iter().enumerate().find(|(_, p)| p.abs().max_element() > MAX_SDF_COORDINATE);
+    match far {
+        Some((index, p)) => {
+            Err(MeshError::OutOfRange { index, position: p.to_array(), limit: MAX_SDF_COORDINATE })
+        }
+        None => Ok(()),
+    }
+}
+
+/// A grid is refined when the object's thinnest dimension spans fewer default cells than this
+/// (see the module docs). The thinnest shipped object, the domino (6.35 mm of 5 cm), spans
+/// about five.
+pub const THIN_BELOW_CELLS: f32 = 4.0;
+
+/// Cells a refined grid gives the object's thinnest dimension (when [`MAX_REFINED_NODES`]
+/// allows).
+pub const THIN_TARGET_CELLS: f32 = 8.0;
+
+/// Most nodes of a refined grid: 16 MB of values.
+pub const MAX_REFINED_NODES: u64 = 1 << 22;
+
+/// Most cells along the longest axis a refined grid starts from (the node cap then decides).
+const MAX_REFINED_RESOLUTION: u32 = 4096;
+
+/// The principal frame of a thin object: `Some((mesh_from_frame, thickness))`, a rotation
+/// whose columns are the principal axes of the vertices and the object's extent along the
+/// thinnest of them, when that extent spans fewer than [`THIN_BELOW_CELLS`] cells of `cell`;
+/// `None` otherwise. The principal axes of a box are its edges, of a disc its normal and two
+/// radii, of a bar its axis and two across, so the smallest extent along them is the thickness.
+fn thin_object_frame(mesh: &TriMesh, cell: f32) -> Option<(Affine3A, f32)> {
+    let n = mesh.positions.len() as f64;
+    let mean = mesh.positions.iter().fold(glam::DVec3::ZERO, |m, p| m + p.as_dvec3()) / n;
+    let mut cov = [[0.0f64; 3]; 3];
+    for p in &mesh.positions {
+        let d = p.as_dvec3() - mean;
+        for (r, row) in cov.iter_mut().enumerate() {
+            for (c, e) in row.iter_mut().enumerate() {
+                *e += d[r] * d[c] / n;
+            }
+        }
+    }
+    let axes = symmetric_eigenvectors(cov);
+    let extent = |a: glam::DVec3| {
+        let (lo, hi) = mesh.positions.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            let t = p.as_dvec3().dot(a);
+            (lo.min(t), hi.max(t))
+        });
+        hi - lo
+    };
+    let extents = axes.map(extent);
+    let thin = (0..3).min_by(|&a, &b| extents[a].total_cmp(&extents[b]))?;
+    let thickness = extents[thin] as f32;
+    if thickness.is_nan() || thickness >= THIN_BELOW_CELLS * cell {
+        return None;
+    }
+    // A right-handed frame: x and y the other two axes, z the thinnest.
+    let (x, y) = (axes[(thin + 1) % 3], axes[(thin + 2) % 3]);
+    let z = x.cross(y);
+    let rotation = Mat3A::from_cols(x.as_vec3().into(), y.as_vec3().into(), z.as_vec3().into());
+    Some((Affine3A::from_mat3(rotation.into()), thickness))
+}
+
+/// Orthonormal eigenvectors of a symmetric 3×3 matrix, by cyclic Jacobi rotations.
+fn symmetric_eigenvectors(mut a: [[f64; 3]; 3]) -> [glam::DVec3; 3] {
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _sweep in 0..32 {
+        let off = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
+        let scale = a[0][0].powi(2) + a[1][1].powi(2) + a[2][2].powi(2);
+        if off <= 1e-30 * scale || off == 0.0 {
+            break;
+        }
+        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            if a[p][q] == 0.0 {
+                continue;
+            }
+            // The rotation in the (p, q) plane that zeroes a[p][q] (Golub and Van Loan, §8.5).
+            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for k in 0..3 {
+                let (akp, akq) = (a[k][p], a[k][q]);
+                a[k][p] = c * akp - s * akq;
+                a[k][q] = s * akp + c * akq;
+            }
+            for k in 0..3 {
+                let (apk, aqk) = (a[p][k], a[q][k]);
+                a[p][k] = c * apk - s * aqk;
+                a[q][k] = s * apk + c * aqk;
+            }
+            for row in &mut v {
+                let (vp, vq) = (row[p], row[q]);
+                row[p] = c * vp - s * vq;
+                row[q] = s * vp + c * vq;
+            }
+        }
+    }
+    // Columns of v are the eigenvectors.
+    std::array::from_fn(|c| glam::DVec3::new(v[0][c], v[1][c], v[2][c]))
 }
 
 /// Levels of the coarse-to-fine distance pass above the finest (see [`unsigned_distances`]).
@@ -795,8 +954,10 @@ fn closest(bvh: &Bvh, p: Vec3, hint: Option<u32>, search: Search) -> NodeDistanc
             None => (h, bound),
         }
     } else {
+        // `None` only when no triangle is at a finite distance, which the range check before the
+        // build rules out; slot 0 then keeps the node's answer a real (if infinite) distance.
         let found = bvh.closest_slot(p, f32::INFINITY, search.slack, search.band);
-        let (s, d2) = found.expect("mesh has triangles");
+        let (s, d2) = found.unwrap_or_else(|| (0, bvh.slot_distance_squared(p, 0)));
         (s, d2.sqrt())
     };
     NodeDistance { d, slot, err: if d > search.band { search.slack } else { 0.0 } }
@@ -1010,6 +1171,181 @@ mod tests {
     fn asset(rel: &str) -> TriMesh {
         let path = format!("{}/assets/{rel}", env!("CARGO_MANIFEST_DIR"));
         crate::geometry::load_mesh(path, Default::default()).unwrap()
+    }
+
+    /// A closed disc (cylinder) of `radius` and `thickness` about the origin, axis z.
+    fn disc(radius: f32, thickness: f32, segments: u32) -> TriMesh {
+        let h = 0.5 * thickness;
+        let mut positions = vec![Vec3::new(0.0, 0.0, -h), Vec3::new(0.0, 0.0, h)];
+        for k in 0..segments {
+            let a = std::f32::consts::TAU * k as f32 / segments as f32;
+            let (x, y) = (radius * a.cos(), radius * a.sin());
+            positions.extend([Vec3::new(x, y, -h), Vec3::new(x, y, h)]);
+        }
+        let mut triangles = Vec::new();
+        for k in 0..segments {
+            let (b0, t0) = (2 + 2 * k, 3 + 2 * k);
+            let (b1, t1) = (2 + 2 * ((k + 1) % segments), 3 + 2 * ((k + 1) % segments));
+            triangles.extend([[0, b1, b0], [1, t0, t1], [b0, b1, t1], [b0, t1, t0]]);
+        }
+        TriMesh { positions, triangles }
+    }
+
+    /// A closed torus about the z axis: tube of radius `r` around a circle of radius `big_r`.
+    fn torus(big_r: f32, r: f32, nu: u32, nv: u32) -> TriMesh {
+        let at = |u: f32, v: f32| {
+            Vec3::new((big_r + r * v.cos()) * u.cos(), (big_r + r * v.cos()) * u.sin(), r * v.sin())
+        };
+        let tau = std::f32::consts::TAU;
+        let mut positions = Vec::new();
+        for i in 0..nu {
+            for j in 0..nv {
+                positions.push(at(tau * i as f32 / nu as f32, tau * j as f32 / nv as f32));
+            }
+        }
+        let id = |i: u32, j: u32| (i % nu) * nv + (j % nv);
+        let mut triangles = Vec::new();
+        for i in 0..nu {
+            for j in 0..nv {
+                let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+                triangles.extend([[a, b, c], [a, c, d]]);
+            }
+        }
+        let mut m = TriMesh { positions, triangles };
+        if m.signed_volume() < 0.0 {
+            m.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+        }
+        m
+    }
+
+    /// A camera-like placement: a rotation about a skew axis and a translation.
+    fn placement() -> Affine3A {
+        Affine3A::from_rotation_translation(
+            glam::Quat::from_axis_angle(Vec3::new(0.3, -0.8, 0.5).normalize(), 0.9),
+            Vec3::new(0.05, -0.02, 0.6),
+        )
+    }
+
+    /// Builds the default grid of `mesh` placed by [`placement`] and checks its value and sign
+    /// at the points `(p, depth)` (local frame, `depth` > 0 outside) against the exact signed
+    /// distance, within `tol_cells` of the grid's cell. Returns the cell (m).
+    fn check_thin(name: &str, mesh: &TriMesh, points: &[(Vec3, f32)], tol_cells: f32) -> f32 {
+        let world_from_local = placement();
+        let placed = mesh.transformed(&world_from_local);
+        let g = SdfGrid::build(&placed, SdfGridOptions::default()).unwrap();
+        let coarse = GridLayout::around(&placed, SdfGridOptions::default());
+        assert!(g.frame.is_some() && g.cell_size() < 0.5 * coarse.cell, "{name}: refined {}", g.cell_size());
+        assert!(g.values.len() as u64 <= MAX_REFINED_NODES, "{name}");
+        let exact = MeshSdf::new(&placed).unwrap();
+        let mut worst = 0f32;
+        for &(p, depth) in points {
+            let p = world_from_local.transform_point3(p);
+            let (v, e) = (g.value(p), exact.signed_distance(p));
+            assert_eq!(v < 0.0, e < 0.0, "{name}: sign at {p} (depth {depth}): grid {v}, exact {e}");
+            assert!((e - depth).abs() < 1e-4, "{name}: the test point at {p} is where it was meant");
+            worst = worst.max((v - e).abs());
+        }
+        let h = g.cell_size();
+        assert!(worst <= tol_cells * h, "{name}: worst error {worst} m, cell {h} m");
+        h
+    }
+
+    /// Points `d` = 1..3 mm (or up to `inside_max`) inside and outside surface points given by
+    /// `at(rng, d)`, returning the point and its signed depth.
+    fn near_surface(
+        rng: &mut Rng,
+        inside_max: f32,
+        mut at: impl FnMut(&mut Rng, f32) -> Vec3,
+    ) -> Vec<(Vec3, f32)> {
+        (0..400)
+            .map(|k| {
+                let d = if k % 2 == 0 {
+                    rng.uniform(1e-3, 3e-3) as f32
+                } else {
+                    -(rng.uniform(0.5e-3, f64::from(inside_max)) as f32)
+                };
+                (at(rng, d), d)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn thin_objects_get_a_refined_grid_that_matches_the_exact_distance() {
+        let mut rng = Rng::new(7);
+        // A phone: 8.5 mm × 7 cm × 15 cm.
+        let h = Vec3::new(0.075, 0.035, 0.00425);
+        let phone = TriMesh::cuboid(-h, h);
+        let pts = near_surface(&mut rng, 3e-3, |rng, d| {
+            let z = if rng.uniform(0.0, 1.0) < 0.5 { -1.0 } else { 1.0 };
+            Vec3::new(rng.uniform(-0.06, 0.06) as f32, rng.uniform(-0.025, 0.025) as f32, z * (h.z + d))
+        });
+        let cell = check_thin("phone", &phone, &pts, 0.1);
+        assert!(2.0 * h.z / cell >= THIN_TARGET_CELLS - 1e-3, "the phone spans {} cells", 2.0 * h.z / cell);
+        // A plate: 3 mm × 20 cm.
+        let plate = disc(0.1, 3e-3, 96);
+        let pts = near_surface(&mut rng, 1.5e-3, |rng, d| {
+            let (a, r) = (rng.uniform(0.0, std::f64::consts::TAU), rng.uniform(0.0, 0.08));
+            let z = if rng.uniform(0.0, 1.0) < 0.5 { -1.0 } else { 1.0 };
+            Vec3::new((r * a.cos()) as f32, (r * a.sin()) as f32, z * (1.5e-3 + d))
+        });
+        check_thin("plate", &plate, &pts, 0.5);
+        // A ring handle: a tube of 4 mm radius around a 4.5 cm circle.
+        let (big_r, r) = (0.045, 0.004);
+        let ring = torus(big_r, r, 256, 48);
+        let pts = near_surface(&mut rng, 3e-3, |rng, d| {
+            let (u, v) = (
+                rng.uniform(0.0, std::f64::consts::TAU) as f32,
+                rng.uniform(0.0, std::f64::consts::TAU) as f32,
+            );
+            let rr = r + d;
+            Vec3::new((big_r + rr * v.cos()) * u.cos(), (big_r + rr * v.cos()) * u.sin(), rr * v.sin())
+        });
+        check_thin("ring", &ring, &pts, 0.5);
+    }
+
+    #[test]
+    fn objects_thick_in_default_cells_keep_the_default_grid() {
+        let motion = placement();
+        for mesh in [TriMesh::icosphere(Vec3::ZERO, 0.05, 3), asset("pybullet_objects/domino.obj")] {
+            for m in [mesh.clone(), mesh.transformed(&motion)] {
+                let o = SdfGridOptions::default();
+                let g = SdfGrid::build(&m, o).unwrap();
+                assert!(g.frame.is_none());
+                assert_eq!(g, SdfGrid::sample(&m, GridLayout::around(&m, o), 1));
+            }
+        }
+    }
+
+    #[test]
+    fn absurd_extents_are_errors_and_tiny_ones_are_not() {
+        let cube = TriMesh::cuboid(Vec3::splat(-0.05), Vec3::splat(0.05));
+        let huge = cube.transformed(&Affine3A::from_scale(Vec3::splat(1e30)));
+        let err = SdfGrid::build(&huge, SdfGridOptions::default()).unwrap_err();
+        assert!(matches!(err, MeshError::OutOfRange { index: 0, .. }), "{err}");
+        assert!(matches!(MeshSdf::new(&huge), Err(MeshError::OutOfRange { .. })));
+        let far = cube.transformed(&Affine3A::from_translation(Vec3::new(0.0, 0.0, 2e6)));
+        assert!(SdfGrid::build(&far, SdfGridOptions::default()).is_err());
+        let mut nan = cube.clone();
+        nan.positions[3].y = f32::INFINITY;
+        assert!(matches!(
+            SdfGrid::build(&nan, SdfGridOptions::default()),
+            Err(MeshError::NonFiniteVertex { .. })
+        ));
+        // Far below any object but in range: a grid, with the sign right at the centre.
+        let tiny = cube.transformed(&Affine3A::from_scale(Vec3::splat(1e-30)));
+        let g = SdfGrid::build(&tiny, SdfGridOptions { resolution: 16, padding: 0.25 }).unwrap();
+        assert!(g.value(Vec3::ZERO) <= 0.0);
+        // Look-ups never panic, whatever the point or the scale.
+        let g = SdfGrid::build(&cube, SdfGridOptions { resolution: 16, padding: 0.25 }).unwrap();
+        for p in
+            [Vec3::NAN, Vec3::INFINITY, Vec3::NEG_INFINITY, Vec3::splat(1e38), Vec3::new(f32::NAN, 0.0, 1.0)]
+        {
+            let _ = (g.value(p), g.value_and_gradient(p));
+            for s in [0.0, -1.0, f32::NAN, 1e30, 1e-30] {
+                let _ = g.scaled_value_and_gradient(p, s);
+            }
+        }
+        assert!(g.value(Vec3::INFINITY).is_infinite());
     }
 
     #[test]
