@@ -8,6 +8,35 @@
 //! object and evaluated, for a uniformly scaled object, through the paper's Eq. S5
 //! `S_s(p) = s S_0(p / s)` ([`SdfGrid::scaled_value_and_gradient`]) without being rebuilt.
 //!
+//! **Thin objects get a finer grid in their own frame.** The default layout has
+//! [`SdfGridOptions::resolution`] cells along the longest axis of the padded box, so a slab much
+//! thinner than the object is long (a phone: 8.5 mm of 15 cm, under three 3.5 mm cells at 64³)
+//! holds one or two nodes inside. Its trilinear interpolant then misses the inside between
+//! them, and a finger pushed through looks outside. The rule:
+//! 1. The object's thickness is estimated as its smallest extent along the principal axes of its
+//!    vertices (eigenvectors of their covariance, by Jacobi rotations): a box's edges, a disc's
+//!    normal, a bar's or a ring's cross-section. Local thinness of a thick object (a mug's
+//!    handle) is not seen.
+//! 2. When the thickness spans at least [`THIN_BELOW_CELLS`] = 4 default cells, the grid is the
+//!    default one, bit for bit. The thinnest shipped object, the domino, spans about five.
+//! 3. Otherwise the grid is laid out by the same rule in the principal frame (the mesh turned by
+//!    the rotation whose columns are the principal axes, the thinnest last) with enough cells
+//!    along the longest axis for the thickness to span [`THIN_TARGET_CELLS`] = 8 cells, fewer if
+//!    that exceeds [`MAX_REFINED_NODES`] = 4M nodes, never fewer than the default. It serves the
+//!    mesh through [`SdfGrid::moved_by`] by that rotation, so the box is tight around a thin
+//!    object whatever its placement. The phone gets 1.06 mm cells (2.3M nodes); a 3 mm × 20 cm
+//!    plate is capped at about 2.3 cells across, still with two nodes inside at every point.
+//!
+//! With 8 cells across, the nodes within 3 mm of a phone's face hold exact distances and the
+//! value within 1–3 mm of it is within 0.1 cell of the exact one (tested, with the plate and a
+//! ring within ½ cell); the sign is right there in all three.
+//!
+//! **Range.** [`SdfGrid::build`] and [`MeshSdf::new`] reject, with
+//! [`MeshError::OutOfRange`], a mesh with a vertex farther than [`MAX_SDF_COORDINATE`] = 1e6 m
+//! from the origin (an object scaled by 1e30, say): beyond it squared distances and the winding
+//! number's triple products overflow `f32`. Look-ups never panic: a non-finite point gives a
+//! non-finite value.
+//!
 //! **Unsigned distance**, exact near the surface and certified within half a cell elsewhere.
 //! The node distances are computed in three stages (f32 arithmetic throughout):
 //! 1. *Band* (within [`BAND_CELLS`] = 3 cells of the surface): every triangle is compared with
@@ -1246,6 +1275,7 @@ mod tests {
             worst = worst.max((v - e).abs());
         }
         let h = g.cell_size();
+        eprintln!("{name}: cell {h} m, {} nodes, worst error {worst} m", g.values.len());
         assert!(worst <= tol_cells * h, "{name}: worst error {worst} m, cell {h} m");
         h
     }

@@ -178,6 +178,47 @@ fn too_few_pairs_fall_back_to_nearest_surface() {
     assert!(m.after.pd_mean_mm.is_finite() && m.after.cpp_percent.is_finite());
 }
 
+/// A phone-like box, 8.5 mm × 7 cm × 15 cm, as an OBJ in `dir`: thinner than four cells of the
+/// default 64³ grid, so the object SDF is built refined (`geometry::sdf`).
+fn thin_box_obj(dir: &std::path::Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let h = [0.00425, 0.035, 0.075];
+    let mut obj = String::new();
+    for k in 0..8 {
+        let s = |bit: usize, a: usize| if k & bit == 0 { -h[a] } else { h[a] };
+        obj += &format!("v {} {} {}\n", s(4, 0), s(2, 1), s(1, 2));
+    }
+    // Vertex 1 + 4 x + 2 y + z; each face's quad counter-clockwise seen from outside.
+    for [a, b, c, d] in [[1, 2, 4, 3], [5, 7, 8, 6], [1, 5, 6, 2], [3, 4, 8, 7], [1, 3, 7, 5], [2, 6, 8, 4]] {
+        obj += &format!("f {a} {b} {c}\nf {a} {c} {d}\n");
+    }
+    let path = dir.join("thin_box.obj");
+    std::fs::write(&path, obj).unwrap();
+    path
+}
+
+/// A thin box (a phone): refinement ends with no more penetration than the seated input had
+/// (the coarse default grid resolved the slab with under three cells and let fingers through).
+#[test]
+fn refinement_does_not_push_fingers_through_a_thin_box() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-thin-box-{}", std::process::id()));
+    let obj = thin_box_obj(&dir);
+    let mut report = Vec::new();
+    for seed in [1, 2] {
+        let s = scene(obj.to_str().unwrap(), seed, HandsChoice::Right, NoisePreset::Paper);
+        let run = run_all(&s, &PipelineConfig::default());
+        let m = run.metrics.as_ref().unwrap();
+        let (b, a) = (&m.before, &m.after);
+        report.push(format!(
+            "seed {seed}: IV {:.2} → {:.2} cm³, CPP {:.1} → {:.1} %",
+            b.iv_cm3, a.iv_cm3, b.cpp_percent, a.cpp_percent
+        ));
+        assert!(a.iv_cm3.is_finite() && a.iv_cm3 <= b.iv_cm3 + 0.25, "{}", report.join("\n"));
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    eprintln!("{}", report.join("\n"));
+}
+
 /// An object too thick to grasp without penetration (the placed object grown 1.3× about its
 /// centre): the result is finite and deep penetration left after refinement is flagged.
 #[test]
