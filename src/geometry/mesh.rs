@@ -20,6 +20,11 @@ pub enum MeshError {
     OutOfRange { index: usize, position: [f32; 3], limit: f32 },
 }
 
+/// Largest coordinate of a vertex the distance and ray queries accept (m): far beyond any
+/// object (a kilometre-sized one a thousand kilometres away), and far below where squared
+/// distances and the winding number's products of three lengths overflow `f32`.
+pub const MAX_QUERY_COORDINATE: f32 = 1e6;
+
 /// An indexed triangle mesh in metres.
 ///
 /// `triangles` index into `positions`, counter-clockwise seen from outside for closed meshes.
@@ -165,6 +170,20 @@ impl TriMesh {
             }
         }
         Ok(())
+    }
+
+    /// [`Self::sanity_check`], and every vertex within [`MAX_QUERY_COORDINATE`] of the origin on
+    /// each axis: the check of the distance and ray queries (`MeshBvh`, `MeshSdf`, `SdfGrid`).
+    pub fn check_query_range(&self) -> Result<(), MeshError> {
+        self.sanity_check()?;
+        let far =
+            self.positions.iter().enumerate().find(|(_, p)| p.abs().max_element() > MAX_QUERY_COORDINATE);
+        match far {
+            Some((index, p)) => {
+                Err(MeshError::OutOfRange { index, position: p.to_array(), limit: MAX_QUERY_COORDINATE })
+            }
+            None => Ok(()),
+        }
     }
 
     /// The three corners of triangle `t`.

@@ -20,7 +20,7 @@ pub mod sdf;
 pub mod winding;
 
 pub use load::{LoadError, LoadOptions, load_mesh, load_mesh_bytes};
-pub use mesh::{Aabb, MeshError, SurfacePoint, TriMesh};
+pub use mesh::{Aabb, MAX_QUERY_COORDINATE, MeshError, SurfacePoint, TriMesh};
 pub use query::{ClosestPoint, MeshBvh, RayHit};
 pub use sample::{SurfaceSample, sample_surface};
 pub use sdf::{MeshSdf, ScaledSdf, SdfGrid, SdfGridOptions, SignedDistance};

@@ -36,8 +36,9 @@ pub struct MeshBvh {
 
 impl MeshBvh {
     /// Builds the hierarchy. Vertex indices are kept as they are so face ids match `mesh`.
+    /// Fails on a mesh [`TriMesh::check_query_range`] rejects.
     pub fn new(mesh: &TriMesh) -> Result<Self, MeshError> {
-        mesh.sanity_check()?;
+        mesh.check_query_range()?;
         let shape =
             ParryTriMesh::with_flags(mesh.positions.clone(), mesh.triangles.clone(), TriMeshFlags::empty())
                 .map_err(|_| MeshError::NoTriangles)?;

@@ -31,11 +31,11 @@
 //! value within 1–3 mm of it is within 0.1 cell of the exact one (tested, with the plate and a
 //! ring within ½ cell); the sign is right there in all three.
 //!
-//! **Range.** [`SdfGrid::build`] and [`MeshSdf::new`] reject, with
-//! [`MeshError::OutOfRange`], a mesh with a vertex farther than [`MAX_SDF_COORDINATE`] = 1e6 m
-//! from the origin (an object scaled by 1e30, say): beyond it squared distances and the winding
-//! number's triple products overflow `f32`. Look-ups never panic: a non-finite point gives a
-//! non-finite value.
+//! **Range.** [`SdfGrid::build`] and [`MeshSdf::new`] (through [`MeshBvh::new`]) reject, with
+//! [`MeshError::OutOfRange`], a mesh with a vertex coordinate beyond [`MAX_QUERY_COORDINATE`] =
+//! 1e6 m (an object scaled by 1e30, say): beyond it squared distances and the winding number's
+//! triple products overflow `f32`. Look-ups never panic: a non-finite point gives a non-finite
+//! value.
 //!
 //! **Unsigned distance**, exact near the surface and certified within half a cell elsewhere.
 //! The node distances are computed in three stages (f32 arithmetic throughout):
@@ -93,6 +93,8 @@
 use glam::{Affine3A, Mat3A, Vec3};
 
 use super::bvh::{Bvh, Split, closest_point_on_triangle};
+#[cfg(doc)]
+use super::mesh::MAX_QUERY_COORDINATE;
 use super::mesh::{Aabb, MeshError, TriMesh};
 use super::query::{ClosestPoint, MeshBvh};
 use super::winding::WindingNumber;
@@ -115,9 +117,8 @@ pub struct SignedDistance {
 
 impl MeshSdf {
     /// Fails on a mesh [`TriMesh::sanity_check`] rejects and on one with a vertex farther than
-    /// [`MAX_SDF_COORDINATE`] from the origin.
+    /// [`MAX_QUERY_COORDINATE`] from the origin (the range [`MeshBvh::new`] checks).
     pub fn new(mesh: &TriMesh) -> Result<Self, MeshError> {
-        check_sdf_range(mesh)?;
         Ok(Self { bvh: MeshBvh::new(mesh)?, winding: WindingNumber::new(mesh) })
     }
 
@@ -294,7 +295,7 @@ impl SdfGrid {
         options: SdfGridOptions,
         threads: usize,
     ) -> Result<Self, MeshError> {
-        check_sdf_range(mesh)?;
+        mesh.check_query_range()?;
         let layout = GridLayout::around(mesh, options);
         match thin_object_frame(mesh, layout.cell) {
             None => Ok(Self::sample(mesh, layout, threads)),
@@ -538,24 +539,6 @@ impl SdfGrid {
     }
 }
 
-/// Largest distance from the origin of a vertex the signed-distance queries accept (m): far
-/// beyond any object (a kilometre-sized one a thousand kilometres away), and far below where
-/// squared distances and the winding number's products of three lengths overflow `f32`.
-pub const MAX_SDF_COORDINATE: f32 = 1e6;
-
-/// The checks both signed-distance types make before building anything: the mesh's own
-/// ([`TriMesh::sanity_check`]) and every vertex within [`MAX_SDF_COORDINATE`] of the origin.
-fn check_sdf_range(mesh: &TriMesh) -> Result<(), MeshError> {
-    mesh.sanity_check()?;
-    let far = mesh.positions.iter().enumerate().find(|(_, p)| p.abs().max_element() > MAX_SDF_COORDINATE);
-    match far {
-        Some((index, p)) => {
-            Err(MeshError::OutOfRange { index, position: p.to_array(), limit: MAX_SDF_COORDINATE })
-        }
-        None => Ok(()),
-    }
-}
-
 /// A grid is refined when the object's thinnest dimension spans fewer default cells than this
 /// (see the module docs). The thinnest shipped object, the domino (6.35 mm of 5 cm), spans
 /// about five.
@@ -627,16 +610,15 @@ fn symmetric_eigenvectors(mut a: [[f64; 3]; 3]) -> [glam::DVec3; 3] {
             let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
             let c = 1.0 / (t * t + 1.0).sqrt();
             let s = t * c;
-            for k in 0..3 {
-                let (akp, akq) = (a[k][p], a[k][q]);
-                a[k][p] = c * akp - s * akq;
-                a[k][q] = s * akp + c * akq;
+            // A J (columns p and q), then Jᵀ (A J) (rows p and q).
+            for row in &mut a {
+                let (akp, akq) = (row[p], row[q]);
+                row[p] = c * akp - s * akq;
+                row[q] = s * akp + c * akq;
             }
-            for k in 0..3 {
-                let (apk, aqk) = (a[p][k], a[q][k]);
-                a[p][k] = c * apk - s * aqk;
-                a[q][k] = s * apk + c * aqk;
-            }
+            let (rp, rq) = (a[p], a[q]);
+            a[p] = std::array::from_fn(|k| c * rp[k] - s * rq[k]);
+            a[q] = std::array::from_fn(|k| s * rp[k] + c * rq[k]);
             for row in &mut v {
                 let (vp, vq) = (row[p], row[q]);
                 row[p] = c * vp - s * vq;
@@ -1353,6 +1335,7 @@ mod tests {
         let err = SdfGrid::build(&huge, SdfGridOptions::default()).unwrap_err();
         assert!(matches!(err, MeshError::OutOfRange { index: 0, .. }), "{err}");
         assert!(matches!(MeshSdf::new(&huge), Err(MeshError::OutOfRange { .. })));
+        assert!(matches!(MeshBvh::new(&huge), Err(MeshError::OutOfRange { .. })));
         let far = cube.transformed(&Affine3A::from_translation(Vec3::new(0.0, 0.0, 2e6)));
         assert!(SdfGrid::build(&far, SdfGridOptions::default()).is_err());
         let mut nan = cube.clone();
