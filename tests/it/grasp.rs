@@ -27,7 +27,9 @@ fn scene(object: &str, seed: u64, hands: HandsChoice, noise: NoisePreset) -> Sce
     let model = BodyModel::builtin_makehuman().unwrap();
     static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let k = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("grasphoi-grasp-{object}-{seed}-{k}-{}", std::process::id()));
+    // A mesh path names the folder by its file stem.
+    let tag = std::path::Path::new(object).file_stem().and_then(|s| s.to_str()).unwrap_or("object");
+    let dir = std::env::temp_dir().join(format!("grasphoi-grasp-{tag}-{seed}-{k}-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let s = generate(
         &model,
