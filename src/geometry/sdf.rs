@@ -27,9 +27,10 @@
 //!    object whatever its placement. The phone gets 1.06 mm cells (2.3M nodes); a 3 mm × 20 cm
 //!    plate is capped at about 2.3 cells across, still with two nodes inside at every point.
 //!
-//! With 8 cells across, the nodes within 3 mm of a phone's face hold exact distances and the
-//! value within 1–3 mm of it is within 0.1 cell of the exact one (tested, with the plate and a
-//! ring within ½ cell); the sign is right there in all three.
+//! At 1–3 mm from the surface, inside and outside, the refined grid has the exact sign and
+//! value to within 0.1 cell on the phone and ½ cell on the plate and on a ring (a 4 mm tube on
+//! a 4.5 cm circle), the tolerances of the tests; measured, 1e-4 cells on the phone and plate
+//! (faces along the grid axes) and 0.12 cells on the ring (1 mm cells).
 //!
 //! **Range.** [`SdfGrid::build`] and [`MeshSdf::new`] (through [`MeshBvh::new`]) reject, with
 //! [`MeshError::OutOfRange`], a mesh with a vertex coordinate beyond [`MAX_QUERY_COORDINATE`] =
