@@ -34,7 +34,7 @@ pub const MAX_NODE_DEPTH: usize = 1024;
 /// Largest accepted vertex coordinate in a mesh file, in the file's units (metres or millimetres
 /// alike are far below it); anything farther is a broken or hostile file whose squared distances
 /// would overflow `f32`.
-pub const MAX_COORDINATE: f32 = 1e6;
+pub const MAX_COORDINATE: f32 = super::mesh::MAX_QUERY_COORDINATE;
 
 /// How to load a mesh.
 #[derive(Clone, Copy, Debug)]
@@ -125,11 +125,7 @@ fn finish(
     if let Some((index, p)) =
         mesh.positions.iter().enumerate().find(|(_, p)| p.abs().max_element() > MAX_COORDINATE)
     {
-        return Err(invalid(MeshError::VertexTooFar {
-            index,
-            position: p.to_array(),
-            limit: MAX_COORDINATE,
-        }));
+        return Err(invalid(MeshError::OutOfRange { index, position: p.to_array(), limit: MAX_COORDINATE }));
     }
     let mut warnings = Vec::new();
     let volume = mesh.signed_volume();

@@ -259,26 +259,35 @@ fn metrics_of_a_mesh_in_millimetres_finishes_and_says_so() {
 }
 
 #[test]
-fn run_with_a_seating_depth_far_off_finishes_and_says_so() {
-    // N = 1000 seats the object a thousand times larger and farther: the metrics stage is
-    // bounded by the hands and warns about the object's size.
+fn run_with_a_seating_depth_far_off_is_refused_or_finishes() {
+    // N = 1000 (a thousand times larger and farther) is no seating: the edits file is refused at
+    // once, naming the field. N = 10, the largest accepted, runs through a bounded metrics stage.
     let dir = std::env::temp_dir().join(format!("grasphoi-cli-far-n-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let scene = dir.join("scene");
     let synth =
         grasphoi().args(["synth", "--seed", "2", "--noise", "none", "--out"]).arg(&scene).output().unwrap();
     assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
-    let edits = r#"{ "generator": "grasphoi", "format": 1,
-        "object_edit": { "rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0] }, "seat_n": 1000 }"#;
-    std::fs::write(scene.join("edits.json"), edits).unwrap();
+    let edits = |n: f64| {
+        format!(
+            r#"{{ "generator": "grasphoi", "format": 1,
+            "object_edit": {{ "rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0] }}, "seat_n": {n} }}"#
+        )
+    };
+    std::fs::write(scene.join("edits.json"), edits(1000.0)).unwrap();
     let start = std::time::Instant::now();
     let out = grasphoi().args(["run", "--json", "--out"]).arg(dir.join("out")).arg(&scene).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("edits.json") && err.contains("seat_n"), "{err}");
+    assert!(start.elapsed().as_secs() < 60, "{:?}", start.elapsed());
+    std::fs::write(scene.join("edits.json"), edits(10.0)).unwrap();
+    let out = grasphoi().args(["run", "--json", "--out"]).arg(dir.join("out")).arg(&scene).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(start.elapsed().as_secs() < 300, "{:?}", start.elapsed());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let text = v.to_string();
-    assert!(text.contains("the seated object (N = 1000)"), "{text}");
     let metrics = v["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "metrics").unwrap();
     assert!(metrics["output"]["after"]["iv_cm3"].as_f64().is_some(), "{metrics}");
+    let seat = v["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "seat").unwrap();
+    assert_eq!(seat["output"]["n"].as_f64(), Some(10.0), "{seat}");
     std::fs::remove_dir_all(&dir).ok();
 }
