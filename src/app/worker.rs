@@ -149,6 +149,7 @@ fn worker_loop(jobs: &Receiver<Job>, events: &Sender<WorkerEvent>, wake: &dyn Fn
             let event = match p {
                 Progress::Started(stage) => WorkerEvent::Started { generation, stage },
                 Progress::Finished(record) => WorkerEvent::Finished { generation, record: record.clone() },
+                Progress::Step { .. } => return,
             };
             send(event);
         };

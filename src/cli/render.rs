@@ -116,6 +116,7 @@ pub fn run(req: &RenderRequest<'_>) -> anyhow::Result<()> {
             std::io::stderr().flush().ok();
         }
         Progress::Finished(r) => eprintln!("{:.2} s", r.seconds),
+        Progress::Step { .. } => {}
     })?;
     eprintln!("pipeline done in {:.2} s", start.elapsed().as_secs_f64());
 

@@ -1,6 +1,6 @@
 //! `grasphoi run BUNDLE [--out DIR] [--to STAGE] [--json]`.
 
-use std::io::Write as _;
+use std::io::{IsTerminal as _, Write as _};
 use std::path::Path;
 
 use anyhow::Context as _;
@@ -47,16 +47,33 @@ pub fn run(bundle_path: &Path, out: Option<&Path>, to: &str, json: bool) -> anyh
         );
     }
     let mut run = PipelineRun::default();
+    // Inside a long stage the percentage done is rewritten in place, on a terminal only.
+    let terminal = std::io::stderr().is_terminal();
+    let mut shown_percent: Option<u32> = None;
     run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, |p| {
         if json {
             return;
         }
         match p {
             Progress::Started(stage) => {
+                shown_percent = None;
                 eprint!("[{}/{last}] {stage}… ", stage.index() + 1);
                 std::io::stderr().flush().ok();
             }
-            Progress::Finished(r) => eprintln!("{:.2} s", r.seconds),
+            Progress::Step { stage, fraction } => {
+                let percent = (fraction.clamp(0.0, 1.0) * 100.0).floor() as u32;
+                if terminal && shown_percent != Some(percent) {
+                    shown_percent = Some(percent);
+                    eprint!("\r[{}/{last}] {stage}… {percent}%\x1b[K", stage.index() + 1);
+                    std::io::stderr().flush().ok();
+                }
+            }
+            Progress::Finished(r) => {
+                if shown_percent.take().is_some() {
+                    eprint!("\r[{}/{last}] {}… \x1b[K", r.stage.index() + 1, r.stage);
+                }
+                eprintln!("{:.2} s", r.seconds);
+            }
         }
     })?;
     if !json {

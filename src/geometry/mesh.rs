@@ -331,6 +331,82 @@ impl TriMesh {
         (Self { positions, triangles }, remap)
     }
 
+    /// A coarse proxy of this mesh with at most `max_faces` triangles, by vertex clustering
+    /// (Rossignac and Borrel 1993): every vertex falls into a cubic cell of side `h` on a grid
+    /// anchored at the box's minimum corner, each occupied cell becomes one vertex at the mean of
+    /// its vertices, and a triangle survives when its three corners land in three different cells
+    /// (once per set of cells, the first in face order keeping its orientation).
+    ///
+    /// A vertex moves at most one cell diagonal, so the outline, and the box per axis, stay within
+    /// `h` of the original (a mean of points in a cell lies in that cell). Surviving triangles
+    /// number about `2 A / h²` for a surface of area `A`, so the first `h` tried is
+    /// `√(2 A / max_faces)`, grown by 5/4 until the budget holds. Deterministic: the vertices are
+    /// visited in order and a hash map only looks cells up.
+    ///
+    /// Returns the proxy and `h`; a mesh already within the budget comes back as it is with
+    /// `h = 0`. Vertices no triangle uses are dropped; the proxy may be empty for a tiny budget.
+    pub fn decimated(&self, max_faces: usize) -> (Self, f32) {
+        let Some(bb) = self.aabb().filter(|_| self.num_triangles() > max_faces) else {
+            return (self.clone(), 0.0);
+        };
+        let area = self.surface_area().max(f64::MIN_POSITIVE);
+        let diagonal = f64::from(bb.extent().length()).max(f64::MIN_POSITIVE);
+        let mut cell = (2.0 * area / max_faces.max(1) as f64).sqrt().max(diagonal * 1e-6);
+        let min = bb.min.as_dvec3();
+        loop {
+            let proxy = self.clustered(min, cell);
+            if proxy.num_triangles() <= max_faces || cell > 2.0 * diagonal {
+                return (proxy, cell as f32);
+            }
+            cell *= 1.25;
+        }
+    }
+
+    /// [`Self::decimated`]'s one pass: the clusters of the grid of side `cell` from `min`.
+    fn clustered(&self, min: DVec3, cell: f64) -> Self {
+        let mut cell_index: HashMap<[i64; 3], u32> = HashMap::new();
+        let mut sums: Vec<(DVec3, u32)> = Vec::new();
+        let cluster: Vec<u32> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let d = (p.as_dvec3() - min) / cell;
+                let key = [d.x.floor() as i64, d.y.floor() as i64, d.z.floor() as i64];
+                let c = *cell_index.entry(key).or_insert_with(|| {
+                    sums.push((DVec3::ZERO, 0));
+                    (sums.len() - 1) as u32
+                });
+                sums[c as usize].0 += p.as_dvec3();
+                sums[c as usize].1 += 1;
+                c
+            })
+            .collect();
+        let mut seen: std::collections::HashSet<[u32; 3]> = std::collections::HashSet::new();
+        let mut new_index = vec![u32::MAX; sums.len()];
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for t in &self.triangles {
+            let [a, b, c] = t.map(|i| cluster.get(i as usize).copied().unwrap_or(u32::MAX));
+            if a == u32::MAX || b == u32::MAX || c == u32::MAX || a == b || b == c || a == c {
+                continue;
+            }
+            let mut key = [a, b, c];
+            key.sort_unstable();
+            if !seen.insert(key) {
+                continue;
+            }
+            triangles.push([a, b, c].map(|k| {
+                if new_index[k as usize] == u32::MAX {
+                    let (sum, n) = sums[k as usize];
+                    positions.push((sum / f64::from(n)).as_vec3());
+                    new_index[k as usize] = (positions.len() - 1) as u32;
+                }
+                new_index[k as usize]
+            }));
+        }
+        Self { positions, triangles }
+    }
+
     /// The same surface with every edge at most `max_edge` long: each pass splits all longer
     /// edges at their midpoints and re-triangulates every face by how many of its edges split
     /// (one: two faces; two: three; three: four), so neighbouring faces stay conforming and no
@@ -605,6 +681,23 @@ impl TriMesh {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decimated_meets_the_budget_keeps_the_box_within_a_cell_and_is_deterministic() {
+        let fine = TriMesh::icosphere(Vec3::new(0.1, -0.2, 0.3), 0.05, 6);
+        assert_eq!(fine.num_triangles(), 81_920);
+        let (proxy, cell) = fine.decimated(5_000);
+        assert!(proxy.num_triangles() <= 5_000 && proxy.num_triangles() > 1_000, "{}", proxy.num_triangles());
+        assert!(cell > 0.0);
+        assert_eq!(proxy.sanity_check(), Ok(()));
+        let (a, b) = (fine.aabb().unwrap(), proxy.aabb().unwrap());
+        assert!((a.min - b.min).abs().max_element() <= cell, "{a:?} {b:?} {cell}");
+        assert!((a.max - b.max).abs().max_element() <= cell, "{a:?} {b:?} {cell}");
+        assert!(b.min.cmpge(a.min).all() && b.max.cmple(a.max).all());
+        assert_eq!(fine.decimated(5_000), (proxy, cell));
+        // Within the budget: unchanged.
+        assert_eq!(fine.decimated(100_000), (fine.clone(), 0.0));
+    }
 
     #[test]
     fn submesh_keeps_the_faces_inside_in_the_given_vertex_order() {

@@ -672,6 +672,19 @@ pub fn fit_object(
     init: &ObjectPose,
     options: &FitOptions,
 ) -> Result<FitResult, FitError> {
+    fit_object_with_progress(mesh, camera, target, init, options, &mut |_| {})
+}
+
+/// [`fit_object`], calling `progress` with the fraction of the iterations done (after each
+/// step, so last with 1).
+pub fn fit_object_with_progress(
+    mesh: &TriMesh,
+    camera: &CameraIntrinsics,
+    target: &Mask,
+    init: &ObjectPose,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<FitResult, FitError> {
     if !(options.learning_rate.is_finite() && options.learning_rate > 0.0) {
         return Err(FitError::BadOptions("the learning rate must be positive"));
     }
@@ -685,10 +698,12 @@ pub fn fit_object(
     let crop = CropTarget::new(camera, target, options.crop_size, options.crop_margin)?;
     match options.precision {
         KernelPrecision::F32 => {
-            run_fit(ObjectObjective::<f32>::new(crop, mesh, options.raster, options.loss)?, init, options)
+            let obj = ObjectObjective::<f32>::new(crop, mesh, options.raster, options.loss)?;
+            run_fit(obj, init, options, progress)
         }
         KernelPrecision::F64 => {
-            run_fit(ObjectObjective::<f64>::new(crop, mesh, options.raster, options.loss)?, init, options)
+            let obj = ObjectObjective::<f64>::new(crop, mesh, options.raster, options.loss)?;
+            run_fit(obj, init, options, progress)
         }
     }
 }
@@ -697,6 +712,7 @@ fn run_fit<T: Real>(
     mut obj: ObjectObjective<T>,
     init: &ObjectPose,
     options: &FitOptions,
+    progress: &mut dyn FnMut(f64),
 ) -> Result<FitResult, FitError> {
     let (w0, w1) = options.contour_weight;
     let weight_at = |i: usize| {
@@ -799,6 +815,7 @@ fn run_fit<T: Real>(
             break;
         }
         adam.step(&mut x, &grad);
+        progress((i + 1) as f64 / options.iterations as f64);
     }
     let initial_loss = history[0];
     let final_loss = obj.evaluate(&best, &weight_at(options.iterations), None)?;

@@ -16,7 +16,7 @@ use crate::camera::CameraIntrinsics;
 use crate::geometry::{SdfGrid, TriMesh};
 use crate::optim::grasp_fit::{
     ContactTerm, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
-    StageOptions, fit_grasp,
+    StageOptions, fit_grasp_with_progress,
 };
 pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
 
@@ -132,9 +132,19 @@ pub fn refine_grasp(
     config: &RefineConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<RefineOutput, StageError> {
+    refine_grasp_with_progress(inputs, config, warnings, &mut |_| {})
+}
+
+/// [`refine_grasp`], calling `progress` with the fraction of the fit's planned steps taken.
+pub fn refine_grasp_with_progress(
+    inputs: &RefineInputs<'_>,
+    config: &RefineConfig,
+    warnings: &mut Vec<Warning>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RefineOutput, StageError> {
     let RefineInputs { model, pose, camera, object, sdf, sdf_scale, hands } = *inputs;
     let problem = GraspFitInputs { model, pose, camera, object, sdf, sdf_scale, hands };
-    let fit = fit_grasp(&problem, &fit_options(config)).map_err(stage_error)?;
+    let fit = fit_grasp_with_progress(&problem, &fit_options(config), progress).map_err(stage_error)?;
     if fit.hands.is_empty() {
         warn(warnings, "no contacting hand: nothing refined");
     } else {

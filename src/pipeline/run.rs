@@ -20,10 +20,10 @@ use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
-use super::refine::{RefineInputs, RefineOutput, refine_grasp};
+use super::refine::{RefineInputs, RefineOutput, refine_grasp_with_progress};
 use super::scale::{ScaleOutput, metric_scale};
 use super::seat::{SeatInputs, SeatOutput, scaled_about_camera, seat_object};
-use super::silhouette::{SilhouetteOutput, refine_silhouette};
+use super::silhouette::{SilhouetteOutput, refine_silhouette_with_progress};
 use super::summary::StageSummary;
 use super::{StageError, StageErrorKind, StageId, Warning};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
@@ -62,6 +62,8 @@ pub enum Progress<'a> {
     Started(StageId),
     /// The stage finished with this record.
     Finished(&'a StageRecord),
+    /// A long stage (`silhouette`, `refine`) has done this fraction (0–1] of its iterations.
+    Step { stage: StageId, fraction: f64 },
 }
 
 /// Every output so far; later stages read earlier ones.
@@ -364,8 +366,15 @@ pub fn run_stages(
                 let mesh = run.sphere_scaled.clone().unwrap_or_else(|| bundle.object_mesh.clone());
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
                 let init = run.pose.clone().ok_or_else(|| StageError::needs(stage, StageId::Pose))?;
-                let out =
-                    refine_silhouette(&mesh, &camera, amodal, &init, &config.silhouette, &mut warnings)?;
+                let out = refine_silhouette_with_progress(
+                    &mesh,
+                    &camera,
+                    amodal,
+                    &init,
+                    &config.silhouette,
+                    &mut warnings,
+                    &mut |fraction| progress(Progress::Step { stage, fraction }),
+                )?;
                 let json = recorded(&out);
                 run.silhouette = Some(out);
                 json
@@ -433,7 +442,7 @@ pub fn run_stages(
                     config,
                     &mut warnings,
                 );
-                let out = refine_grasp(
+                let out = refine_grasp_with_progress(
                     &RefineInputs {
                         model,
                         pose: &pose,
@@ -445,6 +454,7 @@ pub fn run_stages(
                     },
                     &config.refine,
                     &mut warnings,
+                    &mut |fraction| progress(Progress::Step { stage, fraction }),
                 )?;
                 run.body_mesh = Some(model.pose_mesh(&out.pose));
                 run.body_pose = Some(out.pose.clone());

@@ -2,6 +2,14 @@
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
 //! [`crate::optim::object_fit::fit_object`] (300 Adam iterations, lr 3e-3, contour weight
 //! 0.3 → 1, best iterate kept). A final IoU below 0.7 flags the placement as unreliable.
+//!
+//! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
+//! mesh above [`PROXY_MAX_FACES`] faces is fitted through a proxy of at most that many faces
+//! ([`TriMesh::decimated`], vertex clustering: the outline within one grid cell), in the same
+//! local frame. The fitted `(s, R, t)` are rigid-plus-scale parameters of that frame, so
+//! [`SilhouetteOutput::place`] puts the full mesh exactly where the proxy was fitted. The output
+//! records the proxy's face count and a warning says one was used. Meshes within the bound are
+//! fitted as they are (every shipped object is, with well under 20k faces).
 
 use glam::{DQuat, DVec3, Quat};
 
@@ -10,8 +18,12 @@ use super::pose::PoseOutput;
 use super::{StageError, StageId, Warning};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
-use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, fit_object};
+use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, fit_object_with_progress};
 use crate::raster::Mask;
+
+/// The most faces the silhouette fit renders: a larger object mesh is fitted through a decimated
+/// proxy of at most this many faces (see the module docs). Above every shipped object's count.
+pub const PROXY_MAX_FACES: usize = 20_000;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct SilhouetteOutput {
@@ -28,6 +40,10 @@ pub struct SilhouetteOutput {
     pub best_iteration: usize,
     /// Total loss per iteration.
     pub loss_history: Vec<f64>,
+    /// Faces of the decimated proxy fitted instead of the mesh, when it had more than
+    /// [`PROXY_MAX_FACES`]; absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub proxy_faces: Option<usize>,
 }
 
 impl SilhouetteOutput {
@@ -49,6 +65,19 @@ pub fn refine_silhouette(
     config: &SilhouetteConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<SilhouetteOutput, StageError> {
+    refine_silhouette_with_progress(sphere_scaled, camera, amodal, init, config, warnings, &mut |_| {})
+}
+
+/// [`refine_silhouette`], calling `progress` with the fraction of the fit's iterations done.
+pub fn refine_silhouette_with_progress(
+    sphere_scaled: &TriMesh,
+    camera: &CameraIntrinsics,
+    amodal: &Mask,
+    init: &PoseOutput,
+    config: &SilhouetteConfig,
+    warnings: &mut Vec<Warning>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<SilhouetteOutput, StageError> {
     let err = |message: String| StageError::input(StageId::Silhouette, message);
     let q: Quat = init.rotation;
     let start = ObjectPose {
@@ -68,7 +97,22 @@ pub fn refine_silhouette(
         },
         ..FitOptions::default()
     };
-    let fit = fit_object(sphere_scaled, camera, amodal, &start, &options)
+    let proxy = (sphere_scaled.num_triangles() > PROXY_MAX_FACES).then(|| {
+        let (proxy, cell) = sphere_scaled.decimated(PROXY_MAX_FACES);
+        warnings.push(Warning {
+            stage: StageId::Silhouette,
+            message: format!(
+                "the mesh has {} faces (more than {PROXY_MAX_FACES}): fitted on a proxy of {} faces \
+                 (vertex clustering, {:.2} mm cells) and placed the full mesh with its pose",
+                sphere_scaled.num_triangles(),
+                proxy.num_triangles(),
+                f64::from(cell) * 1e3
+            ),
+        });
+        proxy
+    });
+    let fitted = proxy.as_ref().unwrap_or(sphere_scaled);
+    let fit = fit_object_with_progress(fitted, camera, amodal, &start, &options, progress)
         .map_err(|e| StageError::new(StageId::Silhouette, e))?;
     if let Some(stop) = &fit.stopped {
         warnings.push(Warning {
@@ -100,5 +144,6 @@ pub fn refine_silhouette(
         loss_end: fit.final_loss.total,
         best_iteration: fit.best_iteration,
         loss_history: fit.history.iter().map(|l| l.total).collect(),
+        proxy_faces: proxy.map(|p| p.num_triangles()),
     })
 }

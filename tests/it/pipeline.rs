@@ -484,3 +484,59 @@ fn silhouette_refinement_fixes_a_wrong_size_and_pose() {
     assert!(run.records.iter().all(|r| r.output.is_object() || r.output.is_array()));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A mesh above the silhouette stage's face bound is fitted through a decimated proxy (the output
+/// and a warning say so), and the full mesh lands where the same object at its normal resolution
+/// does: the can split into ~100k faces (the same surface) against the shipped can.
+#[test]
+fn a_finely_subdivided_object_is_fitted_on_a_proxy_and_placed_in_full() {
+    use grasphoi::io::SceneBundle;
+    use grasphoi::metrics::mask_iou;
+    use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+    use grasphoi::pipeline::silhouette::PROXY_MAX_FACES;
+    use grasphoi::pipeline::{PipelineConfig, Progress, StageId};
+    let dir = std::env::temp_dir().join(format!("grasphoi-pipeline-bigmesh-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let s = generate(&model, &SynthOptions { seed: 1, ..SynthOptions::default() }).unwrap();
+    grasphoi::synth::write::write_bundle(&s, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&bundle).unwrap();
+    let normal =
+        run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Silhouette, |_| {}).unwrap();
+    assert_eq!(normal.silhouette.as_ref().unwrap().proxy_faces, None);
+
+    let mut fine = bundle.clone();
+    let diagonal = fine.object_mesh.aabb().unwrap().extent().length();
+    fine.object_mesh = fine.object_mesh.with_short_edges(diagonal / 200.0, 60_000).0;
+    let faces = fine.object_mesh.num_triangles();
+    assert!(faces >= 3 * PROXY_MAX_FACES, "{faces} faces");
+    let mut fractions = Vec::new();
+    let run = run_pipeline(&fine, &body, &PipelineConfig::default(), StageId::Silhouette, |p| {
+        if let Progress::Step { stage: StageId::Silhouette, fraction } = p {
+            fractions.push(fraction);
+        }
+    })
+    .unwrap();
+    let sil = run.silhouette.as_ref().unwrap();
+    let proxy = sil.proxy_faces.expect("fitted on a proxy");
+    assert!(proxy <= PROXY_MAX_FACES && proxy > PROXY_MAX_FACES / 4, "{proxy} faces");
+    let record = run.record(StageId::Silhouette).unwrap();
+    assert_eq!(record.output["proxy_faces"], proxy);
+    assert!(
+        record.warnings.iter().any(|w| w.contains(&format!("proxy of {proxy} faces"))),
+        "{:?}",
+        record.warnings
+    );
+    assert_eq!(fractions.len(), 300);
+    assert!(fractions.windows(2).all(|w| w[0] < w[1]) && fractions.last() == Some(&1.0));
+    assert_eq!(run.final_object().unwrap().num_triangles(), faces, "the full mesh is placed");
+
+    let iou_normal = mask_iou(&placed_mask(&normal, s.camera), &s.object_amodal_mask).unwrap();
+    let iou_fine = mask_iou(&placed_mask(&run, s.camera), &s.object_amodal_mask).unwrap();
+    eprintln!(
+        "IoU with the true silhouette: normal {iou_normal:.4}, {faces} faces via a {proxy}-face proxy {iou_fine:.4}"
+    );
+    assert!((iou_fine - iou_normal).abs() <= 0.02, "{iou_normal} vs {iou_fine}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -359,6 +359,16 @@ pub struct GraspFit {
 /// docs). Without hands the inputs are still checked, and the pose comes back unchanged with
 /// `s_o = 1` (clamped into its range).
 pub fn fit_grasp(inputs: &GraspFitInputs<'_>, options: &GraspFitOptions) -> Result<GraspFit, GraspFitError> {
+    fit_grasp_with_progress(inputs, options, &mut |_| {})
+}
+
+/// [`fit_grasp`], calling `progress` with the fraction of the planned Adam steps (coarse stage,
+/// when it runs, then fine) taken so far.
+pub fn fit_grasp_with_progress(
+    inputs: &GraspFitInputs<'_>,
+    options: &GraspFitOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<GraspFit, GraspFitError> {
     let sdf_scale = inputs.sdf_scale;
     if !(sdf_scale.is_finite() && sdf_scale > 0.0) {
         return Err(GraspFitError::BadSdfScale(sdf_scale));
@@ -379,15 +389,20 @@ pub fn fit_grasp(inputs: &GraspFitInputs<'_>, options: &GraspFitOptions) -> Resu
     let mut params = problem.params_from_pose(pose);
     let start = problem.measure(&params, &mut ws);
 
-    let coarse = if problem.hands.len() >= 2 && options.coarse.iterations > 0 {
+    let run_coarse = problem.hands.len() >= 2 && options.coarse.iterations > 0;
+    let coarse_steps = if run_coarse { options.coarse.iterations } else { 0 };
+    let planned = f64::from(coarse_steps + options.fine.iterations).max(1.0);
+    let coarse = if run_coarse {
         problem.set_reference(&params, &mut ws);
         let schedule = Schedule::coarse(&options.coarse);
-        Some(problem.run_stage(&schedule, &mut params, &mut ws))
+        Some(problem.run_stage(&schedule, &mut params, &mut ws, &mut |t| progress(f64::from(t) / planned)))
     } else {
         None
     };
     problem.set_reference(&params, &mut ws);
-    let fine = problem.run_stage(&Schedule::fine(&options.fine), &mut params, &mut ws);
+    let fine = problem.run_stage(&Schedule::fine(&options.fine), &mut params, &mut ws, &mut |t| {
+        progress(f64::from(coarse_steps + t) / planned)
+    });
 
     let end = problem.measure(&params, &mut ws);
     let refined = problem.pose_from_params(pose, &params);

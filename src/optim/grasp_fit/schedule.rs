@@ -38,8 +38,15 @@ impl Schedule {
 }
 
 impl Problem<'_> {
-    /// Runs one stage from `params`, leaving its best iterate in `params`.
-    pub(super) fn run_stage(&self, schedule: &Schedule, params: &mut [f64], ws: &mut Workspace) -> StageFit {
+    /// Runs one stage from `params`, leaving its best iterate in `params`; `stepped` gets the
+    /// number of Adam steps taken after each one.
+    pub(super) fn run_stage(
+        &self,
+        schedule: &Schedule,
+        params: &mut [f64],
+        ws: &mut Workspace,
+        stepped: &mut dyn FnMut(u32),
+    ) -> StageFit {
         let n = params.len();
         let iterations = schedule.options.iterations;
         let cap = iterations as usize + 1;
@@ -106,6 +113,7 @@ impl Problem<'_> {
             }
             adam.step(params, &ws.grad);
             curves.steps += 1;
+            stepped(t + 1);
         }
         // The start when nothing beat it (a non-finite selection objective included).
         params.copy_from_slice(&best);
