@@ -14,7 +14,7 @@ use super::{StageError, StageId, Warning};
 use crate::body::{BodyPose, Side};
 use crate::optim::grasp_fit::{
     ContactTerm, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
-    StageOptions, fit_grasp,
+    StageOptions, fit_grasp_with_progress,
 };
 pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
 
@@ -117,8 +117,18 @@ pub fn refine_grasp(
     config: &RefineConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<RefineOutput, StageError> {
+    refine_grasp_with_progress(inputs, config, warnings, &mut |_| {})
+}
+
+/// [`refine_grasp`], calling `progress` with the fraction of the fit's planned steps taken.
+pub fn refine_grasp_with_progress(
+    inputs: &RefineInputs<'_>,
+    config: &RefineConfig,
+    warnings: &mut Vec<Warning>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RefineOutput, StageError> {
     let hands = inputs.hands;
-    let fit = fit_grasp(inputs, &fit_options(config)).map_err(stage_error)?;
+    let fit = fit_grasp_with_progress(inputs, &fit_options(config), progress).map_err(stage_error)?;
     if fit.hands.is_empty() {
         warn(warnings, "no contacting hand: nothing refined");
     } else {
