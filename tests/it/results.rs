@@ -346,7 +346,7 @@ fn non_finite_numbers_never_reach_result_json() {
     let r = run(&b2, &out, "metrics", &[]);
     assert_eq!(r.status.code(), Some(1));
     assert!(
-        stderr(&r).contains("hands[0].keypoints_2d[3]") && stderr(&r).contains("far outside"),
+        stderr(&r).contains("hands[0].keypoints_2d[3]") && stderr(&r).contains("within one image width"),
         "{}",
         stderr(&r)
     );
