@@ -116,8 +116,9 @@ pub(crate) fn pose_is_finite(p: &BodyPose) -> bool {
     p.rotations.iter().all(|r| r.is_finite()) && p.translation.is_finite()
 }
 
-/// The fit's inputs for `f`'s model and camera (the grid of `object` itself).
-fn inputs<'a>(
+/// The fit's inputs for `f`'s model and camera (the grid of `object` itself); also the refine
+/// stage's (`RefineInputs` is the same type).
+pub(crate) fn inputs<'a>(
     f: &'a Fixture,
     pose: &'a BodyPose,
     object: &'a TriMesh,

@@ -8,18 +8,7 @@ use crate::body::BodyModel;
 use crate::body::{Joint, Side};
 use crate::geometry::{SdfGrid, SdfGridOptions, SurfacePoint, TriMesh};
 use crate::metrics::{SignedDistanceToMesh, contact_metrics};
-use crate::optim::grasp_fit::tests::{Fixture, both, opened, pose_is_finite, right, scaled_about_centre};
-
-/// The stage's inputs for `f`'s model and camera (the grid of `object` itself).
-fn inputs<'a>(
-    f: &'a Fixture,
-    pose: &'a BodyPose,
-    object: &'a TriMesh,
-    sdf: &'a SdfGrid,
-    hands: &'a [RefineHand],
-) -> RefineInputs<'a> {
-    RefineInputs { model: &f.model, pose, camera: &f.scene.camera, object, sdf, sdf_scale: 1.0, hands }
-}
+use crate::optim::grasp_fit::tests::{both, inputs, opened, pose_is_finite, right, scaled_about_centre};
 
 fn hand_vertices(model: &BodyModel, pose: &BodyPose, side: Side) -> Vec<Vec3> {
     let mut v = Vec::new();
