@@ -408,6 +408,20 @@ mod tests {
     use crate::pipeline::pairs::tests::{fixture, pairs_of};
     use crate::pipeline::pairs::{HandPairs, PairsOutput};
 
+    /// The stage with its own search, on the fixture's body pose.
+    fn seat_searched(
+        fx: &crate::pipeline::pairs::tests::Fixture,
+        object: &TriMesh,
+        sdf: &SdfGrid,
+        pairs: &PairsOutput,
+        config: &SeatConfig,
+        warnings: &mut Vec<Warning>,
+    ) -> Result<SeatOutput, StageError> {
+        let inputs =
+            SeatInputs { model: &fx.model, pose: &fx.scene.body_pose, object_camera: object, sdf, pairs };
+        seat_object(&inputs, None, config, warnings)
+    }
+
     fn scaled(mesh: &TriMesh, f: f32) -> TriMesh {
         TriMesh { positions: mesh.positions.iter().map(|&p| f * p).collect(), ..mesh.clone() }
     }
@@ -443,19 +457,7 @@ mod tests {
             assert!(!pairs.hands[0].nearest_surface && pairs.hands[0].pairs.len() >= 3);
             let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
             let t = Instant::now();
-            let out = seat_object(
-                &SeatInputs {
-                    model: &fx.model,
-                    pose: &s.body_pose,
-                    object_camera: &object,
-                    sdf: &sdf,
-                    pairs: &pairs,
-                },
-                None,
-                &config,
-                &mut warnings,
-            )
-            .unwrap();
+            let out = seat_searched(fx, &object, &sdf, &pairs, &config, &mut warnings).unwrap();
             let ms = 1e3 * t.elapsed().as_secs_f64();
             eprintln!(
                 "f = {f}: seated in {ms:.1} ms (debug build): {out:?}",
@@ -583,19 +585,7 @@ mod tests {
         };
         let sdf = SdfGrid::build(object, SdfGridOptions::default()).unwrap();
         let t = Instant::now();
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: object,
-                sdf: &sdf,
-                pairs: &bad,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out = seat_searched(fx, object, &sdf, &bad, &SeatConfig::default(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "second pass: {ms:.1} ms (debug build): {:?}",
@@ -616,19 +606,7 @@ mod tests {
         assert!(out.n >= 0.5 * out.n_first && out.n <= 1.6 * out.n_first);
         // The true seating does not run it (the synthetic grasp sinks at most 2 mm; the grid's
         // interpolation may add a little).
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: object,
-                sdf: &sdf,
-                pairs: &good,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out = seat_searched(fx, object, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
         assert!(
             (out.n - 1.0).abs() < 0.02 && out.max_penetration_mm_initial < 3.0,
             "{}",
@@ -636,19 +614,7 @@ mod tests {
         );
         // A threshold above any penetration never runs the second pass.
         let lax = SeatConfig { penetration_mm: 1e6, ..SeatConfig::default() };
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: object,
-                sdf: &sdf,
-                pairs: &bad,
-            },
-            None,
-            &lax,
-            &mut warnings,
-        )
-        .unwrap();
+        let out = seat_searched(fx, object, &sdf, &bad, &lax, &mut warnings).unwrap();
         assert!(!out.second_pass && out.n == out.n_first);
     }
 
@@ -665,19 +631,7 @@ mod tests {
             hands: vec![HandPairs { pairs: Vec::new(), nearest_surface: true, ..good.hands[0].clone() }],
         };
         let t = Instant::now();
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &object,
-                sdf: &sdf,
-                pairs: &fallback,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out = seat_searched(fx, &object, &sdf, &fallback, &SeatConfig::default(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "fallback: {ms:.1} ms (debug build): {:?}",
@@ -700,37 +654,15 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &object,
-                sdf: &sdf,
-                pairs: &empty,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out = seat_searched(fx, &object, &sdf, &empty, &SeatConfig::default(), &mut warnings).unwrap();
         assert_eq!(out.n, 1.0);
         assert!(
             warnings.iter().any(|w| w.stage == StageId::Seat && w.message.contains("N = 1")),
             "{warnings:?}"
         );
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &object,
-                sdf: &sdf,
-                pairs: &PairsOutput::default(),
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out =
+            seat_searched(fx, &object, &sdf, &PairsOutput::default(), &SeatConfig::default(), &mut warnings)
+                .unwrap();
         assert_eq!((out.n, out.hand_vertices), (1.0, 0));
     }
 
@@ -817,19 +749,8 @@ mod tests {
         .unwrap();
         let good = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
         let mut warnings = Vec::new();
-        let e = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &TriMesh::default(),
-                sdf: &sdf,
-                pairs: &good,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap_err();
+        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &SeatConfig::default(), &mut warnings)
+            .unwrap_err();
         assert_eq!(e.stage, StageId::Seat);
         assert!(e.to_string().starts_with("stage `seat`: object mesh"), "{e}");
         let broken = PairsOutput {
@@ -838,50 +759,14 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let e = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &s.object_camera,
-                sdf: &sdf,
-                pairs: &broken,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap_err();
+        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &SeatConfig::default(), &mut warnings)
+            .unwrap_err();
         assert!(e.to_string().contains("does not exist"), "{e}");
         let bad_range = SeatConfig { range_lo: 0.0, ..SeatConfig::default() };
-        assert!(
-            seat_object(
-                &SeatInputs {
-                    model: &fx.model,
-                    pose: &s.body_pose,
-                    object_camera: &s.object_camera,
-                    sdf: &sdf,
-                    pairs: &good
-                },
-                None,
-                &bad_range,
-                &mut warnings
-            )
-            .is_err()
-        );
+        assert!(seat_searched(fx, &s.object_camera, &sdf, &good, &bad_range, &mut warnings).is_err());
         // An SDF of some other mesh: a warning, still a finite answer.
-        let out = seat_object(
-            &SeatInputs {
-                model: &fx.model,
-                pose: &s.body_pose,
-                object_camera: &s.object_camera,
-                sdf: &sdf,
-                pairs: &good,
-            },
-            None,
-            &SeatConfig::default(),
-            &mut warnings,
-        )
-        .unwrap();
+        let out =
+            seat_searched(fx, &s.object_camera, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
         assert!(out.n.is_finite());
         assert!(warnings.iter().any(|w| w.message.contains("does not cover")), "{warnings:?}");
     }
