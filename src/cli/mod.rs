@@ -176,6 +176,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print the JSON Schema of `scene.json` (draft 2020-12), for validating what an adapter
+    /// writes (the same file as docs/scene-bundle.schema.json).
+    Schema,
 }
 
 /// Every file a command reads from the bundle given as `arg` (its folder or manifest): the
@@ -236,6 +239,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         return crate::app::run_editor(crate::app::Startup::Bundle(dir), cli.profile.options());
     };
     match command {
+        Command::Schema => {
+            print!("{}", crate::io::manifest::SCENE_SCHEMA);
+            Ok(())
+        }
         Command::View { bundle, profile } => {
             // Fail on the command line, not in a window, when the bundle does not load.
             for warning in crate::io::SceneBundle::load(&bundle)?.warnings {

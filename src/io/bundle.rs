@@ -199,6 +199,22 @@ impl Issues {
     }
 }
 
+/// A field's path as the bundle's messages spell it: `hands[0].mano.extra`.
+fn dotted_path(path: &serde_ignored::Path<'_>) -> String {
+    use serde_ignored::Path;
+    match path {
+        Path::Root => String::new(),
+        Path::Seq { parent, index } => format!("{}[{index}]", dotted_path(parent)),
+        Path::Map { parent, key } => {
+            let parent = dotted_path(parent);
+            if parent.is_empty() { key.clone() } else { format!("{parent}.{key}") }
+        }
+        Path::Some { parent } | Path::NewtypeStruct { parent } | Path::NewtypeVariant { parent } => {
+            dotted_path(parent)
+        }
+    }
+}
+
 impl SceneBundle {
     /// Loads and validates the bundle at `path`: a folder holding `scene.json`, or the manifest
     /// file itself. Every problem is reported at once.
@@ -216,7 +232,12 @@ impl SceneBundle {
         };
         let quoted = quote_non_finite_literals(&text);
         let mut de = serde_json::Deserializer::from_str(&quoted);
-        let manifest: SceneManifest = match serde_path_to_error::deserialize(&mut de) {
+        // Unknown fields are ignored (a newer writer's extra fields must not break this reader)
+        // but each is named in a warning, so a misspelt optional field is not silently lost.
+        let mut unknown = Vec::new();
+        let mut note = |path: serde_ignored::Path<'_>| unknown.push(dotted_path(&path));
+        let tracked = serde_ignored::Deserializer::new(&mut de, &mut note);
+        let manifest: SceneManifest = match serde_path_to_error::deserialize(tracked) {
             Ok(m) => m,
             Err(e) => {
                 let field = e.path().to_string();
@@ -232,7 +253,14 @@ impl SceneBundle {
                 return Err(BundleError::Invalid(issues.list));
             }
         };
-        let mut warnings = Vec::new();
+        let mut warnings: Vec<BundleIssue> = unknown
+            .into_iter()
+            .map(|field| BundleIssue {
+                file: manifest_path.clone(),
+                field,
+                problem: "unknown field, ignored (see docs/scene-bundle.schema.json)".into(),
+            })
+            .collect();
         let loaded = Self::load_parts(&root, &manifest, &mut issues, &mut warnings);
         match loaded {
             Some((image, object_mask, depth, object_mesh, amodal_mask, amodal_image))

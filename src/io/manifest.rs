@@ -10,6 +10,10 @@ pub use crate::camera::CameraIntrinsics;
 /// The format tag every v1 manifest carries.
 pub const FORMAT_V1: &str = "grasphoi-scene/1";
 
+/// The JSON Schema (draft 2020-12) of a v1 manifest, `docs/scene-bundle.schema.json`: strict
+/// (only the fields below), with the ranges a schema can state; `grasphoi schema` prints it.
+pub const SCENE_SCHEMA: &str = include_str!("../../docs/scene-bundle.schema.json");
+
 /// Name of the built-in body model.
 pub const BUILTIN_MAKEHUMAN: &str = "builtin:makehuman";
 

@@ -44,6 +44,7 @@ fn run_object(object: &str) -> String {
     let synth =
         Command::new(bin).args(["synth", "--json", "--object", object, "--out"]).arg(&dir).output().unwrap();
     assert!(synth.status.success(), "synth {object}: {}", String::from_utf8_lossy(&synth.stderr));
+    crate::schema::assert_valid_manifest(&dir.join("scene.json"));
     let out = dir.join("results");
     let run = Command::new(bin).arg("run").arg(&dir).arg("--json").arg("--out").arg(&out).output().unwrap();
     assert!(run.status.success(), "run {object}: {}", String::from_utf8_lossy(&run.stderr));

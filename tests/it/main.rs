@@ -12,6 +12,7 @@ mod metrics;
 mod pipeline;
 mod render;
 mod results;
+mod schema;
 mod shaders;
 mod snapshot;
 mod synth;
