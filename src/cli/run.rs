@@ -13,6 +13,7 @@ use crate::geometry::TriMesh;
 use crate::geometry::save::{GlbPart, glb_bytes, obj_bytes};
 use crate::io::SceneBundle;
 use crate::io::finite::{NonFinite, check_finite, find_non_finite};
+use crate::io::params::{PARAMS_FILE, parameters_section, params_npz_bytes};
 use crate::io::results::{GENERATOR, RESULT_FILE, ResultFile, ResultFolder, files_section};
 use crate::pipeline::run::{load_body_model, run_stages};
 use crate::pipeline::{PipelineConfig, PipelineRun, Progress, StageId};
@@ -107,10 +108,13 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         });
     }
     let edits = edit.map(|e| EditsRecord { object_edit: e.object_edit.to_cols_array(), seat_n: e.seat_n });
+    let states = run.result_states(&bundle, &model);
+    let parameters = parameters_section(&model, &states);
     // serde_json writes a non-finite number as `null`: the typed values are checked first.
     let finite = check_stage_outputs(&run)
         .and_then(|()| check_finite("ground_truth_errors", &truth))
-        .and_then(|()| check_finite("edits", &edits));
+        .and_then(|()| check_finite("edits", &edits))
+        .and_then(|()| check_finite("parameters", &parameters));
     if let Err(e) = finite {
         anyhow::bail!(
             "{RESULT_FILE} would hold a non-finite number, which is a bug; nothing was written to {}: {e}",
@@ -120,6 +124,12 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
 
     let mut files = result_files(&run, &model)
         .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
+    // The parameters of the last state (the refined one when refinement ran).
+    if let Some(last) = parameters.get(states.last().map_or("", |s| s.name)) {
+        let bytes = params_npz_bytes(last)
+            .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
+        files.push(ResultFile { name: PARAMS_FILE.into(), bytes });
+    }
     let result = serde_json::json!({
         "generator": GENERATOR,
         "version": env!("CARGO_PKG_VERSION"),
@@ -127,6 +137,7 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         "to": to,
         "edits": edits,
         "stages": run.records,
+        "parameters": parameters,
         "ground_truth_errors": truth.as_ref().map_or_else(|| serde_json::json!({}), |t| serde_json::json!(t)),
         "files": files_section(&files),
     });

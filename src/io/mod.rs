@@ -11,6 +11,7 @@
 pub mod bundle;
 pub mod finite;
 pub mod manifest;
+pub mod params;
 pub mod results;
 
 pub use bundle::{BundleError, BundleIssue, MANIFEST_FILE, SceneBundle, read_depth};

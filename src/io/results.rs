@@ -40,9 +40,10 @@ pub const RESULT_FILE: &str = "result.json";
 
 /// Every name a result folder may hold a result file under. Any of them in `DIR` that an earlier
 /// result did not write is a user's file, replaced only with `force`.
-pub const RESULT_NAMES: [&str; 7] = [
+pub const RESULT_NAMES: [&str; 8] = [
     RESULT_FILE,
     "result.glb",
+    super::params::PARAMS_FILE,
     "object.obj",
     "hand_right.obj",
     "hand_left.obj",

@@ -21,6 +21,7 @@ pub mod run;
 pub mod scale;
 pub mod seat;
 pub mod silhouette;
+pub mod states;
 pub mod summary;
 
 pub use amodal::{AmodalOutput, amodal_conditioning};

@@ -84,6 +84,9 @@ pub struct PipelineRun {
     /// The object as placement left it, with the editor's edit applied: what `contact` … `seat`
     /// see.
     pub placed_object: Option<TriMesh>,
+    /// The editor's edit applied to `placed_object` (`Overrides::object_edit` of the run that
+    /// made it), so the placement can be told as a transform (`pipeline::states`).
+    pub placed_edit: Option<Affine3A>,
     /// The SDF grid of `placed_object` as built, and the edit it was built for (other rigid
     /// edits reuse it through [`SdfGrid::moved_by`]).
     pub object_sdf: Option<(Arc<SdfGrid>, Option<Affine3A>)>,
@@ -127,6 +130,7 @@ impl PipelineRun {
         if !keep(StageId::Contact) {
             self.contact = None;
             self.placed_object = None;
+            self.placed_edit = None;
         }
         if !keep(StageId::Silhouette) {
             self.silhouette = None;
@@ -391,6 +395,7 @@ pub fn run_stages(
                 let out =
                     associate_contacts(&bundle.manifest.hands, hands, amodal, &config.contact, &mut warnings);
                 run.placed_object = Some(placed);
+                run.placed_edit = overrides.object_edit;
                 let json = recorded(&out);
                 run.contact = Some(out);
                 json
