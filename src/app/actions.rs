@@ -69,7 +69,8 @@ pub enum Action {
 /// What to export.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Export {
-    Glb,
+    /// The skinned glTF scene with these keyframes.
+    Glb(crate::io::gltf_scene::Keyframes),
     Obj,
     /// What one view shows.
     Png(View),

@@ -1,5 +1,6 @@
-//! The editor's exports: the selected stage's meshes as one binary glTF or as OBJ files (camera
-//! frame, metres), and what a view shows as a PNG. The files go where the user points a dialog;
+//! The editor's exports: the shown run as the skinned, Y-up glTF scene `grasphoi run` writes
+//! (`io::gltf_scene`: a keyframe per state, or the refined pose alone), the selected stage's
+//! meshes as OBJ files (camera frame, metres), and what a view shows as a PNG. The files go where the user points a dialog;
 //! an export never replaces an existing OBJ file.
 
 use std::path::{Path, PathBuf};
@@ -9,17 +10,18 @@ use anyhow::Context as _;
 use super::EditorApp;
 use super::actions::Export;
 use super::view_cache::View;
+use crate::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
 
 impl EditorApp {
     /// Asks for a file (or folder, for OBJ) with a dialog and exports into it (never used by
     /// tests).
     pub fn export_dialog(&mut self, what: Export) {
         let result = match what {
-            Export::Glb => rfd::FileDialog::new()
+            Export::Glb(keyframes) => rfd::FileDialog::new()
                 .add_filter("glTF binary", &["glb"])
                 .set_file_name("result.glb")
                 .save_file()
-                .map(|path| self.export_glb(&path)),
+                .map(|path| self.export_glb_keyframes(&path, keyframes)),
             Export::Obj => rfd::FileDialog::new()
                 .set_title("Folder for the OBJ files")
                 .pick_folder()
@@ -56,16 +58,27 @@ impl EditorApp {
         Ok(parts)
     }
 
-    /// Writes the selected stage's body, hands and object as one binary glTF (camera frame,
-    /// metres).
+    /// Writes the shown run as `grasphoi run`'s `result.glb` does, a keyframe per state.
     pub fn export_glb(&mut self, path: &Path) -> anyhow::Result<()> {
+        self.export_glb_keyframes(path, Keyframes::All)
+    }
+
+    /// Writes the shown run as a skinned glTF scene with the chosen keyframes (`Keyframes::Last`:
+    /// the refined pose alone, as `grasphoi run --keyframes refined`).
+    pub fn export_glb_keyframes(&mut self, path: &Path, keyframes: Keyframes) -> anyhow::Result<()> {
         self.refuse_bundle_file(path)?;
-        let parts = self.export_parts()?;
-        let glb: Vec<_> = parts
-            .iter()
-            .map(|(name, mesh, colour)| crate::geometry::save::GlbPart { name, mesh, colour: *colour })
-            .collect();
-        crate::geometry::save::write_glb(&glb, path)
+        let scene = self.scene.as_ref().context("nothing to export yet")?;
+        let states = self.run.result_states(&scene.bundle, &scene.model);
+        anyhow::ensure!(!states.is_empty(), "nothing to export yet");
+        let bytes = scene_glb(&SceneExport {
+            model: &scene.model,
+            camera: scene.bundle.manifest.camera,
+            states: &states,
+            object_mesh: Some(&scene.bundle.object_mesh),
+            keyframes,
+            photo: None,
+        })?;
+        crate::geometry::save::write_atomic(path, &bytes)
             .with_context(|| format!("cannot write {}", path.display()))?;
         self.status = format!("exported {}", path.display());
         Ok(())

@@ -12,6 +12,7 @@ use super::actions::{Action, Export};
 use super::edits::Gesture;
 use super::view_cache::{View, ViewSlot};
 use super::{DragMode, EditorApp, StageStatus};
+use crate::io::gltf_scene::Keyframes;
 use crate::pipeline::StageId;
 
 /// Every keyboard shortcut, for the help window.
@@ -132,7 +133,8 @@ fn menu_bar(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
             ui.separator();
             let can_export = app.scene.is_some();
             for (label, what) in [
-                ("Export glTF…", Export::Glb),
+                ("Export glTF…", Export::Glb(Keyframes::All)),
+                ("Export glTF, refined pose only…", Export::Glb(Keyframes::Last)),
                 ("Export OBJ…", Export::Obj),
                 ("Export 3D view PNG…", Export::Png(View::Orbit)),
                 ("Export image view PNG…", Export::Png(View::Image)),

@@ -89,8 +89,10 @@ pub enum Command {
     /// Run the pipeline on a scene bundle and write result.json and the placed meshes.
     ///
     /// Stages run in order: depth, hands, amodal, scale, pose, silhouette, contact, pairs, seat,
-    /// refine, metrics. Results go to OUT (default BUNDLE/results): result.json, result.glb,
-    /// object.obj and hand_{right,left}.obj in camera space (metres), and the inpainting crop.
+    /// refine, metrics. Results go to OUT (default BUNDLE/results): result.json (with each
+    /// state's parameters), result_params.npz (SMPL-H layout), result.glb (a skinned, Y-up scene
+    /// with the photo's camera and a keyframe per state), object.obj and hand_{right,left}.obj in
+    /// camera space (metres), and the inpainting crop.
     /// The folder is written as a whole (a temporary folder beside it, then one rename),
     /// replacing an earlier grasphoi result there; other files in it are kept. A second run on
     /// the same OUT at once is refused (OUT's lock file, `.OUT.lock`, beside it).
@@ -110,6 +112,13 @@ pub enum Command {
         /// grasphoi did not write.
         #[arg(long)]
         force: bool,
+        /// result.glb's keyframes: `all` (input, seated, refined at frames 0, 1, 2) or
+        /// `refined` (the refined pose alone, as the rest pose).
+        #[arg(long, default_value = "all")]
+        keyframes: String,
+        /// Put the photo in result.glb as an image plane behind the scene.
+        #[arg(long)]
+        with_photo: bool,
     },
     /// Render the scene after a stage to a PNG: the photo with the reconstruction overlaid
     /// (image view) or an orbit view of body, hands and object.
@@ -248,9 +257,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch, force });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
-        Command::Run { bundle, out, to, json, force } => {
-            run::run(&run::RunRequest { bundle: &bundle, out: out.as_deref(), to: &to, json, force })
-        }
+        Command::Run { bundle, out, to, json, force, keyframes, with_photo } => run::run(&run::RunRequest {
+            bundle: &bundle,
+            out: out.as_deref(),
+            to: &to,
+            json,
+            force,
+            keyframes: &keyframes,
+            with_photo,
+        }),
         Command::Render { bundle, stage, view, out, layers, size, yaw, pitch, focus_hands, force } => {
             render::run(&render::RenderRequest {
                 bundle: &bundle,

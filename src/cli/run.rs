@@ -10,9 +10,10 @@ use std::path::Path;
 use anyhow::Context as _;
 
 use crate::geometry::TriMesh;
-use crate::geometry::save::{GlbPart, glb_bytes, obj_bytes};
+use crate::geometry::save::obj_bytes;
 use crate::io::SceneBundle;
 use crate::io::finite::{NonFinite, check_finite, find_non_finite};
+use crate::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
 use crate::io::params::{PARAMS_FILE, parameters_section, params_npz_bytes};
 use crate::io::results::{GENERATOR, RESULT_FILE, ResultFile, ResultFolder, files_section};
 use crate::pipeline::run::{load_body_model, run_stages};
@@ -27,6 +28,10 @@ pub struct RunRequest<'a> {
     pub json: bool,
     /// Replace files in the output folder that grasphoi did not write.
     pub force: bool,
+    /// `all` or `refined` ([`Keyframes::from_name`]).
+    pub keyframes: &'a str,
+    /// The photo as an image plane in `result.glb`.
+    pub with_photo: bool,
 }
 
 /// The ground-truth errors of the placed object, when the bundle has them.
@@ -41,6 +46,8 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     let to = StageId::from_name(req.to).ok_or_else(|| {
         anyhow::anyhow!("unknown stage {:?}: one of {}", req.to, StageId::ALL.map(StageId::name).join(", "))
     })?;
+    let keyframes = Keyframes::from_name(req.keyframes)
+        .ok_or_else(|| anyhow::anyhow!("unknown --keyframes {:?}: all or refined", req.keyframes))?;
     let bundle = SceneBundle::load(req.bundle)?;
     let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
         .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
@@ -122,7 +129,15 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         );
     }
 
-    let mut files = result_files(&run, &model)
+    let scene = SceneExport {
+        model: &model,
+        camera: bundle.manifest.camera,
+        states: &states,
+        object_mesh: Some(&bundle.object_mesh),
+        keyframes,
+        photo: req.with_photo.then_some(&bundle.image),
+    };
+    let mut files = result_files(&run, &model, &scene)
         .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
     // The parameters of the last state (the refined one when refinement ran).
     if let Some(last) = parameters.get(states.last().map_or("", |s| s.name)) {
@@ -208,10 +223,15 @@ fn check_stage_outputs(run: &PipelineRun) -> Result<(), NonFinite> {
     Ok(())
 }
 
-/// The result's files besides `result.json`: `hand_right.obj` / `hand_left.obj` (hand regions),
-/// `object.obj` and `result.glb` (body, hands, object) in camera space, metres, and the
-/// inpainting crop (`amodal_crop.png`, `amodal_crop_mask.png`).
-fn result_files(run: &PipelineRun, model: &crate::body::BodyModel) -> anyhow::Result<Vec<ResultFile>> {
+/// The result's files besides `result.json` and `result_params.npz`: `hand_right.obj` /
+/// `hand_left.obj` (hand regions) and `object.obj` in camera space, metres, `result.glb` (the
+/// skinned scene of `io::gltf_scene`), and the inpainting crop (`amodal_crop.png`,
+/// `amodal_crop_mask.png`).
+fn result_files(
+    run: &PipelineRun,
+    model: &crate::body::BodyModel,
+    scene: &SceneExport<'_>,
+) -> anyhow::Result<Vec<ResultFile>> {
     let mut files = Vec::new();
     let finite = |mesh: &TriMesh, name: &str| -> anyhow::Result<()> {
         if let Some(k) = mesh.positions.iter().position(|p| !p.is_finite()) {
@@ -229,7 +249,6 @@ fn result_files(run: &PipelineRun, model: &crate::body::BodyModel) -> anyhow::Re
         Ok(())
     };
     let object = run.final_object();
-    let mut regions = Vec::new();
     if let (Some(hands), Some(body)) = (&run.hands, &run.body_mesh) {
         for h in &hands.hands {
             let name = match h.side {
@@ -238,25 +257,13 @@ fn result_files(run: &PipelineRun, model: &crate::body::BodyModel) -> anyhow::Re
             };
             let region = body.submesh(&model.hand_region(h.side));
             obj(&region, &format!("{name}.obj"), "hand region")?;
-            regions.push((name, region));
         }
     }
     if let Some(o) = &object {
         obj(o, "object.obj", "placed object")?;
     }
-    let mut parts = Vec::new();
-    if let Some(body) = &run.body_mesh {
-        finite(body, "result.glb")?;
-        parts.push(GlbPart { name: "body", mesh: body, colour: [0.8, 0.62, 0.52, 1.0] });
-    }
-    for (name, region) in &regions {
-        parts.push(GlbPart { name, mesh: region, colour: [0.9, 0.55, 0.45, 1.0] });
-    }
-    if let Some(o) = &object {
-        parts.push(GlbPart { name: "object", mesh: o, colour: [0.3, 0.55, 0.8, 1.0] });
-    }
-    if !parts.is_empty() {
-        let bytes = glb_bytes(&parts).context("cannot encode result.glb")?;
+    if !scene.states.is_empty() {
+        let bytes = scene_glb(scene).context("cannot encode result.glb")?;
         files.push(ResultFile { name: "result.glb".into(), bytes });
     }
     if let Some(a) = &run.amodal {

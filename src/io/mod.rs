@@ -10,6 +10,7 @@
 
 pub mod bundle;
 pub mod finite;
+pub mod gltf_scene;
 pub mod manifest;
 pub mod params;
 pub mod results;
