@@ -4,6 +4,7 @@
 mod app;
 mod bundle;
 mod cli;
+mod export;
 mod geometry;
 mod golden_run;
 mod grasp;
