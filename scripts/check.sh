@@ -19,6 +19,11 @@ fi
 # Mesa's device-select layer complains about XDG_RUNTIME_DIR on headless machines; it is harmless.
 export NODEVICE_SELECT=1
 
+# The Khronos glTF-Validator (npm `gltf-validator`, pinned in package-lock.json), which
+# tests/it/export.rs runs on every GLB it exports; that test fails without it unless
+# GRASPHOI_SKIP_GLTF_VALIDATOR=1.
+npm ci --no-audit --no-fund
+
 cargo fmt --all --check
 cargo clippy --locked --all-targets -- -D warnings
 cargo test --locked

@@ -428,3 +428,79 @@ fn export_run_writes_the_parameters_it_lists() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--keyframes"));
     assert!(!r.dir.join("never").exists());
 }
+
+/// The exported file re-rendered by our renderer from the exported camera (frame 2 skinned from
+/// the file, the object at its node) over the photo: the same picture as the pipeline's own
+/// refined meshes seen through the bundle camera. With `UPDATE_SNAPSHOTS=1` it is written as the
+/// README's `screenshots/export_glb_refined.png`.
+#[test]
+fn export_glb_rerendered_from_its_camera_matches_the_pipeline() {
+    use grasphoi::math::Affine3A;
+    use grasphoi::render::scene::{SceneDraw, SceneMesh};
+    use grasphoi::render::{Camera, RenderContext, render_scene_to_image};
+    let r = demo();
+    let bytes = glb(r, Keyframes::All, false);
+    let posed = pose_keyframe(&bytes, 2);
+    let doc = gltf::Gltf::from_slice(&bytes).unwrap();
+    let cam_node = doc.nodes().find(|n| n.camera().is_some()).unwrap();
+    let gltf_camera = cam_node.camera().unwrap();
+    let gltf::camera::Projection::Perspective(p) = gltf_camera.projection() else { panic!("perspective") };
+    let extras: serde_json::Value =
+        serde_json::from_str(gltf_camera.extras().as_ref().unwrap().get()).unwrap();
+    let (w, h) = (extras["width"].as_u64().unwrap() as u32, extras["height"].as_u64().unwrap() as u32);
+    let offset = &extras["principal_point_offset_px"];
+    // glTF's camera looks down −Z with +Y up; ours (OpenCV) down +z with +y down.
+    let opencv_from_gltf_camera = Mat4::from_scale(Vec3::new(1.0, -1.0, -1.0));
+    let camera_from_world =
+        Affine3A::from_mat4(opencv_from_gltf_camera * posed.world[cam_node.index()].inverse());
+    let mut camera = Camera::from_fov_y(w, h, p.yfov(), 0.05, 50.0, camera_from_world);
+    camera.cx += offset[0].as_f64().unwrap() as f32;
+    camera.cy += offset[1].as_f64().unwrap() as f32;
+    let body = grasphoi::geometry::TriMesh::new(posed.body.clone(), r.model.triangles.clone());
+    let object_node = node_index(&bytes, "object");
+    let mut object = SceneMesh::from_tri_mesh(&r.bundle.object_mesh, OBJECT);
+    object.world_from_object = Affine3A::from_mat4(posed.world[object_node]);
+    let scene = SceneDraw {
+        background: Some(r.bundle.image.clone()),
+        meshes: vec![SceneMesh::from_tri_mesh(&body, SKIN), object],
+        ..Default::default()
+    };
+    let ctx = RenderContext::new_headless().expect("a wgpu adapter (lavapipe): see tests/it/render.rs");
+    let from_file = render_scene_to_image(&ctx, &camera, &scene).unwrap();
+    // The pipeline's refined meshes through the bundle's camera.
+    let i = r.bundle.manifest.camera;
+    let reference_camera = Camera {
+        fx: i.fx as f32,
+        fy: i.fy as f32,
+        cx: i.cx as f32,
+        cy: i.cy as f32,
+        width: i.width,
+        height: i.height,
+        near: 0.05,
+        far: 50.0,
+        camera_from_world: Affine3A::IDENTITY,
+    };
+    let reference = SceneDraw {
+        background: Some(r.bundle.image.clone()),
+        meshes: vec![
+            SceneMesh::from_tri_mesh(r.run.body_mesh.as_ref().unwrap(), SKIN),
+            SceneMesh::from_tri_mesh(&r.run.final_object().unwrap(), OBJECT),
+        ],
+        ..Default::default()
+    };
+    let want = render_scene_to_image(&ctx, &reference_camera, &reference).unwrap();
+    let differing = from_file
+        .pixels()
+        .zip(want.pixels())
+        .filter(|(a, b)| a.0.iter().zip(b.0).any(|(x, y)| x.abs_diff(y) > 12))
+        .count();
+    let share = differing as f64 / f64::from(w * h);
+    eprintln!("re-rendered export: {:.3} % of pixels differ from the pipeline's render", 100.0 * share);
+    assert!(share < 0.002, "{differing} pixels differ");
+    if std::env::var("UPDATE_SNAPSHOTS").is_ok_and(|v| matches!(v.trim(), "1" | "true" | "yes")) {
+        from_file.save(repo().join("screenshots/export_glb_refined.png")).unwrap();
+    }
+}
+
+const SKIN: grasphoi::render::Rgba8 = [224, 172, 150, 255];
+const OBJECT: grasphoi::render::Rgba8 = [77, 140, 204, 255];
