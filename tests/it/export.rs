@@ -38,7 +38,7 @@ fn ran(name: &'static str, options: SynthOptions) -> Ran {
     std::fs::remove_dir_all(&dir).ok();
     let scene = generate(&model, &options).unwrap();
     grasphoi::synth::write::write_bundle(&scene, &model, &dir.join("bundle")).unwrap();
-    let bundle = SceneBundle::load(&dir.join("bundle")).unwrap();
+    let bundle = SceneBundle::load(dir.join("bundle")).unwrap();
     let model = load_body_model(&bundle).unwrap();
     let run = run_pipeline(&bundle, &model, &PipelineConfig::default(), StageId::Metrics, |_| {}).unwrap();
     Ran { name, dir, bundle, model, run }
