@@ -132,15 +132,20 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
     ] {
         assert!(scene.join("results").join(f).is_file(), "missing {f}");
     }
-    // result.glb holds body, hand and object in camera space: its object matches object.obj.
+    // result.glb is the skinned scene (tests/it/export.rs checks it closely): the body on its
+    // skeleton, the camera and the object, whose mesh is object.obj's.
     let glb = std::fs::read(scene.join("results/result.glb")).unwrap();
     let doc = gltf::Gltf::from_slice(&glb).unwrap();
     let names: Vec<_> = doc.nodes().filter_map(|n| n.name().map(str::to_owned)).collect();
-    assert_eq!(names, ["body", "hand_right", "object"]);
+    for name in ["camera_frame", "pelvis", "hand_r", "object", "photo_camera", "body"] {
+        assert!(names.iter().any(|n| n == name), "no node {name} in {names:?}");
+    }
+    assert_eq!(doc.skins().count(), 1);
     let obj = grasphoi::geometry::load_mesh(scene.join("results/object.obj"), Default::default()).unwrap();
-    let object_node = doc.meshes().nth(2).unwrap();
-    let indices = object_node.primitives().next().unwrap().indices().unwrap().count();
+    let object_mesh = doc.meshes().find(|m| m.name() == Some("object")).unwrap();
+    let indices = object_mesh.primitives().next().unwrap().indices().unwrap().count();
     assert_eq!(indices, 3 * obj.num_triangles());
+    assert!(scene.join("results/result_params.npz").is_file());
     let crop = image::open(scene.join("results/amodal_crop.png")).unwrap();
     assert_eq!(crop.width(), crop.height(), "the inpainting crop is square");
     // A second run replaces its own result; --to stops early.

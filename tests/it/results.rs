@@ -222,7 +222,7 @@ fn a_second_run_replaces_the_first_result_as_a_whole() {
     assert_eq!(printed, v, "--json prints the result.json written");
     assert_eq!(
         names(&out),
-        ["render_metrics_image.png", "result.glb", "result.json"],
+        ["render_metrics_image.png", "result.glb", "result.json", "result_params.npz"],
         "the first run's meshes went"
     );
     assert_eq!(names(&dir), ["bundle", "out"], "no lock, partial or aside folder is left");
