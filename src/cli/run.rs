@@ -14,7 +14,7 @@ use crate::geometry::save::obj_bytes;
 use crate::io::SceneBundle;
 use crate::io::finite::{NonFinite, check_finite, find_non_finite};
 use crate::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
-use crate::io::params::{PARAMS_FILE, parameters_section, params_npz_bytes};
+use crate::io::params::{PARAMS_FILE, ParametersSection, params_npz_bytes};
 use crate::io::results::{GENERATOR, RESULT_FILE, ResultFile, ResultFolder, files_section};
 use crate::pipeline::run::{load_body_model, run_stages};
 use crate::pipeline::{PipelineConfig, PipelineRun, Progress, StageId};
@@ -116,7 +116,7 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     }
     let edits = edit.map(|e| EditsRecord { object_edit: e.object_edit.to_cols_array(), seat_n: e.seat_n });
     let states = run.result_states(&bundle, &model);
-    let parameters = parameters_section(&model, &states);
+    let parameters = ParametersSection::of(&model, &states);
     // serde_json writes a non-finite number as `null`: the typed values are checked first.
     let finite = check_stage_outputs(&run)
         .and_then(|()| check_finite("ground_truth_errors", &truth))
@@ -140,7 +140,7 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     let mut files = result_files(&run, &model, &scene)
         .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
     // The parameters of the last state (the refined one when refinement ran).
-    if let Some(last) = parameters.get(states.last().map_or("", |s| s.name)) {
+    if let Some(last) = parameters.last() {
         let bytes = params_npz_bytes(last)
             .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
         files.push(ResultFile { name: PARAMS_FILE.into(), bytes });

@@ -725,3 +725,38 @@ fn photo_plane(
     n.mesh = Some(mesh);
     Ok(Some(b.root.push(n)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn skin_weights_sum_to_one_and_unused_slots_name_joint_zero() {
+        let model = BodyModel::builtin_makehuman().unwrap();
+        let (joints, weights) = skin_attributes(&model);
+        assert_eq!(joints.len(), model.num_vertices());
+        for (v, (j, w)) in joints.iter().zip(&weights).enumerate() {
+            let sum: f32 = w.iter().sum();
+            assert!((sum - 1.0).abs() <= 2.0 * f32::EPSILON, "vertex {v}: {sum}");
+            for k in 0..4 {
+                if w[k] == 0.0 {
+                    assert_eq!(j[k], 0, "vertex {v} slot {k}");
+                } else {
+                    assert_eq!(j[k], model.weights[v].joints[k]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_camera_frame_turns_y_down_z_forward_into_y_up() {
+        let c = gltf_from_camera();
+        // Up in the photo (−y) is up in glTF (+Y); the camera's view (+z) is glTF's −Z.
+        assert!(c.transform_point3(Vec3::NEG_Y).abs_diff_eq(Vec3::Y, 1e-6));
+        assert!(c.transform_point3(Vec3::Z).abs_diff_eq(Vec3::NEG_Z, 1e-6));
+        assert!(c.transform_point3(Vec3::X).abs_diff_eq(Vec3::X, 1e-6));
+        assert_eq!(Keyframes::from_name("refined"), Some(Keyframes::Last));
+        assert_eq!(Keyframes::from_name("all"), Some(Keyframes::All));
+        assert_eq!(Keyframes::from_name("frame2"), None);
+    }
+}

@@ -205,12 +205,36 @@ fn hand_parameters(model: &BodyModel, pose: &BodyPose, skel: &PosedSkeleton, sid
     }
 }
 
-/// `result.json`'s `parameters` section: each state by name.
-pub fn parameters_section(
-    model: &BodyModel,
-    states: &[ResultState],
-) -> std::collections::BTreeMap<String, StateParameters> {
-    states.iter().map(|s| (s.name.to_owned(), StateParameters::of(model, s))).collect()
+/// `result.json`'s `parameters` section: each state that ran, by name, in order.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ParametersSection {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub input: Option<StateParameters>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seated: Option<StateParameters>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refined: Option<StateParameters>,
+}
+
+impl ParametersSection {
+    /// The section of `states` of `model`.
+    pub fn of(model: &BodyModel, states: &[ResultState]) -> Self {
+        let mut out = Self::default();
+        for s in states {
+            let p = Some(StateParameters::of(model, s));
+            match s.name {
+                "seated" => out.seated = p,
+                "refined" => out.refined = p,
+                _ => out.input = p,
+            }
+        }
+        out
+    }
+
+    /// The last state's parameters (refined, else seated, else input).
+    pub fn last(&self) -> Option<&StateParameters> {
+        self.refined.as_ref().or(self.seated.as_ref()).or(self.input.as_ref())
+    }
 }
 
 /// Why a parameter file cannot be written or read.

@@ -367,6 +367,9 @@ fn export_glbs_pass_the_khronos_validator() {
             files.push(path);
         }
     }
+    let path = dir.join("demo_correctives.glb");
+    std::fs::write(&path, corrective_glb(demo(), &with_correctives(&demo().model))).unwrap();
+    files.push(path);
     let out = Command::new("node").arg(&script).args(&files).output().unwrap_or_else(|e| {
         panic!(
             "cannot run node ({e}): install Node.js, or set GRASPHOI_SKIP_GLTF_VALIDATOR=1 to skip this check"
@@ -504,3 +507,48 @@ fn export_glb_rerendered_from_its_camera_matches_the_pipeline() {
 
 const SKIN: grasphoi::render::Rgba8 = [224, 172, 150, 255];
 const OBJECT: grasphoi::render::Rgba8 = [77, 140, 204, 255];
+
+/// A body model with pose-corrective blend shapes (as an SMPL-H `.npz` has): the exported
+/// morph targets, keyed per frame, make the skinned keyframes equal the model's own meshes.
+#[test]
+fn export_pose_correctives_become_keyed_morph_targets() {
+    let r = demo();
+    let model = with_correctives(&r.model);
+    let states = r.run.result_states(&r.bundle, &model);
+    let bytes = corrective_glb(r, &model);
+    let c = gltf_from_camera();
+    for (k, state) in states.iter().enumerate() {
+        let posed = pose_keyframe(&bytes, k);
+        let want: Vec<Vec3> =
+            model.pose_mesh(&state.pose).positions.iter().map(|p| c.transform_point3(*p)).collect();
+        let without =
+            worst(&r.model.pose_mesh(&state.pose).positions, &model.pose_mesh(&state.pose).positions);
+        let err = worst(&posed.body, &want);
+        assert!(without > 1e-3, "the correctives move the body ({without} m)");
+        assert!(err < 1e-4, "frame {k}: {err} m");
+    }
+}
+
+/// `model` with random pose-corrective blend shapes (up to 2 cm per unit of pose feature).
+fn with_correctives(model: &BodyModel) -> BodyModel {
+    let mut model = model.clone();
+    let features = 9 * (model.num_joints() - 1);
+    let mut rng = grasphoi::math::Rng::new(11);
+    let dirs = (0..model.num_vertices() * 3 * features).map(|_| rng.uniform(-0.02, 0.02) as f32).collect();
+    model.pose_blend = Some(grasphoi::body::PoseBlend { dirs });
+    model
+}
+
+/// The demo's states exported with `model` (its own blend shapes).
+fn corrective_glb(r: &Ran, model: &BodyModel) -> Vec<u8> {
+    let states = r.run.result_states(&r.bundle, model);
+    scene_glb(&SceneExport {
+        model,
+        camera: r.bundle.manifest.camera,
+        states: &states,
+        object_mesh: Some(&r.bundle.object_mesh),
+        keyframes: Keyframes::All,
+        photo: None,
+    })
+    .unwrap()
+}
