@@ -16,6 +16,7 @@ exits 1 when a check fails.
 import sys
 
 import bpy
+import mathutils
 
 args = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
 path = args[0]
@@ -54,6 +55,13 @@ check(len(cameras) == 1, f"a camera ({[c.name for c in cameras]})")
 cam = cameras[0].data
 print(f"camera: sensor fit {cam.sensor_fit}, angle_y {cam.angle_y:.6f} rad, lens {cam.lens:.3f} mm")
 
+# glTF's camera looks down its −Z; grasphoi's optical axis (+z of the camera frame) is glTF's −Z
+# and Blender's +Y, and the body stands in front of the camera.
+view = (cameras[0].matrix_world.to_3x3() @ mathutils.Vector((0.0, 0.0, -1.0))).normalized()
+print(f"camera at {tuple(round(x, 4) for x in cameras[0].matrix_world.translation)}, looking along {tuple(round(x, 4) for x in view)}")
+check(view.y > 0.999, "the camera looks along Blender's +Y (the photo's optical axis)")
+check(cameras[0].matrix_world.translation.length < 1e-4, "the camera sits at the origin")
+
 frames = set()
 for action in bpy.data.actions:
     for fc in action.fcurves:
@@ -62,6 +70,7 @@ print(f"actions: {[a.name for a in bpy.data.actions]}; key frames {sorted(frames
 check({0.0, 1.0, 2.0} <= frames, "keys at frames 0, 1, 2")
 
 scene = bpy.context.scene
+poses = {}
 for frame in (0, 1, 2):
     scene.frame_set(frame)
     bpy.context.view_layer.update()
@@ -76,6 +85,12 @@ for frame in (0, 1, 2):
     evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
     zs = [(evaluated.matrix_world @ v.co).z for v in evaluated.data.vertices]
     print(f"frame {frame}: skinned body z from {min(zs):.3f} to {max(zs):.3f} m")
+    ys = [(evaluated.matrix_world @ v.co).y for v in evaluated.data.vertices]
+    check(sum(ys) / len(ys) > 0.1, f"frame {frame}: the body is in front of the camera (mean y {sum(ys) / len(ys):.3f} m)")
+    poses[frame] = {b.name: (arm.matrix_world @ b.matrix).copy() for b in arm.pose.bones}
+
+moved = [n for n in poses[0] if (poses[0][n].translation - poses[2][n].translation).length > 1e-4]
+check(len(moved) > 0, f"joints move between frames 0 and 2 ({len(moved)}: {moved[:5]} …)")
 
 print("blender check: " + ("passed" if not failures else f"{len(failures)} failed"))
 sys.exit(1 if failures else 0)

@@ -340,7 +340,7 @@ fn repo() -> &'static Path {
 /// The Khronos glTF-Validator reports no error and no warning on every file we export.
 #[test]
 fn export_glbs_pass_the_khronos_validator() {
-    if std::env::var_os("GRASPHOI_SKIP_GLTF_VALIDATOR").is_some() {
+    if std::env::var("GRASPHOI_SKIP_GLTF_VALIDATOR").is_ok_and(|v| v.trim() == "1") {
         eprintln!("GRASPHOI_SKIP_GLTF_VALIDATOR is set: the glTF-Validator check is skipped");
         return;
     }
