@@ -344,8 +344,9 @@ pub fn scene_glb(scene: &SceneExport<'_>) -> Result<Vec<u8>, GltfSceneError> {
     }
 
     // The object node.
+    // Placed in the first frame that has a placement (frames before placement reuse it).
     let object = scene.object_mesh.zip(frames.iter().find_map(|s| object_trs(s)));
-    let object_node = if let Some((mesh, _)) = object {
+    let object_node = if let Some((mesh, (t, r, s))) = object {
         let material = b.material("object", [0.3, 0.55, 0.8, 1.0]);
         let positions = b.vec3s(&mesh.positions, ViewKind::Vertices, true);
         let normals = b.vec3s(&unit_normals(mesh), ViewKind::Vertices, false);
@@ -362,8 +363,6 @@ pub fn scene_glb(scene: &SceneExport<'_>) -> Result<Vec<u8>, GltfSceneError> {
             extras: None,
             weights: None,
         });
-        let (t, r, s) =
-            frames.iter().find_map(|s| object_trs(s)).unwrap_or((Vec3::ZERO, Quat::IDENTITY, 1.0));
         let mut n = node("object");
         n.mesh = Some(m);
         n.translation = Some(t.to_array());
