@@ -10,7 +10,9 @@
 
 pub mod bundle;
 pub mod finite;
+pub mod gltf_scene;
 pub mod manifest;
+pub mod params;
 pub mod results;
 
 pub use bundle::{BundleError, BundleIssue, MANIFEST_FILE, SceneBundle, read_depth};
