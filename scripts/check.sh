@@ -11,7 +11,7 @@ ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || need+=(libvulkan1)
 # node and npm run the Khronos glTF-Validator below.
 command -v npm >/dev/null 2>&1 || need+=(nodejs npm)
 if [ ${#need[@]} -gt 0 ]; then
-  echo "installing ${need[*]} (offscreen rendering through lavapipe)"
+  echo "installing ${need[*]} (lavapipe for offscreen rendering; node for the glTF-Validator)"
   SUDO=""
   [ "$(id -u)" -eq 0 ] || SUDO="sudo"
   $SUDO apt-get update -qq
