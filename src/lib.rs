@@ -22,6 +22,7 @@
 //! - [`viz`]: results to plain draw data (colour maps), no GPU types.
 //! - [`render`]: the wgpu renderer, offscreen and inside the editor's window; knows no pipeline types.
 //! - [`scene_view`]: pipeline state after any stage → what to draw (meshes, overlays, cameras).
+//! - [`table`]: the results table (one row per `result.json`), its summaries and filters.
 //! - [`app`]: the editor (eframe + egui): stage list, image and 3D views, live edits on a
 //!   background thread, undo/redo.
 //! - [`cli`]: the command line, built on everything above.
@@ -41,4 +42,5 @@ pub mod raster;
 pub mod render;
 pub mod scene_view;
 pub mod synth;
+pub mod table;
 pub mod viz;

@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+mod batch;
+mod bench;
 mod metrics;
 mod render;
 mod run;
@@ -176,6 +178,98 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the pipeline on many bundles, in parallel, into one result folder each.
+    ///
+    /// BUNDLES are bundle folders (or their scene.json), globs (`'data/*/'`) or text files listing
+    /// bundles one a line. Each result goes to OUT/NAME-HASH (named from the bundle's path),
+    /// written as `grasphoi run` writes it; a bundle that fails gets a result.json with its error
+    /// and the batch goes on. OUT/table.csv and OUT/table.json hold the table when it ends. The
+    /// exit code is the number of failed bundles (at most 100). See README: cluster runs.
+    Batch {
+        /// Bundle folders, globs or list files.
+        #[arg(required = true)]
+        bundles: Vec<PathBuf>,
+        /// The folder of the result folders.
+        #[arg(long)]
+        out: PathBuf,
+        /// Bundles at a time (default: the number of cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Run only shard I of N of the sorted list (I from 0), for cluster job arrays.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<String>,
+        /// Stop each run after this stage.
+        #[arg(long, default_value = "metrics")]
+        to: String,
+        /// A JSON file of configuration overrides laid over each bundle's own `config`.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Skip bundles whose folder holds a finished result (ok or failed); run the rest.
+        #[arg(long)]
+        resume: bool,
+        /// With --resume: run the failed bundles again too.
+        #[arg(long, requires = "resume")]
+        retry_failed: bool,
+        /// No progress; print a JSON summary on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The table of result folders: one row per result, every metric before and after.
+    ///
+    /// Each DIR is a result folder or a folder of them (a batch's OUT); several DIRs (the shards
+    /// of a cluster run) merge into one table. Column names: docs/results-table.md.
+    Table {
+        /// Result folders, or folders holding result folders.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// md (the rows, mean and median, the paper-style table), csv or json (a list of rows).
+        #[arg(long, default_value = "md")]
+        format: String,
+        /// Order worst first by this column (e.g. cpp_percent_after); default: by bundle.
+        #[arg(long, value_name = "METRIC")]
+        sort: Option<String>,
+        /// Keep the K worst rows by --sort.
+        #[arg(long, value_name = "K")]
+        worst: Option<usize>,
+        /// `object`: the paper-style table per object.
+        #[arg(long, value_name = "KEY")]
+        group_by: Option<String>,
+        /// Keep rows matching, e.g. "CPP < 80", "any warning", "failed", joined by `and`.
+        #[arg(long)]
+        filter: Option<String>,
+    },
+    /// The synthetic benchmark: synthesise scenes, run them as a batch, print the paper's table.
+    ///
+    /// Scenes go to OUT/scenes (one already there is reused), results to OUT/results.
+    Bench {
+        /// Comma-separated built-in objects or mesh paths (default: every shipped object).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Comma-separated seeds.
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        seeds: Vec<u64>,
+        #[arg(long, value_enum, default_value_t = crate::synth::noise::NoisePreset::Paper)]
+        noise: crate::synth::noise::NoisePreset,
+        /// Comma-separated: right, left, both.
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "right")]
+        hands: Vec<crate::synth::scene::HandsChoice>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Scenes (and then bundles) at a time (default: the number of cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long, default_value = "metrics")]
+        to: String,
+        /// A JSON file of configuration overrides for every run.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Skip scenes whose result is already in OUT/results.
+        #[arg(long)]
+        resume: bool,
+        /// Print the rows as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Every file a command reads from the bundle given as `arg` (its folder or manifest): the
@@ -204,7 +298,10 @@ pub fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", error_text(&e));
-            ExitCode::FAILURE
+            match e.downcast_ref::<batch::Failures>() {
+                Some(f) => ExitCode::from(f.exit_code()),
+                None => ExitCode::FAILURE,
+            }
         }
     }
 }
@@ -275,6 +372,54 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 amodal: !no_amodal,
             };
             synth::run(&out, &options, json)
+        }
+        Command::Batch { bundles, out, jobs, shard, to, config, resume, retry_failed, json } => {
+            let outcomes = batch::batch(&batch::BatchRequest {
+                bundles: &bundles,
+                out: &out,
+                jobs,
+                shard: shard.as_deref(),
+                to: &to,
+                config: config.as_deref(),
+                resume,
+                retry_failed,
+                json,
+                quiet: false,
+            })?;
+            let failed = outcomes.iter().filter(|o| o.status == "failed").count();
+            if failed > 0 {
+                return Err(batch::Failures { failed, total: outcomes.len() }.into());
+            }
+            Ok(())
+        }
+        Command::Table { dirs, format, sort, worst, group_by, filter } => {
+            batch::table_command(&batch::TableRequest {
+                dirs: &dirs,
+                format: &format,
+                sort: sort.as_deref(),
+                worst,
+                group_by: group_by.as_deref(),
+                filter: filter.as_deref(),
+            })
+        }
+        Command::Bench { objects, seeds, noise, hands, out, jobs, to, config, resume, json } => {
+            let objects = if objects.is_empty() {
+                crate::synth::scene::BUILTIN_OBJECTS.iter().map(|o| o.name.to_owned()).collect()
+            } else {
+                objects
+            };
+            bench::run(&bench::BenchRequest {
+                objects: &objects,
+                seeds: &seeds,
+                noise,
+                hands: &hands,
+                out: &out,
+                jobs,
+                to: &to,
+                config: config.as_deref(),
+                resume,
+                json,
+            })
         }
     }
 }

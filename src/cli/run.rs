@@ -30,43 +30,33 @@ pub struct RunRequest<'a> {
 
 /// The ground-truth errors of the placed object, when the bundle has them.
 #[derive(Debug, serde::Serialize)]
-struct TruthErrors {
-    object_centre_error_m: f64,
-    object_size_ratio: f64,
+pub(super) struct TruthErrors {
+    pub object_centre_error_m: f64,
+    pub object_size_ratio: f64,
+}
+
+/// The stage named `name`, or an error listing the stages.
+pub(super) fn stage_named(name: &str) -> anyhow::Result<StageId> {
+    StageId::from_name(name).ok_or_else(|| {
+        anyhow::anyhow!("unknown stage {name:?}: one of {}", StageId::ALL.map(StageId::name).join(", "))
+    })
 }
 
 pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     let json = req.json;
-    let to = StageId::from_name(req.to).ok_or_else(|| {
-        anyhow::anyhow!("unknown stage {:?}: one of {}", req.to, StageId::ALL.map(StageId::name).join(", "))
-    })?;
-    let bundle = SceneBundle::load(req.bundle)?;
-    let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
-        .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
-    let model = load_body_model(&bundle)?;
-    // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
-    let edit = crate::app::edits::load_edits(&bundle.root)?;
-    let out_dir = req.out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
-    // Everything about the output folder is checked (and the folder locked) before the pipeline
-    // runs.
-    let folder = ResultFolder::claim(&out_dir, &super::bundle_inputs(req.bundle, &bundle), req.force)?;
-    for note in folder.notes() {
-        eprintln!("note: {note}");
-    }
+    let to = stage_named(req.to)?;
     let start = std::time::Instant::now();
     let last = StageId::ALL.iter().position(|s| *s == to).map_or(0, |i| i + 1);
-    let overrides = edit.map(|e| e.overrides()).unwrap_or_default();
-    if edit.is_some() && !json {
-        eprintln!(
-            "applying the editor's edits from {}",
-            bundle.root.join(crate::app::edits::EDITS_FILE).display()
-        );
-    }
-    let mut run = PipelineRun::default();
     // Inside a long stage the percentage done is rewritten in place, on a terminal only.
     let terminal = std::io::stderr().is_terminal();
     let mut shown_percent: Option<u32> = None;
-    run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, |p| {
+    let produce_req = ProduceRequest { bundle: req.bundle, out: req.out, to, force: req.force, config: None };
+    let mut say = |line: String| {
+        if !json || line.starts_with("note:") {
+            eprintln!("{line}");
+        }
+    };
+    let produced = produce(&produce_req, &mut say, |p| {
         if json {
             return;
         }
@@ -95,6 +85,107 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     if !json {
         eprintln!("done in {:.2} s", start.elapsed().as_secs_f64());
     }
+    let Produced { text, run, truth, written, out_dir } = produced;
+    if json {
+        print!("{text}");
+        return Ok(());
+    }
+    for r in &run.records {
+        println!("{:<11} {:>7.3} s  {}", r.stage.name(), r.seconds, r.summary);
+        for w in &r.warnings {
+            println!("{:<11}          warning: {w}", "");
+        }
+    }
+    if let Some(t) = &truth {
+        println!("ground truth: object_centre_error_m = {}", t.object_centre_error_m);
+        println!("ground truth: object_size_ratio = {}", t.object_size_ratio);
+    }
+    let written = if written.is_empty() { String::new() } else { format!(" and {}", written.join(", ")) };
+    println!("wrote {RESULT_FILE}{written} in {}", out_dir.display());
+    Ok(())
+}
+
+/// What [`produce`] is asked for: `grasphoi run`'s request, or one bundle of `grasphoi batch`.
+pub(super) struct ProduceRequest<'a> {
+    pub bundle: &'a Path,
+    pub out: Option<&'a Path>,
+    pub to: StageId,
+    pub force: bool,
+    /// Configuration overrides laid over the bundle's own `config` section (`batch --config`),
+    /// with the file they came from.
+    pub config: Option<(&'a Path, &'a serde_json::Value)>,
+}
+
+/// A result written to its folder.
+pub(super) struct Produced {
+    /// The `result.json` written.
+    pub text: String,
+    pub run: PipelineRun,
+    pub truth: Option<TruthErrors>,
+    /// The files written besides `result.json`.
+    pub written: Vec<String>,
+    pub out_dir: std::path::PathBuf,
+}
+
+/// `config` laid over `base`: objects merged key by key, anything else replaced.
+pub(super) fn merged_config(base: Option<&serde_json::Value>, over: &serde_json::Value) -> serde_json::Value {
+    match (base, over) {
+        (Some(serde_json::Value::Object(b)), serde_json::Value::Object(o)) => {
+            let mut out = b.clone();
+            for (k, v) in o {
+                let merged = merged_config(out.get(k), v);
+                out.insert(k.clone(), merged);
+            }
+            serde_json::Value::Object(out)
+        }
+        _ => over.clone(),
+    }
+}
+
+/// Runs the pipeline on one bundle and writes its result folder (claimed before the pipeline
+/// runs, committed as a whole after it): the whole of `grasphoi run` but its printing. `say`
+/// gets the lines meant for the user (`note: …` for the result folder's notes), `progress` the
+/// pipeline's progress.
+pub(super) fn produce(
+    req: &ProduceRequest<'_>,
+    say: &mut dyn FnMut(String),
+    progress: impl FnMut(Progress<'_>),
+) -> anyhow::Result<Produced> {
+    let to = req.to;
+    let bundle = SceneBundle::load(req.bundle)?;
+    let config = match req.config {
+        None => PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
+            .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?,
+        Some((file, over)) => {
+            let merged = merged_config(bundle.manifest.config.as_ref(), over);
+            PipelineConfig::from_overrides(Some(&merged)).with_context(|| {
+                format!(
+                    "in {} with the overrides of {}",
+                    bundle.root.join("scene.json").display(),
+                    file.display()
+                )
+            })?
+        }
+    };
+    let model = load_body_model(&bundle)?;
+    // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
+    let edit = crate::app::edits::load_edits(&bundle.root)?;
+    let out_dir = req.out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
+    // Everything about the output folder is checked (and the folder locked) before the pipeline
+    // runs.
+    let folder = ResultFolder::claim(&out_dir, &super::bundle_inputs(req.bundle, &bundle), req.force)?;
+    for note in folder.notes() {
+        say(format!("note: {note}"));
+    }
+    let overrides = edit.map(|e| e.overrides()).unwrap_or_default();
+    if edit.is_some() {
+        say(format!(
+            "applying the editor's edits from {}",
+            bundle.root.join(crate::app::edits::EDITS_FILE).display()
+        ));
+    }
+    let mut run = PipelineRun::default();
+    run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, progress)?;
 
     let mut truth = None;
     if let Some(t) = crate::pipeline::bundle_truth(&bundle, &model)?
@@ -124,6 +215,7 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         "generator": GENERATOR,
         "version": env!("CARGO_PKG_VERSION"),
         "bundle": bundle.root.display().to_string(),
+        "object": bundle.manifest.object.name,
         "to": to,
         "edits": edits,
         "stages": run.records,
@@ -135,25 +227,9 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     files.push(ResultFile { name: RESULT_FILE.into(), bytes: text.clone().into_bytes() });
     let out_dir = folder.dir().to_owned();
     for note in folder.commit(&files)? {
-        eprintln!("note: {note}");
+        say(format!("note: {note}"));
     }
-    if json {
-        print!("{text}");
-        return Ok(());
-    }
-    for r in &run.records {
-        println!("{:<11} {:>7.3} s  {}", r.stage.name(), r.seconds, r.summary);
-        for w in &r.warnings {
-            println!("{:<11}          warning: {w}", "");
-        }
-    }
-    if let Some(t) = &truth {
-        println!("ground truth: object_centre_error_m = {}", t.object_centre_error_m);
-        println!("ground truth: object_size_ratio = {}", t.object_size_ratio);
-    }
-    let written = if written.is_empty() { String::new() } else { format!(" and {}", written.join(", ")) };
-    println!("wrote {RESULT_FILE}{written} in {}", out_dir.display());
-    Ok(())
+    Ok(Produced { text, run, truth, written, out_dir })
 }
 
 /// The editor's edit as `result.json` records it.

@@ -24,47 +24,9 @@ pub const MAX_PLACEMENTS: u32 = 8;
 const CHECK_THROUGH: StageId = StageId::Silhouette;
 
 pub fn run(out: &Path, options: &SynthOptions, json: bool) -> anyhow::Result<()> {
-    check_new_folder(out)?;
     let start = Instant::now();
     let model = BodyModel::builtin_makehuman()?;
-    let mut rejected: Vec<(u64, usize, String)> = Vec::new();
-    let mut accepted = None;
-    let requested = options.seed;
-    for attempt in 0..MAX_PLACEMENTS {
-        let options = SynthOptions { seed: retry_seed(requested, attempt), ..options.clone() };
-        let scene = generate(&model, &options)?;
-        match write_bundle_checked(&scene, &model, out, |dir| pipeline_accepts(dir, &model)) {
-            Ok(()) => {
-                accepted = Some(scene);
-                break;
-            }
-            Err(SynthError::Rejected { reason, .. }) => {
-                let next = retry_seed(requested, attempt + 1);
-                if attempt + 1 < MAX_PLACEMENTS {
-                    eprintln!(
-                        "seed {}: the pipeline rejects the scene ({} visible object pixels; {reason}): trying seed {next}",
-                        options.seed,
-                        scene.object_mask.count()
-                    );
-                }
-                rejected.push((options.seed, scene.object_mask.count(), reason));
-            }
-            Err(e) => return Err(e.into()),
-        }
-    }
-    let Some(scene) = accepted else {
-        let tried: Vec<String> =
-            rejected.iter().map(|(seed, px, _)| format!("seed {seed}: {px} px")).collect();
-        let last = rejected.last().map_or("", |(_, _, r)| r.as_str());
-        anyhow::bail!(
-            "no placement of {:?} held by {:?} hand(s) gives a scene the pipeline accepts ({}; the last: {last}): \
-             try another --seed, other --hands or another --object; nothing was written to {}",
-            options.object,
-            options.hands,
-            tried.join(", "),
-            out.display()
-        );
-    };
+    let (scene, rejected) = synthesize(out, options, &model, &mut |line| eprintln!("{line}"))?;
     let elapsed = start.elapsed();
     let seed = scene.options.seed;
     if json {
@@ -122,6 +84,58 @@ pub fn run(out: &Path, options: &SynthOptions, json: bool) -> anyhow::Result<()>
         );
     }
     Ok(())
+}
+
+/// Writes the scene of `options` at `out` (module docs: a placement the pipeline rejects is
+/// replaced by the next seed's); returns it with the placements rejected before it (seed,
+/// visible pixels, reason). `say` gets a line per rejection.
+pub(super) fn synthesize(
+    out: &Path,
+    options: &SynthOptions,
+    model: &BodyModel,
+    say: &mut dyn FnMut(String),
+) -> anyhow::Result<(crate::synth::scene::SynthScene, Vec<(u64, usize, String)>)> {
+    check_new_folder(out)?;
+    let model = model;
+    let mut rejected: Vec<(u64, usize, String)> = Vec::new();
+    let mut accepted = None;
+    let requested = options.seed;
+    for attempt in 0..MAX_PLACEMENTS {
+        let options = SynthOptions { seed: retry_seed(requested, attempt), ..options.clone() };
+        let scene = generate(model, &options)?;
+        match write_bundle_checked(&scene, &model, out, |dir| pipeline_accepts(dir, model)) {
+            Ok(()) => {
+                accepted = Some(scene);
+                break;
+            }
+            Err(SynthError::Rejected { reason, .. }) => {
+                let next = retry_seed(requested, attempt + 1);
+                if attempt + 1 < MAX_PLACEMENTS {
+                    say(format!(
+                        "seed {}: the pipeline rejects the scene ({} visible object pixels; {reason}): trying seed {next}",
+                        options.seed,
+                        scene.object_mask.count()
+                    ));
+                }
+                rejected.push((options.seed, scene.object_mask.count(), reason));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    let Some(scene) = accepted else {
+        let tried: Vec<String> =
+            rejected.iter().map(|(seed, px, _)| format!("seed {seed}: {px} px")).collect();
+        let last = rejected.last().map_or("", |(_, _, r)| r.as_str());
+        anyhow::bail!(
+            "no placement of {:?} held by {:?} hand(s) gives a scene the pipeline accepts ({}; the last: {last}): \
+             try another --seed, other --hands or another --object; nothing was written to {}",
+            options.object,
+            options.hands,
+            tried.join(", "),
+            out.display()
+        );
+    };
+    Ok((scene, rejected))
 }
 
 /// Whether `grasphoi run` would take the bundle written at `dir`: it loads, and the stages

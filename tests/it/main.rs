@@ -2,6 +2,7 @@
 //! gltf are linked once.
 
 mod app;
+mod batch;
 mod bundle;
 mod cli;
 mod geometry;
