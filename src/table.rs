@@ -217,14 +217,18 @@ pub fn row_of(folder: &Path, result: &Value) -> Row {
     put("status", Value::from(status));
     put("error", result.get("error").cloned().unwrap_or(Value::Null));
     put("to", result.get("to").cloned().unwrap_or(Value::Null));
-    let stages: Vec<&Value> = result.get("stages").and_then(Value::as_array).map_or(Vec::new(), |a| a.iter().collect());
-    let stage = |name: &str| stages.iter().find(|s| s.get("stage").and_then(Value::as_str) == Some(name)).copied();
+    let stages: Vec<&Value> =
+        result.get("stages").and_then(Value::as_array).map_or(Vec::new(), |a| a.iter().collect());
+    let stage =
+        |name: &str| stages.iter().find(|s| s.get("stage").and_then(Value::as_str) == Some(name)).copied();
     let output = |name: &str| stage(name).and_then(|s| s.get("output"));
     let metrics = output("metrics");
     for state in ["before", "after"] {
         let score = metrics.and_then(|m| m.get(state));
-        let hands: Vec<&Value> =
-            score.and_then(|s| s.get("hands")).and_then(Value::as_array).map_or(Vec::new(), |a| a.iter().collect());
+        let hands: Vec<&Value> = score
+            .and_then(|s| s.get("hands"))
+            .and_then(Value::as_array)
+            .map_or(Vec::new(), |a| a.iter().collect());
         let numbers = |key: &str| -> Vec<f64> { hands.iter().filter_map(|h| h.get(key)?.as_f64()).collect() };
         let mean = |xs: Vec<f64>| -> Value {
             if xs.is_empty() { Value::Null } else { Value::from(xs.iter().sum::<f64>() / xs.len() as f64) }
@@ -238,8 +242,12 @@ pub fn row_of(folder: &Path, result: &Value) -> Row {
         cells.push((format!("iv_obman_cm3_{state}"), mean(numbers("iv_obman_cm3"))));
         cells.push((format!("pa_mpjpe_mm_{state}"), mean(numbers("pa_mpjpe_mm"))));
         cells.push((format!("coverage_{state}"), mean(numbers("coverage"))));
-        let contact = hands.iter().filter(|h| h.get("contact").and_then(Value::as_bool) == Some(true)).count();
-        cells.push((format!("contact_hands_{state}"), if score.is_some() { Value::from(contact) } else { Value::Null }));
+        let contact =
+            hands.iter().filter(|h| h.get("contact").and_then(Value::as_bool) == Some(true)).count();
+        cells.push((
+            format!("contact_hands_{state}"),
+            if score.is_some() { Value::from(contact) } else { Value::Null },
+        ));
     }
     // Column order: the before/after pairs side by side.
     let pair_start = cells.len() - 16;
@@ -248,10 +256,12 @@ pub fn row_of(folder: &Path, result: &Value) -> Row {
         cells.push(b);
         cells.push(a);
     }
-    let mut put = |name: &str, v: Option<&Value>| cells.push((name.to_owned(), v.cloned().unwrap_or(Value::Null)));
-    let scored = metrics.and_then(|m| m.get("scored_hands")).and_then(Value::as_array).map(|a| {
-        Value::from(a.iter().filter_map(Value::as_str).collect::<Vec<_>>().join("+"))
-    });
+    let mut put =
+        |name: &str, v: Option<&Value>| cells.push((name.to_owned(), v.cloned().unwrap_or(Value::Null)));
+    let scored = metrics
+        .and_then(|m| m.get("scored_hands"))
+        .and_then(Value::as_array)
+        .map(|a| Value::from(a.iter().filter_map(Value::as_str).collect::<Vec<_>>().join("+")));
     put("scored_hands", scored.as_ref());
     put("body_mpjpe_mm", metrics.and_then(|m| m.get("body_mpjpe_mm")));
     put("visible_iou", metrics.and_then(|m| m.get("visible_iou")));
@@ -393,7 +403,11 @@ pub fn summary(rows: &[Row]) -> Summary {
             }
         }
     }
-    let mut s = Summary { count: rows.len(), failed: rows.iter().filter(|r| r.failed()).count(), ..Summary::default() };
+    let mut s = Summary {
+        count: rows.len(),
+        failed: rows.iter().filter(|r| r.failed()).count(),
+        ..Summary::default()
+    };
     for (c, mut xs) in values {
         xs.sort_by(f64::total_cmp);
         let n = xs.len();
@@ -408,7 +422,11 @@ pub fn summary(rows: &[Row]) -> Summary {
 pub fn to_csv(rows: &[Row]) -> String {
     let cols = columns(rows);
     let quote = |s: &str| {
-        if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
+        if s.contains([',', '"', '\n', '\r']) {
+            format!("\"{}\"", s.replace('"', "\"\""))
+        } else {
+            s.to_owned()
+        }
     };
     let mut out = cols.iter().map(|c| quote(c)).collect::<Vec<_>>().join(",") + "\n";
     for row in rows {
@@ -604,9 +622,18 @@ impl Filter {
                 "failed" => Self::Failed,
                 "ok" => Self::Ok,
                 _ => {
-                    let ops = [("<=", Op::Le), (">=", Op::Ge), ("!=", Op::Ne), ("<", Op::Lt), (">", Op::Gt), ("=", Op::Eq)];
-                    let Some((at, sym, op)) =
-                        ops.iter().filter_map(|(s, op)| part.find(s).map(|i| (i, *s, *op))).min_by_key(|(i, ..)| *i)
+                    let ops = [
+                        ("<=", Op::Le),
+                        (">=", Op::Ge),
+                        ("!=", Op::Ne),
+                        ("<", Op::Lt),
+                        (">", Op::Gt),
+                        ("=", Op::Eq),
+                    ];
+                    let Some((at, sym, op)) = ops
+                        .iter()
+                        .filter_map(|(s, op)| part.find(s).map(|i| (i, *s, *op)))
+                        .min_by_key(|(i, ..)| *i)
                     else {
                         return Err(err(format!(
                             "{part:?} is none of COLUMN < NUMBER (or <=, >, >=, =, !=), any warning, any fallback, failed, ok"
@@ -614,7 +641,8 @@ impl Filter {
                     };
                     let column = column_alias(part[..at].trim());
                     let number = part[at + sym.len()..].trim();
-                    let value: f64 = number.parse().map_err(|_| err(format!("{number:?} is not a number")))?;
+                    let value: f64 =
+                        number.parse().map_err(|_| err(format!("{number:?} is not a number")))?;
                     if column.is_empty() {
                         return Err(err(format!("{part:?} names no column")));
                     }

@@ -36,6 +36,7 @@
 //! bar and the stage list; the editor keeps running on what it has.
 
 pub mod actions;
+pub mod browser;
 pub mod edits;
 pub mod export;
 pub mod jobs;
@@ -77,6 +78,8 @@ pub enum Startup {
     Bundle(PathBuf),
     /// An already loaded scene, with a run to show (tests and callers with their own run).
     Loaded { scene: Arc<Scene>, run: Option<Arc<PipelineRun>> },
+    /// The failure browser on results folders (a batch's output): [`browser`].
+    Results(Vec<PathBuf>),
 }
 
 /// Timings for the status bar and the profile.
@@ -137,6 +140,8 @@ pub struct EditorApp {
     view_rects: [Option<egui::Rect>; 2],
     /// `--profile`: records frames and drives the script.
     profiler: Option<Profiler>,
+    /// The results list of `grasphoi view RESULTS_DIR`.
+    browser: Option<browser::Browser>,
 }
 
 impl std::fmt::Debug for EditorApp {
@@ -230,6 +235,7 @@ impl EditorApp {
             timings: Timings::default(),
             view_rects: [None; 2],
             profiler: None,
+            browser: None,
         };
         app.image_layers.heatmap = false;
         app.orbit_layers.background = false;
@@ -243,8 +249,47 @@ impl EditorApp {
             Startup::Empty => {}
             Startup::Bundle(path) => app.open_bundle(&path),
             Startup::Loaded { scene, run } => app.set_scene(scene, run),
+            Startup::Results(dirs) => match browser::Browser::load(&dirs) {
+                Ok(b) => {
+                    app.status = format!("{} results", b.rows().len());
+                    app.browser = Some(b);
+                }
+                Err(e) => app.status = format!("cannot list the results: {e}"),
+            },
         }
         app
+    }
+
+    /// The results list (`grasphoi view RESULTS_DIR`).
+    pub fn browser(&self) -> Option<&browser::Browser> {
+        self.browser.as_ref()
+    }
+
+    pub fn browser_mut(&mut self) -> Option<&mut browser::Browser> {
+        self.browser.as_mut()
+    }
+
+    /// Opens row `row` of the results list in the editor (its bundle, all stages run), or goes
+    /// back to the list (`None`).
+    pub fn open_browser_row(&mut self, row: Option<usize>) {
+        let Some(b) = &mut self.browser else { return };
+        let Some(i) = row else {
+            b.set_open(None);
+            self.status = "results list".into();
+            return;
+        };
+        let Some(bundle) = b.rows().get(i).map(|r| PathBuf::from(r.text("bundle"))) else { return };
+        b.set_open(Some(i));
+        self.open_bundle(&bundle);
+    }
+
+    fn apply_browser(&mut self, actions: Vec<browser::BrowserAction>) {
+        for action in actions {
+            match action {
+                browser::BrowserAction::Open(i) => self.open_browser_row(Some(i)),
+                browser::BrowserAction::Back => self.open_browser_row(None),
+            }
+        }
     }
 
     // ---- state the tests and panels read ----
@@ -594,6 +639,15 @@ impl eframe::App for EditorApp {
         let ctx = ui.ctx().clone();
         self.poll_worker();
         self.handle_dropped_files(&ctx);
+        let mut browser_actions = Vec::new();
+        if let Some(b) = &mut self.browser {
+            if !b.is_open() {
+                browser::list_ui(b, ui, &mut browser_actions);
+                self.apply_browser(browser_actions);
+                return;
+            }
+            browser::open_bar(b, ui, &mut browser_actions);
+        }
         for action in actions::shortcuts(&ctx) {
             self.apply(action);
         }
@@ -611,6 +665,10 @@ impl eframe::App for EditorApp {
         }
         for action in actions {
             self.apply(action);
+        }
+        if !browser_actions.is_empty() {
+            ctx.request_repaint();
+            self.apply_browser(browser_actions);
         }
         if self.jobs.is_busy() {
             // The worker wakes the UI on each event; this keeps the spinner turning.

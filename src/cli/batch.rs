@@ -236,7 +236,11 @@ pub fn expand_bundles(args: &[PathBuf]) -> anyhow::Result<Vec<BatchItem>> {
     }
     let mut items = Vec::new();
     for g in given {
-        let folder = if g.is_dir() { g.clone() } else { g.parent().map_or_else(|| PathBuf::from("."), Path::to_owned) };
+        let folder = if g.is_dir() {
+            g.clone()
+        } else {
+            g.parent().map_or_else(|| PathBuf::from("."), Path::to_owned)
+        };
         let real = folder.canonicalize().with_context(|| format!("cannot resolve {}", folder.display()))?;
         let name = folder_name(&real);
         items.push(BatchItem { given: g, real, folder: name });
@@ -294,7 +298,9 @@ fn check_table_files(out: &Path) -> anyhow::Result<()> {
         let ours = std::fs::read_to_string(&json)
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v.as_array().map(|a| a.iter().all(|r| r.get("bundle").is_some() && r.get("status").is_some())))
+            .and_then(|v| {
+                v.as_array().map(|a| a.iter().all(|r| r.get("bundle").is_some() && r.get("status").is_some()))
+            })
             .unwrap_or(false);
         if !ours {
             anyhow::bail!(
@@ -307,7 +313,12 @@ fn check_table_files(out: &Path) -> anyhow::Result<()> {
 }
 
 /// Runs one bundle into `out/item.folder`: the result, or the failure's `result.json`.
-fn run_item(item: &BatchItem, out: &Path, to: StageId, config: Option<(&Path, &serde_json::Value)>) -> ItemOutcome {
+fn run_item(
+    item: &BatchItem,
+    out: &Path,
+    to: StageId,
+    config: Option<(&Path, &serde_json::Value)>,
+) -> ItemOutcome {
     let start = Instant::now();
     let dir = out.join(&item.folder);
     let bundle = item.given.display().to_string();
@@ -319,10 +330,17 @@ fn run_item(item: &BatchItem, out: &Path, to: StageId, config: Option<(&Path, &s
         Err(e) => {
             let text = super::error_text(&e);
             // The failure is recorded in the bundle's folder, through the same claim and commit.
-            let manifest =
-                if item.given.is_dir() { item.given.join(crate::io::MANIFEST_FILE) } else { item.given.clone() };
+            let manifest = if item.given.is_dir() {
+                item.given.join(crate::io::MANIFEST_FILE)
+            } else {
+                item.given.clone()
+            };
             // The bundle as `grasphoi run` records it: the folder as given.
-            let given = if item.given.is_dir() { item.given.as_path() } else { item.given.parent().unwrap_or(Path::new(".")) };
+            let given = if item.given.is_dir() {
+                item.given.as_path()
+            } else {
+                item.given.parent().unwrap_or(Path::new("."))
+            };
             let record = table::failed_result(&given.display().to_string(), to, &text);
             let written = ResultFolder::claim(&dir, &[manifest], false).and_then(|folder| {
                 let bytes = (serde_json::to_string_pretty(&record).unwrap_or_default() + "\n").into_bytes();
@@ -351,8 +369,8 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
         Some(path) => {
             let text = crate::input::read_json_text(path, 1 << 20)
                 .with_context(|| format!("cannot read the configuration {}", path.display()))?;
-            let v: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{} is not JSON", path.display()))?;
+            let v: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
             // Checked once here, over the defaults, so a typo fails before anything runs.
             crate::pipeline::PipelineConfig::from_overrides(Some(&v))
                 .with_context(|| format!("in {}", path.display()))?;
@@ -379,7 +397,8 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
     std::fs::create_dir_all(req.out).with_context(|| format!("cannot create {}", req.out.display()))?;
     check_table_files(req.out)?;
     let jobs = req.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("cannot start the job threads")?;
+    let pool =
+        rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("cannot start the job threads")?;
 
     let terminal = std::io::stderr().is_terminal() && !req.json;
     let bar = if terminal {
@@ -397,7 +416,11 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
     };
     if !req.json {
         let shard = req.shard.map_or_else(String::new, |s| format!(" (shard {s} of {total_listed})"));
-        bar.println(format!("batch: {} bundles{shard}, {jobs} jobs, into {}", items.len(), req.out.display()));
+        bar.println(format!(
+            "batch: {} bundles{shard}, {jobs} jobs, into {}",
+            items.len(),
+            req.out.display()
+        ));
     }
     let done = AtomicUsize::new(0);
     let failed = AtomicUsize::new(0);
@@ -516,7 +539,9 @@ pub fn table_command(req: &TableRequest<'_>) -> anyhow::Result<()> {
     }
     match req.sort {
         Some(metric) => table::sort_worst_first(&mut rows, metric)?,
-        None if req.worst.is_some() => anyhow::bail!("--worst needs --sort METRIC (the metric that says worst)"),
+        None if req.worst.is_some() => {
+            anyhow::bail!("--worst needs --sort METRIC (the metric that says worst)")
+        }
         None => table::sort_by_bundle(&mut rows),
     }
     if let Some(k) = req.worst {
@@ -549,7 +574,11 @@ mod tests {
     #[test]
     fn shards_cover_the_list_once() {
         let items: Vec<BatchItem> = (0..7)
-            .map(|k| BatchItem { given: format!("b{k}").into(), real: format!("/b{k}").into(), folder: format!("b{k}") })
+            .map(|k| BatchItem {
+                given: format!("b{k}").into(),
+                real: format!("/b{k}").into(),
+                folder: format!("b{k}"),
+            })
             .collect();
         let mut seen: Vec<String> =
             (0..3).flat_map(|i| shard(items.clone(), (i, 3))).map(|it| it.folder).collect();

@@ -82,8 +82,13 @@ pub enum Command {
     /// Drag the object in the image view (Shift: depth, Ctrl: turn), set the seating depth N; the
     /// stages from contact (or seat) re-run on a background thread. Edits are saved to
     /// BUNDLE/edits.json (File → Save edits). Press H in the editor for every shortcut.
+    ///
+    /// On a results folder (a `grasphoi batch --out` folder, or one holding result folders) it
+    /// opens the failure browser: the results table, sortable and filtered ("CPP < 80", "any
+    /// warning"), with thumbnails; Up/Down walk it, Enter opens a row in the editor, Escape
+    /// goes back.
     View {
-        /// The bundle folder (or its scene.json).
+        /// The bundle folder (or its scene.json), or a results folder.
         bundle: PathBuf,
         #[command(flatten)]
         profile: ProfileArgs,
@@ -334,6 +339,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     };
     match command {
         Command::View { bundle, profile } => {
+            if crate::app::browser::is_results_folder(&bundle) {
+                return crate::app::run_editor(crate::app::Startup::Results(vec![bundle]), profile.options());
+            }
             // Fail on the command line, not in a window, when the bundle does not load.
             for warning in crate::io::SceneBundle::load(&bundle)?.warnings {
                 eprintln!("warning: {warning}");

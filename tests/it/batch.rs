@@ -41,15 +41,15 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-struct Bundles {
-    root: PathBuf,
+pub(crate) struct Bundles {
+    pub root: PathBuf,
     /// The twelve good bundles.
-    good: Vec<PathBuf>,
-    broken: PathBuf,
+    pub good: Vec<PathBuf>,
+    pub broken: PathBuf,
 }
 
 /// The bundles, made once for every test of this file.
-fn bundles() -> &'static Bundles {
+pub(crate) fn bundles() -> &'static Bundles {
     static B: OnceLock<Bundles> = OnceLock::new();
     B.get_or_init(|| {
         let root = std::env::temp_dir().join(format!("grasphoi-batch-{}", std::process::id()));
@@ -61,7 +61,10 @@ fn bundles() -> &'static Bundles {
                     let dir = scenes.join(object);
                     s.spawn(move || {
                         let out = grasphoi()
-                            .args(["synth", "--json", "--object", object, "--noise", noise, "--seed", seed, "--out"])
+                            .args([
+                                "synth", "--json", "--object", object, "--noise", noise, "--seed", seed,
+                                "--out",
+                            ])
                             .arg(&dir)
                             .output()
                             .unwrap();
@@ -90,7 +93,8 @@ fn bundles() -> &'static Bundles {
         }
         let broken = dir.join("b12_broken");
         copy_dir(&good[0], &broken);
-        let v: Value = serde_json::from_str(&std::fs::read_to_string(broken.join("scene.json")).unwrap()).unwrap();
+        let v: Value =
+            serde_json::from_str(&std::fs::read_to_string(broken.join("scene.json")).unwrap()).unwrap();
         std::fs::remove_file(broken.join(v["object"]["mesh"].as_str().unwrap())).unwrap();
         Bundles { root, good, broken }
     })
@@ -159,7 +163,14 @@ fn shards_merge_into_the_rows_of_individual_runs_and_jobs_change_nothing() {
     for (i, dir) in [(0, &a), (1, &bb)] {
         let shard = format!("{i}/2");
         let mut args = all.clone();
-        args.extend(["--out".as_ref(), dir.as_os_str(), "--shard".as_ref(), shard.as_ref(), "--jobs".as_ref(), "2".as_ref()]);
+        args.extend([
+            "--out".as_ref(),
+            dir.as_os_str(),
+            "--shard".as_ref(),
+            shard.as_ref(),
+            "--jobs".as_ref(),
+            "2".as_ref(),
+        ]);
         let (out, v) = batch_json(&args);
         let f = v["failed"].as_u64().unwrap() as i32;
         assert_eq!(out.status.code(), Some(f), "the exit code is the number of failures");
@@ -170,22 +181,40 @@ fn shards_merge_into_the_rows_of_individual_runs_and_jobs_change_nothing() {
     assert_eq!(failed, 1, "the broken bundle fails alone");
     // The same bundles from a list file (relative names), one job.
     let list = b.root.join("bundles").join("list.txt");
-    let names: Vec<String> = b.good.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> =
+        b.good.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
     std::fs::write(&list, format!("# the good ones\n{}\n", names.join("\n"))).unwrap();
-    let (out, v) = batch_json(&[list.as_os_str(), "--out".as_ref(), single.as_os_str(), "--jobs".as_ref(), "1".as_ref()]);
+    let (out, v) = batch_json(&[
+        list.as_os_str(),
+        "--out".as_ref(),
+        single.as_os_str(),
+        "--jobs".as_ref(),
+        "1".as_ref(),
+    ]);
     ok(&out, "batch --jobs 1");
     assert_eq!(v["total"], 12);
 
     // Each good bundle on its own.
     for (k, bundle) in b.good.iter().enumerate() {
-        let out = grasphoi().arg("run").arg(bundle).arg("--json").arg("--out").arg(individual.join(format!("r{k:02}"))).output().unwrap();
+        let out = grasphoi()
+            .arg("run")
+            .arg(bundle)
+            .arg("--json")
+            .arg("--out")
+            .arg(individual.join(format!("r{k:02}")))
+            .output()
+            .unwrap();
         ok(&out, "run");
     }
     let merged = table_rows(&[&a, &bb]);
     assert_eq!(merged.len(), 13);
     let broken = merged.iter().find(|r| r["status"] == "failed").expect("a failed row");
     assert_eq!(broken["bundle"], b.broken.display().to_string());
-    assert!(broken["error"].as_str().unwrap().contains(".obj"), "names the missing mesh: {}", broken["error"]);
+    assert!(
+        broken["error"].as_str().unwrap().contains(".obj"),
+        "names the missing mesh: {}",
+        broken["error"]
+    );
     let good: Vec<_> = merged.iter().filter(|r| r["status"] == "ok").cloned().collect();
     let runs = table_rows(&[&individual]);
     assert_eq!(good, runs, "the shards' rows are the individual runs' rows");
@@ -223,7 +252,9 @@ fn a_killed_batch_resumed_redoes_only_the_unfinished_bundles() {
         let Ok(entries) = std::fs::read_dir(dir) else { return BTreeSet::new() };
         entries
             .flatten()
-            .filter(|e| !e.file_name().to_string_lossy().starts_with('.') && e.path().join("result.json").is_file())
+            .filter(|e| {
+                !e.file_name().to_string_lossy().starts_with('.') && e.path().join("result.json").is_file()
+            })
             .map(|e| e.file_name().to_string_lossy().into_owned())
             .collect()
     };
@@ -240,16 +271,19 @@ fn a_killed_batch_resumed_redoes_only_the_unfinished_bundles() {
     // Every folder there is complete: each file its result.json lists has its size.
     for name in &before {
         let folder = out_dir.join(name);
-        let v: Value = serde_json::from_str(&std::fs::read_to_string(folder.join("result.json")).unwrap()).unwrap();
+        let v: Value =
+            serde_json::from_str(&std::fs::read_to_string(folder.join("result.json")).unwrap()).unwrap();
         for (file, record) in v["files"].as_object().unwrap() {
             let len = std::fs::metadata(folder.join(file)).unwrap().len();
             assert_eq!(Some(len), record["bytes"].as_u64(), "{name}/{file}");
         }
     }
-    let stamp = |name: &str| std::fs::metadata(out_dir.join(name).join("result.json")).unwrap().modified().unwrap();
+    let stamp =
+        |name: &str| std::fs::metadata(out_dir.join(name).join("result.json")).unwrap().modified().unwrap();
     let stamps: Vec<_> = before.iter().map(|n| stamp(n)).collect();
 
-    let (out, v) = batch_json(&[pattern.as_os_str(), "--out".as_ref(), out_dir.as_os_str(), "--resume".as_ref()]);
+    let (out, v) =
+        batch_json(&[pattern.as_os_str(), "--out".as_ref(), out_dir.as_os_str(), "--resume".as_ref()]);
     ok(&out, "batch --resume");
     let skipped: BTreeSet<String> = v["bundles"]
         .as_array()
@@ -269,7 +303,8 @@ fn a_killed_batch_resumed_redoes_only_the_unfinished_bundles() {
     let (out, _) = batch_json(&[pattern.as_os_str(), "--out".as_ref(), whole.as_os_str()]);
     ok(&out, "batch");
     assert_eq!(table_rows(&[&out_dir]), table_rows(&[&whole]));
-    let table: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(out_dir.join("table.json")).unwrap()).unwrap();
+    let table: Vec<Value> =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("table.json")).unwrap()).unwrap();
     assert_eq!(table.len(), 12, "table.json covers the resumed and the earlier results");
     // Nothing a killed run leaves behind remains beside the folders.
     let leftovers: Vec<String> = std::fs::read_dir(&out_dir)
@@ -291,8 +326,15 @@ fn table_sorts_worst_first_and_refuses_what_is_not_a_result() {
     let (out, _) = batch_json(&args);
     ok(&out, "batch --to seat");
     let rows = table_rows(&[&dir]);
-    assert!(rows.iter().all(|r| r["to"] == "seat" && r["cpp_percent_after"].is_null() && r["seat_n"].is_number()));
-    let out = grasphoi().arg("table").arg(&dir).args(["--format", "json", "--sort", "seat_n", "--worst", "2"]).output().unwrap();
+    assert!(
+        rows.iter().all(|r| r["to"] == "seat" && r["cpp_percent_after"].is_null() && r["seat_n"].is_number())
+    );
+    let out = grasphoi()
+        .arg("table")
+        .arg(&dir)
+        .args(["--format", "json", "--sort", "seat_n", "--worst", "2"])
+        .output()
+        .unwrap();
     ok(&out, "table --sort");
     let worst: Vec<Value> = serde_json::from_slice(&out.stdout).unwrap();
     let mut n: Vec<f64> = rows.iter().map(|r| r["seat_n"].as_f64().unwrap()).collect();
@@ -301,7 +343,10 @@ fn table_sorts_worst_first_and_refuses_what_is_not_a_result() {
     let md = grasphoi().arg("table").arg(&dir).output().unwrap();
     ok(&md, "table");
     let text = String::from_utf8_lossy(&md.stdout);
-    assert!(text.contains("**mean**") && text.contains("**median**") && text.contains("Hand PA-MPJPE"), "{text}");
+    assert!(
+        text.contains("**mean**") && text.contains("**median**") && text.contains("Hand PA-MPJPE"),
+        "{text}"
+    );
     // Not results: an empty folder, an unknown column.
     let empty = b.root.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
@@ -323,8 +368,11 @@ fn bench_prints_the_paper_table() {
     let b = bundles();
     let dir = b.root.join("bench");
     let config = b.root.join("fast.json");
-    std::fs::write(&config, r#"{ "silhouette": { "iterations": 8 }, "refine": { "iterations": 40, "coarse_iterations": 30 } }"#)
-        .unwrap();
+    std::fs::write(
+        &config,
+        r#"{ "silhouette": { "iterations": 8 }, "refine": { "iterations": 40, "coarse_iterations": 30 } }"#,
+    )
+    .unwrap();
     let out = grasphoi()
         .args(["bench", "--objects", "lemon", "--seeds", "3", "--noise", "none", "--out"])
         .arg(&dir)

@@ -3,6 +3,7 @@
 
 mod app;
 mod batch;
+mod browser;
 mod bundle;
 mod cli;
 mod geometry;
