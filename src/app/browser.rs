@@ -5,7 +5,7 @@
 //! hands and object rendered offscreen from the result's meshes. Up/Down walk the sorted list,
 //! Enter (or a double click, or "open") opens the row's bundle in the editor, which runs its
 //! stages and shows the metrics; a bar above the editor shows the row's metrics before → after,
-//! Page Up/Down open the previous/next row, and Escape (or "← results") goes back to the list.
+//! Page Up/Down open the previous/next row, and Escape (or "< results") goes back to the list.
 //!
 //! The browser only holds the list; the editor ([`super::EditorApp`]) owns it and does the
 //! opening (`EditorApp::open_browser_row`), so an opened row is an ordinary editor session.
@@ -262,6 +262,11 @@ pub fn thumbnail(ctx: &RenderContext, folder: &Path) -> anyhow::Result<image::Rg
     Ok(target.read_rgba(ctx)?)
 }
 
+/// A before → after cell in the editor's fonts (which have no arrow).
+fn cell(row: &Row, before: &str, after: Option<&str>) -> String {
+    table::shown_cell(row, before, after).replace('→', "->")
+}
+
 /// The sort columns of the list's headers: the `_after` column of a before → after pair.
 fn sort_column(before: &'static str, after: Option<&'static str>) -> &'static str {
     after.unwrap_or(before)
@@ -352,7 +357,7 @@ pub fn list_ui(b: &mut Browser, ui: &mut egui::Ui, actions: &mut Vec<BrowserActi
                         ui.label("ok").on_hover_text(row.text("fallbacks"));
                     }
                     for (_, before, after) in SHOWN {
-                        ui.label(table::shown_cell(row, before, *after));
+                        ui.label(cell(row, before, *after));
                     }
                     ui.end_row();
                 }
@@ -364,8 +369,8 @@ pub fn list_ui(b: &mut Browser, ui: &mut egui::Ui, actions: &mut Vec<BrowserActi
 /// A sortable column header: a click sorts worst first, a second click best first.
 fn header(b: &mut Browser, ui: &mut egui::Ui, name: &str, column: &str) {
     let arrow = match b.sort() {
-        Some((c, true)) if c == column => " ▼",
-        Some((c, false)) if c == column => " ▲",
+        Some((c, true)) if c == column => " (worst first)",
+        Some((c, false)) if c == column => " (best first)",
         _ => "",
     };
     if ui.button(format!("{name}{arrow}")).on_hover_text(format!("sort by {column}, worst first")).clicked() {
@@ -391,7 +396,7 @@ pub fn open_bar(b: &Browser, ui: &mut egui::Ui, actions: &mut Vec<BrowserAction>
     let Some(row) = b.open_row() else { return };
     egui::Panel::top("results row").show(ui, |ui| {
         ui.horizontal_wrapped(|ui| {
-            if ui.button("← results").on_hover_text("back to the list (Escape)").clicked() {
+            if ui.button("< results").on_hover_text("back to the list (Escape)").clicked() {
                 actions.push(BrowserAction::Back);
             }
             ui.strong(row.text("bundle"));
@@ -399,7 +404,7 @@ pub fn open_bar(b: &Browser, ui: &mut egui::Ui, actions: &mut Vec<BrowserAction>
                 ui.colored_label(ui.visuals().error_fg_color, format!("failed: {}", row.text("error")));
             }
             for (name, before, after) in SHOWN {
-                ui.label(format!("{name} {}", table::shown_cell(row, before, *after)));
+                ui.label(format!("{name} {}", cell(row, before, *after)));
             }
             ui.label("(Page Up/Down: previous/next result)");
         });

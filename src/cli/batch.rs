@@ -272,6 +272,10 @@ pub struct ItemOutcome {
     pub status: &'static str,
     pub error: Option<String>,
     pub seconds: f64,
+    /// What the result folder's claim had to say (a dead run's lock taken over, its partial
+    /// folder removed).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 /// Whether a result folder holds a finished result, and whether it failed.
@@ -358,6 +362,7 @@ fn run_item(
         status: if error.is_some() { "failed" } else { "ok" },
         error,
         seconds: start.elapsed().as_secs_f64(),
+        notes,
     }
 }
 
@@ -440,6 +445,7 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
                         status: "skipped",
                         error: None,
                         seconds: 0.0,
+                        notes: Vec::new(),
                     },
                     _ => run_item(item, req.out, to, config_ref),
                 };
@@ -448,6 +454,13 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
                     failed.fetch_add(1, Ordering::SeqCst);
                 }
                 let f = failed.load(Ordering::SeqCst);
+                for note in &outcome.notes {
+                    if terminal {
+                        bar.println(format!("{}: {note}", outcome.bundle));
+                    } else if !req.json {
+                        eprintln!("{}: {note}", outcome.bundle);
+                    }
+                }
                 if terminal {
                     bar.set_message(format!("{f} failed"));
                     bar.inc(1);

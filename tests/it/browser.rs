@@ -108,7 +108,9 @@ fn the_browser_sorts_filters_walks_and_opens_rows() {
     h.run();
     assert_eq!(selected(&h), order[1]);
     h.key_press(egui::Key::Enter);
-    h.run();
+    // The editor's spinner turns while the stages run: steps, not `run`.
+    h.step();
+    h.step();
     let app = h.state();
     assert!(app.browser().unwrap().is_open());
     let root = app.scene().expect("the row's bundle is open").bundle.root.clone();
@@ -122,11 +124,14 @@ fn the_browser_sorts_filters_walks_and_opens_rows() {
     }
     h.run();
     assert!(h.state().run().metrics.is_some(), "the stages ran through metrics");
-    h.get_by_label("← results");
-    h.get_by_label_contains("CPP % ");
+    h.get_by_label("< results");
+    // The editor's own run of the bundle gives the metrics the batch wrote for the row.
+    let m = h.state().run().metrics.clone().unwrap();
+    let short = grasphoi::table::short;
+    h.get_by_label(&format!("CPP % {} -> {}", short(m.before.cpp_percent), short(m.after.cpp_percent)));
 
     // Back to the list, sort and filter kept.
-    h.get_by_label("← results").click();
+    h.get_by_label("< results").click();
     h.run();
     assert!(!h.state().browser().unwrap().is_open());
     assert_eq!(shown(&h), order);
@@ -134,9 +139,11 @@ fn the_browser_sorts_filters_walks_and_opens_rows() {
     h.run();
     // Escape from an opened row goes back too.
     h.key_press(egui::Key::Enter);
-    h.run();
+    h.step();
+    h.step();
     assert!(h.state().browser().unwrap().is_open());
     h.key_press(egui::Key::Escape);
-    h.run();
+    h.step();
+    h.step();
     assert!(!h.state().browser().unwrap().is_open());
 }
