@@ -86,6 +86,9 @@ pub fn run(out: &Path, options: &SynthOptions, json: bool) -> anyhow::Result<()>
     Ok(())
 }
 
+/// A placement the pipeline rejected: its seed, its visible object pixels, why.
+pub(super) type Rejected = (u64, usize, String);
+
 /// Writes the scene of `options` at `out` (module docs: a placement the pipeline rejects is
 /// replaced by the next seed's); returns it with the placements rejected before it (seed,
 /// visible pixels, reason). `say` gets a line per rejection.
@@ -94,16 +97,15 @@ pub(super) fn synthesize(
     options: &SynthOptions,
     model: &BodyModel,
     say: &mut dyn FnMut(String),
-) -> anyhow::Result<(crate::synth::scene::SynthScene, Vec<(u64, usize, String)>)> {
+) -> anyhow::Result<(crate::synth::scene::SynthScene, Vec<Rejected>)> {
     check_new_folder(out)?;
-    let model = model;
-    let mut rejected: Vec<(u64, usize, String)> = Vec::new();
+    let mut rejected: Vec<Rejected> = Vec::new();
     let mut accepted = None;
     let requested = options.seed;
     for attempt in 0..MAX_PLACEMENTS {
         let options = SynthOptions { seed: retry_seed(requested, attempt), ..options.clone() };
         let scene = generate(model, &options)?;
-        match write_bundle_checked(&scene, &model, out, |dir| pipeline_accepts(dir, model)) {
+        match write_bundle_checked(&scene, model, out, |dir| pipeline_accepts(dir, model)) {
             Ok(()) => {
                 accepted = Some(scene);
                 break;
