@@ -490,7 +490,11 @@ pub const SHOWN: &[(&str, &str, Option<&str>)] = &[
 
 /// A before → after cell (or one value), `–` for a missing value.
 pub fn shown_cell(row: &Row, before: &str, after: Option<&str>) -> String {
-    let one = |c: &str| row.number(c).map_or_else(|| "–".to_owned(), short);
+    // A count (warnings, hands) stays a whole number.
+    let one = |c: &str| match row.get(c) {
+        Value::Number(n) if n.is_u64() => n.to_string(),
+        v => v.as_f64().map_or_else(|| "–".to_owned(), short),
+    };
     match after {
         None => one(before),
         Some(a) => format!("{} → {}", one(before), one(a)),

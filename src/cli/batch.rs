@@ -390,16 +390,19 @@ pub fn batch(req: &BatchRequest<'_>) -> anyhow::Result<Vec<ItemOutcome>> {
     if req.out.exists() && !req.out.is_dir() {
         anyhow::bail!("--out {} is a file, not a folder", req.out.display());
     }
-    for item in &items {
-        if req.out.canonicalize().is_ok_and(|o| o.starts_with(&item.real)) {
-            anyhow::bail!(
-                "--out {} is inside the bundle {}: choose a folder outside every bundle",
-                req.out.display(),
-                item.real.display()
-            );
-        }
-    }
+    let created = !req.out.exists();
     std::fs::create_dir_all(req.out).with_context(|| format!("cannot create {}", req.out.display()))?;
+    let real_out = req.out.canonicalize().with_context(|| format!("cannot resolve {}", req.out.display()))?;
+    if let Some(item) = items.iter().find(|item| real_out.starts_with(&item.real)) {
+        if created {
+            std::fs::remove_dir(req.out).ok();
+        }
+        anyhow::bail!(
+            "--out {} is inside the bundle {}: choose a folder outside every bundle",
+            req.out.display(),
+            item.real.display()
+        );
+    }
     check_table_files(req.out)?;
     let jobs = req.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
     let pool =

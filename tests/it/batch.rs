@@ -354,6 +354,11 @@ fn table_sorts_worst_first_and_refuses_what_is_not_a_result() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no result folder"));
     let out = grasphoi().arg("table").arg(&dir).args(["--sort", "cpp"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown column \"cpp\""));
+    // No result folder inside a bundle.
+    let inside = b.good[1].join("runs");
+    let out = grasphoi().arg("batch").arg(&b.good[1]).arg("--out").arg(&inside).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("inside the bundle"));
+    assert!(!inside.exists(), "nothing is left in the bundle");
     // A table.csv a user wrote is not replaced.
     let mine = b.root.join("mine");
     std::fs::create_dir_all(&mine).unwrap();
