@@ -64,6 +64,14 @@ fn the_browser_sorts_filters_walks_and_opens_rows() {
     }
     assert!(h.state().browser().unwrap().thumbnail_count() >= 3, "thumbnails rendered offscreen");
 
+    // The README's picture of the list (written only when snapshots are updated).
+    if std::env::var("UPDATE_SNAPSHOTS").is_ok_and(|v| matches!(v.trim(), "1" | "true" | "yes")) {
+        h.run();
+        let image = h.render().expect("render the browser");
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("screenshots/results_browser.png");
+        image.save(&path).unwrap_or_else(|e| panic!("cannot write {}: {e}", path.display()));
+    }
+
     // Sort by CPP: failed first, then the lowest CPP; a second click reverses.
     h.get_by_label_contains("CPP %").click();
     h.run();
