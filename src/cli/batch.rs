@@ -21,9 +21,12 @@
 //!   failure is deterministic; `--retry-failed` runs those again) and runs the rest. What a killed
 //!   run left beside a folder (its lock, a partial folder) is put right by the claim.
 //! - **Parallel.** `--jobs N` (default: the cores) bundles at a time on a rayon pool, one pipeline
-//!   per job. Every stage's result is independent of the number of threads (the pipeline's own
-//!   loops write disjoint outputs or reduce in a fixed order), so `--jobs` changes only the
-//!   wall time.
+//!   per job. Every stage's result is independent of the number of threads, so `--jobs` changes
+//!   only the wall time: the loops sized by the core count (SDF grid, winding numbers) write
+//!   disjoint outputs, and the fixed two-way splits (the soft silhouette's two halves of the
+//!   faces, the two scored states) reduce in a fixed order. The pipeline is deliberately not made
+//!   single-threaded inside a job: the soft silhouette's split is part of its floating-point
+//!   result, and a batch row must equal the bundle's own `grasphoi run`.
 //! - **Table.** When the batch ends, `DIR/table.csv` and `DIR/table.json` hold the table of every
 //!   result folder in `DIR` (this shard's and any other's written there), sorted by bundle
 //!   ([`crate::table`]). Each is replaced only when grasphoi wrote it (its header or shape is
