@@ -2,6 +2,8 @@
 //! gltf are linked once.
 
 mod app;
+mod batch;
+mod browser;
 mod bundle;
 mod cli;
 mod export;
