@@ -31,6 +31,7 @@ pub mod body;
 pub mod camera;
 pub mod cli;
 pub mod geometry;
+pub mod import;
 pub mod input;
 pub mod io;
 pub mod math;

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+mod import;
 mod metrics;
 mod render;
 mod run;
@@ -51,9 +52,9 @@ pub enum Command {
     ///
     /// The whole HAND mesh is the hand region. Both meshes are read in metres, in one frame.
     Metrics {
-        /// Hand mesh (.glb, .gltf or .obj).
+        /// Hand mesh (.glb, .gltf, .obj or .ply).
         hand_mesh: PathBuf,
-        /// Object mesh (.glb, .gltf or .obj).
+        /// Object mesh (.glb, .gltf, .obj or .ply).
         object_mesh: PathBuf,
         /// Translate the object by X Y Z metres before measuring.
         #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true)]
@@ -176,6 +177,12 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Assemble a scene bundle from the upstream tools' own output files (MoGe-2, WiLoR-mini,
+    /// SMPL-X parameters, FoundationPose, masks, a mesh) and print what was assumed.
+    ///
+    /// Writes a new folder (a temporary one beside it, then one rename) that `grasphoi run`
+    /// accepts, copying every input; see docs/import.md.
+    Import(Box<import::ImportArgs>),
 }
 
 /// Every file a command reads from the bundle given as `arg` (its folder or manifest): the
@@ -276,6 +283,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             synth::run(&out, &options, json)
         }
+        Command::Import(args) => import::run(*args),
     }
 }
 

@@ -1,5 +1,6 @@
-//! Mesh loaders: GLB/glTF (every triangle primitive of the default scene, node transforms applied)
-//! and OBJ (all models; materials and textures ignored, so missing texture files do no harm).
+//! Mesh loaders: GLB/glTF (every triangle primitive of the default scene, node transforms applied),
+//! OBJ (all models; materials and textures ignored, so missing texture files do no harm) and PLY
+//! (ASCII and binary, polygons fan-triangulated: [`super::ply`]).
 //!
 //! Files are untrusted, and read so that no file can crash, hang or reach outside what the user
 //! named:
@@ -55,12 +56,14 @@ impl Default for LoadOptions {
 pub enum LoadError {
     #[error("cannot read mesh file {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("unsupported mesh format {extension:?} (expected .glb, .gltf or .obj): {path}")]
+    #[error("unsupported mesh format {extension:?} (expected .glb, .gltf, .obj or .ply): {path}")]
     UnsupportedFormat { path: PathBuf, extension: String },
     #[error("invalid glTF in {path}: {message}")]
     Gltf { path: PathBuf, message: String },
     #[error("invalid OBJ in {path}: {message}")]
     Obj { path: PathBuf, message: String },
+    #[error("invalid PLY in {path}: {message}")]
+    Ply { path: PathBuf, message: String },
     #[error("mesh in {path} has no triangles")]
     Empty { path: PathBuf },
     #[error("invalid mesh in {path}: {source}")]
@@ -78,7 +81,7 @@ pub enum LoadWarning {
     FlippedInsideOut { path: PathBuf, volume: f64 },
 }
 
-/// Loads a triangle mesh from a `.glb`, `.gltf` or `.obj` file, then checks it.
+/// Loads a triangle mesh from a `.glb`, `.gltf`, `.obj` or `.ply` file, then checks it.
 pub fn load_mesh(path: impl AsRef<Path>, options: LoadOptions) -> Result<TriMesh, LoadError> {
     load_mesh_with_warnings(path, options).map(|(mesh, _)| mesh)
 }
@@ -94,6 +97,8 @@ pub fn load_mesh_with_warnings(
     let mesh = match extension.as_str() {
         "glb" | "gltf" => load_gltf(path)?,
         "obj" => load_obj(path)?,
+        "ply" => super::ply::ply_from_file(path)
+            .map_err(|message| LoadError::Ply { path: path.to_owned(), message })?,
         _ => return Err(LoadError::UnsupportedFormat { path: path.to_owned(), extension }),
     };
     finish(mesh, path, options)
@@ -106,6 +111,8 @@ pub fn load_mesh_bytes(bytes: &[u8], path: &Path, options: LoadOptions) -> Resul
     let mesh = match extension.as_str() {
         "glb" | "gltf" => gltf_from_bytes(bytes, path, None)?,
         "obj" => obj_from_reader(&mut std::io::Cursor::new(bytes), path)?,
+        "ply" => super::ply::ply_from_reader(bytes, bytes.len() as u64)
+            .map_err(|message| LoadError::Ply { path: path.to_owned(), message })?,
         _ => return Err(LoadError::UnsupportedFormat { path: path.to_owned(), extension }),
     };
     finish(mesh, path, options).map(|(mesh, _)| mesh)
@@ -538,10 +545,14 @@ mod tests {
         assert!(e.to_string().contains("/nonexistent/hand.obj"), "{e}");
         let dir = std::env::temp_dir().join(format!("grasphoi-load-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let txt = dir.join("mesh.ply");
-        std::fs::write(&txt, "ply").unwrap();
+        let txt = dir.join("mesh.stl");
+        std::fs::write(&txt, "solid").unwrap();
         let e = load_mesh(&txt, LoadOptions::default()).unwrap_err();
-        assert!(matches!(e, LoadError::UnsupportedFormat { .. }) && e.to_string().contains("mesh.ply"));
+        assert!(matches!(e, LoadError::UnsupportedFormat { .. }) && e.to_string().contains("mesh.stl"));
+        let ply = dir.join("mesh.ply");
+        std::fs::write(&ply, "ply").unwrap();
+        let e = load_mesh(&ply, LoadOptions::default()).unwrap_err();
+        assert!(matches!(e, LoadError::Ply { .. }) && e.to_string().contains("mesh.ply"), "{e}");
         let bad = dir.join("broken.glb");
         std::fs::write(&bad, b"glTF\x02\x00\x00\x00garbage").unwrap();
         let e = load_mesh(&bad, LoadOptions::default()).unwrap_err();

@@ -2,7 +2,7 @@
 //!
 //! - [`mesh`]: [`TriMesh`] with a sanity check, normals, welding, boundary capping, primitives.
 //! - [`kdtree`]: a static 3-D kd-tree: nearest and k-nearest distances between point sets.
-//! - [`load`]: GLB/glTF and OBJ loaders, hardened against hostile files (checked accessors,
+//! - [`load`]: GLB/glTF, OBJ and PLY ([`ply`]) loaders, hardened against hostile files (checked accessors,
 //!   node forests, URIs confined to the glTF's folder).
 //! - [`save`]: OBJ and binary glTF writers and atomic file writes.
 //! - [`sample`]: area-uniform, seeded surface sampling.
@@ -14,6 +14,7 @@ mod bvh;
 pub mod kdtree;
 pub mod load;
 pub mod mesh;
+pub mod ply;
 pub mod query;
 pub mod sample;
 pub mod save;

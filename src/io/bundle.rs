@@ -366,7 +366,7 @@ impl SceneBundle {
 /// Python's `json` module writes non-finite floats as bare `NaN`, `Infinity` and `-Infinity`,
 /// which JSON does not allow. Quoting them (outside strings) lets the parser report the exact
 /// field that holds one instead of failing on the whole file.
-fn quote_non_finite_literals(text: &str) -> std::borrow::Cow<'_, str> {
+pub(crate) fn quote_non_finite_literals(text: &str) -> std::borrow::Cow<'_, str> {
     if !text.contains("NaN") && !text.contains("Infinity") {
         return std::borrow::Cow::Borrowed(text);
     }
@@ -766,6 +766,32 @@ pub fn mask_pixels(img: &image::DynamicImage) -> Vec<bool> {
         D::ImageRgba16(i) => any(i.as_raw(), 4, 3),
         other => any(other.to_rgba16().as_raw(), 4, 3),
     }
+}
+
+/// The size (W×H) of the PNG or JPEG image at `path`, from its header alone.
+pub fn image_size(path: &Path) -> Result<(u32, u32), String> {
+    image_decoder(path).map(|d| d.dimensions())
+}
+
+/// Reads a mask under the bundle's rules ([`mask_pixels`]); it must be `size` (W×H), and the
+/// problem names both sizes when it is not.
+pub fn read_mask(path: &Path, size: (u32, u32)) -> Result<Mask, String> {
+    let mut issues = Issues { manifest_path: path.to_owned(), list: Vec::new() };
+    match load_mask(path, "", size, &mut issues) {
+        Some(mask) => Ok(mask),
+        None => Err(issues.list.pop().map_or_else(|| "not a readable mask".to_owned(), |i| i.problem)),
+    }
+}
+
+/// Reads an image (PNG or JPEG) of at most [`MAX_IMAGE_SIDE`] and [`MAX_IMAGE_PIXELS`], its size
+/// checked from the header before it is decoded.
+pub fn read_image(path: &Path) -> Result<image::DynamicImage, String> {
+    let decoder = image_decoder(path)?;
+    let size = decoder.dimensions();
+    if too_large(size) {
+        return Err(too_large_problem("the image", size));
+    }
+    decode_image(decoder, size)
 }
 
 fn load_mask(path: &Path, field: &str, size: (u32, u32), issues: &mut Issues) -> Option<Mask> {
