@@ -8,6 +8,7 @@ mod geometry;
 mod golden_run;
 mod grasp;
 mod hostile;
+mod import;
 mod metrics;
 mod pipeline;
 mod render;
