@@ -277,7 +277,7 @@ pub fn import_bundle(spec: &ImportSpec) -> Result<ImportReport, ImportError> {
         files.push((name, BundleFile::Copy(path)));
     }
 
-    let hands = hands(spec, (w, h), amodal.as_ref().unwrap_or(&mask), &mut notes)?;
+    let hands = hands(spec, amodal.as_ref().unwrap_or(&mask), &mut notes)?;
 
     let manifest = SceneManifest {
         format: FORMAT_V1.to_owned(),
@@ -578,12 +578,7 @@ fn body(spec: &ImportSpec, notes: &mut Notes) -> Result<(BodyEntry, Option<(Stri
 }
 
 /// The bundle hands: WiLoR-mini's, at most one per side, with their contact.
-fn hands(
-    spec: &ImportSpec,
-    (w, h): (u32, u32),
-    s_a: &Mask,
-    notes: &mut Notes,
-) -> Result<Vec<HandEntry>, ImportError> {
+fn hands(spec: &ImportSpec, s_a: &Mask, notes: &mut Notes) -> Result<Vec<HandEntry>, ImportError> {
     let path = &spec.hands;
     if extension(path) == "pkl" {
         return Err(input(
@@ -695,7 +690,6 @@ fn hands(
                 wilor::KEYPOINT_CONFIDENCE
             ),
         );
-        let _ = (w, h);
         out.push(HandEntry {
             side,
             bbox: hand.bbox,

@@ -110,8 +110,10 @@ fn the_native_fixture_imports_field_by_field() {
     }
     // The same mesh as PLY (trimesh's binary PLY): the same surface.
     let ply_out = out.with_file_name("ply");
-    let spec =
-        ImportSpec { object_mesh: fixture().join("scene/object/mesh.ply"), ..native_spec(&fixture().join("scene"), &ply_out) };
+    let spec = ImportSpec {
+        object_mesh: fixture().join("scene/object/mesh.ply"),
+        ..native_spec(&fixture().join("scene"), &ply_out)
+    };
     import_bundle(&spec).unwrap();
     let ply = SceneBundle::load(&ply_out).unwrap();
     assert_eq!(ply.manifest.object.mesh, "object.ply");
@@ -187,7 +189,12 @@ fn to_native(b: &SceneBundle, n: &Path) {
         b.depth.values_m.iter().map(|&d| if d.is_finite() && d > 0.0 { d } else { f32::INFINITY }).collect();
     let channel = AnyChannel::new("Y", FlatSamples::F32(depth));
     let size = (b.depth.width as usize, b.depth.height as usize);
-    let layer = Layer::new(size, LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(SmallVec::from_vec(vec![channel])));
+    let layer = Layer::new(
+        size,
+        LayerAttributes::default(),
+        Encoding::FAST_LOSSLESS,
+        AnyChannels::sort(SmallVec::from_vec(vec![channel])),
+    );
     Image::from_layer(layer).write().to_file(n.join("moge/depth.exr")).unwrap();
     let c = &m.camera;
     let fov = |side: u32, f: f64| (2.0 * (f64::from(side) / (2.0 * f)).atan()).to_degrees();
@@ -195,12 +202,15 @@ fn to_native(b: &SceneBundle, n: &Path) {
     let round = |x: f64| (x * 100.0).round() / 100.0;
     std::fs::write(
         n.join("moge/fov.json"),
-        serde_json::json!({ "fov_x": round(fov(c.width, c.fx)), "fov_y": round(fov(c.height, c.fy)) }).to_string(),
+        serde_json::json!({ "fov_x": round(fov(c.width, c.fx)), "fov_y": round(fov(c.height, c.fy)) })
+            .to_string(),
     )
     .unwrap();
     let body = &m.body;
     let mut w = ndarray_npy::NpzWriter::new(std::fs::File::create(n.join("body_smplx.npz")).unwrap());
-    let row = |v: Vec<f64>| ndarray::Array2::from_shape_vec((1, v.len()), v.iter().map(|&x| x as f32).collect()).unwrap();
+    let row = |v: Vec<f64>| {
+        ndarray::Array2::from_shape_vec((1, v.len()), v.iter().map(|&x| x as f32).collect()).unwrap()
+    };
     w.add_array("global_orient", &row(body.global_orient.to_vec())).unwrap();
     w.add_array("body_pose", &row(body.body_pose.iter().flatten().copied().collect())).unwrap();
     w.add_array("transl", &row(body.transl.to_vec())).unwrap();
@@ -226,7 +236,8 @@ fn to_native(b: &SceneBundle, n: &Path) {
     std::fs::write(n.join("wilor.json"), serde_json::to_string(&hands).unwrap()).unwrap();
     std::fs::copy(b.root.join(&m.object.mesh), n.join("object/mesh.obj")).unwrap();
     std::fs::copy(b.root.join(&m.object.mask), n.join("object/mask.png")).unwrap();
-    std::fs::copy(b.root.join(m.object.amodal_mask.as_ref().unwrap()), n.join("object/amodal_mask.png")).unwrap();
+    std::fs::copy(b.root.join(m.object.amodal_mask.as_ref().unwrap()), n.join("object/amodal_mask.png"))
+        .unwrap();
     let p = m.object.pose_init.as_ref().unwrap();
     let mut text = String::new();
     for (r, t) in p.rotation.iter().zip(p.translation) {
@@ -241,8 +252,14 @@ fn import_then_run_gives_the_original_run_on_converted_scenes() {
     for (object, seed, hands) in [("mug", 3, HandsChoice::Left), ("bread", 2, HandsChoice::Both)] {
         let dir = temp(&format!("convert-{object}"));
         let original = dir.join("original");
-        let options =
-            SynthOptions { object: object.into(), seed, hands, noise: NoisePreset::Paper, pose_init: true, amodal: true };
+        let options = SynthOptions {
+            object: object.into(),
+            seed,
+            hands,
+            noise: NoisePreset::Paper,
+            pose_init: true,
+            amodal: true,
+        };
         synth(&original, &options);
         let bundle = SceneBundle::load(&original).unwrap();
         let native = dir.join("native");
@@ -348,7 +365,10 @@ fn bad_inputs_are_one_clear_error_naming_file_and_field_and_nothing_is_written()
     short[0]["wilor_preds"]["hand_pose"][0].as_array_mut().unwrap().pop();
     std::fs::write(&hands, short.to_string()).unwrap();
     let e = refused(&bad_hands);
-    assert!(e.contains("bad_wilor.json") && e.contains("[0].wilor_preds.hand_pose") && e.contains("[1, 14, 3]"), "{e}");
+    assert!(
+        e.contains("bad_wilor.json") && e.contains("[0].wilor_preds.hand_pose") && e.contains("[1, 14, 3]"),
+        "{e}"
+    );
     let first = v[0]["wilor_preds"]["hand_pose"][0][0][0].to_string();
     std::fs::write(&hands, wilor.replacen(&first, "NaN", 1)).unwrap();
     let e = refused(&bad_hands);
@@ -424,7 +444,8 @@ fn the_output_is_a_new_folder_never_an_input_and_replaced_only_with_force() {
 #[test]
 fn contacts_from_100doh_decide_the_link_and_the_object_box() {
     let n = fixture_copy("contacts");
-    let wilor: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(n.join("wilor.json")).unwrap()).unwrap();
+    let wilor: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(n.join("wilor.json")).unwrap()).unwrap();
     let b: Vec<f64> = wilor[0]["hand_bbox"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     let object = [282.0, 221.0, 304.0, 258.0];
     // A portable-object contact (state 3) whose offset points at the first of two objects.
