@@ -12,7 +12,7 @@
 //! | MoGe-2 `fov.json` `{fov_x, fov_y}` (degrees) | here | `fx = W / (2 tan(fov_x/2))`, `fy` from `fov_y` likewise, principal point at the image centre (microsoft/MoGe `moge/scripts/infer.py` writes the two angles of `utils3d.numpy.intrinsics_to_fov`, whose intrinsics have the centre at `(½, ½)`) |
 //! | `--cam-k`, FoundationPose `ob_in_cam/<id>.txt` | [`text`] | camera; `object.pose_init` |
 //! | body `.npz` (SMPL-X parameters, AMASS) | [`body`] | `body` |
-//! | WiLoR-mini `predict()` as JSON | [`wilor`] | `hands[]` (`side`, `box`, `mano`, `keypoints_2d`) |
+//! | WiLoR-mini `predict()` as JSON, or pickled | [`wilor`], [`pickle`] | `hands[]` (`side`, `box`, `mano`, `keypoints_2d`) |
 //! | 100DOH / HOI-DETR detections | [`contacts`] | `hands[].contact`, `object_box` |
 //! | mesh `.glb`/`.obj`/`.ply` (`.gltf`) | [`crate::geometry::load`] | copied (a `.gltf` is written as `object.obj`, its buffers being separate files) |
 //! | masks, any bit depth, nonzero = in | [`crate::io::bundle::read_mask`] | copied; an amodal crop is pasted back ([`paste_crop`]) |
@@ -29,6 +29,7 @@
 pub mod body;
 pub mod contacts;
 pub mod exr;
+pub mod pickle;
 pub mod text;
 pub mod wilor;
 
@@ -580,20 +581,45 @@ fn body(spec: &ImportSpec, notes: &mut Notes) -> Result<(BodyEntry, Option<(Stri
 /// The bundle hands: WiLoR-mini's, at most one per side, with their contact.
 fn hands(spec: &ImportSpec, s_a: &Mask, notes: &mut Notes) -> Result<Vec<HandEntry>, ImportError> {
     let path = &spec.hands;
-    if extension(path) == "pkl" {
-        return Err(input(
-            path,
-            "",
+    let found = if extension(path) == "pkl" {
+        let meta =
+            crate::input::regular_file(path).map_err(|e| input(path, "", format!("cannot read: {e}")))?;
+        if meta.len() > crate::input::MAX_JSON_BYTES {
+            return Err(input(
+                path,
+                "",
+                format!(
+                    "the pickle is {} bytes, more than the {} read",
+                    meta.len(),
+                    crate::input::MAX_JSON_BYTES
+                ),
+            ));
+        }
+        let bytes = std::fs::read(path).map_err(|e| input(path, "", format!("cannot read: {e}")))?;
+        let value = pickle::pickle_to_json(&bytes).map_err(|p| {
+            input(
+                path,
+                "",
+                format!(
+                    "{p}; save WiLoR-mini's predict() output as JSON instead, e.g.\n{}\nand pass the .json \
+                     (docs/import.md)",
+                    wilor::PICKLE_TO_JSON
+                ),
+            )
+        })?;
+        notes.note(
+            "hands",
             format!(
-                "a pickle is not read (it would need Python's unpickler for numpy arrays): save WiLoR-mini's \
-                 predict() output as JSON, e.g.\n{}\nand pass the .json (docs/import.md)",
-                wilor::PICKLE_TO_JSON
+                "{} read as a pickle of lists, dicts and numpy arrays (nothing in it run)",
+                path.display()
             ),
-        ));
-    }
-    let text = crate::input::read_json_text(path, crate::input::MAX_JSON_BYTES)
-        .map_err(|e| input(path, "", format!("cannot read: {e}")))?;
-    let found = wilor::parse_wilor_json(&text).map_err(|e| input(path, e.field, e.problem))?;
+        );
+        wilor::parse_wilor_value(&value).map_err(|e| input(path, e.field, e.problem))?
+    } else {
+        let text = crate::input::read_json_text(path, crate::input::MAX_JSON_BYTES)
+            .map_err(|e| input(path, "", format!("cannot read: {e}")))?;
+        wilor::parse_wilor_json(&text).map_err(|e| input(path, e.field, e.problem))?
+    };
     let detections = match &spec.contacts {
         Some(p) => {
             let text = crate::input::read_json_text(p, crate::input::MAX_JSON_BYTES)

@@ -147,7 +147,12 @@ pub fn parse_wilor_json(text: &str) -> Result<Vec<WilorHand>, FieldError> {
     let quoted = crate::io::bundle::quote_non_finite_literals(text);
     let v: Value =
         serde_json::from_str(&quoted).map_err(|e| field_err("", format!("not valid JSON: {e}")))?;
-    let list = match &v {
+    parse_wilor_value(&v)
+}
+
+/// Parses WiLoR-mini's list of hands from its JSON value (or a pickle's, [`super::pickle`]).
+pub fn parse_wilor_value(v: &Value) -> Result<Vec<WilorHand>, FieldError> {
+    let list = match v {
         Value::Array(list) => list,
         other => {
             return Err(field_err(
@@ -224,7 +229,8 @@ pub fn parse_wilor_json(text: &str) -> Result<Vec<WilorHand>, FieldError> {
     Ok(hands)
 }
 
-/// How to turn WiLoR-mini's pickled output into the JSON this reads: the message of a `.pkl`.
+/// How to turn WiLoR-mini's pickled output into the JSON this reads: the message of a `.pkl`
+/// the pickle reader cannot take.
 pub const PICKLE_TO_JSON: &str = "import json, pickle, numpy as np\n\
     hands = pickle.load(open('wilor.pkl', 'rb'))\n\
     json.dump(hands, open('wilor.json', 'w'), default=lambda a: a.tolist() if isinstance(a, np.ndarray) else float(a))";

@@ -118,6 +118,14 @@ fn the_native_fixture_imports_field_by_field() {
     let ply = SceneBundle::load(&ply_out).unwrap();
     assert_eq!(ply.manifest.object.mesh, "object.ply");
     assert_eq!(ply.object_mesh.triangles.len(), bundle.object_mesh.triangles.len());
+    // WiLoR-mini's output pickled (numpy arrays inside) gives the same hands as its JSON.
+    let pkl_out = out.with_file_name("pkl");
+    let spec = ImportSpec {
+        hands: fixture().join("scene/wilor.pkl"),
+        ..native_spec(&fixture().join("scene"), &pkl_out)
+    };
+    import_bundle(&spec).unwrap();
+    assert_eq!(SceneBundle::load(&pkl_out).unwrap().manifest.hands, bundle.manifest.hands);
     let (a, b) = (ply.object_mesh.aabb().unwrap(), bundle.object_mesh.aabb().unwrap());
     assert!((a.min - b.min).abs().max_element() < 1e-6 && (a.max - b.max).abs().max_element() < 1e-6);
     std::fs::remove_dir_all(out.parent().unwrap()).ok();
@@ -227,7 +235,7 @@ fn to_native(b: &SceneBundle, n: &Path) {
                 "wilor_preds": {
                     "global_orient": [[h.mano.global_orient]],
                     "hand_pose": [h.mano.hand_pose],
-                    "betas": [[0.0; 10]],
+                    "betas": [vec![0.0; 10]],
                     "pred_keypoints_2d": [kp],
                 }
             })
@@ -377,9 +385,11 @@ fn bad_inputs_are_one_clear_error_naming_file_and_field_and_nothing_is_written()
     unnamed[0].as_object_mut().unwrap().remove("is_right");
     std::fs::write(&hands, unnamed.to_string()).unwrap();
     assert!(refused(&bad_hands).contains("[0].is_right"));
-    // The pickle is not read, and the message says how to save it as JSON.
-    let e = refused(&ImportSpec { hands: n.join("wilor.pkl"), ..spec.clone() });
-    assert!(e.contains("wilor.pkl") && e.contains("json.dump"), "{e}");
+    // A pickle that is not plain data is refused, and the message says how to save JSON.
+    let evil = n.join("evil.pkl");
+    std::fs::write(&evil, b"\x80\x04\x8c\x02os\x94\x8c\x06system\x94\x93\x94.").unwrap();
+    let e = refused(&ImportSpec { hands: evil, ..spec.clone() });
+    assert!(e.contains("evil.pkl") && e.contains("os.system") && e.contains("json.dump"), "{e}");
 
     // A PLY with no faces (a point cloud).
     let cloud = n.join("cloud.ply");
@@ -472,4 +482,45 @@ fn contacts_from_100doh_decide_the_link_and_the_object_box() {
     let hand = &SceneBundle::load(&out2).unwrap().manifest.hands[0];
     assert!(!hand.contact && hand.object_box.is_none());
     std::fs::remove_dir_all(n.parent().unwrap()).ok();
+}
+
+#[test]
+fn the_command_prints_its_decisions_as_json_and_fails_cleanly() {
+    let f = fixture().join("scene");
+    let out = temp("cli").join("bundle");
+    let args = |out: &Path| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_grasphoi"));
+        c.arg("import").arg("--out").arg(out);
+        for (flag, rel) in [
+            ("--image", "image.png"),
+            ("--moge", "moge"),
+            ("--body", "body_smplx.npz"),
+            ("--hands", "wilor.json"),
+            ("--object-mesh", "object/mesh.ply"),
+            ("--object-mask", "object/mask.png"),
+            ("--amodal-mask", "object/amodal_mask.png"),
+            ("--object-pose", "foundationpose/ob_in_cam/0000.txt"),
+        ] {
+            c.arg(flag).arg(f.join(rel));
+        }
+        c
+    };
+    let o = args(&out).args(["--object-name", "can", "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let decisions = v["decisions"].as_array().unwrap();
+    let camera = decisions.iter().find(|d| d["subject"] == "camera").unwrap();
+    assert!(camera["decision"].as_str().unwrap().contains("fov.json"), "{camera}");
+    assert!(decisions.iter().any(|d| d["subject"] == "hands[0]"));
+    SceneBundle::load(&out).unwrap();
+    // The camera given explicitly wins over fov.json; an existing bundle is refused.
+    let o = args(&out).args(["--cam-k"]).arg(f.join("foundationpose/cam_K.txt")).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("not empty") && err.contains("--force"), "{err}");
+    let o =
+        args(&out).args(["--cam-k"]).arg(f.join("foundationpose/cam_K.txt")).arg("--force").output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cam_K.txt"));
+    std::fs::remove_dir_all(out.parent().unwrap()).ok();
 }
