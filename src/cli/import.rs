@@ -55,7 +55,7 @@ pub struct ImportArgs {
     /// `builtin:makehuman` (default) or a model file (SMPL-H .npz, glTF skin .glb), copied into the bundle.
     #[arg(long)]
     pub body_model: Option<String>,
-    /// WiLoR-mini predict() output saved as JSON.
+    /// WiLoR-mini predict() output saved as JSON (or pickled, numpy arrays inside).
     #[arg(long)]
     pub hands: PathBuf,
     /// Object mesh: .glb/.gltf (Hunyuan3D's Y-up GLB as it is), .obj or .ply, any frame and scale.

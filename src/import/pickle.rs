@@ -538,8 +538,24 @@ mod tests {
         let from_pickle = pickle_to_json(&std::fs::read(dir.join("wilor.pkl")).unwrap()).unwrap();
         let json: Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("wilor.json")).unwrap()).unwrap();
-        // float32 arrays widened to f64 are exactly the values json.dump wrote from them.
-        assert_eq!(from_pickle, json);
+        // float32 arrays widened to f64 are the values json.dump wrote from them (serde_json's
+        // float parsing is not correctly rounded, hence the last-digit tolerance).
+        fn same(a: &Value, b: &Value) -> bool {
+            match (a, b) {
+                (Value::Number(x), Value::Number(y)) => {
+                    let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+                    (x - y).abs() <= 1e-12 * x.abs().max(1.0)
+                }
+                (Value::Array(x), Value::Array(y)) => {
+                    x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same(x, y))
+                }
+                (Value::Object(x), Value::Object(y)) => {
+                    x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| same(v, w)))
+                }
+                _ => a == b,
+            }
+        }
+        assert!(same(&from_pickle, &json), "{from_pickle}\n{json}");
         // Truncated or foreign pickles are errors, never panics.
         let bytes = std::fs::read(dir.join("wilor.pkl")).unwrap();
         for cut in [1, 10, 100, bytes.len() - 1] {

@@ -98,7 +98,8 @@ fn the_native_fixture_imports_field_by_field() {
     let out = temp("fixture").join("bundle");
     let report = import_bundle(&native_spec(&fixture().join("scene"), &out)).unwrap();
     let bundle = SceneBundle::load(&out).unwrap();
-    assert_eq!(bundle.manifest, report.manifest);
+    // What the report says is what the bundle holds (up to JSON's float printing).
+    assert_same_estimates(&bundle.manifest, &report.manifest);
     assert_same_estimates(&bundle.manifest, &original_manifest());
     // The masks are the fixture's, pixel for pixel; depth came through the EXR with its invalid
     // pixels (inf) as 0.
@@ -125,7 +126,7 @@ fn the_native_fixture_imports_field_by_field() {
         ..native_spec(&fixture().join("scene"), &pkl_out)
     };
     import_bundle(&spec).unwrap();
-    assert_eq!(SceneBundle::load(&pkl_out).unwrap().manifest.hands, bundle.manifest.hands);
+    assert_same_estimates(&SceneBundle::load(&pkl_out).unwrap().manifest, &bundle.manifest);
     let (a, b) = (ply.object_mesh.aabb().unwrap(), bundle.object_mesh.aabb().unwrap());
     assert!((a.min - b.min).abs().max_element() < 1e-6 && (a.max - b.max).abs().max_element() < 1e-6);
     std::fs::remove_dir_all(out.parent().unwrap()).ok();
@@ -206,12 +207,11 @@ fn to_native(b: &SceneBundle, n: &Path) {
     Image::from_layer(layer).write().to_file(n.join("moge/depth.exr")).unwrap();
     let c = &m.camera;
     let fov = |side: u32, f: f64| (2.0 * (f64::from(side) / (2.0 * f)).atan()).to_degrees();
-    // MoGe-2 rounds to 0.01°.
-    let round = |x: f64| (x * 100.0).round() / 100.0;
+    // At full precision, as make.py writes it (MoGe-2 itself rounds to 0.01°, which moves fx by
+    // about 1e-4: this comparison of runs is about the import, not about that rounding).
     std::fs::write(
         n.join("moge/fov.json"),
-        serde_json::json!({ "fov_x": round(fov(c.width, c.fx)), "fov_y": round(fov(c.height, c.fy)) })
-            .to_string(),
+        serde_json::json!({ "fov_x": fov(c.width, c.fx), "fov_y": fov(c.height, c.fy) }).to_string(),
     )
     .unwrap();
     let body = &m.body;
