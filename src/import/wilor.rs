@@ -1,4 +1,5 @@
-//! WiLoR-mini's `predict()` output saved as JSON: a list with one object per detected hand.
+//! WiLoR-mini's `predict()` output saved as JSON (or pickled, through [`super::pickle`]): a list
+//! with one object per detected hand.
 //!
 //! What it holds is read off warmshao/WiLoR-mini
 //! `wilor_mini/pipelines/wilor_hand_pose3d_estimation_pipeline.py` (`predict`):
