@@ -501,7 +501,6 @@ fn depth(
 }
 
 /// The body entry and the model file to copy (its name in the bundle and its path).
-#[expect(clippy::type_complexity, reason = "private: the entry and an optional (name, source) pair")]
 fn body(spec: &ImportSpec, notes: &mut Notes) -> Result<(BodyEntry, Option<(String, PathBuf)>), ImportError> {
     let params =
         body::read_body_npz(&spec.body, spec.frame).map_err(|e| input(&spec.body, e.key, e.problem))?;

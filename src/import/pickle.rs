@@ -313,7 +313,7 @@ impl<'a> Machine<'a> {
                     let (Some(m), Some(n)) = (self.str_of(module), self.str_of(name)) else {
                         return Err("STACK_GLOBAL of something that is not two strings".into());
                     };
-                    let g = self.global(&m.to_owned(), &n.to_owned())?;
+                    let g = self.global(m, n)?;
                     self.push(g);
                 }
                 b'R' => {
@@ -407,7 +407,7 @@ impl<'a> Machine<'a> {
         if !matches!((kind, size), ("f", 4 | 8) | ("i" | "u", 1 | 2 | 4 | 8) | ("b", 1)) {
             return Err(format!("dtype {name:?} is not read (float32/64, integers, bool)"));
         }
-        if data.len() % size != 0 {
+        if !data.len().is_multiple_of(size) {
             return Err(format!("{} bytes of {name}", data.len()));
         }
         Ok(data

@@ -174,8 +174,8 @@ pub fn parse_wilor_value(v: &Value) -> Result<Vec<WilorHand>, FieldError> {
         let is_right = match get(obj, &at, "is_right")? {
             Value::Bool(b) => *b,
             Value::Number(n) => match n.as_f64() {
-                Some(x) if x == 0.0 => false,
-                Some(x) if x == 1.0 => true,
+                Some(0.0) => false,
+                Some(1.0) => true,
                 _ => {
                     return Err(field_err(
                         &format!("{at}.is_right"),
