@@ -22,6 +22,12 @@ pub enum BodyError {
     JointOutOfRange { vertex: usize, joint: usize, num_joints: usize, path: PathBuf },
     #[error("the skinning weights of vertex {vertex} sum to {sum} instead of 1 in {path}")]
     WeightsNotNormalised { vertex: usize, sum: f32, path: PathBuf },
+    #[error("{source}, in {path}")]
+    NameMap { source: super::name_map::NameMapError, path: PathBuf },
+    #[error(
+        "the rig in {path} does not map onto SMPL-H with the {map} names: missing {missing}; ambiguous {ambiguous} (see grasphoi rig-check)"
+    )]
+    IncompleteRig { map: String, missing: String, ambiguous: String, path: PathBuf },
     #[error("SMPL-H joint {joint} is not mapped to any joint of the skin in {path}")]
     UnmappedJoint { joint: &'static str, path: PathBuf },
     #[error("SMPL-H joint {joint} is mapped to two skin joints, {first:?} and {second:?}, in {path}")]

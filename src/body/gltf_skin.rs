@@ -27,6 +27,7 @@ use super::error::BodyError;
 use super::layout::{Finger, Joint, NUM_SMPLH_JOINTS, Side};
 use super::mano::rest_hand_alignment;
 use super::model::{BodyModel, Influences, SkinnedPoint, SmplhMap};
+use super::name_map::{MapChoice, RigCheck, RigNames, check_rig};
 use crate::geometry::load::{self, accessor_types as types};
 
 /// One JOINTS_n / WEIGHTS_n attribute pair.
@@ -69,6 +70,62 @@ pub fn load_gltf_skin(
         .and_then(|_| std::fs::read(path))
         .map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
     gltf_skin_from_slice(&bytes, path, path.parent(), map)
+}
+
+/// The names of the first skinned mesh's skin joints and of every node, for [`super::name_map`].
+pub fn rig_names_from_slice(bytes: &[u8], path: &Path) -> Result<RigNames, BodyError> {
+    let gerr = |message: String| BodyError::Gltf { path: path.to_owned(), message };
+    let gltf = load::parse_gltf(bytes).map_err(gerr)?;
+    let doc = &gltf.document;
+    let node_name =
+        |n: gltf::Node<'_>| n.name().map(str::to_owned).unwrap_or_else(|| format!("node{}", n.index()));
+    let Some(skin) = doc.nodes().find_map(|n| {
+        n.mesh()?;
+        n.skin()
+    }) else {
+        return Err(BodyError::MissingSkin { path: path.to_owned() });
+    };
+    Ok(RigNames {
+        skin_joints: skin.joints().map(node_name).collect(),
+        nodes: doc.nodes().map(node_name).collect(),
+    })
+}
+
+/// The rig check of a `.glb` / `.gltf` file under a map choice.
+pub fn check_rig_file(path: &Path, choice: &MapChoice) -> Result<(RigNames, RigCheck), BodyError> {
+    let bytes = crate::input::regular_file(path)
+        .and_then(|_| std::fs::read(path))
+        .map_err(|source| BodyError::Io { path: path.to_owned(), source })?;
+    let rig = rig_names_from_slice(&bytes, path)?;
+    let check =
+        check_rig(&rig, choice).map_err(|source| BodyError::NameMap { source, path: path.to_owned() })?;
+    Ok((rig, check))
+}
+
+/// Loads a body model from glTF bytes with a map choice (a preset, a user map or detection);
+/// a rig the map does not cover whole is an error naming the missing and ambiguous joints.
+pub fn gltf_skin_from_slice_mapped(
+    bytes: &[u8],
+    path: &Path,
+    base: Option<&Path>,
+    choice: &MapChoice,
+) -> Result<(BodyModel, SkinReport, RigCheck), BodyError> {
+    let rig = rig_names_from_slice(bytes, path)?;
+    let check =
+        check_rig(&rig, choice).map_err(|source| BodyError::NameMap { source, path: path.to_owned() })?;
+    let Some(map) = check.skin_name_map() else {
+        let list = |v: Vec<String>| if v.is_empty() { "none".to_owned() } else { v.join(", ") };
+        return Err(BodyError::IncompleteRig {
+            map: check.map.clone(),
+            missing: list(check.missing.clone()),
+            ambiguous: list(
+                check.ambiguous.iter().map(|(j, names)| format!("{j} ({})", names.join(" / "))).collect(),
+            ),
+            path: path.to_owned(),
+        });
+    };
+    let (model, report) = gltf_skin_from_slice(bytes, path, base, &map)?;
+    Ok((model, report, check))
 }
 
 /// Loads a body model from glTF bytes; `path` names them in messages and `base` is where

@@ -8,6 +8,8 @@
 //!   ([`PosedSkeleton`]), skinning, posed meshes and hand keypoints.
 //! - [`gltf_skin`]: any glTF skin mapped onto SMPL-H by names; [`makehuman`]: the built-in CC0
 //!   body ([`BodyModel::builtin_makehuman`]).
+//! - [`name_map`]: which rig joint is which SMPL-H joint: presets (MakeHuman/UE4, Mixamo,
+//!   Rigify, SMPL-H), a user map in JSON, the rig check.
 //! - [`smplh_npz`]: the user's own SMPL-H `.npz` model file ([`BodyModel::load_smplh_npz`]).
 //! - [`mano`]: MANO hand pose onto the body (the paper's Eq. 1).
 //! - [`derivatives`]: Jacobians and vector-Jacobian products of posed points with respect to
@@ -21,10 +23,13 @@ pub mod layout;
 pub mod makehuman;
 pub mod mano;
 pub mod model;
+pub mod name_map;
 pub mod pose;
 pub mod smplh_npz;
 pub mod so3;
 
+#[cfg(test)]
+pub(crate) mod test_rig;
 #[cfg(test)]
 mod tests;
 
@@ -34,5 +39,6 @@ pub use gltf_skin::{SkinNameMap, SkinReport, gltf_skin_from_slice, load_gltf_ski
 pub use layout::{Finger, HandJoint, HandKeypoint, Joint, Side};
 pub use makehuman::makehuman_name_map;
 pub use model::{BodyModel, Influences, ModelError, PoseBlend, ShapeBlend, SkinnedPoint, SmplhMap};
+pub use name_map::{MapChoice, NamePreset, RigCheck, RigNames, UserMap};
 pub use pose::{BodyPose, PosedSkeleton};
 pub use smplh_npz::{SMPLH_FINGERTIP_VERTICES, SMPLH_NPZ_ARRAYS, SMPLH_NUM_VERTICES};

@@ -7,6 +7,7 @@ use clap::{Args, Parser, Subcommand};
 
 mod metrics;
 mod render;
+mod rig;
 mod run;
 mod synth;
 
@@ -188,6 +189,21 @@ pub enum Command {
     /// Print the JSON Schema of `scene.json` (draft 2020-12), for validating what an adapter
     /// writes (the same file as docs/scene-bundle.schema.json).
     Schema,
+    /// Which SMPL-H joints a rigged glTF's joint names give: found, missing, ambiguous.
+    ///
+    /// Presets: makehuman (also ue4), mixamo, rigify, smplh; without --map the preset matching
+    /// the most skin joints is used. A user map is a JSON object of SMPL-H joint name → rig
+    /// joint name (see docs/artist-workflow.md).
+    RigCheck {
+        /// The rig (.glb or .gltf) with a skinned mesh.
+        file: PathBuf,
+        /// A preset name or a JSON map file.
+        #[arg(long)]
+        map: Option<String>,
+        /// Print the check as JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Every file a command reads from the bundle given as `arg` (its folder or manifest): the
@@ -248,6 +264,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         return crate::app::run_editor(crate::app::Startup::Bundle(dir), cli.profile.options());
     };
     match command {
+        Command::RigCheck { file, map, json } => rig::run(&file, map.as_deref(), json),
         Command::Schema => {
             print!("{}", crate::io::manifest::SCENE_SCHEMA);
             Ok(())
