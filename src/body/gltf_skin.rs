@@ -52,6 +52,8 @@ pub struct SkinNameMap {
 pub struct SkinReport {
     /// Skin joint names in model order.
     pub joint_names: Vec<String>,
+    /// The glTF node of each model joint, in model order.
+    pub joint_nodes: Vec<usize>,
     /// Skin joints without a SMPL-H name.
     pub unmapped_joints: Vec<String>,
     /// Largest weight mass dropped from one vertex by keeping its four strongest joints.
@@ -447,6 +449,7 @@ pub fn gltf_skin_from_slice(
     model.sanity_check().map_err(|source| BodyError::Invalid { source, path: path.to_owned() })?;
     let report = SkinReport {
         joint_names,
+        joint_nodes: order.iter().map(|&s| skin_nodes[s]).collect(),
         unmapped_joints,
         max_dropped_weight: max_dropped,
         folded_root_weight: folded,

@@ -6,10 +6,13 @@
 //!   and field) and [`SceneBundle::save_as`] (a new folder, written atomically).
 //! - [`results`]: the results folder of `grasphoi run`, written whole (temporary sibling, one
 //!   rename), locked, never over a file grasphoi did not write; `result.json`'s `files` section.
+//! - [`gltf_anim`]: an animated glTF scene: channels sampled as glTF defines, rotation keys
+//!   written back into the same animation.
 //! - [`finite`]: the non-finite numbers of a typed value, by JSON path, before it is written.
 
 pub mod bundle;
 pub mod finite;
+pub mod gltf_anim;
 pub mod gltf_scene;
 pub mod manifest;
 pub mod params;
