@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+mod fix;
 mod metrics;
 mod render;
 mod rig;
@@ -189,6 +190,47 @@ pub enum Command {
     /// Print the JSON Schema of `scene.json` (draft 2020-12), for validating what an adapter
     /// writes (the same file as docs/scene-bundle.schema.json).
     Schema,
+    /// Refine the grasp of an animated character at chosen frames and write the keys back.
+    ///
+    /// Reads a .glb with a skinned character (joint names through --map or a detected preset)
+    /// and a prop mesh node; at each frame the hands near the prop (or --hand) are refined
+    /// against the prop's surface, without keypoints, regularised to the animated pose. The
+    /// changed rotation keys go into the same animation of a copy of the file (OUT); nothing
+    /// else in it changes. Prints CPP, PD and IV per frame and hand, before → after.
+    Fix {
+        /// The animated scene (.glb).
+        scene: PathBuf,
+        /// The fixed file to write (never the input).
+        #[arg(long)]
+        out: PathBuf,
+        /// A frame (42) or an inclusive range (30..60).
+        #[arg(long)]
+        frames: Option<String>,
+        /// Every frame that holds a key on the hands or the prop.
+        #[arg(long)]
+        keyframes: bool,
+        /// right, left or both (default: the hands near the prop).
+        #[arg(long)]
+        hand: Option<String>,
+        /// The prop node's name (default: the one mesh node without a skin).
+        #[arg(long)]
+        prop: Option<String>,
+        /// A name-map preset or a JSON map file (see rig-check).
+        #[arg(long)]
+        map: Option<String>,
+        /// Spread each correction over ±K frames.
+        #[arg(long, default_value_t = 0)]
+        blend: u32,
+        /// Frames per second of the animation's timeline.
+        #[arg(long, default_value_t = 24.0)]
+        fps: f32,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Replace OUT if it exists.
+        #[arg(long)]
+        force: bool,
+    },
     /// Which SMPL-H joints a rigged glTF's joint names give: found, missing, ambiguous.
     ///
     /// Presets: makehuman (also ue4), mixamo, rigify, smplh; without --map the preset matching
@@ -264,6 +306,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         return crate::app::run_editor(crate::app::Startup::Bundle(dir), cli.profile.options());
     };
     match command {
+        Command::Fix { scene, out, frames, keyframes, hand, prop, map, blend, fps, json, force } => {
+            fix::run(&fix::FixRequest {
+                scene: &scene,
+                out: &out,
+                frames: frames.as_deref(),
+                keyframes,
+                hand: hand.as_deref(),
+                prop: prop.as_deref(),
+                map: map.as_deref(),
+                blend,
+                fps,
+                json,
+                force,
+            })
+        }
         Command::RigCheck { file, map, json } => rig::run(&file, map.as_deref(), json),
         Command::Schema => {
             print!("{}", crate::io::manifest::SCENE_SCHEMA);

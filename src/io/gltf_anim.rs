@@ -9,6 +9,7 @@
 //! - `CUBICSPLINE`: each key stores in-tangent `a_k`, value `v_k`, out-tangent `b_k`;
 //!   `v(s) = (2s³ − 3s² + 1) v_k + Δ(s³ − 2s² + s) b_k + (−2s³ + 3s²) v_{k+1} + Δ(s³ − s²) a_{k+1}`
 //!   with `Δ = t_{k+1} − t_k`; a rotation is normalised afterwards.
+//!
 //! Channels on morph weights are kept in the file but not sampled (they do not move joints).
 //!
 //! **Writing** changes only the rotation samplers it is given keys for: the new key times and
@@ -626,6 +627,60 @@ impl RigBinding {
                 if local.dot(trs[n].rotation) < 0.0 { -local } else { local }
             })
             .collect()
+    }
+}
+
+impl AnimatedScene {
+    /// The triangles of node `node`'s mesh in the node's own frame (all triangle primitives).
+    pub fn node_mesh(&self, node: usize) -> Result<crate::geometry::TriMesh, AnimError> {
+        use gltf::accessor::Dimensions;
+        use load::accessor_types as types;
+        let gerr = |message: String| AnimError::Gltf { path: self.path.clone(), message };
+        let gltf = load::parse_gltf(&self.bytes).map_err(gerr)?;
+        let buffers = load::gltf_buffers(&gltf.document, self.path.parent(), gltf.blob.clone())
+            .map_err(|e| gerr(format!("buffers: {e}")))?;
+        let get = |b: gltf::Buffer<'_>| buffers.get(b.index()).map(|d| &d.0[..]);
+        let name = &self.names[node];
+        let Some(mesh) = gltf.document.nodes().nth(node).and_then(|n| n.mesh()) else {
+            return Err(gerr(format!("node {name:?} has no mesh")));
+        };
+        let mut positions: Vec<Vec3> = Vec::new();
+        let mut triangles = Vec::new();
+        for prim in mesh.primitives().filter(|p| p.mode() == gltf::mesh::Mode::Triangles) {
+            let what = format!("node {name:?} POSITION");
+            match prim.get(&gltf::Semantic::Positions) {
+                Some(a) => load::check_accessor(&a, &buffers, &what, Dimensions::Vec3, types::POSITION)
+                    .map_err(gerr)?,
+                None => continue,
+            }
+            if let Some(a) = prim.indices() {
+                load::check_accessor(
+                    &a,
+                    &buffers,
+                    &format!("node {name:?} indices"),
+                    Dimensions::Scalar,
+                    types::INDEX,
+                )
+                .map_err(gerr)?;
+            }
+            let reader = prim.reader(get);
+            let base = positions.len() as u32;
+            let p: Vec<Vec3> = reader.read_positions().into_iter().flatten().map(Vec3::from).collect();
+            let n = p.len() as u32;
+            let idx: Vec<u32> = match reader.read_indices() {
+                Some(ix) => ix.into_u32().collect(),
+                None => (0..n).collect(),
+            };
+            if idx.iter().any(|&i| i >= n) || !idx.len().is_multiple_of(3) {
+                return Err(gerr(format!("node {name:?}: indices past its vertices or not in triangles")));
+            }
+            positions.extend(p);
+            triangles.extend(idx.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        }
+        if triangles.is_empty() {
+            return Err(gerr(format!("node {name:?}'s mesh has no triangles")));
+        }
+        Ok(crate::geometry::TriMesh::new(positions, triangles))
     }
 }
 

@@ -14,6 +14,7 @@ pub mod contact_gate;
 pub mod depth;
 pub mod evaluate;
 pub mod hands;
+pub mod keyframe_fix;
 pub mod pairs;
 pub mod pose;
 pub mod refine;

@@ -1,0 +1,457 @@
+//! `grasphoi fix`: the grasp of an animated character refined at chosen frames and written back
+//! as rotation keys of the same animation ([`crate::io::gltf_anim`]).
+//!
+//! At each frame there is no photo, so the image stages do not apply: the prop's pose is the
+//! animation's, and the body's pose is the rig's at that time ([`RigBinding::pose`]). The hands
+//! refined are the ones named, or those with a hand-region vertex within
+//! [`FixOptions::contact_distance_m`] of the prop. Contact is the nearest-surface rule of the
+//! pipeline's pair fallback (palm vertices attracted to the surface, `nearest_surface`); there is
+//! no seating (the artist placed the prop). The refinement is the grasp fit
+//! ([`crate::optim::grasp_fit`]) with the keypoint term off (weight 0: no keypoints, and the arm
+//! projections are not anchored) and the object scale fixed at 1; its regulariser pulls every
+//! refined joint towards the frame's animated pose (Eq. 10 with `R⁰` the animated rotations), so
+//! the fix stays in character.
+//!
+//! The fit works in the scene's world frame moved by [`FIT_OFFSET_M`] along +z in front of a
+//! nominal camera, so the (unweighted) projections stay finite; translations do not change the
+//! rotations it finds.
+//!
+//! `blend K` spreads each joint's correction `Δ = R'_f R_fᵀ` (node-local) over the frames
+//! `f ± k`, `k ≤ K`, as `slerp(1, Δ, 1 − k/(K+1)) R_{f±k}`, so the fix does not pop.
+
+use glam::{Affine3A, Quat, Vec2, Vec3};
+
+use crate::body::{BodyModel, BodyPose, Side};
+use crate::camera::CameraIntrinsics;
+use crate::geometry::{MeshSdf, SdfGrid, SdfGridOptions, SurfacePoint, TriMesh};
+use crate::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON, slerp_shortest};
+use crate::metrics::report::{HandObjectReport, hand_object_report};
+use crate::optim::grasp_fit::{GraspFitInputs, GraspFitOptions, RefineHand, fit_grasp};
+
+/// The fit's frame: the world moved this far along +z, in front of the nominal camera.
+pub const FIT_OFFSET_M: f32 = 10.0;
+
+/// Node-local rotations closer than this (quaternion components) are unchanged.
+pub const KEY_EPSILON: f32 = 1e-6;
+
+/// Which frames to fix.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FrameChoice {
+    /// These frames.
+    Frames(Vec<i64>),
+    /// Every frame with a key on the hands' joints or on the prop.
+    Keyframes,
+}
+
+impl FrameChoice {
+    /// `42`, `30..60` (both ends included) or `keyframes`.
+    pub fn parse(text: &str) -> Option<Self> {
+        if text == "keyframes" {
+            return Some(Self::Keyframes);
+        }
+        if let Some((a, b)) = text.split_once("..") {
+            let (a, b) = (a.trim().parse::<i64>().ok()?, b.trim().parse::<i64>().ok()?);
+            return (a <= b && b - a <= 100_000).then(|| Self::Frames((a..=b).collect()));
+        }
+        text.trim().parse::<i64>().ok().map(|f| Self::Frames(vec![f]))
+    }
+}
+
+/// Which hands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HandChoice {
+    Right,
+    Left,
+    Both,
+    /// The hands near the prop at each frame.
+    Near,
+}
+
+/// How to fix.
+#[derive(Clone, Debug)]
+pub struct FixOptions {
+    pub frames: FrameChoice,
+    pub hands: HandChoice,
+    /// The prop node's name; `None`: the scene's one unskinned mesh node.
+    pub prop: Option<String>,
+    pub blend: u32,
+    pub fps: f32,
+    /// A hand is near the prop when a hand-region vertex is this close (metres).
+    pub contact_distance_m: f32,
+    /// Hand vertices within this distance of the prop (or inside it) are paired with their
+    /// nearest surface point (metres).
+    pub pair_distance_m: f32,
+    pub fit: GraspFitOptions,
+}
+
+impl Default for FixOptions {
+    fn default() -> Self {
+        let mut fit = GraspFitOptions::default();
+        fit.fine.weights.kp = 0.0;
+        fit.coarse.weights.kp = 0.0;
+        fit.object_scale = (1.0, 1.0);
+        // The artist's tolerance is tighter than a photo's: 1 mm of compliance.
+        fit.penetration_epsilon_mm = 1.0;
+        Self {
+            frames: FrameChoice::Keyframes,
+            hands: HandChoice::Near,
+            prop: None,
+            blend: 0,
+            fps: 24.0,
+            contact_distance_m: 0.02,
+            pair_distance_m: 0.005,
+            fit,
+        }
+    }
+}
+
+/// Why a fix cannot be made; nothing is written then.
+#[derive(Debug, thiserror::Error)]
+pub enum FixError {
+    #[error("{0}")]
+    Anim(#[from] crate::io::gltf_anim::AnimError),
+    #[error("{0}")]
+    Body(#[from] crate::body::BodyError),
+    #[error(
+        "{path}: the rig has no complete {side} hand (wrist and 15 finger joints); see grasphoi rig-check"
+    )]
+    NoHand { path: String, side: &'static str },
+    #[error("{path}: no prop: no mesh node named {name:?} (mesh nodes without a skin: {candidates})")]
+    NoProp { path: String, name: String, candidates: String },
+    #[error("{path}: {count} mesh nodes could be the prop ({candidates}): name one with --prop")]
+    ManyProps { path: String, count: usize, candidates: String },
+    #[error("{path}: frame {frame} is outside the animation (frames {first} to {last} at {fps} fps)")]
+    FrameOutside { path: String, frame: i64, first: i64, last: i64, fps: f32 },
+    #[error("{path}: no frame to fix (the hands and the prop hold no keys)")]
+    NoFrames { path: String },
+    #[error("frame {frame}: {message}")]
+    Fit { frame: i64, message: String },
+}
+
+/// Hand–prop metrics of one hand at one frame, before and after.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct HandFix {
+    pub side: Side,
+    pub before: HandObjectReport,
+    pub after: HandObjectReport,
+}
+
+/// One fixed frame.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FrameFix {
+    pub frame: i64,
+    pub time_s: f32,
+    pub hands: Vec<HandFix>,
+    /// Joints whose keys changed at this frame.
+    pub changed_joints: Vec<String>,
+}
+
+/// What [`fix_scene`] did.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FixReport {
+    pub prop: String,
+    pub map: String,
+    pub animation: String,
+    pub frames: Vec<FrameFix>,
+    /// Rotation keys written (blended frames included).
+    pub keys_written: usize,
+}
+
+/// The prop node: the named one, or the only mesh node without a skin.
+fn prop_node(scene: &AnimatedScene, name: Option<&str>) -> Result<usize, FixError> {
+    let skinned: Vec<bool> = {
+        let skins = scene.json["nodes"].as_array().cloned().unwrap_or_default();
+        skins.iter().map(|n| n.get("skin").is_some()).collect()
+    };
+    let candidates: Vec<usize> = (0..scene.nodes.len())
+        .filter(|&n| scene.meshes[n].is_some() && !skinned.get(n).copied().unwrap_or(false))
+        .collect();
+    let list = || candidates.iter().map(|&n| format!("{:?}", scene.names[n])).collect::<Vec<_>>().join(", ");
+    let path = scene.path.display().to_string();
+    match name {
+        Some(name) => scene
+            .names
+            .iter()
+            .position(|n| n == name)
+            .filter(|&n| scene.meshes[n].is_some())
+            .ok_or_else(|| FixError::NoProp { path, name: name.to_owned(), candidates: list() }),
+        None => match candidates.as_slice() {
+            [one] => Ok(*one),
+            [] => Err(FixError::NoProp { path, name: String::new(), candidates: "none".into() }),
+            many => Err(FixError::ManyProps { path, count: many.len(), candidates: list() }),
+        },
+    }
+}
+
+/// The nearest-surface pairs of a hand: each region vertex inside the prop or within
+/// `max_distance` of it whose normal faces the surface (inside: any), paired with its closest
+/// surface point, so penetrating vertices are pulled out to the surface and hovering ones onto
+/// it.
+fn surface_pairs(
+    region: &[u32],
+    positions: &[Vec3],
+    normals: &[Vec3],
+    prop: &TriMesh,
+    sdf: &MeshSdf,
+    max_distance: f32,
+) -> Vec<(u32, SurfacePoint)> {
+    region
+        .iter()
+        .filter_map(|&v| {
+            let p = positions[v as usize];
+            let q = sdf.query(p);
+            if q.distance > max_distance {
+                return None;
+            }
+            if q.distance > 0.0 && normals[v as usize].dot(q.closest.point - p) <= 0.0 {
+                return None;
+            }
+            Some((v, surface_point(prop, q.closest.face, q.closest.point)))
+        })
+        .collect()
+}
+
+/// `point` on face `face` of `mesh` as barycentric weights of its corners.
+fn surface_point(mesh: &TriMesh, face: u32, point: Vec3) -> SurfacePoint {
+    let t = mesh.triangles[face as usize];
+    let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+    let (v0, v1, v2) = (b - a, c - a, point - a);
+    let (d00, d01, d11, d20, d21) = (v0.dot(v0), v0.dot(v1), v1.dot(v1), v2.dot(v0), v2.dot(v1));
+    let den = d00 * d11 - d01 * d01;
+    let (v, w) = if den.abs() > f32::EPSILON * d00.max(d11).max(1e-12) {
+        ((d11 * d20 - d01 * d21) / den, (d00 * d21 - d01 * d20) / den)
+    } else {
+        (0.0, 0.0)
+    };
+    let mut wts = [1.0 - v - w, v, w].map(|x| x.max(0.0));
+    let sum: f32 = wts.iter().sum();
+    if sum > 0.0 {
+        wts = wts.map(|x| x / sum);
+    } else {
+        wts = [1.0, 0.0, 0.0];
+    }
+    SurfacePoint { vertices: t, weights: wts }
+}
+
+/// The hand-region submesh of a posed body.
+fn hand_mesh(model: &BodyModel, body: &TriMesh, side: Side) -> TriMesh {
+    body.submesh(&model.hand_region(side))
+}
+
+fn frame_of(t: f32, fps: f32) -> i64 {
+    (t * fps).round() as i64
+}
+
+/// Refines the chosen frames of `scene` and returns the fixed GLB and the report.
+pub fn fix_scene(
+    scene: &AnimatedScene,
+    rig: &RigBinding,
+    options: &FixOptions,
+) -> Result<(Vec<u8>, FixReport), FixError> {
+    let path = scene.path.display().to_string();
+    let model = &rig.model;
+    let sides: Vec<Side> = match options.hands {
+        HandChoice::Right => vec![Side::Right],
+        HandChoice::Left => vec![Side::Left],
+        HandChoice::Both | HandChoice::Near => vec![Side::Left, Side::Right],
+    };
+    for &side in &sides {
+        if options.hands != HandChoice::Near && !rig.check.hands_complete[side.index()] {
+            return Err(FixError::NoHand { path: path.clone(), side: side.name() });
+        }
+    }
+    if !rig.check.hands_complete.iter().any(|c| *c) {
+        return Err(FixError::NoHand { path: path.clone(), side: "left or right" });
+    }
+    let prop = prop_node(scene, options.prop.as_deref())?;
+    let prop_local = scene.node_mesh(prop)?;
+    let fps = options.fps;
+    let (t0, t1) = scene.time_range();
+    let (first, last) = (frame_of(t0, fps), frame_of(t1, fps));
+    let frames: Vec<i64> = match &options.frames {
+        FrameChoice::Frames(f) => f.clone(),
+        FrameChoice::Keyframes => {
+            let mut nodes = vec![prop];
+            for &side in &sides {
+                for j in model.hand_joints(side) {
+                    nodes.push(rig.joint_nodes[j]);
+                }
+            }
+            let mut f: Vec<i64> = scene.key_times(&nodes).into_iter().map(|t| frame_of(t, fps)).collect();
+            f.dedup();
+            f
+        }
+    };
+    if frames.is_empty() {
+        return Err(FixError::NoFrames { path });
+    }
+    if let Some(&frame) = frames.iter().find(|&&f| f < first || f > last) {
+        return Err(FixError::FrameOutside { path, frame, first, last, fps });
+    }
+
+    let camera = CameraIntrinsics { fx: 1000.0, fy: 1000.0, cx: 500.0, cy: 500.0, width: 1000, height: 1000 };
+    let offset = Vec3::new(0.0, 0.0, FIT_OFFSET_M);
+    let mut keys: Vec<(usize, Vec<(f32, Quat)>)> = Vec::new();
+    let mut add_key = |node: usize, t: f32, q: Quat| {
+        let slot = match keys.iter().position(|(n, _)| *n == node) {
+            Some(i) => i,
+            None => {
+                keys.push((node, Vec::new()));
+                keys.len() - 1
+            }
+        };
+        let list = &mut keys[slot].1;
+        list.retain(|(u, _)| (u - t).abs() >= TIME_EPSILON);
+        list.push((t, q));
+    };
+    let mut report_frames = Vec::new();
+    for &frame in &frames {
+        let t = frame as f32 / fps;
+        let trs = scene.trs_at(t);
+        let pose = rig.pose(scene, &trs);
+        let world = scene.world(&trs);
+        let prop_world = Affine3A::from_mat4(world[prop]);
+        let prop_mesh = TriMesh::new(
+            prop_local.positions.iter().map(|p| prop_world.transform_point3(*p)).collect(),
+            prop_local.triangles.clone(),
+        );
+        let body = model.pose_mesh(&pose);
+        let near = |side: Side| -> bool {
+            let Ok(sdf) = MeshSdf::new(&prop_mesh) else { return false };
+            model
+                .hand_region(side)
+                .iter()
+                .any(|&v| sdf.signed_distance(body.positions[v as usize]) <= options.contact_distance_m)
+        };
+        let hands: Vec<Side> = sides
+            .iter()
+            .copied()
+            .filter(|&s| rig.check.hands_complete[s.index()])
+            .filter(|&s| options.hands != HandChoice::Near || near(s))
+            .collect();
+        let before: Vec<HandObjectReport> = hands
+            .iter()
+            .map(|&s| hand_object_report(&hand_mesh(model, &body, s), &prop_mesh))
+            .collect::<Result<_, _>>()
+            .map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
+        if hands.is_empty() {
+            report_frames.push(FrameFix { frame, time_s: t, hands: Vec::new(), changed_joints: Vec::new() });
+            continue;
+        }
+        // The fit's frame.
+        let shifted = BodyPose { translation: pose.translation + offset, ..pose.clone() };
+        let fit_object = TriMesh::new(
+            prop_mesh.positions.iter().map(|p| *p + offset).collect(),
+            prop_mesh.triangles.clone(),
+        );
+        let sdf = SdfGrid::build(&fit_object, SdfGridOptions::default())
+            .map_err(|e| FixError::Fit { frame, message: format!("the prop's distance field: {e}") })?;
+        let fit_skel = model.forward(&shifted);
+        let fit_body = model.posed_mesh(&fit_skel);
+        let normals = fit_body.vertex_normals();
+        let fit_sdf = MeshSdf::new(&fit_object)
+            .map_err(|e| FixError::Fit { frame, message: format!("the prop's mesh: {e}") })?;
+        let refine_hands: Vec<RefineHand> = hands
+            .iter()
+            .map(|&side| {
+                let region = model.hand_region(side);
+                let pairs = surface_pairs(
+                    &region,
+                    &fit_body.positions,
+                    &normals,
+                    &fit_object,
+                    &fit_sdf,
+                    options.pair_distance_m,
+                );
+                let palm =
+                    super::pairs::palm_of(model, &fit_skel, side, &region, &fit_body.positions, &normals);
+                RefineHand {
+                    side,
+                    keypoints: [Vec2::ZERO; 21],
+                    confidences: [0.0; 21],
+                    nearest_surface: pairs.is_empty(),
+                    pairs,
+                    palm_vertices: palm.map(|p| p.vertices).unwrap_or_default(),
+                }
+            })
+            .collect();
+        let inputs = GraspFitInputs {
+            model,
+            pose: &shifted,
+            camera: &camera,
+            object: &fit_object,
+            sdf: &sdf,
+            sdf_scale: 1.0,
+            hands: &refine_hands,
+        };
+        let fit =
+            fit_grasp(&inputs, &options.fit).map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
+        let fixed = BodyPose { translation: pose.translation, ..fit.pose };
+        let fixed_body = model.pose_mesh(&fixed);
+        let after: Vec<HandObjectReport> = hands
+            .iter()
+            .map(|&s| hand_object_report(&hand_mesh(model, &fixed_body, s), &prop_mesh))
+            .collect::<Result<_, _>>()
+            .map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
+        let old_local: Vec<Quat> = rig.joint_nodes.iter().map(|&n| trs[n].rotation).collect();
+        let new_local = rig.node_rotations(scene, &trs, &fixed);
+        let mut changed = Vec::new();
+        for (m, &n) in rig.joint_nodes.iter().enumerate() {
+            let (a, b) = (old_local[m], new_local[m]);
+            if (glam::Vec4::from(a) - glam::Vec4::from(b)).abs().max_element() <= KEY_EPSILON {
+                continue;
+            }
+            changed.push(model.joint_names[m].clone());
+            // A key added between keys would move the frames up to its neighbours; keys one
+            // frame either side hold them where they were.
+            if scene.rotation_channel(n).is_some_and(|c| c.key_at(t).is_none()) {
+                for f in [frame - 1, frame + 1] {
+                    let tf = f as f32 / fps;
+                    let keyed = scene.rotation_channel(n).is_some_and(|c| c.key_at(tf).is_some());
+                    if f >= first && f <= last && !frames.contains(&f) && !keyed {
+                        add_key(n, tf, scene.trs_at(tf)[n].rotation);
+                    }
+                }
+            }
+            add_key(n, t, b);
+            let delta = (b * a.inverse()).normalize();
+            for k in 1..=options.blend as i64 {
+                let w = 1.0 - k as f32 / (options.blend as f32 + 1.0);
+                for f in [frame - k, frame + k] {
+                    if f < first || f > last || frames.contains(&f) {
+                        continue;
+                    }
+                    let tf = f as f32 / fps;
+                    let old = scene.trs_at(tf)[n].rotation;
+                    let q = (slerp_shortest(Quat::IDENTITY, delta, w) * old).normalize();
+                    add_key(n, tf, if q.dot(old) < 0.0 { -q } else { q });
+                }
+            }
+        }
+        report_frames.push(FrameFix {
+            frame,
+            time_s: t,
+            hands: hands
+                .iter()
+                .zip(before.into_iter().zip(after))
+                .map(|(&side, (before, after))| HandFix { side, before, after })
+                .collect(),
+            changed_joints: changed,
+        });
+    }
+    let keys_written = keys.iter().map(|(_, k)| k.len()).sum();
+    for (_, k) in &mut keys {
+        k.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let glb = scene.write_rotation_keys(&keys, 1.0 / fps)?;
+    Ok((
+        glb,
+        FixReport {
+            prop: scene.names[prop].clone(),
+            map: rig.check.map.clone(),
+            animation: scene.animation_name.clone(),
+            frames: report_frames,
+            keys_written,
+        },
+    ))
+}
