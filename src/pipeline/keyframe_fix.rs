@@ -90,8 +90,8 @@ impl Default for FixOptions {
         fit.fine.weights.kp = 0.0;
         fit.coarse.weights.kp = 0.0;
         fit.object_scale = (1.0, 1.0);
-        // The artist's tolerance is tighter than a photo's: 1 mm of compliance.
-        fit.penetration_epsilon_mm = 1.0;
+        // The artist's tolerance is tighter than a photo's: 0.5 mm of compliance.
+        fit.penetration_epsilon_mm = 0.5;
         Self {
             frames: FrameChoice::Keyframes,
             hands: HandChoice::Near,

@@ -2,6 +2,7 @@
 //! gltf are linked once.
 
 mod app;
+mod artist;
 mod bundle;
 mod cli;
 mod export;

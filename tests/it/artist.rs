@@ -1,0 +1,209 @@
+//! The artist's workflow: an animated scene from our own export (the skinned body, the prop node,
+//! one STEP key per state), a frame made to penetrate by moving the prop into the hand at one key,
+//! `grasphoi fix` on it, and the fixed file re-read and measured with the metrics module; every
+//! other key unchanged; the Khronos validator on the output (skipped only with
+//! `GRASPHOI_SKIP_GLTF_VALIDATOR=1`, as in `export.rs`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use glam::{Vec3, Vec4};
+use grasphoi::body::{BodyModel, MapChoice, Side};
+use grasphoi::geometry::TriMesh;
+use grasphoi::io::SceneBundle;
+use grasphoi::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON};
+use grasphoi::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
+use grasphoi::metrics::report::hand_object_report;
+use grasphoi::pipeline::run::load_body_model;
+use grasphoi::pipeline::{PipelineConfig, StageId, run_pipeline};
+use grasphoi::synth::scene::{SynthOptions, generate};
+
+/// The fixed frame.
+const FRAME: i64 = 2;
+/// How far the prop is pushed into the hand at that key.
+const PUSH_M: f64 = 0.006;
+
+/// The demo scene run through the pipeline and exported, with the prop moved `PUSH_M` toward
+/// the right palm at key `FRAME`.
+fn penetrating_scene(dir: &Path) -> PathBuf {
+    let model = BodyModel::builtin_makehuman().unwrap();
+    std::fs::remove_dir_all(dir).ok();
+    let scene = generate(&model, &SynthOptions::default()).unwrap();
+    grasphoi::synth::write::write_bundle(&scene, &model, &dir.join("bundle")).unwrap();
+    let bundle = SceneBundle::load(dir.join("bundle")).unwrap();
+    let model = load_body_model(&bundle).unwrap();
+    let run = run_pipeline(&bundle, &model, &PipelineConfig::default(), StageId::Metrics, |_| {}).unwrap();
+    let mut states = run.result_states(&bundle, &model);
+    assert_eq!(states.len(), 3);
+    let s = &mut states[FRAME as usize];
+    let body = model.pose_mesh(&s.pose);
+    let region = model.hand_region(Side::Right);
+    let hand_centre: Vec3 =
+        region.iter().map(|&v| body.positions[v as usize]).sum::<Vec3>() / region.len() as f32;
+    let a = s.camera_from_object.as_mut().unwrap();
+    let object_centre = a.translation;
+    let toward = (hand_centre.as_dvec3() - object_centre).normalize();
+    a.translation += PUSH_M * toward;
+    let glb = scene_glb(&SceneExport {
+        model: &model,
+        camera: bundle.manifest.camera,
+        states: &states,
+        object_mesh: Some(&bundle.object_mesh),
+        keyframes: Keyframes::All,
+        photo: None,
+    })
+    .unwrap();
+    let path = dir.join("pushed.glb");
+    std::fs::write(&path, glb).unwrap();
+    path
+}
+
+/// The right hand region and the prop, posed from a file at `frame`, as the metrics see them.
+fn measured(path: &Path, frame: i64) -> grasphoi::metrics::report::HandObjectReport {
+    let scene = AnimatedScene::load(path, None).unwrap();
+    let rig = RigBinding::new(&scene, &MapChoice::Auto).unwrap();
+    let trs = scene.trs_at(frame as f32 / 24.0);
+    let pose = rig.pose(&scene, &trs);
+    let body = rig.model.pose_mesh(&pose);
+    let hand = body.submesh(&rig.model.hand_region(Side::Right));
+    let prop = scene.names.iter().position(|n| n == "object").unwrap();
+    let world = scene.world(&trs);
+    let local = scene.node_mesh(prop).unwrap();
+    let a = glam::Affine3A::from_mat4(world[prop]);
+    let object =
+        TriMesh::new(local.positions.iter().map(|p| a.transform_point3(*p)).collect(), local.triangles);
+    hand_object_report(&hand, &object).unwrap()
+}
+
+fn grasphoi(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_grasphoi")).args(args).output().unwrap()
+}
+
+#[test]
+fn artist_fix_repairs_the_penetrating_key_and_keeps_every_other() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-artist-{}", std::process::id()));
+    let input = penetrating_scene(&dir);
+    let before = measured(&input, FRAME);
+    assert!(before.pd_max_mm > 3.0, "the pushed prop penetrates: {before:?}");
+    let out = dir.join("fixed.glb");
+    let run = grasphoi(&[
+        "fix".as_ref(),
+        input.as_os_str(),
+        "--frames".as_ref(),
+        "2".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["prop"], "object");
+    assert_eq!(report["map"], "makehuman");
+    // The near hand was found without --hand.
+    assert_eq!(report["frames"][0]["hands"][0]["side"], "right");
+
+    let after = measured(&out, FRAME);
+    eprintln!(
+        "frame {FRAME}: CPP {:.1} → {:.1} %, PD max {:.2} → {:.2} mm, mean {:.2} → {:.2}, IV {:.2} → {:.2} cm³",
+        before.cpp_percent,
+        after.cpp_percent,
+        before.pd_max_mm,
+        after.pd_max_mm,
+        before.pd_mean_mm,
+        after.pd_mean_mm,
+        before.iv_cm3,
+        after.iv_cm3
+    );
+    assert!(after.cpp_percent >= 85.0, "{after:?}");
+    assert!(after.pd_max_mm <= 2.0, "{after:?}");
+
+    // Every other frame, and every key not at the fixed frame, is unchanged.
+    let a = AnimatedScene::load(&input, None).unwrap();
+    let b = AnimatedScene::load(&out, None).unwrap();
+    assert_eq!(a.nodes, b.nodes);
+    let t = FRAME as f32 / 24.0;
+    for c in &a.channels {
+        let d = b.channels.iter().find(|d| d.node == c.node && d.path == c.path).unwrap();
+        for (k, &time) in c.times.iter().enumerate() {
+            if (time - t).abs() < TIME_EPSILON {
+                continue;
+            }
+            let v = c.key_value(k);
+            let v = if c.path == grasphoi::io::gltf_anim::TrsPath::Rotation { v.normalize() } else { v };
+            assert_eq!(d.sample(time), v, "node {} {:?} key {k}", a.names[c.node], c.path);
+        }
+    }
+    for frame in [0, 1] {
+        let (ta, tb) = (a.trs_at(frame as f32 / 24.0), b.trs_at(frame as f32 / 24.0));
+        assert_eq!(ta, tb, "frame {frame}");
+    }
+    // The fixed frame changed only finger and arm rotations, never the prop.
+    let (ta, tb) = (a.trs_at(t), b.trs_at(t));
+    let prop = a.names.iter().position(|n| n == "object").unwrap();
+    assert_eq!(ta[prop], tb[prop]);
+    assert!(ta.iter().zip(&tb).any(|(x, y)| Vec4::from(x.rotation) != Vec4::from(y.rotation)));
+
+    validate(&out);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn artist_fix_bad_input_is_one_clear_error_and_nothing_is_written() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-artist-bad-{}", std::process::id()));
+    let input = penetrating_scene(&dir);
+    let out = dir.join("never.glb");
+    let cases: [(&[&str], &str); 5] = [
+        (&["--frames", "7"], "frame 7 is outside the animation (frames 0 to 2 at 24 fps)"),
+        (&["--frames", "1", "--prop", "camera_frame"], "no mesh node named \"camera_frame\""),
+        (&["--frames", "1", "--map", "mixamo"], "does not map onto SMPL-H with the mixamo names"),
+        (&["--frames", "1", "--map", "rigify"], "missing"),
+        (&["--frames", "x"], "--frames \"x\""),
+    ];
+    for (args, message) in cases {
+        let mut all: Vec<&std::ffi::OsStr> =
+            vec!["fix".as_ref(), input.as_os_str(), "--out".as_ref(), out.as_os_str()];
+        all.extend(args.iter().map(|a| std::ffi::OsStr::new(a)));
+        let run = grasphoi(&all);
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{args:?}");
+        assert!(stderr.contains(message), "{args:?}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    // Never over the input.
+    let run = grasphoi(&[
+        "fix".as_ref(),
+        input.as_os_str(),
+        "--frames".as_ref(),
+        "1".as_ref(),
+        "--out".as_ref(),
+        input.as_os_str(),
+        "--force".as_ref(),
+    ]);
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("is the input"));
+    // rig-check on the same file: the built-in body's names.
+    let run = grasphoi(&["rig-check".as_ref(), input.as_os_str(), "--json".as_ref()]);
+    assert!(run.status.success());
+    let check: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(check["map"], "makehuman");
+    assert_eq!(check["found"].as_array().unwrap().len(), 52);
+    assert_eq!(check["hands_complete"], serde_json::json!([true, true]));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn validate(path: &Path) {
+    if std::env::var("GRASPHOI_SKIP_GLTF_VALIDATOR").is_ok_and(|v| v.trim() == "1") {
+        eprintln!("GRASPHOI_SKIP_GLTF_VALIDATOR is set: the glTF-Validator check is skipped");
+        return;
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    assert!(
+        repo.join("node_modules/gltf-validator/package.json").is_file(),
+        "the glTF-Validator is not installed: run `npm ci` (scripts/check.sh does), or set GRASPHOI_SKIP_GLTF_VALIDATOR=1"
+    );
+    let out = Command::new("node").arg(repo.join("scripts/validate_gltf.mjs")).arg(path).output().unwrap();
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "the glTF-Validator found errors or warnings:\n{report}");
+    assert!(report.contains("0 errors, 0 warnings"), "{report}");
+}
