@@ -9,6 +9,9 @@ use crate::body::MapChoice;
 use crate::io::gltf_anim::{AnimatedScene, RigBinding};
 use crate::pipeline::keyframe_fix::{FixOptions, FixReport, FrameChoice, HandChoice, fix_scene};
 
+/// The name of the animation `--as-new-animation` adds.
+pub const AS_NEW_ANIMATION_NAME: &str = "grasphoi fix";
+
 /// The command's arguments.
 #[derive(Debug)]
 pub struct FixRequest<'a> {
@@ -23,6 +26,7 @@ pub struct FixRequest<'a> {
     pub fps: f32,
     pub json: bool,
     pub force: bool,
+    pub as_new_animation: bool,
 }
 
 pub fn run(r: &FixRequest<'_>) -> anyhow::Result<()> {
@@ -58,6 +62,7 @@ pub fn run(r: &FixRequest<'_>) -> anyhow::Result<()> {
         prop: r.prop.map(str::to_owned),
         blend: r.blend,
         fps: r.fps,
+        new_animation: r.as_new_animation.then(|| AS_NEW_ANIMATION_NAME.to_owned()),
         ..Default::default()
     };
     let (glb, report) = fix_scene(&scene, &rig, &options)?;

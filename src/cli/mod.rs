@@ -230,6 +230,10 @@ pub enum Command {
         /// Replace OUT if it exists.
         #[arg(long)]
         force: bool,
+        /// Write the corrected rotation channels as a new animation ("grasphoi fix"), leaving
+        /// the file's own animation as it is.
+        #[arg(long)]
+        as_new_animation: bool,
     },
     /// Which SMPL-H joints a rigged glTF's joint names give: found, missing, ambiguous.
     ///
@@ -306,21 +310,33 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         return crate::app::run_editor(crate::app::Startup::Bundle(dir), cli.profile.options());
     };
     match command {
-        Command::Fix { scene, out, frames, keyframes, hand, prop, map, blend, fps, json, force } => {
-            fix::run(&fix::FixRequest {
-                scene: &scene,
-                out: &out,
-                frames: frames.as_deref(),
-                keyframes,
-                hand: hand.as_deref(),
-                prop: prop.as_deref(),
-                map: map.as_deref(),
-                blend,
-                fps,
-                json,
-                force,
-            })
-        }
+        Command::Fix {
+            scene,
+            out,
+            frames,
+            keyframes,
+            hand,
+            prop,
+            map,
+            blend,
+            fps,
+            json,
+            force,
+            as_new_animation,
+        } => fix::run(&fix::FixRequest {
+            scene: &scene,
+            out: &out,
+            frames: frames.as_deref(),
+            keyframes,
+            hand: hand.as_deref(),
+            prop: prop.as_deref(),
+            map: map.as_deref(),
+            blend,
+            fps,
+            json,
+            force,
+            as_new_animation,
+        }),
         Command::RigCheck { file, map, json } => rig::run(&file, map.as_deref(), json),
         Command::Schema => {
             print!("{}", crate::io::manifest::SCENE_SCHEMA);

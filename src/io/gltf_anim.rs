@@ -188,6 +188,8 @@ pub struct AnimatedScene {
     /// The animation read, its name and its channels.
     pub animation: usize,
     pub animation_name: String,
+    /// How many animations the file has.
+    pub animation_count: usize,
     pub channels: Vec<TrsChannel>,
 }
 
@@ -315,6 +317,7 @@ impl AnimatedScene {
             meshes,
             animation: index,
             animation_name: anim.name().unwrap_or("").to_owned(),
+            animation_count: doc.animations().len(),
             channels,
             bytes,
         })
@@ -381,11 +384,14 @@ impl AnimatedScene {
     }
 
     /// The GLB with `keys` written: per node, rotation keys `(time, local rotation)` (module
-    /// docs); `frame_seconds` is one frame, for the closing key of a new channel.
+    /// docs); `frame_seconds` is one frame, for the closing key of a new channel. With
+    /// `new_animation`, the edited rotation channels (the node's keys with the new ones) go into
+    /// a new animation of that name instead, and the file's animations are left as they are.
     pub fn write_rotation_keys(
         &self,
         keys: &[(usize, Vec<(f32, Quat)>)],
         frame_seconds: f32,
+        new_animation: Option<&str>,
     ) -> Result<Vec<u8>, AnimError> {
         let not = |what: &str| AnimError::NotWritable { path: self.path.clone(), what: what.to_owned() };
         let mut bin = self.bin.clone().ok_or_else(|| not("the file is not a .glb"))?;
@@ -456,8 +462,24 @@ impl AnimatedScene {
             );
             let output =
                 push_accessor(&mut json, &mut bin, bytemuck::cast_slice(&values), values.len(), "VEC4", None);
-            let anim = &mut json["animations"][self.animation];
-            match sampler {
+            let interp_name = match interp {
+                Interp::Step => "STEP",
+                Interp::Linear => "LINEAR",
+                Interp::CubicSpline => "CUBICSPLINE",
+            };
+            let target = match new_animation {
+                Some(name) => {
+                    let animations =
+                        json["animations"].as_array_mut().ok_or_else(|| not("animations is not a list"))?;
+                    if animations.len() == self.animation_count {
+                        animations.push(serde_json::json!({"name": name, "channels": [], "samplers": []}));
+                    }
+                    animations.len() - 1
+                }
+                None => self.animation,
+            };
+            let anim = &mut json["animations"][target];
+            match sampler.filter(|_| new_animation.is_none()) {
                 Some(s) => {
                     anim["samplers"][s]["input"] = input.into();
                     anim["samplers"][s]["output"] = output.into();
@@ -465,8 +487,9 @@ impl AnimatedScene {
                 None => {
                     let samplers =
                         anim["samplers"].as_array_mut().ok_or_else(|| not("animation without samplers"))?;
-                    samplers.push(serde_json::json!({"input": input, "output": output, "interpolation": match interp {
-                        Interp::Step => "STEP", Interp::Linear => "LINEAR", Interp::CubicSpline => "CUBICSPLINE" }}));
+                    samplers.push(
+                        serde_json::json!({"input": input, "output": output, "interpolation": interp_name}),
+                    );
                     let s = samplers.len() - 1;
                     let channels =
                         anim["channels"].as_array_mut().ok_or_else(|| not("animation without channels"))?;
@@ -858,7 +881,7 @@ mod tests {
         let glb = animated_rig();
         let scene = AnimatedScene::from_bytes(glb.clone(), Path::new("rig.glb"), None).unwrap();
         // No edit: every key and the binary chunk's old bytes are kept.
-        let same = scene.write_rotation_keys(&[], 1.0 / 24.0).unwrap();
+        let same = scene.write_rotation_keys(&[], 1.0 / 24.0, None).unwrap();
         let again = AnimatedScene::from_bytes(same, Path::new("rig.glb"), None).unwrap();
         assert_eq!(again.channels, scene.channels);
         let edit = Quat::from_rotation_y(0.5);
@@ -866,7 +889,7 @@ mod tests {
         let free = scene.names.iter().position(|n| n == "mixamorig:LeftHandMiddle2").unwrap();
         let t = 5.0 / 24.0;
         let out = scene
-            .write_rotation_keys(&[(idx1, vec![(t, edit)]), (free, vec![(t, edit)])], 1.0 / 24.0)
+            .write_rotation_keys(&[(idx1, vec![(t, edit)]), (free, vec![(t, edit)])], 1.0 / 24.0, None)
             .unwrap();
         let fixed = AnimatedScene::from_bytes(out, Path::new("rig.glb"), None).unwrap();
         let bin = scene.bin.as_ref().unwrap();
@@ -881,6 +904,17 @@ mod tests {
                 assert_eq!(f.sample(time), c.key_value(k).normalize(), "node {} key {k}", c.node);
             }
         }
+        // As a new animation: the file's own one untouched, the new one holding the edits.
+        let out = scene
+            .write_rotation_keys(&[(idx1, vec![(t, edit)]), (free, vec![(t, edit)])], 1.0 / 24.0, Some("fix"))
+            .unwrap();
+        let kept = AnimatedScene::from_bytes(out.clone(), Path::new("rig.glb"), None).unwrap();
+        assert_eq!(kept.channels, scene.channels);
+        let layer = AnimatedScene::from_bytes(out, Path::new("rig.glb"), Some(1)).unwrap();
+        assert_eq!((layer.animation_name.as_str(), layer.channels.len()), ("fix", 2));
+        let c = layer.rotation_channel(idx1).unwrap();
+        assert!(Quat::from_vec4(c.sample(t)).abs_diff_eq(edit, 1e-7));
+        assert_eq!(c.sample(0.0), scene.channels[0].key_value(0).normalize());
         // A node without a channel: the new value at its frame only.
         let g = fixed.rotation_channel(free).unwrap();
         assert!(Quat::from_vec4(g.sample(t)).abs_diff_eq(edit, 1e-7));

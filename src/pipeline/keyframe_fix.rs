@@ -82,6 +82,8 @@ pub struct FixOptions {
     /// nearest surface point (metres).
     pub pair_distance_m: f32,
     pub fit: GraspFitOptions,
+    /// Write the corrected channels as a new animation of this name, the file's own untouched.
+    pub new_animation: Option<String>,
 }
 
 impl Default for FixOptions {
@@ -101,6 +103,7 @@ impl Default for FixOptions {
             contact_distance_m: 0.02,
             pair_distance_m: 0.005,
             fit,
+            new_animation: None,
         }
     }
 }
@@ -443,7 +446,7 @@ pub fn fix_scene(
     for (_, k) in &mut keys {
         k.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
-    let glb = scene.write_rotation_keys(&keys, 1.0 / fps)?;
+    let glb = scene.write_rotation_keys(&keys, 1.0 / fps, options.new_animation.as_deref())?;
     Ok((
         glb,
         FixReport {

@@ -207,3 +207,69 @@ fn validate(path: &Path) {
     assert!(out.status.success(), "the glTF-Validator found errors or warnings:\n{report}");
     assert!(report.contains("0 errors, 0 warnings"), "{report}");
 }
+
+#[test]
+fn artist_fix_blends_over_neighbours_and_can_write_a_new_animation() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-artist-blend-{}", std::process::id()));
+    let input = penetrating_scene(&dir);
+    let a = AnimatedScene::load(&input, None).unwrap();
+    let t = |f: i64| f as f32 / 24.0;
+
+    // --blend 1: frame 1 takes half the correction, frame 0 none.
+    let out = dir.join("blended.glb");
+    let fix = |extra: &[&str], out: &Path| {
+        let mut all: Vec<&std::ffi::OsStr> =
+            vec!["fix".as_ref(), input.as_os_str(), "--out".as_ref(), out.as_os_str()];
+        all.extend(["--frames", "2", "--hand", "right"].iter().map(std::ffi::OsStr::new));
+        all.extend(extra.iter().map(std::ffi::OsStr::new));
+        let run = grasphoi(&all);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    };
+    fix(&["--blend", "1"], &out);
+    let b = AnimatedScene::load(&out, None).unwrap();
+    assert_eq!(a.trs_at(t(0)), b.trs_at(t(0)));
+    let (a1, a2, b1, b2) = (a.trs_at(t(1)), a.trs_at(t(2)), b.trs_at(t(1)), b.trs_at(t(2)));
+    let mut blended = 0;
+    for n in 0..a.nodes.len() {
+        let full = (b2[n].rotation * a2[n].rotation.inverse()).normalize();
+        let half = (b1[n].rotation * a1[n].rotation.inverse()).normalize();
+        if full.angle_between(glam::Quat::IDENTITY) > 1e-3 {
+            // Half the angle, about the same axis.
+            let want = grasphoi::io::gltf_anim::slerp_shortest(glam::Quat::IDENTITY, full, 0.5);
+            assert!(half.abs_diff_eq(want, 1e-4) || half.abs_diff_eq(-want, 1e-4), "{}", a.names[n]);
+            blended += 1;
+        }
+    }
+    assert!(blended > 0);
+
+    // --as-new-animation: the file's animation untouched, the correction in a second one.
+    let out = dir.join("layer.glb");
+    fix(&["--as-new-animation"], &out);
+    let kept = AnimatedScene::load(&out, None).unwrap();
+    assert_eq!(kept.channels, a.channels);
+    let layer = AnimatedScene::load(&out, Some(1)).unwrap();
+    assert_eq!(layer.animation_name, "grasphoi fix");
+    assert!(!layer.channels.is_empty());
+    // The layer over the file's animation: its channels replace those nodes' rotations.
+    let mut fixed = a.trs_at(t(2));
+    for c in &layer.channels {
+        fixed[c.node].rotation = glam::Quat::from_vec4(c.sample(t(2)));
+    }
+    let after = {
+        let scene = AnimatedScene::load(&out, Some(1)).unwrap();
+        let rig = RigBinding::new(&scene, &MapChoice::Auto).unwrap();
+        let pose = rig.pose(&scene, &fixed);
+        let body = rig.model.pose_mesh(&pose);
+        let prop = a.names.iter().position(|n| n == "object").unwrap();
+        // The layer holds no prop channel: place the prop as the main animation does.
+        let world = a.world(&a.trs_at(t(2)));
+        let local = a.node_mesh(prop).unwrap();
+        let m = glam::Affine3A::from_mat4(world[prop]);
+        let object =
+            TriMesh::new(local.positions.iter().map(|p| m.transform_point3(*p)).collect(), local.triangles);
+        hand_object_report(&body.submesh(&rig.model.hand_region(Side::Right)), &object).unwrap()
+    };
+    assert!(after.pd_max_mm <= 2.0, "{after:?}");
+    validate(&out);
+    std::fs::remove_dir_all(&dir).ok();
+}
