@@ -162,7 +162,7 @@ fn artist_fix_bad_input_is_one_clear_error_and_nothing_is_written() {
     for (args, message) in cases {
         let mut all: Vec<&std::ffi::OsStr> =
             vec!["fix".as_ref(), input.as_os_str(), "--out".as_ref(), out.as_os_str()];
-        all.extend(args.iter().map(|a| std::ffi::OsStr::new(a)));
+        all.extend(args.iter().map(std::ffi::OsStr::new));
         let run = grasphoi(&all);
         let stderr = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success(), "{args:?}");
