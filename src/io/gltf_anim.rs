@@ -922,4 +922,47 @@ mod tests {
             assert_eq!(Quat::from_vec4(g.sample(frame / 24.0)), scene.nodes[free].rotation);
         }
     }
+
+    #[test]
+    fn a_new_pose_written_in_the_rigs_frames_reads_back_as_that_pose() {
+        let glb = animated_rig();
+        let scene = AnimatedScene::from_bytes(glb, Path::new("rig.glb"), None).unwrap();
+        let rig = RigBinding::new(&scene, &MapChoice::Auto).unwrap();
+        let t = 7.0 / 24.0;
+        let trs = scene.trs_at(t);
+        let mut pose = rig.pose(&scene, &trs);
+        // Bend the right hand's fingers and turn its wrist, in the model's (SMPL-H) layout.
+        let mut edited = Vec::new();
+        for (k, joint) in
+            std::iter::once(Joint::Wrist(Side::Right)).chain(Joint::hand(Side::Right)).enumerate()
+        {
+            let m = rig.model.joint(joint);
+            pose.rotations[m] += Vec3::new(0.05 * k as f32, -0.1, 0.02);
+            edited.push(m);
+        }
+        let rotations = rig.node_rotations(&scene, &trs, &pose);
+        let keys: Vec<(usize, Vec<(f32, Quat)>)> =
+            edited.iter().map(|&m| (rig.joint_nodes[m], vec![(t, rotations[m])])).collect();
+        let out = scene.write_rotation_keys(&keys, 1.0 / 24.0, None).unwrap();
+        let back = AnimatedScene::from_bytes(out, Path::new("rig.glb"), None).unwrap();
+        let rig_back = RigBinding::new(&back, &MapChoice::Auto).unwrap();
+        let read = rig_back.pose(&back, &back.trs_at(t));
+        let (want, got) = (rig.model.forward(&pose), rig.model.forward(&read));
+        for m in 0..rig.model.num_joints() {
+            let d = Vec3::from(want.world_from_joint[m].translation - got.world_from_joint[m].translation)
+                .length();
+            assert!(d < 1e-5, "{}: {d}", rig.model.joint_names[m]);
+            let (a, b) = (
+                Quat::from_mat3a(&want.world_from_joint[m].matrix3),
+                Quat::from_mat3a(&got.world_from_joint[m].matrix3),
+            );
+            assert!(a.abs_diff_eq(b, 2e-5) || a.abs_diff_eq(-b, 2e-5), "{}", rig.model.joint_names[m]);
+        }
+        // Written in the rig's own frames: the node rotations are not the model's local ones.
+        let m = edited[3];
+        let model_local = Quat::from_scaled_axis(pose.rotations[m]);
+        assert!(rotations[m].angle_between(model_local) > 0.05);
+        // The skeleton is the file's: the nodes' own TRS did not change.
+        assert_eq!(back.nodes, scene.nodes);
+    }
 }
