@@ -5,7 +5,7 @@ By hand, not in CI (bpy 4.2 on Python 3.11, as for scripts/blender_check.py):
 
     /tmp/bpyenv/bin/python scripts/blender_fix_check.py compare INPUT.glb FIXED.glb FRAME
     /tmp/bpyenv/bin/python scripts/blender_fix_check.py reexport INPUT.glb BLENDER.glb \
-        [PROP FRAME BONE MM]
+        [PROP FRAME BONE MM [parent]]
 
 `compare` imports both files and checks that the fixed one has the same skeleton (bone names,
 parents and rest matrices), the same objects and the same action frame range, that every posed
@@ -15,7 +15,8 @@ check fails.
 `reexport` imports INPUT with Blender's importer and writes it back with Blender's exporter
 (`bpy.ops.export_scene.gltf`, GLB, animations on), the file an artist would hand to `grasphoi
 fix`; with PROP FRAME BONE MM, the prop object is first moved MM millimetres toward BONE's
-head at FRAME and keyed there (a keyframe where the fingers penetrate).
+head at FRAME and keyed there (a keyframe where the fingers penetrate); with `parent`, it is then
+parented to BONE (its own keys dropped), a prop carried by the hand.
 """
 
 import sys
@@ -47,6 +48,16 @@ if mode == "reexport":
         prop.matrix_world = mathutils.Matrix.Translation(delta) @ prop.matrix_world
         prop.keyframe_insert("location", frame=frame)
         print(f"moved {prop.name} by {mm} mm toward {bone} at frame {frame}")
+        if len(args) > 7 and args[7] == "parent":
+            # Carried by the bone from here on: its own keys dropped, parented keeping the pose.
+            world = prop.matrix_world.copy()
+            prop.animation_data_clear()
+            prop.parent = arms[0]
+            prop.parent_type = "BONE"
+            prop.parent_bone = bone
+            bpy.context.view_layer.update()
+            prop.matrix_world = world
+            print(f"parented {prop.name} to bone {bone}")
     bpy.ops.export_scene.gltf(filepath=args[2], export_format="GLB", export_animations=True)
     print("wrote", args[2])
     sys.exit(0)

@@ -16,6 +16,10 @@
 //! nominal camera, so the (unweighted) projections stay finite; translations do not change the
 //! rotations it finds.
 //!
+//! A prop parented below a joint of the rig (a hand bone) moves with it: then the chain from that
+//! joint to the root keeps its animated rotations (the arms are held stiff in the fit, and the
+//! carrier chain is reset to the animated pose afterwards), and only the fingers move.
+//!
 //! `blend K` spreads each joint's correction `Δ = R'_f R_fᵀ` (node-local) over the frames
 //! `f ± k`, `k ≤ K`, as `slerp(1, Δ, 1 − k/(K+1)) R_{f±k}`, so the fix does not pop.
 
@@ -30,6 +34,9 @@ use crate::optim::grasp_fit::{GraspFitInputs, GraspFitOptions, RefineHand, fit_g
 
 /// The fit's frame: the world moved this far along +z, in front of the nominal camera.
 pub const FIT_OFFSET_M: f32 = 10.0;
+
+/// The arms' regulariser weight when the prop is carried by a joint (the fit's default is 0.5).
+pub const CARRIED_REG_ARMS: f64 = 1e4;
 
 /// Node-local rotations closer than this (quaternion components) are unchanged.
 pub const KEY_EPSILON: f32 = 1e-6;
@@ -292,6 +299,31 @@ pub fn fix_scene(
         return Err(FixError::FrameOutside { path, frame, first, last, fps });
     }
 
+    // A prop carried by a joint (parented to a hand bone) moves with that joint's chain: the
+    // chain from the carrier to the root keeps its rotations, and the arms are held stiff.
+    let mut joint_of_node = vec![None; scene.nodes.len()];
+    for (m, &n) in rig.joint_nodes.iter().enumerate() {
+        joint_of_node[n] = Some(m);
+    }
+    let mut carrier = None;
+    let mut up = scene.parents[prop];
+    while let Some(n) = up {
+        if let Some(m) = joint_of_node[n] {
+            carrier = Some(m);
+            break;
+        }
+        up = scene.parents[n];
+    }
+    let mut locked = Vec::new();
+    let mut j = carrier;
+    while let Some(m) = j {
+        locked.push(m);
+        j = model.parents[m];
+    }
+    let mut fit_options = options.fit;
+    if carrier.is_some() {
+        fit_options.reg_arms = fit_options.reg_arms.max(CARRIED_REG_ARMS);
+    }
     let camera = CameraIntrinsics { fx: 1000.0, fy: 1000.0, cx: 500.0, cy: 500.0, width: 1000, height: 1000 };
     let offset = Vec3::new(0.0, 0.0, FIT_OFFSET_M);
     let mut keys: Vec<(usize, Vec<(f32, Quat)>)> = Vec::new();
@@ -388,8 +420,11 @@ pub fn fix_scene(
             hands: &refine_hands,
         };
         let fit =
-            fit_grasp(&inputs, &options.fit).map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
-        let fixed = BodyPose { translation: pose.translation, ..fit.pose };
+            fit_grasp(&inputs, &fit_options).map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
+        let mut fixed = BodyPose { translation: pose.translation, ..fit.pose };
+        for &m in &locked {
+            fixed.rotations[m] = pose.rotations[m];
+        }
         let fixed_body = model.pose_mesh(&fixed);
         let after: Vec<HandObjectReport> = hands
             .iter()

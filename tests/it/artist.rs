@@ -273,3 +273,84 @@ fn artist_fix_blends_over_neighbours_and_can_write_a_new_animation() {
     validate(&out);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn artist_fix_of_a_prop_carried_by_the_hand_moves_only_the_fingers() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-artist-carried-{}", std::process::id()));
+    let pushed = penetrating_scene(&dir);
+    let a = AnimatedScene::load(&pushed, None).unwrap();
+    let t = FRAME as f32 / 24.0;
+    let node = |name: &str| a.names.iter().position(|n| n == name).unwrap();
+    let (hand, prop) = (node("hand_r"), node("object"));
+    // The prop re-parented below hand_r, keeping its pose at the fixed frame, its keys dropped.
+    let world = a.world(&a.trs_at(t));
+    let (s, r, tr) = (world[hand].inverse() * world[prop]).to_scale_rotation_translation();
+    let mut json = a.json.clone();
+    for n in json["nodes"].as_array_mut().unwrap() {
+        if let Some(children) = n.get_mut("children").and_then(|c| c.as_array_mut()) {
+            children.retain(|c| c.as_u64() != Some(prop as u64));
+        }
+    }
+    let h = &mut json["nodes"][hand];
+    match h.get_mut("children").and_then(|c| c.as_array_mut()) {
+        Some(c) => c.push(prop.into()),
+        None => h["children"] = serde_json::json!([prop]),
+    }
+    json["nodes"][prop]["translation"] = serde_json::json!(tr.to_array());
+    json["nodes"][prop]["rotation"] = serde_json::json!(r.to_array());
+    json["nodes"][prop]["scale"] = serde_json::json!(s.to_array());
+    json["animations"][0]["channels"]
+        .as_array_mut()
+        .unwrap()
+        .retain(|c| c["target"]["node"].as_u64() != Some(prop as u64));
+    let glb = gltf::binary::Glb {
+        header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
+        json: serde_json::to_vec(&json).unwrap().into(),
+        bin: Some(a.bin.clone().unwrap().into()),
+    }
+    .to_vec()
+    .unwrap();
+    let input = dir.join("carried.glb");
+    std::fs::write(&input, glb).unwrap();
+    let before = measured(&input, FRAME);
+    let out = dir.join("carried_fixed.glb");
+    let run = grasphoi(&[
+        "fix".as_ref(),
+        input.as_os_str(),
+        "--frames".as_ref(),
+        "2".as_ref(),
+        "--hand".as_ref(),
+        "right".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let changed: Vec<&str> = report["frames"][0]["changed_joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(!changed.is_empty());
+    let fingers = ["thumb", "index", "middle", "ring", "pinky"];
+    for name in &changed {
+        assert!(name.ends_with("_r") && fingers.iter().any(|f| name.starts_with(f)), "{name} moved");
+    }
+    // The prop did not move with the hand: the carrier chain kept its rotations.
+    let b = AnimatedScene::load(&out, None).unwrap();
+    let wb = b.world(&b.trs_at(t));
+    let w_in = {
+        let s = AnimatedScene::load(&input, None).unwrap();
+        s.world(&s.trs_at(t))[prop]
+    };
+    assert!(wb[prop].abs_diff_eq(w_in, 1e-6));
+    let after = measured(&out, FRAME);
+    eprintln!(
+        "carried: PD max {:.2} → {:.2} mm, CPP {:.1} → {:.1} %",
+        before.pd_max_mm, after.pd_max_mm, before.cpp_percent, after.cpp_percent
+    );
+    assert!(after.pd_max_mm < before.pd_max_mm && after.iv_cm3 < before.iv_cm3, "{before:?} → {after:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
