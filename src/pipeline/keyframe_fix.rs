@@ -493,3 +493,75 @@ pub fn fix_scene(
         },
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_parse_as_one_a_range_or_the_keyframes() {
+        assert_eq!(FrameChoice::parse("42"), Some(FrameChoice::Frames(vec![42])));
+        assert_eq!(FrameChoice::parse("3..5"), Some(FrameChoice::Frames(vec![3, 4, 5])));
+        assert_eq!(FrameChoice::parse("keyframes"), Some(FrameChoice::Keyframes));
+        assert_eq!(FrameChoice::parse("5..3"), None);
+        assert_eq!(FrameChoice::parse("0..9999999"), None);
+        assert_eq!(FrameChoice::parse("x"), None);
+    }
+
+    #[test]
+    fn a_surface_point_is_its_barycentric_mean() {
+        let mesh = TriMesh::new(vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 2]]);
+        let p = Vec3::new(0.2, 0.3, 0.0);
+        let s = surface_point(&mesh, 0, p);
+        assert!((s.weights.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        let back: Vec3 = s.vertices.iter().zip(s.weights).map(|(&v, w)| w * mesh.positions[v as usize]).sum();
+        assert!(back.abs_diff_eq(p, 1e-6), "{back}");
+    }
+
+    #[test]
+    fn pairs_take_inside_and_facing_vertices_near_the_surface() {
+        // A unit cube's face at z = 0.5; vertices inside, hovering facing it, hovering facing
+        // away, and far.
+        let cube = TriMesh::new(
+            vec![
+                Vec3::new(-0.5, -0.5, -0.5),
+                Vec3::new(0.5, -0.5, -0.5),
+                Vec3::new(0.5, 0.5, -0.5),
+                Vec3::new(-0.5, 0.5, -0.5),
+                Vec3::new(-0.5, -0.5, 0.5),
+                Vec3::new(0.5, -0.5, 0.5),
+                Vec3::new(0.5, 0.5, 0.5),
+                Vec3::new(-0.5, 0.5, 0.5),
+            ],
+            vec![
+                [0, 2, 1],
+                [0, 3, 2],
+                [4, 5, 6],
+                [4, 6, 7],
+                [0, 1, 5],
+                [0, 5, 4],
+                [1, 2, 6],
+                [1, 6, 5],
+                [2, 3, 7],
+                [2, 7, 6],
+                [3, 0, 4],
+                [3, 4, 7],
+            ],
+        );
+        let sdf = MeshSdf::new(&cube).unwrap();
+        let positions = [
+            Vec3::new(0.0, 0.0, 0.498),
+            Vec3::new(0.1, 0.0, 0.503),
+            Vec3::new(-0.1, 0.0, 0.503),
+            Vec3::new(0.0, 0.0, 0.6),
+        ];
+        let normals = [Vec3::Z, Vec3::NEG_Z, Vec3::Z, Vec3::NEG_Z];
+        let pairs = surface_pairs(&[0, 1, 2, 3], &positions, &normals, &cube, &sdf, 0.005);
+        let taken: Vec<u32> = pairs.iter().map(|p| p.0).collect();
+        assert_eq!(taken, vec![0, 1]);
+        for (v, s) in &pairs {
+            let on = s.at(&cube.positions).unwrap();
+            assert!((on.z - 0.5).abs() < 1e-5 && (on.x - positions[*v as usize].x).abs() < 1e-5, "{on}");
+        }
+    }
+}
