@@ -164,6 +164,10 @@ pub struct SeatConfig {
     pub trim_range: f64,
     /// The trimmed pass runs only with at least this many pairs kept. Default 3, as `min_pairs`.
     pub trim_min_pairs: u32,
+    /// Our addition: weight `λ_s` of the size anchor `λ_s z̄² (ln N)²` added to every pass
+    /// (`z̄` the pairs' mean object depth), which holds the object near the silhouette stage's
+    /// size (`N = 1`); see `pipeline::seat`. 0 turns it off.
+    pub size_anchor: f64,
 }
 
 /// Stage 10 (paper §3.4, Eq. 7–11, S2.6).
@@ -218,6 +222,25 @@ pub struct RefineConfig {
     pub coarse_w_contact: f64,
     /// Coarse-stage regulariser weight. Default 100 (S2.6).
     pub coarse_w_regularisation: f64,
+    /// Our addition: `λ_lim` of the anatomical joint-limit prior of the finger joints
+    /// (`body::limits`) inside L_reg. 0 turns it off.
+    pub joint_limits: f64,
+    /// Our addition: `λ_s` of the size anchor `λ_s (ln s_o)²` inside L_reg, which makes the
+    /// penetration term's push on `s_o` two-sided. 0 turns it off.
+    pub object_scale_anchor: f64,
+    /// Our addition: close the fingers judged open by error onto the surface
+    /// (`pipeline::contact_gate`).
+    pub close_fingers: bool,
+    /// A finger is closed only when its segment nearest the object is within this distance (mm)
+    /// of the seated surface; farther fingers truly hover.
+    pub closing_max_mm: f64,
+    /// …and at least this confidence-weighted fraction of its four keypoints lies on the
+    /// object's amodal mask S_a (dilated by `closing_mask_px`).
+    pub closing_mask_fraction: f64,
+    pub closing_mask_px: u32,
+    /// τ of the barrier for the joints of a closing finger, degrees (the others keep
+    /// `finger_barrier_deg`).
+    pub closing_barrier_deg: f64,
 }
 
 /// The object's signed-distance grid, built once per placement and shared by `seat` and `refine`
@@ -302,6 +325,7 @@ impl Default for SeatConfig {
             contact_gate_mm: 5.0,
             trim_range: 0.03,
             trim_min_pairs: 3,
+            size_anchor: 0.0,
         }
     }
 }
@@ -332,6 +356,13 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
+            joint_limits: 0.0,
+            object_scale_anchor: 0.0,
+            close_fingers: false,
+            closing_max_mm: 40.0,
+            closing_mask_fraction: 0.5,
+            closing_mask_px: 4,
+            closing_barrier_deg: 30.0,
         }
     }
 }
@@ -367,7 +398,7 @@ pub const MAX_WEIGHT: f64 = 1e9;
 impl PipelineConfig {
     /// Every loss weight, by its `config` path: the terms' weights and λs of the silhouette fit
     /// (Eq. 2–5), the seating (Eq. 6) and the refinement (Eq. 7–11).
-    pub fn weights(&self) -> [(&'static str, f64); 18] {
+    pub fn weights(&self) -> [(&'static str, f64); 21] {
         let (s, r) = (&self.silhouette, &self.refine);
         [
             (".silhouette.barrier_weight", s.barrier_weight),
@@ -375,6 +406,7 @@ impl PipelineConfig {
             (".silhouette.contour_weight_start", s.contour_weight_start),
             (".silhouette.contour_weight_end", s.contour_weight_end),
             (".seat.penetration_weight", self.seat.penetration_weight),
+            (".seat.size_anchor", self.seat.size_anchor),
             (".refine.w_keypoints", r.w_keypoints),
             (".refine.w_penetration", r.w_penetration),
             (".refine.w_penetration_late", r.w_penetration_late),
@@ -388,6 +420,8 @@ impl PipelineConfig {
             (".refine.coarse_w_penetration_late", r.coarse_w_penetration_late),
             (".refine.coarse_w_contact", r.coarse_w_contact),
             (".refine.coarse_w_regularisation", r.coarse_w_regularisation),
+            (".refine.joint_limits", r.joint_limits),
+            (".refine.object_scale_anchor", r.object_scale_anchor),
         ]
     }
 

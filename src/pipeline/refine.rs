@@ -11,7 +11,7 @@
 
 use super::config::RefineConfig;
 use super::{StageError, StageId, Warning};
-use crate::body::{BodyPose, Side};
+use crate::body::{BodyPose, Finger, Side};
 use crate::optim::grasp_fit::{
     ContactTerm, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
     StageOptions, fit_grasp_with_progress,
@@ -46,6 +46,9 @@ pub struct RefinedHand {
     /// Largest rotation of a finger joint and of an arm joint away from the input pose, degrees.
     pub max_finger_rotation_deg: f64,
     pub max_arm_rotation_deg: f64,
+    /// The fingers closed onto the surface as open by error (`pipeline::contact_gate`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub closing_fingers: Vec<Finger>,
 }
 
 /// Result of [`refine_grasp`].
@@ -107,6 +110,9 @@ fn fit_options(c: &RefineConfig) -> GraspFitOptions {
         finger_barrier_deg: c.finger_barrier_deg,
         finger_barrier_power: c.finger_barrier_power,
         finger_barrier_scale: c.finger_barrier_scale,
+        joint_limits: c.joint_limits,
+        object_scale_anchor: c.object_scale_anchor,
+        closing_barrier_deg: c.closing_barrier_deg,
     }
 }
 
@@ -141,7 +147,7 @@ pub fn refine_grasp_with_progress(
         coarse: fit.coarse.map(|c| c.curves),
         fine: fit.fine.curves,
         iterations,
-        hands: fit.hands.iter().map(refined_hand).collect(),
+        hands: fit.hands.iter().zip(hands).map(|(h, input)| refined_hand(h, input)).collect(),
     })
 }
 
@@ -200,7 +206,7 @@ fn fit_warnings(fit: &GraspFit, hands: &[RefineHand], config: &RefineConfig, war
     }
 }
 
-fn refined_hand(hand: &HandFit) -> RefinedHand {
+fn refined_hand(hand: &HandFit, input: &RefineHand) -> RefinedHand {
     let (a, b) = (&hand.start, &hand.end);
     RefinedHand {
         side: hand.side,
@@ -213,6 +219,7 @@ fn refined_hand(hand: &HandFit) -> RefinedHand {
         finger_rms_px: [a.finger_rms_px, b.finger_rms_px],
         max_finger_rotation_deg: hand.max_finger_rotation_deg,
         max_arm_rotation_deg: hand.max_arm_rotation_deg,
+        closing_fingers: input.closing_fingers.clone(),
     }
 }
 

@@ -14,7 +14,7 @@ use glam::{Affine3A, Vec3};
 use super::amodal::{AmodalOutput, amodal_conditioning};
 use super::config::{PipelineConfig, SdfConfig};
 use super::contact::{ContactOutput, associate_contacts};
-use super::contact_gate::contact_hands;
+use super::contact_gate::{ClosingEvidence, contact_hands};
 use super::depth::{DepthGauge, apply_gauge, depth_gauge};
 use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
 use super::hands::{HandsOutput, assemble_hands};
@@ -433,12 +433,15 @@ pub fn run_stages(
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose =
                     run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
+                let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
+                let evidence = ClosingEvidence { amodal, sdf: &sdf, scale: seat.n };
                 let hands = contact_hands(
                     &bundle.manifest.hands,
                     pairs,
                     model,
                     &pose,
                     &seat.seated,
+                    Some(evidence),
                     config,
                     &mut warnings,
                 );

@@ -331,15 +331,26 @@ pub fn seat_object(
         1.0
     });
 
+    // Our size anchor, λ_s z̄² (ln N)²: in the data term's units (m²), a relative size change
+    // costs what the same relative depth change of every pair would.
+    let z_mean = if nearest_surface {
+        palm.iter().map(|p| f64::from(p.z)).sum::<f64>() / palm.len().max(1) as f64
+    } else {
+        pair_depths.iter().map(|&(zo, _)| zo).sum::<f64>() / pair_depths.len() as f64
+    };
+    let anchor_weight = config.size_anchor * z_mean * z_mean;
+    let anchor = |n: f64| if anchor_weight > 0.0 { anchor_weight * n.ln().powi(2) } else { 0.0 };
+    let objective = |n: f64| data(n) + anchor(n);
+
     // First pass.
-    let (n_first, _) = grid_search(config.range_lo * c, config.range_hi * c, levels, &data);
+    let (n_first, _) = grid_search(config.range_lo * c, config.range_hi * c, levels, &objective);
     let (pen_first, _) = penetration(sdf, &hand, n_first);
     let mut n = n_first;
     let second_pass = 1e3 * pen_first > config.penetration_mm;
     if second_pass {
         let w = config.penetration_weight;
         (n, _) = grid_search(config.second_lo * n_first, config.second_hi * n_first, levels, |n| {
-            data(n) + w * penetration(sdf, &hand, n).1
+            objective(n) + w * penetration(sdf, &hand, n).1
         });
     }
     // Our trimmed pass: the pairs that touch at the paper's N decide it again.
@@ -358,8 +369,10 @@ pub fn seat_object(
         let kept = touching(n);
         if kept.len() >= config.trim_min_pairs.max(1) as usize {
             let r = config.trim_range.clamp(0.0, 0.5);
-            let trimmed =
-                |n: f64| kept.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / kept.len() as f64;
+            let trimmed = |n: f64| {
+                kept.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / kept.len() as f64
+                    + anchor(n)
+            };
             (n, _) = grid_search((1.0 - r) * n, (1.0 + r) * n, levels, trimmed);
             trimmed_pairs = kept.len();
         }

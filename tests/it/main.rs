@@ -1,6 +1,7 @@
 //! The one integration-test binary: every integration test is a module here, so wgpu, egui and
 //! gltf are linked once.
 
+mod accuracy;
 mod app;
 mod bundle;
 mod cli;

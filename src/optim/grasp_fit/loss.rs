@@ -81,7 +81,7 @@ impl Problem<'_> {
             let mut up = Upstream { d_vertices: &mut ws.d_vertices, d_s: &mut d_s };
             terms.pen += self.penetration(hand, &ws.posed, &mut ws.pen_cache[h], scale, w.pen, &mut up);
             let cont = self.contact(hand, &ws.posed, scale, squared, w_cont_hand, &mut up);
-            if hand.contact != ContactTerm::None {
+            if hand.contact != ContactTerm::None || !hand.closing.is_empty() {
                 terms.cont += cont / self.contact_hands as f64;
             }
             terms.kp += self.keypoints(hand, &ws.skel, w.kp, &mut ws.d_points);
@@ -92,6 +92,12 @@ impl Problem<'_> {
             if want_grad {
                 self.backpropagate(hand, block, ws);
             }
+        }
+        // The size anchor λ_s (ln s_o)², part of the regulariser.
+        if self.scale_anchor > 0.0 {
+            let l = s.ln();
+            terms.reg += self.scale_anchor * l * l;
+            d_s += w.reg * self.scale_anchor * 2.0 * l / s;
         }
         terms.total = w.total(&terms);
         if want_grad {
@@ -194,6 +200,32 @@ impl Problem<'_> {
             }
             ContactTerm::None => {}
         }
+        // Closing: each closing finger's candidate nearest the surface is drawn onto it,
+        // `[min_v S(v)]₊²` (coarse stage: `[·]₊`), averaged over the closing fingers.
+        if !hand.closing.is_empty() {
+            let inv_f = 1.0 / hand.closing.len() as f32;
+            for candidates in &hand.closing {
+                let mut best: Option<(u32, crate::geometry::ScaledSdf)> = None;
+                for &li in candidates {
+                    let sd = self.sdf.scaled_value_and_gradient(posed[li as usize], sf);
+                    if best.is_none_or(|(_, b)| sd.value < b.value) {
+                        best = Some((li, sd));
+                    }
+                }
+                let Some((li, sd)) = best else { continue };
+                if sd.value > 0.0 {
+                    let g = if squared {
+                        cont += f64::from(sd.value * sd.value * inv_f);
+                        2.0 * sd.value * inv_f
+                    } else {
+                        cont += f64::from(sd.value * inv_f);
+                        inv_f
+                    };
+                    up.d_vertices[li as usize] += (wc * g) * sd.grad_p;
+                    *up.d_s += w_hand * scale.base * f64::from(g * sd.d_ds);
+                }
+            }
+        }
         cont
     }
 
@@ -257,15 +289,25 @@ impl Problem<'_> {
             let mut value = d * d;
             // ∂value/∂φ direction: 2φ for d², α B'(d) φ/d for the barrier.
             let mut coef = 2.0;
-            if finger && self.barrier_alpha != 0.0 && d > self.barrier_tau {
-                let x = (d - self.barrier_tau) / self.barrier_tau;
+            let tau = hand.barrier_tau[k];
+            if finger && self.barrier_alpha != 0.0 && d > tau {
+                let x = (d - tau) / tau;
                 value += self.barrier_alpha * x.powf(self.barrier_power);
-                let db = self.barrier_power / self.barrier_tau * x.powf(self.barrier_power - 1.0);
+                let db = self.barrier_power / tau * x.powf(self.barrier_power - 1.0);
                 coef += self.barrier_alpha * db / d;
             }
             reg += scale * value;
+            // The anatomical joint-limit prior of the finger joints (`body::limits`).
+            let (lim, lim_grad) = if finger && self.joint_limits > 0.0 {
+                let (v, g) = hand.limits.joints[k - ARM_JOINTS].prior(theta);
+                (self.joint_limits * v, self.joint_limits * g)
+            } else {
+                (0.0, glam::DVec3::ZERO)
+            };
+            reg += lim;
             if let Some(d) = d_rotations.as_deref_mut() {
-                let g = so3::left_jacobian_f64(theta).transpose() * (r0 * (coef * phi)) * (w_reg * scale);
+                let g = so3::left_jacobian_f64(theta).transpose() * (r0 * (coef * phi)) * (w_reg * scale)
+                    + lim_grad * w_reg;
                 d[3 * k..3 * k + 3].copy_from_slice(&g.to_array());
             }
         }

@@ -80,7 +80,7 @@ use glam::Vec2;
 
 use self::problem::{Problem, Workspace};
 use self::schedule::Schedule;
-use crate::body::{BodyModel, BodyPose, Side};
+use crate::body::{BodyModel, BodyPose, Finger, Side};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::{SdfGrid, SurfacePoint, TriMesh};
 
@@ -97,6 +97,9 @@ pub struct RefineHand {
     pub nearest_surface: bool,
     /// Body-model vertex indices of the palm (used when `nearest_surface`).
     pub palm_vertices: Vec<u32>,
+    /// Fingers judged open by error (they should touch the object but do not): each is closed
+    /// onto the surface by the contact term's closing part (see the module docs).
+    pub closing_fingers: Vec<Finger>,
 }
 
 /// The four terms of the objective (unweighted) and a weighted total.
@@ -175,6 +178,12 @@ pub struct GraspFitOptions {
     pub finger_barrier_deg: f64,
     pub finger_barrier_power: f64,
     pub finger_barrier_scale: f64,
+    /// `λ_lim` of the anatomical joint-limit prior in the regulariser (0: off).
+    pub joint_limits: f64,
+    /// `λ_s` of the object-size anchor `λ_s (ln s_o)²` in the regulariser (0: off).
+    pub object_scale_anchor: f64,
+    /// The barrier's threshold `τ` (degrees) for the joints of a closing finger.
+    pub closing_barrier_deg: f64,
 }
 
 impl Default for GraspFitOptions {
@@ -201,6 +210,9 @@ impl Default for GraspFitOptions {
             finger_barrier_deg: 3.0,
             finger_barrier_power: 4.0,
             finger_barrier_scale: 20.0,
+            joint_limits: 0.0,
+            object_scale_anchor: 0.0,
+            closing_barrier_deg: 30.0,
         }
     }
 }

@@ -9,7 +9,9 @@ use glam::{DQuat, DVec3, Vec2, Vec3};
 
 use super::{ContactTerm, FitStage, GraspFitError, GraspFitInputs, GraspFitOptions, RefineHand};
 use crate::body::layout::FINGER_JOINT_KEYPOINTS;
-use crate::body::{BodyModel, BodyPose, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch};
+use crate::body::{
+    BodyModel, BodyPose, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch,
+};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::SdfGrid;
 
@@ -78,6 +80,12 @@ pub(super) struct HandProblem {
     pub(super) point_weights: [f32; POINTS_PER_HAND],
     /// `R⁰` of each joint (the stage's start).
     pub(super) reference: [DQuat; JOINTS_PER_HAND],
+    /// The anatomical limits of the 15 finger joints.
+    pub(super) limits: HandLimits,
+    /// Per closing finger: positions in `vertices` of its middle and distal segments.
+    pub(super) closing: Vec<Vec<u32>>,
+    /// Per joint (shoulder, elbow, wrist, fingers): the barrier threshold `τ`, radians.
+    pub(super) barrier_tau: [f64; JOINTS_PER_HAND],
 }
 
 /// Everything the loss needs, fixed over a run.
@@ -97,9 +105,10 @@ pub(super) struct Problem<'a> {
     pub(super) scale: ScaleParam,
     pub(super) reg_arms: f64,
     pub(super) reg_fingers: f64,
-    pub(super) barrier_tau: f64,
     pub(super) barrier_power: f64,
     pub(super) barrier_alpha: f64,
+    pub(super) joint_limits: f64,
+    pub(super) scale_anchor: f64,
     pub(super) contact_hands: usize,
 }
 
@@ -156,9 +165,11 @@ fn check_options(options: &GraspFitOptions, pose: &BodyPose) -> Result<(), Grasp
     if !(eps.is_finite() && eps >= 0.0) {
         return Err(GraspFitError::BadPenetrationMargin(eps));
     }
-    let tau = options.finger_barrier_deg.to_radians();
-    if !(tau.is_finite() && tau > 0.0) {
-        return Err(GraspFitError::BadFingerBarrier(options.finger_barrier_deg));
+    for deg in [options.finger_barrier_deg, options.closing_barrier_deg] {
+        let tau = deg.to_radians();
+        if !(tau.is_finite() && tau > 0.0) {
+            return Err(GraspFitError::BadFingerBarrier(deg));
+        }
     }
     if pose.rotations.iter().any(|r| !r.is_finite()) || !pose.translation.is_finite() {
         return Err(GraspFitError::PoseNotFinite);
@@ -237,6 +248,25 @@ impl<'a> Problem<'a> {
             vertices.dedup();
             let local = |v: u32| vertices.binary_search(&v).expect("vertex listed") as u32;
             let region: Vec<u32> = region_ids.iter().map(|&v| local(v)).collect();
+            // A closing finger's candidates: the region vertices weighted most on its level-2 or
+            // level-3 joint.
+            let closing: Vec<Vec<u32>> = hand
+                .closing_fingers
+                .iter()
+                .map(|&finger| {
+                    let segs = [model.hand_joint(side, finger, 2), model.hand_joint(side, finger, 3)];
+                    region_ids
+                        .iter()
+                        .filter(|&&v| {
+                            let inf = &model.weights[v as usize];
+                            let top = inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)).map(|(j, _)| j);
+                            top.is_some_and(|j| segs.contains(&j))
+                        })
+                        .map(|&v| local(v))
+                        .collect::<Vec<u32>>()
+                })
+                .filter(|c| !c.is_empty())
+                .collect();
             let pairs: Vec<(u32, Vec3)> = if contact == ContactTerm::Pairs {
                 hand.pairs
                     .iter()
@@ -287,10 +317,22 @@ impl<'a> Problem<'a> {
                 targets,
                 point_weights,
                 reference: [DQuat::IDENTITY; JOINTS_PER_HAND],
+                limits: HandLimits::new(model, side),
+                closing,
+                barrier_tau: std::array::from_fn(|k| {
+                    let closing_joint = k >= ARM_JOINTS
+                        && hand.closing_fingers.iter().any(|f| f.mano_index() == (k - ARM_JOINTS) / 3);
+                    if closing_joint {
+                        options.closing_barrier_deg.to_radians()
+                    } else {
+                        options.finger_barrier_deg.to_radians()
+                    }
+                }),
             });
         }
         let dirty = dirty_flags.iter().enumerate().filter(|(_, d)| **d).map(|(j, _)| j).collect();
-        let contact_hands = out.iter().filter(|h| h.contact != ContactTerm::None).count();
+        let contact_hands =
+            out.iter().filter(|h| h.contact != ContactTerm::None || !h.closing.is_empty()).count();
         let (lo, hi) = options.object_scale;
         Ok(Self {
             model,
@@ -304,9 +346,10 @@ impl<'a> Problem<'a> {
             scale: ScaleParam { lo, hi },
             reg_arms: options.reg_arms,
             reg_fingers: options.reg_fingers,
-            barrier_tau: options.finger_barrier_deg.to_radians(),
             barrier_power: options.finger_barrier_power,
             barrier_alpha: options.finger_barrier_scale,
+            joint_limits: options.joint_limits,
+            scale_anchor: options.object_scale_anchor,
             contact_hands,
         })
     }

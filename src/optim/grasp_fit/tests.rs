@@ -79,6 +79,7 @@ fn build(choice: HandsChoice) -> Fixture {
             pairs: true_pairs(&model, &scene.body_pose, h.side, &scene.object_camera),
             nearest_surface: false,
             palm_vertices: Vec::new(),
+            closing_fingers: Vec::new(),
         })
         .collect();
     Fixture { model, scene, sdf, hands }
@@ -253,7 +254,7 @@ fn loss_gradient_matches_finite_differences() {
                 hand.reference[k].conjugate() * DQuat::from_scaled_axis(joint_param_f64(&params, 0, k)),
             )
             .length()
-                > problem.barrier_tau
+                > hand.barrier_tau[k]
         })
         .count();
     assert!(beyond >= 10, "only {beyond} finger joints past the barrier");
