@@ -173,7 +173,19 @@ fn gate_pairs(
                 && o.at(&seated.positions)
                     .is_some_and(|o| (model.posed_vertex(&skel, v as usize) - o).length() <= gate)
         });
-        if h.pairs.len() < config.pairs.min_pairs as usize {
+        if h.pairs.len() < config.pairs.min_pairs as usize && config.refine.close_fingers {
+            warnings.push(Warning {
+                stage: StageId::Refine,
+                message: format!(
+                    "{} hand: {} of {before} pairs lie within {} mm after seating: the palm is closed onto the surface instead",
+                    h.side.name(),
+                    h.pairs.len(),
+                    config.seat.contact_gate_mm
+                ),
+            });
+            h.pairs.clear();
+            h.closing_palm = true;
+        } else if h.pairs.len() < config.pairs.min_pairs as usize {
             warnings.push(Warning {
                 stage: StageId::Refine,
                 message: format!(
@@ -215,5 +227,6 @@ fn refine_hand(entry: &HandEntry, pairs: &HandPairs) -> RefineHand {
         nearest_surface: pairs.nearest_surface,
         palm_vertices: pairs.palm_vertices.clone(),
         closing_fingers: Vec::new(),
+        closing_palm: false,
     }
 }

@@ -49,6 +49,9 @@ pub struct RefinedHand {
     /// The fingers closed onto the surface as open by error (`pipeline::contact_gate`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub closing_fingers: Vec<Finger>,
+    /// True when the palm was closed onto the surface (no pair touched after seating).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub closing_palm: bool,
 }
 
 /// Result of [`refine_grasp`].
@@ -155,7 +158,7 @@ pub fn refine_grasp_with_progress(
 /// a stage stopped early, deep penetration left per hand, `s_o` at a bound.
 fn fit_warnings(fit: &GraspFit, hands: &[RefineHand], config: &RefineConfig, warnings: &mut Vec<Warning>) {
     for (hand, input) in fit.hands.iter().zip(hands) {
-        if hand.contact == ContactTerm::None {
+        if hand.contact == ContactTerm::None && !input.closing_palm && input.closing_fingers.is_empty() {
             warn(
                 warnings,
                 format!(
@@ -220,6 +223,7 @@ fn refined_hand(hand: &HandFit, input: &RefineHand) -> RefinedHand {
         max_finger_rotation_deg: hand.max_finger_rotation_deg,
         max_arm_rotation_deg: hand.max_arm_rotation_deg,
         closing_fingers: input.closing_fingers.clone(),
+        closing_palm: input.closing_palm,
     }
 }
 

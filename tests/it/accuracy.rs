@@ -153,7 +153,7 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
             format!(
                 "{}{} {}",
                 h.pairs,
-                if h.nearest_surface { "ns" } else { "" },
+                if h.nearest_surface { "ns" } else if h.closing_palm { "p" } else { "" },
                 h.closing_fingers.iter().map(|f| &f.name()[..1]).collect::<String>()
             )
         }),

@@ -100,6 +100,9 @@ pub struct RefineHand {
     /// Fingers judged open by error (they should touch the object but do not): each is closed
     /// onto the surface by the contact term's closing part (see the module docs).
     pub closing_fingers: Vec<Finger>,
+    /// Close the palm onto the surface the same way: its vertex nearest the surface (of
+    /// `palm_vertices`) is drawn onto it. Set when the hand has no pair that touches after seating.
+    pub closing_palm: bool,
 }
 
 /// The four terms of the objective (unweighted) and a weighted total.

@@ -229,7 +229,7 @@ impl<'a> Problem<'a> {
 
             let contact = if !hand.pairs.is_empty() && !hand.nearest_surface {
                 ContactTerm::Pairs
-            } else if !hand.palm_vertices.is_empty() {
+            } else if !hand.palm_vertices.is_empty() && !hand.closing_palm {
                 ContactTerm::Surface
             } else if !hand.pairs.is_empty() {
                 ContactTerm::Pairs
@@ -241,7 +241,7 @@ impl<'a> Problem<'a> {
             if contact == ContactTerm::Pairs {
                 vertices.extend(hand.pairs.iter().map(|p| p.0));
             }
-            if contact == ContactTerm::Surface {
+            if contact == ContactTerm::Surface || hand.closing_palm {
                 vertices.extend_from_slice(&hand.palm_vertices);
             }
             vertices.sort_unstable();
@@ -250,7 +250,7 @@ impl<'a> Problem<'a> {
             let region: Vec<u32> = region_ids.iter().map(|&v| local(v)).collect();
             // A closing finger's candidates: the region vertices weighted most on its level-2 or
             // level-3 joint.
-            let closing: Vec<Vec<u32>> = hand
+            let mut closing: Vec<Vec<u32>> = hand
                 .closing_fingers
                 .iter()
                 .map(|&finger| {
@@ -267,6 +267,12 @@ impl<'a> Problem<'a> {
                 })
                 .filter(|c| !c.is_empty())
                 .collect();
+            if hand.closing_palm && !hand.palm_vertices.is_empty() {
+                let mut palm: Vec<u32> = hand.palm_vertices.iter().map(|&v| local(v)).collect();
+                palm.sort_unstable();
+                palm.dedup();
+                closing.push(palm);
+            }
             let pairs: Vec<(u32, Vec3)> = if contact == ContactTerm::Pairs {
                 hand.pairs
                     .iter()

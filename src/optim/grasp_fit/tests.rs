@@ -80,6 +80,7 @@ fn build(choice: HandsChoice) -> Fixture {
             nearest_surface: false,
             palm_vertices: Vec::new(),
             closing_fingers: Vec::new(),
+            closing_palm: false,
         })
         .collect();
     Fixture { model, scene, sdf, hands }
@@ -353,6 +354,48 @@ fn nearest_surface_gradient_matches_finite_differences() {
     for squared in [true, false] {
         check_gradient(&problem, &params, LossWeights { cont: 1.0, ..zero }, squared, &mut ws, "surface");
     }
+}
+
+/// The closing part of the contact term, the joint-limit prior and the size anchor: analytic
+/// gradients against central differences, each active.
+#[test]
+fn closing_limits_and_size_anchor_gradients_match_finite_differences() {
+    let f = right();
+    let pose0 = opened(&f.model, &f.scene.body_pose, Side::Right, 20.0);
+    let mut hands = f.hands.clone();
+    hands[0].closing_fingers = crate::body::Finger::MANO_ORDER.to_vec();
+    let options = GraspFitOptions { joint_limits: 10.0, object_scale_anchor: 1000.0, ..Default::default() };
+    let mut problem =
+        Problem::new(&inputs(f, &pose0, &f.scene.object_camera, &f.sdf, &hands), &options).unwrap();
+    assert_eq!(problem.hands[0].closing.len(), 5);
+    let mut ws = Workspace::new(&f.model, &pose0, &problem);
+    let mut params = problem.params_from_pose(&pose0);
+    problem.set_reference(&params, &mut ws);
+    // Twist every joint past its limits a little, and s_o ≠ 1.
+    for k in 0..JOINTS_PER_HAND {
+        for c in 0..3 {
+            params[3 * k + c] += 0.25 * ((3 * k + c) as f64 * 1.7).sin();
+        }
+    }
+    params[problem.scale_index()] = -0.3;
+    let zero = LossWeights { kp: 0.0, cont: 0.0, pen: 0.0, reg: 0.0 };
+    let t = problem.evaluate(&params, LossWeights { cont: 1.0, ..zero }, true, &mut ws, false);
+    assert!(t.cont > 1e-7, "no finger off the surface: {t:?}");
+    for squared in [true, false] {
+        check_gradient(&problem, &params, LossWeights { cont: 1.0, ..zero }, squared, &mut ws, "closing");
+    }
+    // The regulariser with the limits and the anchor: every finger joint's block, and s_o.
+    let w = LossWeights { reg: 1.0, ..zero };
+    let with = problem.evaluate(&params, w, true, &mut ws, true).reg;
+    let a = ws.grad.clone();
+    for i in (9..PARAMS_PER_HAND).chain([problem.scale_index()]) {
+        let n = fd(&problem, &params, w, true, &mut ws, i, 1e-4);
+        assert!((a[i] - n).abs() <= 2e-3 * n.abs().max(1e-2), "reg param {i}: {} vs {n}", a[i]);
+    }
+    problem.joint_limits = 0.0;
+    problem.scale_anchor = 0.0;
+    let without = problem.evaluate(&params, w, true, &mut ws, false).reg;
+    assert!(with > without + 1e-3, "the limits and the anchor add to L_reg: {with} vs {without}");
 }
 
 #[test]
