@@ -31,6 +31,21 @@
 //!    lemon, ball, milk, gelatin box, mug) the paper's passes seat 0.12–0.27 % short (2–5 mm at
 //!    2 m), the trimmed pass 0.0–0.24 % short (the mug, whose handle's pairs pull it 2.4 % short,
 //!    stays there). The same distance gates the refinement's contact term (`pipeline::contact_gate`).
+//! 5. **Our addition, the size anchor.** Every pass (first, second, trimmed) minimises
+//!    `E(N) + λ_s z̄² (ln N)²` ([`SeatConfig::size_anchor`], `z̄` the mean object depth of the
+//!    pairs, or of the palm vertices), so that a relative change of size costs what the same
+//!    relative depth change of every pair would, times `λ_s`. Why: the silhouette stage already
+//!    gives the object its metric size (the depth map gauged to the body, Eq. S3–S4) within about
+//!    1 %, and seating only has contact as evidence, which is one-sided. The fingers of an
+//!    estimated hand are open (WiLoR's, or the noise presets' half-open blend and twist), so the
+//!    pairs of the fingers wrapped over the object's near side hover in front of it; Eq. 6 then
+//!    pulls the object toward the camera (smaller, `N < 1`), and the penetration pass can only
+//!    push it further from the fingers (smaller or nearer again). Measured on the tuning scenes of
+//!    `tests/it/accuracy.rs` (`paper` preset, 8 objects × 2 seeds): without the anchor, seating
+//!    changes the silhouette stage's size by a median −3.5 % (to −10 %) and the object's centre
+//!    relative to the wrist is 55 mm off the truth; with `λ_s = 4`, by −0.8 % and 14 mm. The
+//!    contact the anchor no longer forces is made by the refinement moving the hand
+//!    (`pipeline::contact_gate`: fingers and palm closed onto the surface).
 //!
 //! **Nearest surface** (no hand has enough pairs): the palm vertices `p_k` of the fallback hands
 //! stand in for the pairs, with the data term `mean_k S_N(p_k)²`, the squared distance from each

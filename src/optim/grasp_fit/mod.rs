@@ -29,6 +29,25 @@
 //!   p 4, α 20). `d` is taken from the quaternion of `R⁰ᵀR` with `atan2` ([`so3::log_f64`]), so
 //!   `d²` is smooth at 0; its gradient is `∇_θ d² = 2 J_l(θ)ᵀ R⁰ φ`, `φ = log(R⁰ᵀR)`.
 //!
+//! # Additions to the paper (issue 15)
+//! Each is off when its weight is 0 (or its list empty); the pipeline's defaults turn them on
+//! (`pipeline::config::RefineConfig`), measured in `tests/it/accuracy.rs`.
+//! - **Joint limits** in L_reg: `λ_lim Σ_fingers P(θ_k)`, the anatomical range-of-motion prior of
+//!   [`crate::body::limits`] (zero inside the published ranges, quadratic outside), gradient
+//!   `λ_lim ∇_θ P`. It is the only term that sees the axial twist of a hinge joint (PIP, DIP, IP),
+//!   which neither the keypoints (a twist barely moves a joint centre) nor contact constrain.
+//! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
+//!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
+//!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.
+//! - **Closing** in the contact term: for each of [`RefineHand::closing_fingers`] (and the palm
+//!   with [`RefineHand::closing_palm`]), the candidate vertex nearest the surface `v*` (a finger's
+//!   middle and distal segments; the palm vertices) is drawn onto it: `ℓ_g += (1/|F|) Σ_f
+//!   [S_{s_o}(v*_f)]₊²` (coarse: `[·]₊`), `|F|` the closing groups. Only the nearest vertex: a
+//!   finger must touch, not lie flat on the surface. The joints of a closing finger get the
+//!   barrier threshold [`GraspFitOptions::closing_barrier_deg`] instead of `τ`, since an open
+//!   finger must turn by tens of degrees to close. (`v*` is re-chosen every evaluation; the
+//!   term is continuous, its gradient is that of the current `v*`.)
+//!
 //! # The schedule
 //! Adam. With one contacting hand: the fine stage only, 500 iterations at lr 3e-3 over both arm
 //! chains' and hands' rotations and `s_o`, weights (kp, pen, reg, cont) = (0.01, 3e3 → 1.5e4 from
