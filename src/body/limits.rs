@@ -38,14 +38,16 @@
 //! | --- | --- | --- | --- |
 //! | finger MCP (level 1) | −30 … 100 | −25 … 25 | −10 … 10 |
 //! | finger PIP (level 2) | −5 … 110 | −5 … 5 | −5 … 5 |
-//! | finger DIP (level 3) | −10 … 90 | −5 … 5 | −5 … 5 |
+//! | finger DIP (level 3) | −10 … 100 | −5 … 5 | −5 … 5 |
 //! | thumb CMC (level 1) | −25 … 60 | −40 … 70 | −30 … 30 |
 //! | thumb MCP (level 2) | −10 … 60 | −10 … 10 | −10 … 10 |
-//! | thumb IP (level 3) | −20 … 90 | −5 … 5 | −5 … 5 |
+//! | thumb IP (level 3) | −20 … 100 | −5 … 5 | −5 … 5 |
 //!
 //! Each upper flexion bound is the larger of the two tables' values (the functional maxima are
-//! active motion; passive flexion goes further) rounded up, so that no real grasp is outside;
-//! the synthetic grasps of `synth::grasp` flex each joint by at most 100° about `e_f` exactly.
+//! active motion; passive flexion goes further) rounded up, so that no real grasp is outside.
+//! The distal joints' bounds (DIP, thumb IP: 90° and 80° in the tables) are raised to 100°, the
+//! most `synth::grasp` flexes any joint (about `e_f` exactly), so that no true synthetic grasp is
+//! pulled by the prior (a test checks five of them).
 //! The thumb CMC is a saddle joint whose axes are not those of the fingers; its box is wide, in
 //! the spirit of the tables' combined flexion–abduction arc, and only keeps it from twisting or
 //! bending backward grossly. "No twist" at the hinges is a ±5° band rather than zero, so a pose
@@ -87,10 +89,10 @@ impl JointRange {
         match (finger, level) {
             (Finger::Thumb, 1) => Self::deg((-25.0, 60.0), (-40.0, 70.0), (-30.0, 30.0)),
             (Finger::Thumb, 2) => Self::deg((-10.0, 60.0), (-10.0, 10.0), (-10.0, 10.0)),
-            (Finger::Thumb, _) => Self::deg((-20.0, 90.0), (-5.0, 5.0), (-5.0, 5.0)),
+            (Finger::Thumb, _) => Self::deg((-20.0, 100.0), (-5.0, 5.0), (-5.0, 5.0)),
             (_, 1) => Self::deg((-30.0, 100.0), (-25.0, 25.0), (-10.0, 10.0)),
             (_, 2) => Self::deg((-5.0, 110.0), (-5.0, 5.0), (-5.0, 5.0)),
-            (_, _) => Self::deg((-10.0, 90.0), (-5.0, 5.0), (-5.0, 5.0)),
+            (_, _) => Self::deg((-10.0, 100.0), (-5.0, 5.0), (-5.0, 5.0)),
         }
     }
 }
@@ -323,6 +325,34 @@ mod tests {
                     let c = l.angles(l.clamp(theta.as_vec3()).as_dvec3());
                     assert!((c[k] - end).abs() < 1e-5, "{:?} axis {k}: {} vs {end}", l.joint, c[k]);
                 }
+            }
+        }
+    }
+
+    /// The synthetic true grasps (`synth::grasp`, fingers closed about `e_f`) are inside the
+    /// ranges: the prior never pulls a true grasp.
+    #[test]
+    fn true_synthetic_grasps_are_inside_the_limits() {
+        use crate::synth::noise::NoisePreset;
+        use crate::synth::scene::{HandsChoice, SynthOptions, generate};
+        let model = model();
+        for (object, seed) in [("can", 1), ("mug", 3), ("ball", 5), ("milk", 6), ("gelatin_box", 2)] {
+            let options = SynthOptions {
+                object: object.into(),
+                seed,
+                hands: HandsChoice::Right,
+                noise: NoisePreset::None,
+                pose_init: true,
+                amodal: true,
+            };
+            let s = generate(&model, &options).unwrap();
+            let limits = HandLimits::new(&model, Side::Right);
+            for l in &limits.joints {
+                let theta = s.body_pose.rotations[l.model_joint].as_dvec3();
+                let a = l.angles(theta);
+                let (v, _) = l.prior(theta);
+                eprintln!("{object} {:?} {}: angles {:.1?} deg, prior {v:.2e}", l.joint.finger, l.joint.level, a * 57.2958);
+                assert!(v < 1e-4, "{object}: {:?} level {} at {a} (prior {v})", l.joint.finger, l.joint.level);
             }
         }
     }

@@ -166,7 +166,8 @@ pub struct SeatConfig {
     pub trim_min_pairs: u32,
     /// Our addition: weight `λ_s` of the size anchor `λ_s z̄² (ln N)²` added to every pass
     /// (`z̄` the pairs' mean object depth), which holds the object near the silhouette stage's
-    /// size (`N = 1`); see `pipeline::seat`. 0 turns it off.
+    /// size (`N = 1`); see `pipeline::seat`. Default 4 (the seat then moves N a fifth of the way
+    /// the pairs alone would). 0 turns it off (the paper's seating).
     pub size_anchor: f64,
 }
 
@@ -178,7 +179,10 @@ pub struct RefineConfig {
     pub iterations: u32,
     /// Learning rate of the fine stage. Default 3e-3 (S2.6).
     pub lr: f64,
-    /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.01 (S2.6).
+    /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.1; the paper's is 0.01
+    /// (S2.6). With the fingers free to close (`close_fingers`), the keypoints are what keeps
+    /// their abduction and twist where the image has them (tuning set of `tests/it/accuracy.rs`:
+    /// median hand PA-MPJPE after refinement 11.8 mm at 0.01, 10.9 at 0.1).
     pub w_keypoints: f64,
     /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e3 (S2.6).
     pub w_penetration: f64,
@@ -197,11 +201,15 @@ pub struct RefineConfig {
     pub object_scale_lo: f64,
     /// Upper bound of s_o. Default 1.05 (S2.6).
     pub object_scale_hi: f64,
-    /// λ of the arms' geodesic regulariser group. Default 0.5 (S2.6).
+    /// λ of the arms' geodesic regulariser group. Default 20; the paper's is 0.5 (S2.6). The
+    /// hand-assembly stage places the wrist within about 1 cm; at 0.5 the closing terms drag it
+    /// 1–3 cm (median wrist error 8.6 → 18.8 mm on the tuning set), at 20 hardly (8.6 → 9.2).
     pub reg_arms: f64,
     /// λ of the fingers' geodesic regulariser group. Default 0.3 (S2.6).
     pub reg_fingers: f64,
-    /// τ, where the fingers' angular barrier begins, degrees. Default 3 (S2.6).
+    /// τ, where the fingers' angular barrier begins, degrees. Default 10; the paper's is 3 (S2.6),
+    /// which holds every finger within a few degrees of the estimate and so keeps its error
+    /// (the `paper` preset opens and twists fingers by 15° and more).
     pub finger_barrier_deg: f64,
     /// p, the barrier's power. Default 4 (S2.6).
     pub finger_barrier_power: f64,
@@ -223,13 +231,14 @@ pub struct RefineConfig {
     /// Coarse-stage regulariser weight. Default 100 (S2.6).
     pub coarse_w_regularisation: f64,
     /// Our addition: `λ_lim` of the anatomical joint-limit prior of the finger joints
-    /// (`body::limits`) inside L_reg. 0 turns it off.
+    /// (`body::limits`) inside L_reg. Default 10. 0 turns it off.
     pub joint_limits: f64,
     /// Our addition: `λ_s` of the size anchor `λ_s (ln s_o)²` inside L_reg, which makes the
-    /// penetration term's push on `s_o` two-sided. 0 turns it off.
+    /// penetration term's push on `s_o` two-sided. Default 1000 (a 1 % change of size costs
+    /// `w_reg · 0.1`). 0 turns it off.
     pub object_scale_anchor: f64,
-    /// Our addition: close the fingers judged open by error onto the surface
-    /// (`pipeline::contact_gate`).
+    /// Our addition: close the fingers judged open by error onto the surface, and the palm of a
+    /// hand with no pair touching after seating (`pipeline::contact_gate`). Default on.
     pub close_fingers: bool,
     /// A finger is closed only when its segment nearest the object is within this distance (mm)
     /// of the seated surface; farther fingers truly hover.
@@ -325,7 +334,7 @@ impl Default for SeatConfig {
             contact_gate_mm: 5.0,
             trim_range: 0.03,
             trim_min_pairs: 3,
-            size_anchor: 0.0,
+            size_anchor: 4.0,
         }
     }
 }
@@ -335,7 +344,7 @@ impl Default for RefineConfig {
         Self {
             iterations: 500,
             lr: 3e-3,
-            w_keypoints: 0.01,
+            w_keypoints: 0.1,
             w_penetration: 3e3,
             w_penetration_late: 1.5e4,
             penetration_switch: 200,
@@ -344,9 +353,9 @@ impl Default for RefineConfig {
             penetration_epsilon_mm: 2.0,
             object_scale_lo: 0.95,
             object_scale_hi: 1.05,
-            reg_arms: 0.5,
+            reg_arms: 20.0,
             reg_fingers: 0.3,
-            finger_barrier_deg: 3.0,
+            finger_barrier_deg: 10.0,
             finger_barrier_power: 4.0,
             finger_barrier_scale: 20.0,
             coarse_iterations: 500,
@@ -356,13 +365,13 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
-            joint_limits: 0.0,
-            object_scale_anchor: 0.0,
-            close_fingers: false,
+            joint_limits: 10.0,
+            object_scale_anchor: 1000.0,
+            close_fingers: true,
             closing_max_mm: 40.0,
             closing_mask_fraction: 0.5,
             closing_mask_px: 4,
-            closing_barrier_deg: 30.0,
+            closing_barrier_deg: 45.0,
         }
     }
 }

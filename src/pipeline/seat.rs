@@ -450,6 +450,12 @@ mod tests {
         seat_object(&inputs, None, config, warnings)
     }
 
+    /// The paper's seating with our trimmed pass, without the size anchor: what recovers a
+    /// wrongly scaled object from contact alone.
+    fn paper() -> SeatConfig {
+        SeatConfig { size_anchor: 0.0, ..SeatConfig::default() }
+    }
+
     fn scaled(mesh: &TriMesh, f: f32) -> TriMesh {
         TriMesh { positions: mesh.positions.iter().map(|&p| f * p).collect(), ..mesh.clone() }
     }
@@ -477,7 +483,7 @@ mod tests {
     fn seating_recovers_the_true_depth_within_two_percent() {
         let fx = fixture();
         let s = &fx.scene;
-        let config = SeatConfig::default();
+        let config = paper();
         for f in [0.8_f32, 1.25] {
             let object = scaled(&s.object_camera, f);
             let mut warnings = Vec::new();
@@ -520,6 +526,51 @@ mod tests {
         }
     }
 
+    /// With the size anchor each pass minimises `E(N) + λ_s z̄² (ln N)²`: the answer is that
+    /// objective's minimiser (checked against a dense scan), between the paper's N and 1, and
+    /// nearer 1 the larger `λ_s`.
+    #[test]
+    fn the_size_anchor_holds_the_silhouette_size_by_its_weight() {
+        let fx = fixture();
+        let s = &fx.scene;
+        let f = 1.25_f32;
+        let object = scaled(&s.object_camera, f);
+        let mut warnings = Vec::new();
+        let pairs = pairs_of(fx, &object, &s.object_mask, &mut warnings);
+        let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
+        let free = seat_searched(fx, &object, &sdf, &pairs, &paper(), &mut warnings).unwrap();
+        assert!((free.n * f64::from(f) - 1.0).abs() < 0.02, "{}", free.n);
+        let skel = fx.model.forward(&s.body_pose);
+        let depths: Vec<(f64, f64)> = pairs.hands[0]
+            .pairs
+            .iter()
+            .map(|&(h, o)| {
+                (
+                    f64::from(o.at(&object.positions).unwrap().z),
+                    f64::from(fx.model.posed_vertex(&skel, h as usize).z),
+                )
+            })
+            .collect();
+        let z_mean = depths.iter().map(|d| d.0).sum::<f64>() / depths.len() as f64;
+        let mut last = free.n;
+        for lambda in [1.0, 4.0, 16.0] {
+            let config = SeatConfig { size_anchor: lambda, trim_range: 0.0, ..paper() };
+            let out = seat_searched(fx, &object, &sdf, &pairs, &config, &mut warnings).unwrap();
+            // The first pass's objective, scanned densely in log N.
+            let objective = |n: f64| {
+                depths.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / depths.len() as f64
+                    + lambda * z_mean * z_mean * n.ln().powi(2)
+            };
+            let best = (0..=20_000)
+                .map(|i| (0.5f64.ln() + i as f64 * (2.0f64.ln() - 0.5f64.ln()) / 20_000.0).exp())
+                .min_by(|a, b| objective(*a).total_cmp(&objective(*b)))
+                .unwrap();
+            assert!((out.n_first / best - 1.0).abs() < 1e-3, "λ {lambda}: {} vs {best}", out.n_first);
+            assert!(out.n > last && out.n < 1.0, "λ {lambda}: N {} after {last}", out.n);
+            last = out.n;
+        }
+    }
+
     #[test]
     fn a_fixed_n_is_used_and_every_diagnostic_describes_it() {
         let fx = fixture();
@@ -535,7 +586,7 @@ mod tests {
             sdf: &sdf,
             pairs: &pairs,
         };
-        let config = SeatConfig::default();
+        let config = paper();
         let searched = seat_object(&inputs, None, &config, &mut warnings).unwrap();
         assert_eq!(
             (searched.n_searched, searched.n_from_edit, searched.searched_n()),
@@ -613,7 +664,7 @@ mod tests {
         };
         let sdf = SdfGrid::build(object, SdfGridOptions::default()).unwrap();
         let t = Instant::now();
-        let out = seat_searched(fx, object, &sdf, &bad, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, object, &sdf, &bad, &paper(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "second pass: {ms:.1} ms (debug build): {:?}",
@@ -634,14 +685,14 @@ mod tests {
         assert!(out.n >= 0.5 * out.n_first && out.n <= 1.6 * out.n_first);
         // The true seating does not run it (the synthetic grasp sinks at most 2 mm; the grid's
         // interpolation may add a little).
-        let out = seat_searched(fx, object, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, object, &sdf, &good, &paper(), &mut warnings).unwrap();
         assert!(
             (out.n - 1.0).abs() < 0.02 && out.max_penetration_mm_initial < 3.0,
             "{}",
             out.max_penetration_mm_initial
         );
         // A threshold above any penetration never runs the second pass.
-        let lax = SeatConfig { penetration_mm: 1e6, ..SeatConfig::default() };
+        let lax = SeatConfig { penetration_mm: 1e6, ..paper() };
         let out = seat_searched(fx, object, &sdf, &bad, &lax, &mut warnings).unwrap();
         assert!(!out.second_pass && out.n == out.n_first);
     }
@@ -659,7 +710,7 @@ mod tests {
             hands: vec![HandPairs { pairs: Vec::new(), nearest_surface: true, ..good.hands[0].clone() }],
         };
         let t = Instant::now();
-        let out = seat_searched(fx, &object, &sdf, &fallback, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &object, &sdf, &fallback, &paper(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "fallback: {ms:.1} ms (debug build): {:?}",
@@ -682,14 +733,14 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let out = seat_searched(fx, &object, &sdf, &empty, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &object, &sdf, &empty, &paper(), &mut warnings).unwrap();
         assert_eq!(out.n, 1.0);
         assert!(
             warnings.iter().any(|w| w.stage == StageId::Seat && w.message.contains("N = 1")),
             "{warnings:?}"
         );
         let out =
-            seat_searched(fx, &object, &sdf, &PairsOutput::default(), &SeatConfig::default(), &mut warnings)
+            seat_searched(fx, &object, &sdf, &PairsOutput::default(), &paper(), &mut warnings)
                 .unwrap();
         assert_eq!((out.n, out.hand_vertices), (1.0, 0));
     }
@@ -752,7 +803,7 @@ mod tests {
             let sdf = SdfGrid::build(&object_f, SdfGridOptions::default()).unwrap();
             let inputs =
                 SeatInputs { model, pose: &s.body_pose, object_camera: &object_f, sdf: &sdf, pairs: &pairs };
-            let out = seat_object(&inputs, None, &SeatConfig::default(), &mut warnings).unwrap();
+            let out = seat_object(&inputs, None, &paper(), &mut warnings).unwrap();
             fallbacks += usize::from(out.nearest_surface);
             let recovered = out.n * f64::from(f);
             eprintln!(
@@ -777,7 +828,7 @@ mod tests {
         .unwrap();
         let good = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
         let mut warnings = Vec::new();
-        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &SeatConfig::default(), &mut warnings)
+        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &paper(), &mut warnings)
             .unwrap_err();
         assert_eq!(e.stage, StageId::Seat);
         assert!(e.to_string().starts_with("stage `seat`: object mesh"), "{e}");
@@ -787,14 +838,14 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &SeatConfig::default(), &mut warnings)
+        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &paper(), &mut warnings)
             .unwrap_err();
         assert!(e.to_string().contains("does not exist"), "{e}");
-        let bad_range = SeatConfig { range_lo: 0.0, ..SeatConfig::default() };
+        let bad_range = SeatConfig { range_lo: 0.0, ..paper() };
         assert!(seat_searched(fx, &s.object_camera, &sdf, &good, &bad_range, &mut warnings).is_err());
         // An SDF of some other mesh: a warning, still a finite answer.
         let out =
-            seat_searched(fx, &s.object_camera, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
+            seat_searched(fx, &s.object_camera, &sdf, &good, &paper(), &mut warnings).unwrap();
         assert!(out.n.is_finite());
         assert!(warnings.iter().any(|w| w.message.contains("does not cover")), "{warnings:?}");
     }

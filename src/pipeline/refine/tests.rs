@@ -254,5 +254,17 @@ fn a_non_finite_loss_stops_and_keeps_a_finite_pose() {
 
 #[test]
 fn the_fit_defaults_are_the_configuration_defaults() {
-    assert_eq!(fit_options(&RefineConfig::default()), crate::optim::grasp_fit::GraspFitOptions::default());
+    // The fit's defaults are the paper's; the stage's differ exactly in the documented additions.
+    let c = RefineConfig::default();
+    let paper = crate::optim::grasp_fit::GraspFitOptions::default();
+    let ours = crate::optim::grasp_fit::GraspFitOptions {
+        fine: StageOptions { weights: LossWeights { kp: c.w_keypoints, ..paper.fine.weights }, ..paper.fine },
+        reg_arms: c.reg_arms,
+        finger_barrier_deg: c.finger_barrier_deg,
+        joint_limits: c.joint_limits,
+        object_scale_anchor: c.object_scale_anchor,
+        closing_barrier_deg: c.closing_barrier_deg,
+        ..paper
+    };
+    assert_eq!(fit_options(&c), ours);
 }
