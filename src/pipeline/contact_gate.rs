@@ -49,13 +49,20 @@ pub fn contact_hands(
     if let Some(evidence) = closing
         && config.refine.close_fingers
     {
-        let skel = model.forward(pose);
         for h in &mut hands {
-            h.closing_fingers = closing_fingers(h, model, &skel, &evidence, config);
+            h.closing_fingers = closing_fingers(h, model, pose, &evidence, config);
         }
     }
     hands
 }
+
+/// A finger is open when its nearest vertex is farther than this off the surface (2 mm; the
+/// synthetic grasps touch within 1 mm, the penetration margin is 2 mm).
+const CLOSING_MIN_GAP_M: f32 = 2e-3;
+/// The closing rule's probe: each joint of the finger flexed this much further (15°)…
+const CLOSING_PROBE_RAD: f64 = 15.0 * std::f64::consts::PI / 180.0;
+/// …must bring its nearest vertex this much nearer the surface (0.5 mm).
+const CLOSING_GAIN_M: f32 = 5e-4;
 
 /// OpenPose keypoints of a finger, from its base to its tip.
 fn finger_keypoints(finger: Finger) -> [usize; 4] {
@@ -85,18 +92,25 @@ fn palm_normal(model: &BodyModel, skel: &PosedSkeleton, side: Side) -> Vec3 {
 ///    `closing_mask_px`: the image says the finger is over the object, wrapping it.
 /// 2. **The contact detector said so**: only hands stage 7 kept reach the refinement.
 /// 3. **It is near and open**: its middle and distal segments' vertex nearest the seated
-///    surface is outside it by at most `closing_max_mm` (a finger farther off truly hovers; one
-///    already touching needs nothing).
+///    surface is outside it by more than 2 mm and at most `closing_max_mm` (a finger farther off
+///    truly hovers; one already touching needs nothing).
 /// 4. **Its palmar side faces the surface**: the direction from that vertex to the surface
 ///    (`−∇S`) has a positive component along the palm normal, so flexing the finger brings it
 ///    to the surface rather than away from it.
+/// 5. **Flexing it does bring it closer**: with each of its three joints flexed 15° further
+///    (about its anatomical flexion axis, no further than its range, `body::limits`), its
+///    nearest vertex is at least 0.5 mm nearer the surface (or touches). A finger curled to its
+///    limit beside a small object, or one that would curl past the object, truly hovers: on the
+///    noise-free scenes the synthetic grasp leaves such fingers at the 100° flexion cap.
 fn closing_fingers(
     hand: &RefineHand,
     model: &BodyModel,
-    skel: &PosedSkeleton,
+    pose: &BodyPose,
     evidence: &ClosingEvidence<'_>,
     config: &PipelineConfig,
 ) -> Vec<Finger> {
+    let skel = &model.forward(pose);
+    let limits = crate::body::HandLimits::new(model, hand.side);
     let c = &config.refine;
     let mask = if c.closing_mask_px > 0 {
         evidence.amodal.dilated(c.closing_mask_px as f32)
@@ -124,17 +138,35 @@ fn closing_fingers(
             continue;
         }
         let segs = [model.hand_joint(side, finger, 2), model.hand_joint(side, finger, 3)];
-        let nearest = region
+        let candidates: Vec<u32> = region
             .iter()
-            .filter(|&&v| {
+            .copied()
+            .filter(|&v| {
                 let inf = &model.weights[v as usize];
                 inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)).is_some_and(|(j, _)| segs.contains(&j))
             })
-            .map(|&v| evidence.sdf.scaled_value_and_gradient(model.posed_vertex(skel, v as usize), s))
-            .min_by(|a, b| a.value.total_cmp(&b.value));
-        let Some(sd) = nearest else { continue };
-        let near_and_open = sd.value > 0.0 && f64::from(sd.value) <= 1e-3 * c.closing_max_mm;
-        if near_and_open && (-sd.grad_p).dot(normal) > 0.0 {
+            .collect();
+        let nearest = |skel: &PosedSkeleton| {
+            candidates
+                .iter()
+                .map(|&v| evidence.sdf.scaled_value_and_gradient(model.posed_vertex(skel, v as usize), s))
+                .min_by(|a, b| a.value.total_cmp(&b.value))
+        };
+        let Some(sd) = nearest(skel) else { continue };
+        let near_and_open = sd.value > CLOSING_MIN_GAP_M && f64::from(sd.value) <= 1e-3 * c.closing_max_mm;
+        if !(near_and_open && (-sd.grad_p).dot(normal) > 0.0) {
+            continue;
+        }
+        let mut flexed = pose.clone();
+        for l in limits.joints.iter().filter(|l| l.joint.finger == finger) {
+            let Some(r) = flexed.rotations.get_mut(l.model_joint) else { continue };
+            let theta = r.as_dvec3();
+            let flex = l.angles(theta).x;
+            let to = (flex + CLOSING_PROBE_RAD).min(l.range.flexion.1).max(flex);
+            *r = (theta + (to - flex) * l.axes[0]).as_vec3();
+        }
+        let Some(after) = nearest(&model.forward(&flexed)) else { continue };
+        if after.value <= 0.0 || after.value < sd.value - CLOSING_GAIN_M {
             out.push(finger);
         }
     }
@@ -228,5 +260,91 @@ fn refine_hand(entry: &HandEntry, pairs: &HandPairs) -> RefineHand {
         palm_vertices: pairs.palm_vertices.clone(),
         closing_fingers: Vec::new(),
         closing_palm: false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::SdfGridOptions;
+    use crate::pipeline::pairs::tests::{fixture, pairs_of};
+
+    /// On the true grasp no finger is open by error; a finger opened on it is closed when its
+    /// keypoints lie on the object, and left alone when they do not (it truly hovers) or when it
+    /// is too far off.
+    #[test]
+    fn an_opened_finger_over_the_object_is_closed_and_a_hovering_one_is_not() {
+        let fx = fixture();
+        let s = &fx.scene;
+        let sdf = SdfGrid::build(&s.object_camera, SdfGridOptions::default()).unwrap();
+        let pairs = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
+        let mut config = PipelineConfig::default();
+        config.refine.close_fingers = true;
+        let evidence = ClosingEvidence { amodal: &s.object_amodal_mask, sdf: &sdf, scale: 1.0 };
+        let mut hand = refine_hand(&fx.hands[0], &pairs.hands[0]);
+        hand.keypoints = s.hands[0].true_keypoints;
+        hand.confidences = [1.0; 21];
+        let closed = |pose: &BodyPose, hand: &RefineHand, config: &PipelineConfig| {
+            closing_fingers(hand, &fx.model, pose, &evidence, config)
+        };
+        let truth = closed(&s.body_pose, &hand, &config);
+        // Which fingers touch in the true grasp: those are never closed.
+        let skel = fx.model.forward(&s.body_pose);
+        let region = fx.model.hand_region(Side::Right);
+        let touches = |finger: Finger| {
+            let segs = [fx.model.hand_joint(Side::Right, finger, 2), fx.model.hand_joint(Side::Right, finger, 3)];
+            region.iter().any(|&v| {
+                let inf = &fx.model.weights[v as usize];
+                inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)).is_some_and(|(j, _)| segs.contains(&j))
+                    && sdf.value(fx.model.posed_vertex(&skel, v as usize)) <= 1.5e-3
+            })
+        };
+        assert!(truth.iter().all(|&f| !touches(f)), "a touching finger closed: {truth:?}");
+        // A finger that touches in the true grasp (and whose keypoints lie on the can), opened by 10°
+        // at each joint.
+        let touching: Vec<Finger> = Finger::MANO_ORDER.into_iter().filter(|&f| touches(f)).collect();
+        let finger = *touching.iter().find(|&&f| f != Finger::Thumb).expect("a long finger touches the can");
+        let limits = crate::body::HandLimits::new(&fx.model, Side::Right);
+        let mut open = s.body_pose.clone();
+        for l in limits.joints.iter().filter(|l| l.joint.finger == finger) {
+            let theta = open.rotations[l.model_joint].as_dvec3() - 10f64.to_radians() * l.axes[0];
+            open.rotations[l.model_joint] = theta.as_vec3();
+        }
+        let got = closed(&open, &hand, &config);
+        assert!(got.contains(&finger), "{finger:?}: {got:?}");
+        // Its keypoints moved off the object (the image says it points away): left alone.
+        let mut away = hand.clone();
+        for k in finger_keypoints(finger) {
+            away.keypoints[k] = Vec2::new(-50.0, -50.0);
+        }
+        assert!(!closed(&open, &away, &config).contains(&finger));
+        // Farther off than closing_max_mm: left alone.
+        let near = PipelineConfig {
+            refine: super::super::config::RefineConfig { closing_max_mm: 0.1, ..config.refine.clone() },
+            ..config.clone()
+        };
+        assert!(!closed(&open, &hand, &near).contains(&finger));
+        // Curled to its flexion limit already: flexing cannot close it, left alone.
+        let mut curled = open.clone();
+        for l in limits.joints.iter().filter(|l| l.joint.finger == finger) {
+            let theta = curled.rotations[l.model_joint].as_dvec3();
+            let flex = l.angles(theta).x;
+            curled.rotations[l.model_joint] = (theta + (l.range.flexion.1 - flex) * l.axes[0]).as_vec3();
+        }
+        assert!(!closed(&curled, &hand, &config).contains(&finger));
+        // Off: nothing is closed, through contact_hands too.
+        let mut off = config.clone();
+        off.refine.close_fingers = false;
+        let hands = contact_hands(
+            &fx.hands,
+            &pairs,
+            &fx.model,
+            &open,
+            &s.object_camera,
+            Some(evidence),
+            &off,
+            &mut Vec::new(),
+        );
+        assert!(hands.iter().all(|h| h.closing_fingers.is_empty()));
     }
 }
