@@ -351,8 +351,18 @@ mod tests {
                 let theta = s.body_pose.rotations[l.model_joint].as_dvec3();
                 let a = l.angles(theta);
                 let (v, _) = l.prior(theta);
-                eprintln!("{object} {:?} {}: angles {:.1?} deg, prior {v:.2e}", l.joint.finger, l.joint.level, a * 57.2958);
-                assert!(v < 1e-4, "{object}: {:?} level {} at {a} (prior {v})", l.joint.finger, l.joint.level);
+                eprintln!(
+                    "{object} {:?} {}: angles {:.1?} deg, prior {v:.2e}",
+                    l.joint.finger,
+                    l.joint.level,
+                    a * 57.2958
+                );
+                assert!(
+                    v < 1e-4,
+                    "{object}: {:?} level {} at {a} (prior {v})",
+                    l.joint.finger,
+                    l.joint.level
+                );
             }
         }
     }
@@ -363,7 +373,8 @@ mod tests {
         let mut rng = crate::math::Rng::new(11);
         for l in &limits.joints {
             for _ in 0..8 {
-                let theta = DVec3::new(rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0));
+                let theta =
+                    DVec3::new(rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0));
                 let (_, g) = l.prior(theta);
                 let h = 1e-6;
                 for c in 0..3 {

@@ -207,9 +207,10 @@ pub struct RefineConfig {
     pub reg_arms: f64,
     /// λ of the fingers' geodesic regulariser group. Default 0.3 (S2.6).
     pub reg_fingers: f64,
-    /// τ, where the fingers' angular barrier begins, degrees. Default 10; the paper's is 3 (S2.6),
-    /// which holds every finger within a few degrees of the estimate and so keeps its error
-    /// (the `paper` preset opens and twists fingers by 15° and more).
+    /// τ, where the fingers' angular barrier begins, degrees. Default 3 (S2.6). It holds every
+    /// finger within a few degrees of the estimate, which keeps a true grasp in place (at 10° the
+    /// fixed pairs pull the fingers of a noise-free lemon 11 mm); the fingers judged open by
+    /// error get `closing_barrier_deg` instead.
     pub finger_barrier_deg: f64,
     /// p, the barrier's power. Default 4 (S2.6).
     pub finger_barrier_power: f64,
@@ -355,7 +356,7 @@ impl Default for RefineConfig {
             object_scale_hi: 1.05,
             reg_arms: 20.0,
             reg_fingers: 0.3,
-            finger_barrier_deg: 10.0,
+            finger_barrier_deg: 3.0,
             finger_barrier_power: 4.0,
             finger_barrier_scale: 20.0,
             coarse_iterations: 500,

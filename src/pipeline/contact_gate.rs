@@ -292,7 +292,8 @@ mod tests {
         let skel = fx.model.forward(&s.body_pose);
         let region = fx.model.hand_region(Side::Right);
         let touches = |finger: Finger| {
-            let segs = [fx.model.hand_joint(Side::Right, finger, 2), fx.model.hand_joint(Side::Right, finger, 3)];
+            let segs =
+                [fx.model.hand_joint(Side::Right, finger, 2), fx.model.hand_joint(Side::Right, finger, 3)];
             region.iter().any(|&v| {
                 let inf = &fx.model.weights[v as usize];
                 inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)).is_some_and(|(j, _)| segs.contains(&j))

@@ -739,9 +739,7 @@ mod tests {
             warnings.iter().any(|w| w.stage == StageId::Seat && w.message.contains("N = 1")),
             "{warnings:?}"
         );
-        let out =
-            seat_searched(fx, &object, &sdf, &PairsOutput::default(), &paper(), &mut warnings)
-                .unwrap();
+        let out = seat_searched(fx, &object, &sdf, &PairsOutput::default(), &paper(), &mut warnings).unwrap();
         assert_eq!((out.n, out.hand_vertices), (1.0, 0));
     }
 
@@ -828,8 +826,7 @@ mod tests {
         .unwrap();
         let good = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
         let mut warnings = Vec::new();
-        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &paper(), &mut warnings)
-            .unwrap_err();
+        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &paper(), &mut warnings).unwrap_err();
         assert_eq!(e.stage, StageId::Seat);
         assert!(e.to_string().starts_with("stage `seat`: object mesh"), "{e}");
         let broken = PairsOutput {
@@ -838,14 +835,12 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &paper(), &mut warnings)
-            .unwrap_err();
+        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &paper(), &mut warnings).unwrap_err();
         assert!(e.to_string().contains("does not exist"), "{e}");
         let bad_range = SeatConfig { range_lo: 0.0, ..paper() };
         assert!(seat_searched(fx, &s.object_camera, &sdf, &good, &bad_range, &mut warnings).is_err());
         // An SDF of some other mesh: a warning, still a finite answer.
-        let out =
-            seat_searched(fx, &s.object_camera, &sdf, &good, &paper(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &s.object_camera, &sdf, &good, &paper(), &mut warnings).unwrap();
         assert!(out.n.is_finite());
         assert!(warnings.iter().any(|w| w.message.contains("does not cover")), "{warnings:?}");
     }

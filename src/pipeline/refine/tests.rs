@@ -260,7 +260,6 @@ fn the_fit_defaults_are_the_configuration_defaults() {
     let ours = crate::optim::grasp_fit::GraspFitOptions {
         fine: StageOptions { weights: LossWeights { kp: c.w_keypoints, ..paper.fine.weights }, ..paper.fine },
         reg_arms: c.reg_arms,
-        finger_barrier_deg: c.finger_barrier_deg,
         joint_limits: c.joint_limits,
         object_scale_anchor: c.object_scale_anchor,
         closing_barrier_deg: c.closing_barrier_deg,
