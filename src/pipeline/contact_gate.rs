@@ -9,6 +9,16 @@
 //! touch after seating? — so they share the threshold (until this module they were two settings,
 //! `seat.trim_mm` and `refine.pair_gate_mm`, both 5 mm; `seat.trim_mm` is still accepted as a
 //! name in `scene.json`).
+//!
+//! The same boundary decides what the refinement closes (not in the paper, issue 15): the
+//! fingers open by error (`closing_fingers`: keypoints on S_a, near, palmar side facing the
+//! surface, a flexion probe bringing them nearer) and, when no pair of a hand touches after
+//! seating, its palm (its vertex nearest the surface is drawn onto it, instead of the paper's
+//! nearest-surface fallback over every palm vertex, which drags a correctly placed wrist 1–3 cm).
+//! Measured on the held-out scenes of `tests/it/accuracy.rs` (`paper` preset): with the seat's
+//! size anchor and without closing, no pair touches after seating and the paper's fallback
+//! moved the median wrist error from 8.6 to 24.9 mm (tuning set); with the palm and fingers
+//! closed it stays at 8.6–9.4 mm, hand PA-MPJPE falls from 12.3 to 11.9 mm and CPP is 99 %.
 
 use glam::{Vec2, Vec3};
 

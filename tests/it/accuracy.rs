@@ -51,7 +51,6 @@ struct Figures {
     wrist_mm: [f64; 2],
     /// Largest joint displacement of the arm and hand, refined against seated input, mm.
     joints_moved_mm: f64,
-    warnings_refine: usize,
     /// The refinement's gated pairs, whether it fell back to nearest-surface contact, and the
     /// fingers it closed.
     contact: String,
@@ -163,7 +162,6 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
                 h.closing_fingers.iter().map(|f| &f.name()[..1]).collect::<String>()
             )
         }),
-        warnings_refine: run.record(StageId::Refine).map_or(0, |r| r.warnings.len()),
         finite,
     }
 }
