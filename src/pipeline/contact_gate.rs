@@ -43,6 +43,7 @@ pub struct ClosingEvidence<'a> {
 /// The refinement's hands: each paired hand of stage 8 with its bundle keypoints and the pairs
 /// that touch after seating ([`gate_pairs`]). `entries` are the bundle's hand entries that the
 /// pairs' `entry` indices name.
+#[expect(clippy::too_many_arguments, reason = "one input per earlier output the boundary reads")]
 pub fn contact_hands(
     entries: &[HandEntry],
     pairs: &PairsOutput,
