@@ -181,8 +181,9 @@ pub struct RefineConfig {
     pub lr: f64,
     /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.1; the paper's is 0.01
     /// (S2.6). With the fingers free to close (`close_fingers`), the keypoints are what keeps
-    /// their abduction and twist where the image has them (tuning set of `tests/it/accuracy.rs`:
-    /// median hand PA-MPJPE after refinement 11.8 mm at 0.01, 10.9 at 0.1).
+    /// their abduction and twist where the image has them (tuning set of `tests/it/accuracy.rs`,
+    /// measured with a 10° finger barrier: median hand PA-MPJPE after refinement 11.8 mm at 0.01,
+    /// 10.9 at 0.1).
     pub w_keypoints: f64,
     /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e3 (S2.6).
     pub w_penetration: f64,
@@ -203,7 +204,8 @@ pub struct RefineConfig {
     pub object_scale_hi: f64,
     /// λ of the arms' geodesic regulariser group. Default 20; the paper's is 0.5 (S2.6). The
     /// hand-assembly stage places the wrist within about 1 cm; at 0.5 the closing terms drag it
-    /// 1–3 cm (median wrist error 8.6 → 18.8 mm on the tuning set), at 20 hardly (8.6 → 9.2).
+    /// 1–3 cm (median wrist error 8.6 → 18.8 mm on the tuning set), at 20 hardly (held-out set:
+    /// 13.0 → 13.4 mm).
     pub reg_arms: f64,
     /// λ of the fingers' geodesic regulariser group. Default 0.3 (S2.6).
     pub reg_fingers: f64,
