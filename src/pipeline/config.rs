@@ -164,6 +164,11 @@ pub struct SeatConfig {
     pub trim_range: f64,
     /// The trimmed pass runs only with at least this many pairs kept. Default 3, as `min_pairs`.
     pub trim_min_pairs: u32,
+    /// Our addition: weight `λ_s` of the size anchor `λ_s z̄² (ln N)²` added to every pass
+    /// (`z̄` the pairs' mean object depth), which holds the object near the silhouette stage's
+    /// size (`N = 1`); see `pipeline::seat`. Default 4 (the seat then moves N a fifth of the way
+    /// the pairs alone would). 0 turns it off (the paper's seating).
+    pub size_anchor: f64,
 }
 
 /// Stage 10 (paper §3.4, Eq. 7–11, S2.6).
@@ -174,7 +179,11 @@ pub struct RefineConfig {
     pub iterations: u32,
     /// Learning rate of the fine stage. Default 3e-3 (S2.6).
     pub lr: f64,
-    /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.01 (S2.6).
+    /// Weight of L_kp (Eq. 7) in the fine objective (Eq. 11). Default 0.1; the paper's is 0.01
+    /// (S2.6). With the fingers free to close (`close_fingers`), the keypoints are what keeps
+    /// their abduction and twist where the image has them (tuning set of `tests/it/accuracy.rs`,
+    /// measured with a 10° finger barrier: median hand PA-MPJPE after refinement 11.8 mm at 0.01,
+    /// 10.9 at 0.1).
     pub w_keypoints: f64,
     /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e3 (S2.6).
     pub w_penetration: f64,
@@ -193,11 +202,17 @@ pub struct RefineConfig {
     pub object_scale_lo: f64,
     /// Upper bound of s_o. Default 1.05 (S2.6).
     pub object_scale_hi: f64,
-    /// λ of the arms' geodesic regulariser group. Default 0.5 (S2.6).
+    /// λ of the arms' geodesic regulariser group. Default 20; the paper's is 0.5 (S2.6). The
+    /// hand-assembly stage places the wrist within about 1 cm; at 0.5 the closing terms drag it
+    /// 1–3 cm (median wrist error 8.6 → 18.8 mm on the tuning set), at 20 hardly (held-out set:
+    /// 13.0 → 13.4 mm).
     pub reg_arms: f64,
     /// λ of the fingers' geodesic regulariser group. Default 0.3 (S2.6).
     pub reg_fingers: f64,
-    /// τ, where the fingers' angular barrier begins, degrees. Default 3 (S2.6).
+    /// τ, where the fingers' angular barrier begins, degrees. Default 3 (S2.6). It holds every
+    /// finger within a few degrees of the estimate, which keeps a true grasp in place (at 10° the
+    /// fixed pairs pull the fingers of a noise-free lemon 11 mm); the fingers judged open by
+    /// error get `closing_barrier_deg` instead.
     pub finger_barrier_deg: f64,
     /// p, the barrier's power. Default 4 (S2.6).
     pub finger_barrier_power: f64,
@@ -218,6 +233,26 @@ pub struct RefineConfig {
     pub coarse_w_contact: f64,
     /// Coarse-stage regulariser weight. Default 100 (S2.6).
     pub coarse_w_regularisation: f64,
+    /// Our addition: `λ_lim` of the anatomical joint-limit prior of the finger joints
+    /// (`body::limits`) inside L_reg. Default 10. 0 turns it off.
+    pub joint_limits: f64,
+    /// Our addition: `λ_s` of the size anchor `λ_s (ln s_o)²` inside L_reg, which makes the
+    /// penetration term's push on `s_o` two-sided. Default 1000 (a 1 % change of size costs
+    /// `w_reg · 0.1`). 0 turns it off.
+    pub object_scale_anchor: f64,
+    /// Our addition: close the fingers judged open by error onto the surface, and the palm of a
+    /// hand with no pair touching after seating (`pipeline::contact_gate`). Default on.
+    pub close_fingers: bool,
+    /// A finger is closed only when its segment nearest the object is within this distance (mm)
+    /// of the seated surface; farther fingers truly hover.
+    pub closing_max_mm: f64,
+    /// …and at least this confidence-weighted fraction of its four keypoints lies on the
+    /// object's amodal mask S_a (dilated by `closing_mask_px`).
+    pub closing_mask_fraction: f64,
+    pub closing_mask_px: u32,
+    /// τ of the barrier for the joints of a closing finger, degrees (the others keep
+    /// `finger_barrier_deg`).
+    pub closing_barrier_deg: f64,
 }
 
 /// The object's signed-distance grid, built once per placement and shared by `seat` and `refine`
@@ -302,6 +337,7 @@ impl Default for SeatConfig {
             contact_gate_mm: 5.0,
             trim_range: 0.03,
             trim_min_pairs: 3,
+            size_anchor: 4.0,
         }
     }
 }
@@ -311,7 +347,7 @@ impl Default for RefineConfig {
         Self {
             iterations: 500,
             lr: 3e-3,
-            w_keypoints: 0.01,
+            w_keypoints: 0.1,
             w_penetration: 3e3,
             w_penetration_late: 1.5e4,
             penetration_switch: 200,
@@ -320,7 +356,7 @@ impl Default for RefineConfig {
             penetration_epsilon_mm: 2.0,
             object_scale_lo: 0.95,
             object_scale_hi: 1.05,
-            reg_arms: 0.5,
+            reg_arms: 20.0,
             reg_fingers: 0.3,
             finger_barrier_deg: 3.0,
             finger_barrier_power: 4.0,
@@ -332,6 +368,13 @@ impl Default for RefineConfig {
             coarse_w_penetration_late: 5e4,
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
+            joint_limits: 10.0,
+            object_scale_anchor: 1000.0,
+            close_fingers: true,
+            closing_max_mm: 40.0,
+            closing_mask_fraction: 0.5,
+            closing_mask_px: 4,
+            closing_barrier_deg: 45.0,
         }
     }
 }
@@ -367,7 +410,7 @@ pub const MAX_WEIGHT: f64 = 1e9;
 impl PipelineConfig {
     /// Every loss weight, by its `config` path: the terms' weights and λs of the silhouette fit
     /// (Eq. 2–5), the seating (Eq. 6) and the refinement (Eq. 7–11).
-    pub fn weights(&self) -> [(&'static str, f64); 18] {
+    pub fn weights(&self) -> [(&'static str, f64); 21] {
         let (s, r) = (&self.silhouette, &self.refine);
         [
             (".silhouette.barrier_weight", s.barrier_weight),
@@ -375,6 +418,7 @@ impl PipelineConfig {
             (".silhouette.contour_weight_start", s.contour_weight_start),
             (".silhouette.contour_weight_end", s.contour_weight_end),
             (".seat.penetration_weight", self.seat.penetration_weight),
+            (".seat.size_anchor", self.seat.size_anchor),
             (".refine.w_keypoints", r.w_keypoints),
             (".refine.w_penetration", r.w_penetration),
             (".refine.w_penetration_late", r.w_penetration_late),
@@ -388,6 +432,8 @@ impl PipelineConfig {
             (".refine.coarse_w_penetration_late", r.coarse_w_penetration_late),
             (".refine.coarse_w_contact", r.coarse_w_contact),
             (".refine.coarse_w_regularisation", r.coarse_w_regularisation),
+            (".refine.joint_limits", r.joint_limits),
+            (".refine.object_scale_anchor", r.object_scale_anchor),
         ]
     }
 

@@ -407,6 +407,10 @@ pub fn fix_scene(
                     nearest_surface: pairs.is_empty(),
                     pairs,
                     palm_vertices: palm.map(|p| p.vertices).unwrap_or_default(),
+                    // An animated frame has no keypoints to tell an open finger that should touch
+                    // from one the artist left open: nothing is closed.
+                    closing_fingers: Vec::new(),
+                    closing_palm: false,
                 }
             })
             .collect();

@@ -31,6 +31,21 @@
 //!    lemon, ball, milk, gelatin box, mug) the paper's passes seat 0.12–0.27 % short (2–5 mm at
 //!    2 m), the trimmed pass 0.0–0.24 % short (the mug, whose handle's pairs pull it 2.4 % short,
 //!    stays there). The same distance gates the refinement's contact term (`pipeline::contact_gate`).
+//! 5. **Our addition, the size anchor.** Every pass (first, second, trimmed) minimises
+//!    `E(N) + λ_s z̄² (ln N)²` ([`SeatConfig::size_anchor`], `z̄` the mean object depth of the
+//!    pairs, or of the palm vertices), so that a relative change of size costs what the same
+//!    relative depth change of every pair would, times `λ_s`. Why: the silhouette stage already
+//!    gives the object its metric size (the depth map gauged to the body, Eq. S3–S4) within about
+//!    1 %, and seating only has contact as evidence, which is one-sided. The fingers of an
+//!    estimated hand are open (WiLoR's, or the noise presets' half-open blend and twist), so the
+//!    pairs of the fingers wrapped over the object's near side hover in front of it; Eq. 6 then
+//!    pulls the object toward the camera (smaller, `N < 1`), and the penetration pass can only
+//!    push it further from the fingers (smaller or nearer again). Measured on the tuning scenes of
+//!    `tests/it/accuracy.rs` (`paper` preset, 8 objects × 2 seeds): without the anchor, seating
+//!    changes the silhouette stage's size by a median −3.5 % (to −10 %) and the object's centre
+//!    relative to the wrist is 55 mm off the truth; with `λ_s = 4`, by −0.8 % and 14 mm. The
+//!    contact the anchor no longer forces is made by the refinement moving the hand
+//!    (`pipeline::contact_gate`: fingers and palm closed onto the surface).
 //!
 //! **Nearest surface** (no hand has enough pairs): the palm vertices `p_k` of the fallback hands
 //! stand in for the pairs, with the data term `mean_k S_N(p_k)²`, the squared distance from each
@@ -331,15 +346,26 @@ pub fn seat_object(
         1.0
     });
 
+    // Our size anchor, λ_s z̄² (ln N)²: in the data term's units (m²), a relative size change
+    // costs what the same relative depth change of every pair would.
+    let z_mean = if nearest_surface {
+        palm.iter().map(|p| f64::from(p.z)).sum::<f64>() / palm.len().max(1) as f64
+    } else {
+        pair_depths.iter().map(|&(zo, _)| zo).sum::<f64>() / pair_depths.len() as f64
+    };
+    let anchor_weight = config.size_anchor * z_mean * z_mean;
+    let anchor = |n: f64| if anchor_weight > 0.0 { anchor_weight * n.ln().powi(2) } else { 0.0 };
+    let objective = |n: f64| data(n) + anchor(n);
+
     // First pass.
-    let (n_first, _) = grid_search(config.range_lo * c, config.range_hi * c, levels, &data);
+    let (n_first, _) = grid_search(config.range_lo * c, config.range_hi * c, levels, &objective);
     let (pen_first, _) = penetration(sdf, &hand, n_first);
     let mut n = n_first;
     let second_pass = 1e3 * pen_first > config.penetration_mm;
     if second_pass {
         let w = config.penetration_weight;
         (n, _) = grid_search(config.second_lo * n_first, config.second_hi * n_first, levels, |n| {
-            data(n) + w * penetration(sdf, &hand, n).1
+            objective(n) + w * penetration(sdf, &hand, n).1
         });
     }
     // Our trimmed pass: the pairs that touch at the paper's N decide it again.
@@ -358,8 +384,10 @@ pub fn seat_object(
         let kept = touching(n);
         if kept.len() >= config.trim_min_pairs.max(1) as usize {
             let r = config.trim_range.clamp(0.0, 0.5);
-            let trimmed =
-                |n: f64| kept.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / kept.len() as f64;
+            let trimmed = |n: f64| {
+                kept.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / kept.len() as f64
+                    + anchor(n)
+            };
             (n, _) = grid_search((1.0 - r) * n, (1.0 + r) * n, levels, trimmed);
             trimmed_pairs = kept.len();
         }
@@ -422,6 +450,12 @@ mod tests {
         seat_object(&inputs, None, config, warnings)
     }
 
+    /// The paper's seating with our trimmed pass, without the size anchor: what recovers a
+    /// wrongly scaled object from contact alone.
+    fn paper() -> SeatConfig {
+        SeatConfig { size_anchor: 0.0, ..SeatConfig::default() }
+    }
+
     fn scaled(mesh: &TriMesh, f: f32) -> TriMesh {
         TriMesh { positions: mesh.positions.iter().map(|&p| f * p).collect(), ..mesh.clone() }
     }
@@ -449,7 +483,7 @@ mod tests {
     fn seating_recovers_the_true_depth_within_two_percent() {
         let fx = fixture();
         let s = &fx.scene;
-        let config = SeatConfig::default();
+        let config = paper();
         for f in [0.8_f32, 1.25] {
             let object = scaled(&s.object_camera, f);
             let mut warnings = Vec::new();
@@ -492,6 +526,51 @@ mod tests {
         }
     }
 
+    /// With the size anchor each pass minimises `E(N) + λ_s z̄² (ln N)²`: the answer is that
+    /// objective's minimiser (checked against a dense scan), between the paper's N and 1, and
+    /// nearer 1 the larger `λ_s`.
+    #[test]
+    fn the_size_anchor_holds_the_silhouette_size_by_its_weight() {
+        let fx = fixture();
+        let s = &fx.scene;
+        let f = 1.25_f32;
+        let object = scaled(&s.object_camera, f);
+        let mut warnings = Vec::new();
+        let pairs = pairs_of(fx, &object, &s.object_mask, &mut warnings);
+        let sdf = SdfGrid::build(&object, SdfGridOptions::default()).unwrap();
+        let free = seat_searched(fx, &object, &sdf, &pairs, &paper(), &mut warnings).unwrap();
+        assert!((free.n * f64::from(f) - 1.0).abs() < 0.02, "{}", free.n);
+        let skel = fx.model.forward(&s.body_pose);
+        let depths: Vec<(f64, f64)> = pairs.hands[0]
+            .pairs
+            .iter()
+            .map(|&(h, o)| {
+                (
+                    f64::from(o.at(&object.positions).unwrap().z),
+                    f64::from(fx.model.posed_vertex(&skel, h as usize).z),
+                )
+            })
+            .collect();
+        let z_mean = depths.iter().map(|d| d.0).sum::<f64>() / depths.len() as f64;
+        let mut last = free.n;
+        for lambda in [1.0, 4.0, 16.0] {
+            let config = SeatConfig { size_anchor: lambda, trim_range: 0.0, ..paper() };
+            let out = seat_searched(fx, &object, &sdf, &pairs, &config, &mut warnings).unwrap();
+            // The first pass's objective, scanned densely in log N.
+            let objective = |n: f64| {
+                depths.iter().map(|&(zo, zh)| (n * zo - zh).powi(2)).sum::<f64>() / depths.len() as f64
+                    + lambda * z_mean * z_mean * n.ln().powi(2)
+            };
+            let best = (0..=20_000)
+                .map(|i| (0.5f64.ln() + i as f64 * (2.0f64.ln() - 0.5f64.ln()) / 20_000.0).exp())
+                .min_by(|a, b| objective(*a).total_cmp(&objective(*b)))
+                .unwrap();
+            assert!((out.n_first / best - 1.0).abs() < 1e-3, "λ {lambda}: {} vs {best}", out.n_first);
+            assert!(out.n > last && out.n < 1.0, "λ {lambda}: N {} after {last}", out.n);
+            last = out.n;
+        }
+    }
+
     #[test]
     fn a_fixed_n_is_used_and_every_diagnostic_describes_it() {
         let fx = fixture();
@@ -507,7 +586,7 @@ mod tests {
             sdf: &sdf,
             pairs: &pairs,
         };
-        let config = SeatConfig::default();
+        let config = paper();
         let searched = seat_object(&inputs, None, &config, &mut warnings).unwrap();
         assert_eq!(
             (searched.n_searched, searched.n_from_edit, searched.searched_n()),
@@ -585,7 +664,7 @@ mod tests {
         };
         let sdf = SdfGrid::build(object, SdfGridOptions::default()).unwrap();
         let t = Instant::now();
-        let out = seat_searched(fx, object, &sdf, &bad, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, object, &sdf, &bad, &paper(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "second pass: {ms:.1} ms (debug build): {:?}",
@@ -606,14 +685,14 @@ mod tests {
         assert!(out.n >= 0.5 * out.n_first && out.n <= 1.6 * out.n_first);
         // The true seating does not run it (the synthetic grasp sinks at most 2 mm; the grid's
         // interpolation may add a little).
-        let out = seat_searched(fx, object, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, object, &sdf, &good, &paper(), &mut warnings).unwrap();
         assert!(
             (out.n - 1.0).abs() < 0.02 && out.max_penetration_mm_initial < 3.0,
             "{}",
             out.max_penetration_mm_initial
         );
         // A threshold above any penetration never runs the second pass.
-        let lax = SeatConfig { penetration_mm: 1e6, ..SeatConfig::default() };
+        let lax = SeatConfig { penetration_mm: 1e6, ..paper() };
         let out = seat_searched(fx, object, &sdf, &bad, &lax, &mut warnings).unwrap();
         assert!(!out.second_pass && out.n == out.n_first);
     }
@@ -631,7 +710,7 @@ mod tests {
             hands: vec![HandPairs { pairs: Vec::new(), nearest_surface: true, ..good.hands[0].clone() }],
         };
         let t = Instant::now();
-        let out = seat_searched(fx, &object, &sdf, &fallback, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &object, &sdf, &fallback, &paper(), &mut warnings).unwrap();
         let ms = 1e3 * t.elapsed().as_secs_f64();
         eprintln!(
             "fallback: {ms:.1} ms (debug build): {:?}",
@@ -654,15 +733,13 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let out = seat_searched(fx, &object, &sdf, &empty, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &object, &sdf, &empty, &paper(), &mut warnings).unwrap();
         assert_eq!(out.n, 1.0);
         assert!(
             warnings.iter().any(|w| w.stage == StageId::Seat && w.message.contains("N = 1")),
             "{warnings:?}"
         );
-        let out =
-            seat_searched(fx, &object, &sdf, &PairsOutput::default(), &SeatConfig::default(), &mut warnings)
-                .unwrap();
+        let out = seat_searched(fx, &object, &sdf, &PairsOutput::default(), &paper(), &mut warnings).unwrap();
         assert_eq!((out.n, out.hand_vertices), (1.0, 0));
     }
 
@@ -724,7 +801,7 @@ mod tests {
             let sdf = SdfGrid::build(&object_f, SdfGridOptions::default()).unwrap();
             let inputs =
                 SeatInputs { model, pose: &s.body_pose, object_camera: &object_f, sdf: &sdf, pairs: &pairs };
-            let out = seat_object(&inputs, None, &SeatConfig::default(), &mut warnings).unwrap();
+            let out = seat_object(&inputs, None, &paper(), &mut warnings).unwrap();
             fallbacks += usize::from(out.nearest_surface);
             let recovered = out.n * f64::from(f);
             eprintln!(
@@ -749,8 +826,7 @@ mod tests {
         .unwrap();
         let good = pairs_of(fx, &s.object_camera, &s.object_mask, &mut Vec::new());
         let mut warnings = Vec::new();
-        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &SeatConfig::default(), &mut warnings)
-            .unwrap_err();
+        let e = seat_searched(fx, &TriMesh::default(), &sdf, &good, &paper(), &mut warnings).unwrap_err();
         assert_eq!(e.stage, StageId::Seat);
         assert!(e.to_string().starts_with("stage `seat`: object mesh"), "{e}");
         let broken = PairsOutput {
@@ -759,14 +835,12 @@ mod tests {
                 ..good.hands[0].clone()
             }],
         };
-        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &SeatConfig::default(), &mut warnings)
-            .unwrap_err();
+        let e = seat_searched(fx, &s.object_camera, &sdf, &broken, &paper(), &mut warnings).unwrap_err();
         assert!(e.to_string().contains("does not exist"), "{e}");
-        let bad_range = SeatConfig { range_lo: 0.0, ..SeatConfig::default() };
+        let bad_range = SeatConfig { range_lo: 0.0, ..paper() };
         assert!(seat_searched(fx, &s.object_camera, &sdf, &good, &bad_range, &mut warnings).is_err());
         // An SDF of some other mesh: a warning, still a finite answer.
-        let out =
-            seat_searched(fx, &s.object_camera, &sdf, &good, &SeatConfig::default(), &mut warnings).unwrap();
+        let out = seat_searched(fx, &s.object_camera, &sdf, &good, &paper(), &mut warnings).unwrap();
         assert!(out.n.is_finite());
         assert!(warnings.iter().any(|w| w.message.contains("does not cover")), "{warnings:?}");
     }

@@ -29,6 +29,25 @@
 //!   p 4, α 20). `d` is taken from the quaternion of `R⁰ᵀR` with `atan2` ([`so3::log_f64`]), so
 //!   `d²` is smooth at 0; its gradient is `∇_θ d² = 2 J_l(θ)ᵀ R⁰ φ`, `φ = log(R⁰ᵀR)`.
 //!
+//! # Additions to the paper (issue 15)
+//! Each is off when its weight is 0 (or its list empty); the pipeline's defaults turn them on
+//! (`pipeline::config::RefineConfig`), measured in `tests/it/accuracy.rs`.
+//! - **Joint limits** in L_reg: `λ_lim Σ_fingers P(θ_k)`, the anatomical range-of-motion prior of
+//!   [`crate::body::limits`] (zero inside the published ranges, quadratic outside), gradient
+//!   `λ_lim ∇_θ P`. It is the only term that sees the axial twist of a hinge joint (PIP, DIP, IP),
+//!   which neither the keypoints (a twist barely moves a joint centre) nor contact constrain.
+//! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
+//!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
+//!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.
+//! - **Closing** in the contact term: for each of [`RefineHand::closing_fingers`] (and the palm
+//!   with [`RefineHand::closing_palm`]), the candidate vertex nearest the surface `v*` (a finger's
+//!   middle and distal segments; the palm vertices) is drawn onto it: `ℓ_g += (1/|F|) Σ_f
+//!   [S_{s_o}(v*_f)]₊²` (coarse: `[·]₊`), `|F|` the closing groups. Only the nearest vertex: a
+//!   finger must touch, not lie flat on the surface. The joints of a closing finger get the
+//!   barrier threshold [`GraspFitOptions::closing_barrier_deg`] instead of `τ`, since an open
+//!   finger must turn by tens of degrees to close. (`v*` is re-chosen every evaluation; the
+//!   term is continuous, its gradient is that of the current `v*`.)
+//!
 //! # The schedule
 //! Adam. With one contacting hand: the fine stage only, 500 iterations at lr 3e-3 over both arm
 //! chains' and hands' rotations and `s_o`, weights (kp, pen, reg, cont) = (0.01, 3e3 → 1.5e4 from
@@ -80,7 +99,7 @@ use glam::Vec2;
 
 use self::problem::{Problem, Workspace};
 use self::schedule::Schedule;
-use crate::body::{BodyModel, BodyPose, Side};
+use crate::body::{BodyModel, BodyPose, Finger, Side};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::{SdfGrid, SurfacePoint, TriMesh};
 
@@ -97,6 +116,12 @@ pub struct RefineHand {
     pub nearest_surface: bool,
     /// Body-model vertex indices of the palm (used when `nearest_surface`).
     pub palm_vertices: Vec<u32>,
+    /// Fingers judged open by error (they should touch the object but do not): each is closed
+    /// onto the surface by the contact term's closing part (see the module docs).
+    pub closing_fingers: Vec<Finger>,
+    /// Close the palm onto the surface the same way: its vertex nearest the surface (of
+    /// `palm_vertices`) is drawn onto it. Set when the hand has no pair that touches after seating.
+    pub closing_palm: bool,
 }
 
 /// The four terms of the objective (unweighted) and a weighted total.
@@ -175,6 +200,12 @@ pub struct GraspFitOptions {
     pub finger_barrier_deg: f64,
     pub finger_barrier_power: f64,
     pub finger_barrier_scale: f64,
+    /// `λ_lim` of the anatomical joint-limit prior in the regulariser (0: off).
+    pub joint_limits: f64,
+    /// `λ_s` of the object-size anchor `λ_s (ln s_o)²` in the regulariser (0: off).
+    pub object_scale_anchor: f64,
+    /// The barrier's threshold `τ` (degrees) for the joints of a closing finger.
+    pub closing_barrier_deg: f64,
 }
 
 impl Default for GraspFitOptions {
@@ -201,6 +232,9 @@ impl Default for GraspFitOptions {
             finger_barrier_deg: 3.0,
             finger_barrier_power: 4.0,
             finger_barrier_scale: 20.0,
+            joint_limits: 0.0,
+            object_scale_anchor: 0.0,
+            closing_barrier_deg: 30.0,
         }
     }
 }
