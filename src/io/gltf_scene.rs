@@ -236,20 +236,29 @@ fn unit_normals(mesh: &TriMesh) -> Vec<Vec3> {
     mesh.vertex_normals().into_iter().map(|n| n.try_normalize().unwrap_or(Vec3::Y)).collect()
 }
 
-fn primitive(
+/// A mesh of one triangle primitive: the accessors of `attributes`, `indices`, `material`, and
+/// morph `targets` when it has them.
+fn triangle_mesh(
+    name: &str,
     attributes: Vec<(json::mesh::Semantic, json::Index<json::Accessor>)>,
     indices: json::Index<json::Accessor>,
     material: json::Index<json::Material>,
     targets: Option<Vec<json::mesh::MorphTarget>>,
-) -> json::mesh::Primitive {
-    json::mesh::Primitive {
-        attributes: attributes.into_iter().map(|(s, a)| (Checked::Valid(s), a)).collect(),
+) -> json::Mesh {
+    json::Mesh {
+        name: Some(name.to_owned()),
+        primitives: vec![json::mesh::Primitive {
+            attributes: attributes.into_iter().map(|(s, a)| (Checked::Valid(s), a)).collect(),
+            extensions: None,
+            extras: None,
+            indices: Some(indices),
+            material: Some(material),
+            mode: Checked::Valid(json::mesh::Mode::Triangles),
+            targets,
+        }],
         extensions: None,
         extras: None,
-        indices: Some(indices),
-        material: Some(material),
-        mode: Checked::Valid(json::mesh::Mode::Triangles),
-        targets,
+        weights: None,
     }
 }
 
@@ -351,18 +360,13 @@ pub fn scene_glb(scene: &SceneExport<'_>) -> Result<Vec<u8>, GltfSceneError> {
         let positions = b.vec3s(&mesh.positions, ViewKind::Vertices, true);
         let normals = b.vec3s(&unit_normals(mesh), ViewKind::Vertices, false);
         let indices = b.indices(&mesh.triangles);
-        let m = b.root.push(json::Mesh {
-            name: Some("object".into()),
-            primitives: vec![primitive(
-                vec![(json::mesh::Semantic::Positions, positions), (json::mesh::Semantic::Normals, normals)],
-                indices,
-                material,
-                None,
-            )],
-            extensions: None,
-            extras: None,
-            weights: None,
-        });
+        let m = b.root.push(triangle_mesh(
+            "object",
+            vec![(json::mesh::Semantic::Positions, positions), (json::mesh::Semantic::Normals, normals)],
+            indices,
+            material,
+            None,
+        ));
         let mut n = node("object");
         n.mesh = Some(m);
         n.translation = Some(t.to_array());
@@ -462,23 +466,20 @@ pub fn scene_glb(scene: &SceneExport<'_>) -> Result<Vec<u8>, GltfSceneError> {
             .collect::<Vec<_>>()
     });
     let num_targets = targets.as_ref().map_or(0, Vec::len);
-    let body_mesh = b.root.push(json::Mesh {
-        name: Some("body".into()),
-        primitives: vec![primitive(
-            vec![
-                (json::mesh::Semantic::Positions, positions),
-                (json::mesh::Semantic::Normals, normals),
-                (json::mesh::Semantic::Joints(0), joints),
-                (json::mesh::Semantic::Weights(0), weights),
-            ],
-            indices,
-            body_material,
-            targets,
-        )],
-        extensions: None,
-        extras: None,
-        weights: (num_targets > 0).then(|| one_hot(num_targets, 0)),
-    });
+    let mut body_mesh = triangle_mesh(
+        "body",
+        vec![
+            (json::mesh::Semantic::Positions, positions),
+            (json::mesh::Semantic::Normals, normals),
+            (json::mesh::Semantic::Joints(0), joints),
+            (json::mesh::Semantic::Weights(0), weights),
+        ],
+        indices,
+        body_material,
+        targets,
+    );
+    body_mesh.weights = (num_targets > 0).then(|| one_hot(num_targets, 0));
+    let body_mesh = b.root.push(body_mesh);
     let ibm: Vec<[f32; 16]> =
         rest_joints.iter().map(|j| Mat4::from_translation(-*j).to_cols_array()).collect();
     let ibm =
@@ -704,22 +705,17 @@ fn photo_plane(
         emissive_factor: json::material::EmissiveFactor([1.0, 1.0, 1.0]),
         ..Default::default()
     });
-    let mesh = b.root.push(json::Mesh {
-        name: Some("photo".into()),
-        primitives: vec![primitive(
-            vec![
-                (json::mesh::Semantic::Positions, positions),
-                (json::mesh::Semantic::Normals, normals),
-                (json::mesh::Semantic::TexCoords(0), uvs),
-            ],
-            indices,
-            material,
-            None,
-        )],
-        extensions: None,
-        extras: None,
-        weights: None,
-    });
+    let mesh = b.root.push(triangle_mesh(
+        "photo",
+        vec![
+            (json::mesh::Semantic::Positions, positions),
+            (json::mesh::Semantic::Normals, normals),
+            (json::mesh::Semantic::TexCoords(0), uvs),
+        ],
+        indices,
+        material,
+        None,
+    ));
     let mut n = node("photo");
     n.mesh = Some(mesh);
     Ok(Some(b.root.push(n)))

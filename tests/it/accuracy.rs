@@ -27,7 +27,7 @@ use grasphoi::math::Vec3;
 use grasphoi::pipeline::run::load_body_model;
 use grasphoi::pipeline::{PipelineConfig, StageId, bundle_truth, run_pipeline};
 use grasphoi::synth::noise::NoisePreset;
-use grasphoi::synth::scene::{HandsChoice, SynthOptions, generate};
+use grasphoi::synth::scene::{SynthOptions, generate};
 
 const HELD_OUT_OBJECTS: [&str; 6] = ["can", "mug", "lemon", "milk", "gelatin_box", "ball"];
 const HELD_OUT_SEEDS: [u64; 3] = [21, 22, 23];
@@ -97,14 +97,7 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
     let dir: PathBuf = std::env::temp_dir()
         .join(format!("grasphoi-accuracy-{object}-{seed}-{noise:?}-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
-    let options = SynthOptions {
-        object: object.into(),
-        seed,
-        hands: HandsChoice::Right,
-        noise,
-        pose_init: true,
-        amodal: true,
-    };
+    let options = SynthOptions { object: object.into(), seed, noise, ..SynthOptions::default() };
     let s = generate(&model, &options).unwrap();
     grasphoi::synth::write::write_bundle(&s, &model, &dir).unwrap();
     let bundle = SceneBundle::load(&dir).unwrap();

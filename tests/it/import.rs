@@ -180,17 +180,8 @@ fn synth(dir: &Path, options: &SynthOptions) {
 fn import_then_run_gives_the_original_run_on_the_native_fixture() {
     let dir = temp("accept");
     let original = dir.join("original");
-    synth(
-        &original,
-        &SynthOptions {
-            object: "can".into(),
-            seed: 1,
-            hands: HandsChoice::Right,
-            noise: NoisePreset::Paper,
-            pose_init: true,
-            amodal: true,
-        },
-    );
+    // `synth --object can --seed 1 --noise paper`: the defaults.
+    synth(&original, &SynthOptions::default());
     // The fixture was made from this very scene.
     let synthed = SceneBundle::load(&original).unwrap().manifest;
     assert_same_estimates(&synthed, &original_manifest());

@@ -67,14 +67,7 @@ fn metric_scale_is_near_the_true_size_and_falls_back_when_depth_is_missing() {
         ("ball", 5, NoisePreset::Paper, 0.5..=1.7),
     ];
     for (object, seed, noise, range) in cases {
-        let opts = SynthOptions {
-            object: object.into(),
-            seed,
-            hands: HandsChoice::Right,
-            noise,
-            pose_init: true,
-            amodal: true,
-        };
+        let opts = SynthOptions { object: object.into(), seed, noise, ..SynthOptions::default() };
         let s = generate(&model, &opts).unwrap();
         let g = depth_gauge(&s.body_mesh, &s.camera, &s.depth_estimate).unwrap();
         let depth = apply_gauge(&s.depth_estimate, g.gamma);
