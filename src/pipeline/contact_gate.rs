@@ -216,30 +216,29 @@ fn gate_pairs(
                 && o.at(&seated.positions)
                     .is_some_and(|o| (model.posed_vertex(&skel, v as usize) - o).length() <= gate)
         });
-        if h.pairs.len() < config.pairs.min_pairs as usize && config.refine.close_fingers {
+        if h.pairs.len() < config.pairs.min_pairs as usize {
+            // Too few pairs touch: the palm is closed onto the surface (with finger closing on)
+            // or takes the paper's nearest-surface contact.
+            let instead = if config.refine.close_fingers {
+                "the palm is closed onto the surface instead"
+            } else {
+                "nearest-surface contact on the palm instead"
+            };
             warnings.push(Warning {
                 stage: StageId::Refine,
                 message: format!(
-                    "{} hand: {} of {before} pairs lie within {} mm after seating: the palm is closed onto the surface instead",
+                    "{} hand: {} of {before} pairs lie within {} mm after seating: {instead}",
                     h.side.name(),
                     h.pairs.len(),
                     config.seat.contact_gate_mm
                 ),
             });
             h.pairs.clear();
-            h.closing_palm = true;
-        } else if h.pairs.len() < config.pairs.min_pairs as usize {
-            warnings.push(Warning {
-                stage: StageId::Refine,
-                message: format!(
-                    "{} hand: {} of {before} pairs lie within {} mm after seating: nearest-surface contact on the palm instead",
-                    h.side.name(),
-                    h.pairs.len(),
-                    config.seat.contact_gate_mm
-                ),
-            });
-            h.pairs.clear();
-            h.nearest_surface = true;
+            if config.refine.close_fingers {
+                h.closing_palm = true;
+            } else {
+                h.nearest_surface = true;
+            }
         } else if h.pairs.len() < before {
             warnings.push(Warning {
                 stage: StageId::Refine,

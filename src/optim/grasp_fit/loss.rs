@@ -186,13 +186,8 @@ impl Problem<'_> {
                 for &li in &hand.palm {
                     let sd = self.sdf.scaled_value_and_gradient(posed[li as usize], sf);
                     if sd.value > 0.0 {
-                        let g = if squared {
-                            cont += f64::from(sd.value * sd.value * inv_n);
-                            2.0 * sd.value * inv_n
-                        } else {
-                            cont += f64::from(sd.value * inv_n);
-                            inv_n
-                        };
+                        let (term, g) = outside_pull(sd.value, inv_n, squared);
+                        cont += f64::from(term);
                         up.d_vertices[li as usize] += (wc * g) * sd.grad_p;
                         *up.d_s += w_hand * scale.base * f64::from(g * sd.d_ds);
                     }
@@ -214,13 +209,8 @@ impl Problem<'_> {
                 }
                 let Some((li, sd)) = best else { continue };
                 if sd.value > 0.0 {
-                    let g = if squared {
-                        cont += f64::from(sd.value * sd.value * inv_f);
-                        2.0 * sd.value * inv_f
-                    } else {
-                        cont += f64::from(sd.value * inv_f);
-                        inv_f
-                    };
+                    let (term, g) = outside_pull(sd.value, inv_f, squared);
+                    cont += f64::from(term);
                     up.d_vertices[li as usize] += (wc * g) * sd.grad_p;
                     *up.d_s += w_hand * scale.base * f64::from(g * sd.d_ds);
                 }
@@ -341,4 +331,10 @@ impl Problem<'_> {
             }
         }
     }
+}
+
+/// The one-sided pull of a point at signed distance `value > 0` outside the object, weighted by
+/// `weight`: `w·s²` (or `w·s` in the coarse stage), and its derivative in `s`.
+fn outside_pull(value: f32, weight: f32, squared: bool) -> (f32, f32) {
+    if squared { (value * value * weight, 2.0 * value * weight) } else { (value * weight, weight) }
 }
