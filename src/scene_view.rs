@@ -554,12 +554,53 @@ pub fn scene_draw(
     selected_pair: Option<usize>,
 ) -> crate::render::SceneDraw {
     let image_view = matches!(view, ViewKind::Image);
-    let heat = heat.filter(|_| layers.heatmap);
-    let mut draw = SceneDraw { clear_colour: CLEAR_COLOUR, ..SceneDraw::default() };
+    let mut draw = meshes_and_pairs_draw(state, layers, heat, selected_pair);
     if image_view && layers.background {
         draw.background = Some(tinted_photo(bundle, run, layers));
     }
+    if image_view {
+        let z = overlay_depth(state);
+        let sets =
+            [(&state.keypoints, BUNDLE_KEYPOINT_COLOUR), (&state.projected_keypoints, MODEL_KEYPOINT_COLOUR)];
+        for (set, colour) in sets {
+            for (_, kp) in set.iter() {
+                let world = kp.map(|p| unproject(bundle, p, z));
+                if layers.skeleton {
+                    for (a, b) in HAND_BONES {
+                        draw.lines
+                            .push(LineDraw::new(world[a], world[b], colour, SKELETON_WIDTH_PX).on_top());
+                    }
+                }
+                if layers.keypoints {
+                    draw.points.extend(
+                        world.iter().map(|&p| PointDraw::new(p, colour, KEYPOINT_RADIUS_PX).on_top()),
+                    );
+                }
+            }
+        }
+    } else if layers.skeleton {
+        for (_, kp) in &state.model_keypoints {
+            for (a, b) in HAND_BONES {
+                draw.lines
+                    .push(LineDraw::new(kp[a], kp[b], MODEL_KEYPOINT_COLOUR, SKELETON_WIDTH_PX).on_top());
+            }
+            draw.points.extend(kp.iter().map(|&p| PointDraw::new(p, MODEL_KEYPOINT_COLOUR, 2.0).on_top()));
+        }
+    }
+    draw
+}
 
+/// The meshes (body, hand regions, object, coloured by `heat` when the heatmap layer is on) and
+/// the pair lines of `state`, as [`scene_draw`] draws them in every view: all of a 3D view but
+/// the skeleton, and no bundle needed (the animated-scene editor draws its frames with it).
+pub fn meshes_and_pairs_draw(
+    state: &StageState,
+    layers: &Layers,
+    heat: Option<&Heat>,
+    selected_pair: Option<usize>,
+) -> SceneDraw {
+    let heat = heat.filter(|_| layers.heatmap);
+    let mut draw = SceneDraw { clear_colour: CLEAR_COLOUR, ..SceneDraw::default() };
     if let Some(body) = state.body.as_ref().filter(|_| layers.body) {
         let body = if layers.hands && !state.hand_regions.is_empty() {
             let regions: Vec<&[u32]> = state.hand_regions.iter().map(|(_, _, ids)| &ids[..]).collect();
@@ -607,36 +648,6 @@ pub fn scene_draw(
             for end in [pair.hand, pair.object] {
                 draw.points.push(PointDraw::new(end, c, SELECTED_END_RADIUS_PX).on_top());
             }
-        }
-    }
-
-    if image_view {
-        let z = overlay_depth(state);
-        let sets =
-            [(&state.keypoints, BUNDLE_KEYPOINT_COLOUR), (&state.projected_keypoints, MODEL_KEYPOINT_COLOUR)];
-        for (set, colour) in sets {
-            for (_, kp) in set.iter() {
-                let world = kp.map(|p| unproject(bundle, p, z));
-                if layers.skeleton {
-                    for (a, b) in HAND_BONES {
-                        draw.lines
-                            .push(LineDraw::new(world[a], world[b], colour, SKELETON_WIDTH_PX).on_top());
-                    }
-                }
-                if layers.keypoints {
-                    draw.points.extend(
-                        world.iter().map(|&p| PointDraw::new(p, colour, KEYPOINT_RADIUS_PX).on_top()),
-                    );
-                }
-            }
-        }
-    } else if layers.skeleton {
-        for (_, kp) in &state.model_keypoints {
-            for (a, b) in HAND_BONES {
-                draw.lines
-                    .push(LineDraw::new(kp[a], kp[b], MODEL_KEYPOINT_COLOUR, SKELETON_WIDTH_PX).on_top());
-            }
-            draw.points.extend(kp.iter().map(|&p| PointDraw::new(p, MODEL_KEYPOINT_COLOUR, 2.0).on_top()));
         }
     }
     draw

@@ -29,6 +29,8 @@
 //! - [`export`]: glTF, OBJ and PNG exports.
 //! - [`profile`]: `--profile`, per-frame timings while a script orbits the 3D view and drags
 //!   the object, printed when the window closes.
+//! - [`anim_editor`] and its [`timeline`]: `grasphoi view SCENE.glb`, a separate app on an
+//!   animated scene (keyframe fixes, prop moves, save) sharing the [`viewport`] code.
 //! - `crate::scene_view` turns a run and a stage into what the views draw (`stage_state`,
 //!   `scene_draw`, `view_camera`, `penetration_heat`).
 //!
@@ -36,6 +38,7 @@
 //! bar and the stage list; the editor keeps running on what it has.
 
 pub mod actions;
+pub mod anim_editor;
 pub mod browser;
 pub mod edits;
 pub mod export;
@@ -43,6 +46,7 @@ pub mod jobs;
 pub mod panels;
 pub mod profile;
 pub mod run_queries;
+pub mod timeline;
 pub mod view_cache;
 pub mod viewport;
 pub mod worker;

@@ -90,9 +90,18 @@ pub enum Command {
     /// opens the failure browser: the results table, sortable and filtered ("CPP < 80", "any
     /// warning"), with thumbnails; Up/Down walk it, Enter opens a row in the editor, Escape
     /// goes back.
+    ///
+    /// On an animated scene (`SCENE.glb`, a rigged character and a prop) it opens the keyframe
+    /// editor: a timeline with the keys, the 3D view with the heat map, per-frame metrics, "Fix
+    /// this frame" / "Fix all keyframes" (as `grasphoi fix`), prop moves (Shift+drag), undo,
+    /// Save (SCENE-fixed.glb beside it) and Save As.
     View {
-        /// The bundle folder (or its scene.json), or a results folder.
+        /// The bundle folder (or its scene.json), a results folder, or an animated .glb/.gltf.
         bundle: PathBuf,
+        /// An animated scene's joint names: a preset (makehuman, mixamo, rigify, smplh) or a
+        /// JSON map file (default: detected).
+        #[arg(long)]
+        map: Option<String>,
         #[command(flatten)]
         profile: ProfileArgs,
     },
@@ -451,7 +460,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", crate::io::manifest::SCENE_SCHEMA);
             Ok(())
         }
-        Command::View { bundle, profile } => {
+        Command::View { bundle, map, profile } => {
+            if crate::app::anim_editor::is_animated_scene_path(&bundle) {
+                let choice = crate::body::MapChoice::from_arg(map.as_deref())?;
+                // Fail on the command line, not in a window, when the scene does not open.
+                crate::app::anim_editor::AnimDoc::load(&bundle, &choice)?;
+                return crate::app::anim_editor::run_anim_editor(bundle, choice);
+            }
+            if map.is_some() {
+                anyhow::bail!("--map applies to an animated .glb/.gltf scene, not to {}", bundle.display());
+            }
             if crate::app::browser::is_results_folder(&bundle) {
                 return crate::app::run_editor(crate::app::Startup::Results(vec![bundle]), profile.options());
             }

@@ -383,6 +383,11 @@ impl AnimatedScene {
         self.channels.iter().find(|c| c.node == node && c.path == TrsPath::Rotation)
     }
 
+    /// The channel of `node` moving `path`.
+    pub fn channel_of(&self, node: usize, path: TrsPath) -> Option<&TrsChannel> {
+        self.channels.iter().find(|c| c.node == node && c.path == path)
+    }
+
     /// The GLB with `keys` written: per node, rotation keys `(time, local rotation)` (module
     /// docs); `frame_seconds` is one frame, for the closing key of a new channel. With
     /// `new_animation`, the edited rotation channels (the node's keys with the new ones) go into
@@ -390,6 +395,30 @@ impl AnimatedScene {
     pub fn write_rotation_keys(
         &self,
         keys: &[(usize, Vec<(f32, Quat)>)],
+        frame_seconds: f32,
+        new_animation: Option<&str>,
+    ) -> Result<Vec<u8>, AnimError> {
+        let keys: Vec<(usize, Vec<(f32, Vec4)>)> =
+            keys.iter().map(|(n, k)| (*n, k.iter().map(|(t, q)| (*t, Vec4::from(*q))).collect())).collect();
+        self.write_keys(TrsPath::Rotation, &keys, frame_seconds, new_animation)
+    }
+
+    /// [`Self::write_rotation_keys`] for translation keys `(time, local translation)`.
+    pub fn write_translation_keys(
+        &self,
+        keys: &[(usize, Vec<(f32, Vec3)>)],
+        frame_seconds: f32,
+    ) -> Result<Vec<u8>, AnimError> {
+        let keys: Vec<(usize, Vec<(f32, Vec4)>)> =
+            keys.iter().map(|(n, k)| (*n, k.iter().map(|(t, v)| (*t, v.extend(0.0))).collect())).collect();
+        self.write_keys(TrsPath::Translation, &keys, frame_seconds, None)
+    }
+
+    /// Keys of one kind written (rotation: `xyzw`; translation and scale: `xyz`, `w` unused).
+    fn write_keys(
+        &self,
+        path: TrsPath,
+        keys: &[(usize, Vec<(f32, Vec4)>)],
         frame_seconds: f32,
         new_animation: Option<&str>,
     ) -> Result<Vec<u8>, AnimError> {
@@ -405,12 +434,12 @@ impl AnimatedScene {
             if node_keys.is_empty() {
                 continue;
             }
-            let (times, values, interp, sampler) = match self.rotation_channel(*node) {
+            let (times, values, interp, sampler) = match self.channel_of(*node, path) {
                 Some(c) => {
                     let mut times = c.times.clone();
                     let mut values = c.values.clone();
-                    for (t, q) in node_keys {
-                        let v = Vec4::from(*q);
+                    for (t, v) in node_keys {
+                        let v = *v;
                         match c.interpolation {
                             Interp::CubicSpline => {
                                 match times.iter().position(|&x| (x - t).abs() < TIME_EPSILON) {
@@ -435,7 +464,12 @@ impl AnimatedScene {
                     (times, values, c.interpolation, Some(c.sampler))
                 }
                 None => {
-                    let rest = Vec4::from(self.nodes[*node].rotation);
+                    let own = &self.nodes[*node];
+                    let rest = match path {
+                        TrsPath::Rotation => Vec4::from(own.rotation),
+                        TrsPath::Translation => own.translation.extend(0.0),
+                        TrsPath::Scale => own.scale.extend(0.0),
+                    };
                     let mut map: Vec<(f32, Vec4)> = vec![(t_first, rest)];
                     for (t, _) in node_keys {
                         let close = *t + frame_seconds;
@@ -443,9 +477,9 @@ impl AnimatedScene {
                             map.push((close, rest));
                         }
                     }
-                    for (t, q) in node_keys {
+                    for (t, v) in node_keys {
                         map.retain(|(u, _)| (*u - *t).abs() >= TIME_EPSILON);
-                        map.push((*t, Vec4::from(*q)));
+                        map.push((*t, *v));
                     }
                     map.sort_by(|a, b| a.0.total_cmp(&b.0));
                     map.dedup_by(|a, b| (a.0 - b.0).abs() < TIME_EPSILON);
@@ -460,8 +494,25 @@ impl AnimatedScene {
                 "SCALAR",
                 Some(&times),
             );
-            let output =
-                push_accessor(&mut json, &mut bin, bytemuck::cast_slice(&values), values.len(), "VEC4", None);
+            let output = match path {
+                TrsPath::Rotation => push_accessor(
+                    &mut json,
+                    &mut bin,
+                    bytemuck::cast_slice(&values),
+                    values.len(),
+                    "VEC4",
+                    None,
+                ),
+                _ => {
+                    let xyz: Vec<[f32; 3]> = values.iter().map(|v| v.truncate().to_array()).collect();
+                    push_accessor(&mut json, &mut bin, bytemuck::cast_slice(&xyz), xyz.len(), "VEC3", None)
+                }
+            };
+            let path_name = match path {
+                TrsPath::Rotation => "rotation",
+                TrsPath::Translation => "translation",
+                TrsPath::Scale => "scale",
+            };
             let interp_name = match interp {
                 Interp::Step => "STEP",
                 Interp::Linear => "LINEAR",
@@ -493,9 +544,8 @@ impl AnimatedScene {
                     let s = samplers.len() - 1;
                     let channels =
                         anim["channels"].as_array_mut().ok_or_else(|| not("animation without channels"))?;
-                    channels.push(
-                        serde_json::json!({"sampler": s, "target": {"node": node, "path": "rotation"}}),
-                    );
+                    channels
+                        .push(serde_json::json!({"sampler": s, "target": {"node": node, "path": path_name}}));
                 }
             }
         }
@@ -634,10 +684,32 @@ impl RigBinding {
         for (m, &n) in self.joint_nodes.iter().enumerate() {
             joint_of_node[n] = Some(m);
         }
+        // A joint whose rotation and every model ancestor's equal the animated pose's has, in
+        // exact arithmetic, the node rotation it had: that one is written back as it was, not
+        // recomposed through f32 bind rotations (which moves it by a few 1e-7).
+        let animated = self.pose(scene, trs);
+        let same: Vec<bool> = pose.rotations.iter().zip(&animated.rotations).map(|(a, b)| a == b).collect();
+        let unchanged: Vec<bool> = (0..self.model.num_joints())
+            .map(|m| {
+                let mut j = Some(m);
+                let mut steps = 0;
+                while let Some(k) = j {
+                    if !same[k] || steps > same.len() {
+                        return false;
+                    }
+                    j = self.model.parents[k];
+                    steps += 1;
+                }
+                true
+            })
+            .collect();
         self.joint_nodes
             .iter()
             .enumerate()
             .map(|(m, &n)| {
+                if unchanged[m] {
+                    return trs[n].rotation;
+                }
                 let parent = match scene.parents[n] {
                     Some(q) => match joint_of_node[q] {
                         Some(pm) => new_world[pm],
@@ -859,7 +931,7 @@ mod tests {
             let back = rig.node_rotations(&scene, &trs, &pose);
             for (m, &n) in rig.joint_nodes.iter().enumerate() {
                 let d = (Vec4::from(back[m]) - Vec4::from(trs[n].rotation)).abs().max_element();
-                assert!(d < 2e-6, "frame {frame} joint {}: {d}", rig.model.joint_names[m]);
+                assert!(d < 1e-6, "frame {frame} joint {}: {d}", rig.model.joint_names[m]);
             }
             // The model's posed joints are the file's animated joint positions.
             let skel = rig.model.forward(&pose);

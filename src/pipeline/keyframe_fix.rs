@@ -168,7 +168,7 @@ pub struct FixReport {
 }
 
 /// The prop node: the named one, or the only mesh node without a skin.
-fn prop_node(scene: &AnimatedScene, name: Option<&str>) -> Result<usize, FixError> {
+pub fn prop_node(scene: &AnimatedScene, name: Option<&str>) -> Result<usize, FixError> {
     let skinned: Vec<bool> = {
         let skins = scene.json["nodes"].as_array().cloned().unwrap_or_default();
         skins.iter().map(|n| n.get("skin").is_some()).collect()
@@ -248,7 +248,8 @@ fn hand_mesh(model: &BodyModel, body: &TriMesh, side: Side) -> TriMesh {
     body.submesh(&model.hand_region(side))
 }
 
-fn frame_of(t: f32, fps: f32) -> i64 {
+/// The frame nearest time `t` (seconds).
+pub fn frame_of(t: f32, fps: f32) -> i64 {
     (t * fps).round() as i64
 }
 

@@ -2,6 +2,7 @@
 //! gltf are linked once.
 
 mod accuracy;
+mod anim_editor;
 mod app;
 mod artist;
 mod batch;
