@@ -36,6 +36,9 @@ use crate::scene_view as sv;
 /// Frames per second the frames are counted in (as `grasphoi fix`'s default `--fps`).
 pub const FPS: f32 = 24.0;
 
+/// The 3D view frames the prop with the hands whose box comes this close to its box (metres).
+pub const FRAMING_REACH_M: f32 = 0.05;
+
 /// One press of a nudge button moves the prop this far (metres).
 pub const NUDGE_M: f32 = 0.001;
 
@@ -787,7 +790,7 @@ impl AnimEditorApp {
             for h in &f.hands {
                 let (a, b) = (&h.before, &h.after);
                 lines.push(format!(
-                    "{} hand (fixed): CPP {:.1} → {:.1} %, PD {:.2} → {:.2} mm (max {:.2} → {:.2}), IV {:.2} → {:.2} cm³",
+                    "{} hand (fixed): CPP {:.1} -> {:.1} %, PD {:.2} -> {:.2} mm (max {:.2} -> {:.2}), IV {:.2} -> {:.2} cm3",
                     h.side.name(),
                     a.cpp_percent,
                     b.cpp_percent,
@@ -807,7 +810,7 @@ impl AnimEditorApp {
         for (side, m) in &v.metrics {
             lines.push(match m {
                 Ok(m) => format!(
-                    "{} hand: CPP {:.1} %, PD {:.2} mm (max {:.2}), IV {:.2} cm³",
+                    "{} hand: CPP {:.1} %, PD {:.2} mm (max {:.2}), IV {:.2} cm3",
                     side.name(),
                     m.cpp_percent,
                     m.pd_mean_mm,
@@ -841,15 +844,25 @@ impl AnimEditorApp {
         let Some(s) = &self.session else { return };
         let Some(view) = s.frame_view.clone() else { return };
         let (width, height) = Viewport::pixel_size(rect, ui.ctx().pixels_per_point());
-        let boxes = view
-            .state
-            .object
-            .iter()
-            .chain(view.state.hand_regions.iter().map(|(_, m, _)| m))
-            .filter(|_| self.orbit.focus_hands)
-            .chain(view.state.body.iter().filter(|_| !self.orbit.focus_hands))
-            .filter_map(TriMesh::aabb)
-            .reduce(|a, b| a.union(&b));
+        // Framed: the prop and the hands within a hand's reach of it (else the whole body).
+        let prop_box = view.state.object.as_ref().and_then(TriMesh::aabb);
+        let near = |b: &crate::geometry::Aabb| {
+            prop_box.is_some_and(|p| {
+                let reach = Vec3::splat(FRAMING_REACH_M);
+                b.min.cmple(p.max + reach).all() && b.max.cmpge(p.min - reach).all()
+            })
+        };
+        let hands = view.state.hand_regions.iter().filter_map(|(_, m, _)| m.aabb()).filter(near);
+        let boxes = if self.orbit.focus_hands && prop_box.is_some() {
+            prop_box.into_iter().chain(hands).reduce(|a, b| a.union(&b))
+        } else {
+            view.state
+                .body
+                .iter()
+                .chain(view.state.object.iter())
+                .filter_map(TriMesh::aabb)
+                .reduce(|a, b| a.union(&b))
+        };
         let Some(aabb) = boxes else { return };
         let camera = self.orbit.apply_pan(crate::render::Camera::framing_aabb(
             &aabb,
@@ -967,7 +980,7 @@ impl AnimEditorApp {
             if let Some(d) = self.doc() {
                 ui.separator();
                 ui.label(format!(
-                    "{}  ·  prop {:?}  ·  map {}",
+                    "{}  |  prop {:?}  |  map {}",
                     file_name(&d.path),
                     d.prop_name,
                     d.rig.check.map
@@ -992,7 +1005,7 @@ impl AnimEditorApp {
         let mut nudge = None;
         egui::Grid::new("nudges").show(ui, |ui| {
             for (axis, name) in [(Vec3::X, "X"), (Vec3::Y, "Y"), (Vec3::Z, "Z")] {
-                if ui.button(format!("{name} −1 mm")).clicked() {
+                if ui.button(format!("{name} -1 mm")).clicked() {
                     nudge = Some(-axis * NUDGE_M);
                 }
                 if ui.button(format!("{name} +1 mm")).clicked() {
@@ -1006,7 +1019,7 @@ impl AnimEditorApp {
         }
         ui.label("Seating is off in the keyframe fix: the prop stays where it is placed.");
         ui.separator();
-        ui.label("Heat map: hand and prop coloured by signed distance (blue inside, red apart).");
+        ui.label("Heat map: signed distance, red inside, white at the surface, blue up to 1 cm apart.");
     }
 
     fn bottom_panel(&mut self, ui: &mut egui::Ui) {

@@ -73,7 +73,8 @@ fn harness(path: &Path) -> Harness<'static, AnimEditorApp> {
         .with_render_cursor(false)
         .wgpu()
         .build_eframe(move |cc| AnimEditorApp::new(cc, &path, &MapChoice::Auto));
-    h.run();
+    // The workers may be busy (a spinner keeps repainting): steps, not `run`.
+    h.run_steps(3);
     h
 }
 
@@ -107,16 +108,16 @@ fn anim_editor_fixes_the_penetrating_key_undoes_and_saves() {
 
     // Scrub to the penetrating key with the key buttons.
     h.get_by_label("Next key").click();
-    h.run();
+    h.run_steps(3);
     h.get_by_label("Next key").click();
-    h.run();
+    h.run_steps(3);
     assert_eq!(h.state().frame(), Some(FRAME));
     wait(&mut h);
     let before = h.state().frame_metrics(Side::Right).unwrap().clone();
     assert!(before.pd_max_mm > 3.0, "the pushed prop penetrates: {before:?} (touching at 0: {touching:?})");
 
     h.get_by_label("Fix this frame").click();
-    h.run();
+    h.run_steps(3);
     assert!(h.state().is_busy() || h.state().output().unwrap().report.is_some());
     wait(&mut h);
     let output = h.state().output().unwrap().clone();
@@ -155,7 +156,7 @@ fn anim_editor_fixes_the_penetrating_key_undoes_and_saves() {
 
     // Undo: back to the file's keys; redo: the fix again.
     h.get_by_label("Undo").click();
-    h.run();
+    h.run_steps(3);
     wait(&mut h);
     let undone = h.state().output().unwrap().clone();
     assert!(undone.report.is_none() && undone.edit.fixed.is_empty());
@@ -163,7 +164,7 @@ fn anim_editor_fixes_the_penetrating_key_undoes_and_saves() {
     let again = h.state().frame_metrics(Side::Right).unwrap().clone();
     assert_eq!(again, before);
     h.get_by_label("Redo").click();
-    h.run();
+    h.run_steps(3);
     wait(&mut h);
     assert_eq!(h.state().output().unwrap().edit.fixed, vec![FRAME]);
 
@@ -192,16 +193,16 @@ fn anim_editor_moves_the_prop_undoably_and_refixes() {
     let mut h = harness(&input);
     wait(&mut h);
     h.state_mut().set_frame(1);
-    h.run();
+    h.run_steps(3);
     wait(&mut h);
     let prop = h.state().doc().unwrap().prop;
     let doc_scene = h.state().doc().unwrap().scene.clone();
     let at = |s: &AnimatedScene, f: i64| s.world(&s.trs_at(t(f)))[prop].w_axis.truncate();
     // Two nudges along +X: 2 mm at frame 1 only.
     h.get_by_label("X +1 mm").click();
-    h.run();
+    h.run_steps(3);
     h.get_by_label("X +1 mm").click();
-    h.run();
+    h.run_steps(3);
     wait(&mut h);
     let moved = h.state().output().unwrap().scene.clone();
     let d = at(&moved, 1) - at(&doc_scene, 1);
@@ -211,7 +212,7 @@ fn anim_editor_moves_the_prop_undoably_and_refixes() {
     }
     // One undo takes one nudge back.
     h.get_by_label("Undo").click();
-    h.run();
+    h.run_steps(3);
     wait(&mut h);
     let d = at(&h.state().output().unwrap().scene, 1) - at(&doc_scene, 1);
     assert!((d - Vec3::new(0.001, 0.0, 0.0)).length() < 1e-6, "{d}");
@@ -258,7 +259,7 @@ fn anim_editor_shows_one_clear_error_for_a_file_it_cannot_edit() {
         assert!(error.contains(&path.display().to_string()) && error.contains(says), "{error}");
         h.get_by_label("The scene did not open");
         assert!(AnimDoc::load(path, &MapChoice::Auto).is_err());
-        h.run();
+        h.run_steps(3);
     }
     std::fs::remove_dir_all(&dir).ok();
 }
