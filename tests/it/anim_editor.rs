@@ -260,6 +260,15 @@ fn anim_editor_shows_one_clear_error_for_a_file_it_cannot_edit() {
         h.get_by_label("The scene did not open");
         assert!(AnimDoc::load(path, &MapChoice::Auto).is_err());
         h.run_steps(3);
+        // `grasphoi view` says it on the command line, before any window.
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_grasphoi"))
+            .arg("view")
+            .arg(path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && stderr.contains(says), "{stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
     }
     std::fs::remove_dir_all(&dir).ok();
 }
