@@ -88,8 +88,10 @@ fn whole_run(c: &mut Criterion) {
     // grid; later ones reuse it through the rigid edit, as here), re-run from `contact` to the
     // refined grasp the editor shows first, and on to the metrics.
     let mut dragged = done.clone();
-    let first =
-        Overrides { object_edit: Some(Affine3A::from_translation(Vec3::new(0.001, 0.0, 0.0))), seat_n: None };
+    let first = Overrides {
+        object_edit: Some(Affine3A::from_translation(Vec3::new(0.001, 0.0, 0.0))),
+        ..Overrides::default()
+    };
     run_stages(&bundle, &body, &config, &mut dragged, StageId::Contact, StageId::Metrics, &first, |_| {})
         .unwrap();
     for (name, to) in [("drag_to_refine", StageId::Refine), ("drag_to_metrics", StageId::Metrics)] {
@@ -99,7 +101,7 @@ fn whole_run(c: &mut Criterion) {
                 |mut run| {
                     let edit = Overrides {
                         object_edit: Some(Affine3A::from_translation(Vec3::new(0.002, 0.001, 0.0))),
-                        seat_n: None,
+                        ..Overrides::default()
                     };
                     run_stages(&bundle, &body, &config, &mut run, StageId::Contact, to, &edit, |_| {})
                         .unwrap();

@@ -114,6 +114,11 @@ pub struct Layers {
     pub s_occ: bool,
     /// Amodal-mask tint (image view, with the background; after `amodal`).
     pub s_a: bool,
+    /// Ghosts of the input (upstream) hands and, from `refine` on, the seated hands: translucent
+    /// wireframes over the shown ones.
+    pub ghost: bool,
+    /// The ground truth's hands and object as translucent wireframes, when the bundle has it.
+    pub truth: bool,
 }
 
 impl Default for Layers {
@@ -130,13 +135,15 @@ impl Default for Layers {
             s_vis: false,
             s_occ: false,
             s_a: false,
+            ghost: false,
+            truth: false,
         }
     }
 }
 
 impl Layers {
     /// The layer names, as `grasphoi render --layers` takes them.
-    pub const NAMES: [&'static str; 11] = [
+    pub const NAMES: [&'static str; 13] = [
         "background",
         "body",
         "hands",
@@ -148,6 +155,8 @@ impl Layers {
         "s_vis",
         "s_occ",
         "s_a",
+        "ghost",
+        "truth",
     ];
 
     /// Every layer off.
@@ -164,6 +173,8 @@ impl Layers {
             s_vis: false,
             s_occ: false,
             s_a: false,
+            ghost: false,
+            truth: false,
         }
     }
 
@@ -181,6 +192,8 @@ impl Layers {
             "s_vis" => &mut self.s_vis,
             "s_occ" => &mut self.s_occ,
             "s_a" => &mut self.s_a,
+            "ghost" => &mut self.ghost,
+            "truth" => &mut self.truth,
             _ => return None,
         })
     }
@@ -221,6 +234,99 @@ pub struct StageState {
     pub projected_keypoints: Vec<(Side, [Vec2; 21])>,
     /// The model's hand keypoints at the stage's pose, camera frame, same hands as `keypoints`.
     pub model_keypoints: Vec<(Side, [Vec3; 21])>,
+    /// What the `ghost` and `truth` layers draw over the state.
+    pub ghosts: Vec<Ghost>,
+}
+
+/// Which earlier (or true) state a ghost shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GhostKind {
+    /// A hand region at the bundle's (upstream) body pose.
+    Input,
+    /// A hand region as seating left it (hand assembly's pose with the editor's finger edits):
+    /// the refinement's start.
+    Seated,
+    /// A hand region of the ground truth.
+    TrueHand,
+    /// The ground truth's object.
+    TrueObject,
+}
+
+/// A translucent mesh drawn over a stage state, camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ghost {
+    pub kind: GhostKind,
+    pub mesh: TriMesh,
+}
+
+/// Ghost wireframe colours (straight alpha).
+pub const GHOST_INPUT_COLOUR: Rgba8 = [255, 255, 255, 70];
+pub const GHOST_SEATED_COLOUR: Rgba8 = [255, 170, 40, 80];
+pub const GHOST_TRUTH_COLOUR: Rgba8 = [60, 255, 120, 90];
+const GHOST_WIDTH_PX: f32 = 1.0;
+
+/// The hand regions of `sides` posed at `pose`, with the triangles of `regions` (the state's
+/// hand-region submeshes, region order).
+fn posed_regions(
+    model: &BodyModel,
+    pose: &crate::body::BodyPose,
+    regions: &[(Side, TriMesh, Vec<u32>)],
+    kind: GhostKind,
+) -> Vec<Ghost> {
+    let skel = model.forward(pose);
+    regions
+        .iter()
+        .map(|(_, mesh, ids)| {
+            let mut positions = Vec::new();
+            model.posed_vertices_of(&skel, ids, &mut positions);
+            Ghost { kind, mesh: TriMesh::new(positions, mesh.triangles.clone()) }
+        })
+        .collect()
+}
+
+/// The ghosts of a state shown at `shown`: the input hands (from `hands` on), the seated hands
+/// (from `refine` on) and the truth (hands and object) when the bundle has one.
+fn ghosts_of(
+    bundle: &SceneBundle,
+    model: &BodyModel,
+    run: &PipelineRun,
+    shown: Option<StageId>,
+    regions: &[(Side, TriMesh, Vec<u32>)],
+) -> Vec<Ghost> {
+    let mut out = Vec::new();
+    let Some(shown) = shown else { return out };
+    if shown >= StageId::Hands {
+        out.extend(posed_regions(model, &bundle_body_pose(bundle, model), regions, GhostKind::Input));
+    }
+    if shown >= StageId::Refine {
+        let seated = run.body_pose_after(StageId::Seat, bundle, model);
+        out.extend(posed_regions(model, &seated, regions, GhostKind::Seated));
+    }
+    // An unreadable truth is the metrics stage's error to report; here it is just not drawn.
+    if let Ok(Some(truth)) = crate::pipeline::bundle_truth(bundle, model) {
+        out.extend(posed_regions(model, &truth.pose, regions, GhostKind::TrueHand));
+        if let Some(object) = truth.object {
+            out.push(Ghost { kind: GhostKind::TrueObject, mesh: object });
+        }
+    }
+    out
+}
+
+/// Each edge of `mesh` once, as a line of `colour` drawn on top.
+fn push_wireframe(draw: &mut SceneDraw, mesh: &TriMesh, colour: Rgba8) {
+    let mut edges: Vec<(u32, u32)> = mesh
+        .triangles
+        .iter()
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .map(|(a, b)| (a.min(b), a.max(b)))
+        .collect();
+    edges.sort_unstable();
+    edges.dedup();
+    for (a, b) in edges {
+        if let (Some(&p), Some(&q)) = (mesh.positions.get(a as usize), mesh.positions.get(b as usize)) {
+            draw.lines.push(LineDraw::new(p, q, colour, GHOST_WIDTH_PX).on_top());
+        }
+    }
 }
 
 /// The latest stage at or before `stage` that has a record in `run`.
@@ -273,7 +379,8 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
             let region = model.hand_region(side);
             (side, body.submesh(&region), region)
         })
-        .collect();
+        .collect::<Vec<_>>();
+    let ghosts = ghosts_of(bundle, model, run, shown, &hand_regions);
 
     let mut pairs = Vec::new();
     if shown.is_some_and(|s| s >= StageId::Pairs)
@@ -301,6 +408,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
         keypoints,
         projected_keypoints,
         model_keypoints,
+        ghosts,
     }
 }
 
@@ -610,6 +718,16 @@ pub fn scene_draw(
         }
     }
 
+    for ghost in &state.ghosts {
+        let colour = match ghost.kind {
+            GhostKind::Input if layers.ghost => GHOST_INPUT_COLOUR,
+            GhostKind::Seated if layers.ghost => GHOST_SEATED_COLOUR,
+            GhostKind::TrueHand | GhostKind::TrueObject if layers.truth => GHOST_TRUTH_COLOUR,
+            _ => continue,
+        };
+        push_wireframe(&mut draw, &ghost.mesh, colour);
+    }
+
     if image_view {
         let z = overlay_depth(state);
         let sets =
@@ -688,6 +806,7 @@ mod tests {
             keypoints: Vec::new(),
             projected_keypoints: Vec::new(),
             model_keypoints: Vec::new(),
+            ghosts: Vec::new(),
         };
         let heat = penetration_heat(&state);
         // Hand vertices 1 cm from the centre: 4 to 4.5 cm inside the cube.

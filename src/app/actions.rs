@@ -8,7 +8,10 @@
 //! [`Action::SetDragMode`] of the same drag, [`Action::PickPair`] and [`Action::PanOrbit`] use the
 //! camera the view was painted with in this frame.
 
-use glam::Vec2;
+use glam::{Vec2, Vec3};
+
+use super::fingers::FingerSelection;
+use crate::body::{Finger, Side};
 
 use super::edits::Gesture;
 use super::view_cache::View;
@@ -64,6 +67,24 @@ pub enum Action {
     },
     ShowHelp(bool),
     ToggleHelp,
+    /// What the finger tools act on (`None`: nothing).
+    SelectFingers(Option<FingerSelection>),
+    /// A finger's rotations (`None`: back to hand assembly's) as part of a gesture.
+    SetFingerRotations {
+        side: Side,
+        finger: Finger,
+        rotations: Option<[Vec3; 3]>,
+        gesture: Gesture,
+    },
+    SetFingerLocked(Side, Finger, bool),
+    /// Locks or unlocks a hand's fingers and wrist.
+    SetHandLocked(Side, bool),
+    /// The finger sliders go past the joint limits.
+    SetPastLimits(bool),
+    /// Closes the selected fingers onto the object.
+    CloseFingers,
+    /// Opens the selected fingers back to the input pose.
+    OpenFingers,
 }
 
 /// What to export.
@@ -140,6 +161,15 @@ impl EditorApp {
             }
             Action::ShowHelp(show) => self.show_help = show,
             Action::ToggleHelp => self.show_help = !self.show_help,
+            Action::SelectFingers(selection) => self.finger_selection = selection,
+            Action::SetFingerRotations { side, finger, rotations, gesture } => {
+                self.set_finger_rotations(side, finger, rotations, gesture);
+            }
+            Action::SetFingerLocked(side, finger, locked) => self.set_finger_locked(side, finger, locked),
+            Action::SetHandLocked(side, locked) => self.set_hand_locked(side, locked),
+            Action::SetPastLimits(on) => self.past_limits = on,
+            Action::CloseFingers => self.close_selected_fingers(),
+            Action::OpenFingers => self.open_selected_fingers(),
         }
     }
 }

@@ -30,7 +30,8 @@ use std::time::{Duration, Instant};
 
 use glam::{Affine3A, Quat, Vec2, Vec3};
 
-use crate::pipeline::{Overrides, StageId};
+use crate::body::{Finger, Side};
+use crate::pipeline::{HandEdits, Overrides, StageId};
 
 /// The side file's name, in the bundle folder.
 pub const EDITS_FILE: &str = "edits.json";
@@ -52,11 +53,13 @@ pub struct Edit {
     pub object_edit: Affine3A,
     /// The seating depth N; `None` lets the seating search choose.
     pub seat_n: Option<f64>,
+    /// Finger rotations and locks ([`crate::pipeline::Overrides::hands`]).
+    pub hands: HandEdits,
 }
 
 impl Default for Edit {
     fn default() -> Self {
-        Self { object_edit: Affine3A::IDENTITY, seat_n: None }
+        Self { object_edit: Affine3A::IDENTITY, seat_n: None, hands: HandEdits::default() }
     }
 }
 
@@ -64,17 +67,22 @@ impl Edit {
     /// The pipeline overrides of this edit (an identity transform is no override).
     pub fn overrides(&self) -> Overrides {
         let moved = !self.object_edit.abs_diff_eq(Affine3A::IDENTITY, 1e-9);
-        Overrides { object_edit: moved.then_some(self.object_edit), seat_n: self.seat_n }
+        Overrides { object_edit: moved.then_some(self.object_edit), seat_n: self.seat_n, hands: self.hands }
     }
 
     /// The first stage whose output differs between a run made with `self` and one with `next`:
-    /// `contact` for a pose change, `seat` for an N change, `None` when they are equal.
+    /// `contact` for a pose change, `pairs` for a finger bend, `seat` for an N change, `refine`
+    /// for a lock, `None` when they are equal.
     pub fn first_affected_stage(&self, next: &Self) -> Option<StageId> {
         let (a, b) = (self.overrides(), next.overrides());
         if a.object_edit != b.object_edit {
             Some(StageId::Contact)
+        } else if a.hands.bends() != b.hands.bends() {
+            Some(StageId::Pairs)
         } else if a.seat_n != b.seat_n {
             Some(StageId::Seat)
+        } else if a.hands != b.hands {
+            Some(StageId::Refine)
         } else {
             None
         }
@@ -93,6 +101,8 @@ pub enum Gesture {
     ObjectDrag,
     /// Dragging the N slider.
     SeatSlider,
+    /// Dragging one of a finger's sliders (curl, spread, a joint's flexion).
+    FingerSlider,
     /// Scroll ticks over the N slider; ticks less than [`SCROLL_COALESCE`] apart merge.
     SeatScroll,
     /// Anything done in one go (typed value, reset, loaded file).
@@ -263,6 +273,109 @@ struct EditsJson {
     format: u32,
     object_edit: RigidJson,
     seat_n: Option<f64>,
+    /// Edited or locked fingers (absent in files from before finger edits).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    fingers: Vec<FingerJson>,
+    /// Hands whose wrist is locked (`"left"`, `"right"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    locked_wrists: Vec<String>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct FingerJson {
+    /// `"left"` or `"right"`.
+    side: String,
+    /// `"thumb"`, `"index"`, `"middle"`, `"ring"` or `"pinky"`.
+    finger: String,
+    /// Axis-angle rotations (radians) of the finger's joints, levels 1–3; absent: not bent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rotations: Option<[[f64; 3]; 3]>,
+    #[serde(default)]
+    locked: bool,
+}
+
+/// Largest accepted finger joint rotation in `edits.json`, radians (a full turn).
+pub const MAX_FINGER_ROTATION: f64 = std::f64::consts::TAU;
+
+fn side_of(name: &str) -> Option<Side> {
+    Side::BOTH.into_iter().find(|s| s.name() == name)
+}
+
+fn finger_of(name: &str) -> Option<Finger> {
+    Finger::MANO_ORDER.into_iter().find(|f| f.name() == name)
+}
+
+/// The finger entries of `edits.json` as [`HandEdits`], every problem pushed with its field.
+fn hand_edits_of(fingers: &[FingerJson], wrists: &[String], problems: &mut Vec<String>) -> HandEdits {
+    let mut out = HandEdits::default();
+    let mut seen = Vec::new();
+    for (i, f) in fingers.iter().enumerate() {
+        let side = side_of(&f.side);
+        let finger = finger_of(&f.finger);
+        if side.is_none() {
+            problems
+                .push(format!("field `fingers[{i}].side`: must be \"left\" or \"right\", got {:?}", f.side));
+        }
+        if finger.is_none() {
+            problems.push(format!(
+                "field `fingers[{i}].finger`: must be thumb, index, middle, ring or pinky, got {:?}",
+                f.finger
+            ));
+        }
+        let (Some(side), Some(finger)) = (side, finger) else { continue };
+        if seen.contains(&(side, finger)) {
+            problems
+                .push(format!("field `fingers[{i}]`: the {} {} finger is listed twice", f.side, f.finger));
+            continue;
+        }
+        seen.push((side, finger));
+        let entry = out.finger_mut(side, finger);
+        entry.locked = f.locked;
+        if let Some(r) = f.rotations {
+            let ok = r.iter().flatten().all(|v| v.is_finite())
+                && r.iter().all(|v| v.iter().fold(0.0_f64, |a, x| a.hypot(*x)) <= MAX_FINGER_ROTATION);
+            if ok {
+                entry.rotations = Some(r.map(|v| Vec3::from_array(v.map(|x| x as f32))));
+            } else {
+                problems.push(format!(
+                    "field `fingers[{i}].rotations`: three finite axis-angle vectors of at most \
+                     {MAX_FINGER_ROTATION:.4} rad each, got {r:?}"
+                ));
+            }
+        }
+    }
+    for (i, w) in wrists.iter().enumerate() {
+        match side_of(w) {
+            Some(side) => out.hand_mut(side).wrist_locked = true,
+            None => {
+                problems.push(format!("field `locked_wrists[{i}]`: must be \"left\" or \"right\", got {w:?}"))
+            }
+        }
+    }
+    out
+}
+
+/// The finger entries and locked wrists of `edits.json` for `hands`.
+fn hand_edits_json(hands: &HandEdits) -> (Vec<FingerJson>, Vec<String>) {
+    let mut fingers = Vec::new();
+    let mut wrists = Vec::new();
+    for side in Side::BOTH {
+        if hands.hand(side).wrist_locked {
+            wrists.push(side.name().to_owned());
+        }
+        for finger in Finger::OPENPOSE_ORDER {
+            let f = hands.finger(side, finger);
+            if f.rotations.is_some() || f.locked {
+                fingers.push(FingerJson {
+                    side: side.name().to_owned(),
+                    finger: finger.name().to_owned(),
+                    rotations: f.rotations.map(|r| r.map(|v| v.to_array().map(f64::from))),
+                    locked: f.locked,
+                });
+            }
+        }
+    }
+    (fingers, wrists)
 }
 
 /// Why `edits.json` could not be read or written.
@@ -317,12 +430,14 @@ pub fn load_edits(bundle_root: &Path) -> Result<Option<Edit>, EditsFileError> {
             if n.is_finite() && n.abs() >= 1e7 { format!("{n:e}") } else { n.to_string() }
         ));
     }
+    let hands = hand_edits_of(&file.fingers, &file.locked_wrists, &mut problems);
     if !problems.is_empty() {
         return Err(invalid(format!("invalid edits file: {}", problems.join("; "))));
     }
     Ok(Some(Edit {
         object_edit: Affine3A::from_rotation_translation(rotation.normalize(), translation),
         seat_n: file.seat_n,
+        hands,
     }))
 }
 
@@ -342,6 +457,7 @@ pub fn save_edits(bundle_root: &Path, edit: &Edit) -> Result<std::path::PathBuf,
         Err(_) => return Err(EditsFileError::NotOurs { path }),
     }
     let (_, rotation, translation) = edit.object_edit.to_scale_rotation_translation();
+    let (fingers, locked_wrists) = hand_edits_json(&edit.hands);
     let file = EditsJson {
         generator: GENERATOR.into(),
         format: FORMAT,
@@ -350,6 +466,8 @@ pub fn save_edits(bundle_root: &Path, edit: &Edit) -> Result<std::path::PathBuf,
             translation_m: translation.to_array().map(f64::from),
         },
         seat_n: edit.seat_n,
+        fingers,
+        locked_wrists,
     };
     let text = serde_json::to_string_pretty(&file).unwrap_or_default() + "\n";
     crate::geometry::save::write_atomic(&path, text.as_bytes())
@@ -362,7 +480,7 @@ mod tests {
     use super::*;
 
     fn moved(x: f32) -> Edit {
-        Edit { object_edit: Affine3A::from_translation(Vec3::new(x, 0.0, 0.0)), seat_n: None }
+        Edit { object_edit: Affine3A::from_translation(Vec3::new(x, 0.0, 0.0)), ..Edit::default() }
     }
 
     #[test]
@@ -409,6 +527,15 @@ mod tests {
         let n = Edit { seat_n: Some(1.1), ..base };
         assert_eq!(base.first_affected_stage(&n), Some(StageId::Seat));
         assert!(base.overrides().object_edit.is_none());
+        let mut bent = base;
+        bent.hands.finger_mut(Side::Right, Finger::Index).rotations = Some([Vec3::X * 0.3; 3]);
+        assert_eq!(base.first_affected_stage(&bent), Some(StageId::Pairs));
+        let mut locked = bent;
+        locked.hands.finger_mut(Side::Right, Finger::Index).locked = true;
+        // A lock alone changes only the refinement; with N changed too, seating comes first.
+        assert_eq!(bent.first_affected_stage(&locked), Some(StageId::Refine));
+        assert_eq!(bent.first_affected_stage(&Edit { seat_n: Some(1.1), ..locked }), Some(StageId::Seat));
+        assert_eq!(locked.overrides().hands, locked.hands);
     }
 
     #[test]
@@ -441,11 +568,22 @@ mod tests {
                 Vec3::new(0.01, -0.02, 0.03),
             ),
             seat_n: Some(1.05),
+            ..Edit::default()
         };
         save_edits(&dir, &edit).unwrap();
         let back = load_edits(&dir).unwrap().unwrap();
         assert!(back.object_edit.abs_diff_eq(edit.object_edit, 1e-6));
         assert_eq!(back.seat_n, edit.seat_n);
+        assert!(back.hands.is_empty());
+        // Finger edits and locks survive the file exactly (f32 → f64 → f32).
+        let mut fingers = edit;
+        let r = [Vec3::new(0.1, -0.2, 0.3), Vec3::new(0.7, 0.0, 0.01), Vec3::new(-0.4, 0.5, 1.0e-7)];
+        fingers.hands.finger_mut(Side::Left, Finger::Thumb).rotations = Some(r);
+        fingers.hands.finger_mut(Side::Right, Finger::Pinky).locked = true;
+        fingers.hands.hand_mut(Side::Right).wrist_locked = true;
+        save_edits(&dir, &fingers).unwrap();
+        let back = load_edits(&dir).unwrap().unwrap();
+        assert_eq!(back.hands, fingers.hands);
         save_edits(&dir, &edit).unwrap();
         std::fs::write(dir.join(EDITS_FILE), "{\"mine\": true}").unwrap();
         assert!(matches!(save_edits(&dir, &edit), Err(EditsFileError::NotOurs { .. })));
@@ -469,6 +607,21 @@ mod tests {
         );
         let message = load_edits(&dir).unwrap_err().to_string();
         for field in ["seat_n", "object_edit.translation_m", "object_edit.rotation_xyzw", EDITS_FILE] {
+            assert!(message.contains(field), "{field} in {message}");
+        }
+        write(
+            "{ \"generator\": \"grasphoi\", \"format\": 1, \"object_edit\": \
+             { \"rotation_xyzw\": [0, 0, 0, 1], \"translation_m\": [0, 0, 0] }, \"seat_n\": null, \
+             \"fingers\": [ { \"side\": \"middle\", \"finger\": \"index\" }, \
+             { \"side\": \"left\", \"finger\": \"toe\" }, \
+             { \"side\": \"left\", \"finger\": \"ring\", \"rotations\": [[1e9, 0, 0], [0, 0, 0], [0, 0, 0]] }, \
+             { \"side\": \"right\", \"finger\": \"thumb\", \"locked\": true }, \
+             { \"side\": \"right\", \"finger\": \"thumb\" } ], \"locked_wrists\": [\"up\"] }",
+        );
+        let message = load_edits(&dir).unwrap_err().to_string();
+        for field in
+            ["fingers[0].side", "fingers[1].finger", "fingers[2].rotations", "fingers[4]", "locked_wrists[0]"]
+        {
             assert!(message.contains(field), "{field} in {message}");
         }
         std::fs::remove_dir_all(&dir).ok();

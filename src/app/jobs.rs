@@ -73,8 +73,8 @@ pub struct WorkerStopped;
 pub enum JobUpdate {
     /// A new status-bar line.
     Status(String),
-    /// Show `run`, made with `edit`.
-    Show { run: Arc<PipelineRun>, edit: Edit },
+    /// Show `run`, made with `edit` (boxed: an edit with finger poses is large).
+    Show { run: Arc<PipelineRun>, edit: Box<Edit> },
     /// The shown job is over: the stage that failed, if one did.
     Finished { error: Option<StageError> },
 }
@@ -206,7 +206,7 @@ impl Jobs {
                         );
                     }
                     self.shown_job = generation;
-                    updates.push(JobUpdate::Show { run, edit });
+                    updates.push(JobUpdate::Show { run, edit: Box::new(edit) });
                     self.metrics_updating = true;
                 }
                 WorkerEvent::Done { generation, run, edit, error, seconds } => {
@@ -224,7 +224,7 @@ impl Jobs {
                     // `>=`: the job's own partial result may already be shown.
                     if generation >= self.min_accepted_job && generation >= self.shown_job {
                         self.shown_job = generation;
-                        updates.push(JobUpdate::Show { run, edit });
+                        updates.push(JobUpdate::Show { run, edit: Box::new(edit) });
                         self.metrics_updating = false;
                         let status = match &error {
                             Some(e) => format!("failed: {e}"),

@@ -39,6 +39,7 @@ pub mod actions;
 pub mod browser;
 pub mod edits;
 pub mod export;
+pub mod fingers;
 pub mod jobs;
 pub mod panels;
 pub mod profile;
@@ -63,7 +64,7 @@ use self::profile::{ProfileOptions, Profiler};
 use self::view_cache::{View, ViewCache, ViewSource};
 use self::viewport::{GpuViews, OrbitControl};
 use self::worker::Scene;
-use crate::body::BodyModel;
+use crate::body::{BodyModel, Finger, Side};
 use crate::io::SceneBundle;
 use crate::pipeline::{PipelineConfig, PipelineRun, StageError, StageId};
 
@@ -142,6 +143,14 @@ pub struct EditorApp {
     profiler: Option<Profiler>,
     /// The results list of `grasphoi view RESULTS_DIR`.
     browser: Option<browser::Browser>,
+    /// What the finger tools act on.
+    pub finger_selection: Option<fingers::FingerSelection>,
+    /// The finger sliders go past the joint limits.
+    pub past_limits: bool,
+    /// The joint limits of the loaded body's hands (left, right).
+    hand_limits: Option<Arc<[crate::body::HandLimits; 2]>>,
+    /// The ground truth's body pose, when the bundle has one.
+    truth_pose: Option<crate::body::BodyPose>,
 }
 
 impl std::fmt::Debug for EditorApp {
@@ -236,6 +245,10 @@ impl EditorApp {
             view_rects: [None; 2],
             profiler: None,
             browser: None,
+            finger_selection: None,
+            past_limits: false,
+            hand_limits: None,
+            truth_pose: None,
         };
         app.image_layers.heatmap = false;
         app.orbit_layers.background = false;
@@ -416,6 +429,10 @@ impl EditorApp {
             .file_name()
             .map_or_else(|| scene.bundle.root.display().to_string(), |n| n.to_string_lossy().into_owned());
         self.status = format!("opened {name}");
+        let model = &scene.model;
+        self.hand_limits = Some(Arc::new(Side::BOTH.map(|side| crate::body::HandLimits::new(model, side))));
+        self.finger_selection = None;
+        self.truth_pose = crate::pipeline::bundle_truth(&scene.bundle, model).ok().flatten().map(|t| t.pose);
         self.scene = Some(scene);
         self.views.new_bundle();
         self.run = Arc::new(PipelineRun::default());
@@ -531,6 +548,84 @@ impl EditorApp {
         self.set_edit(Edit { seat_n: n, ..current }, gesture);
     }
 
+    /// The ground truth's body pose, when the bundle has one.
+    pub fn truth_pose(&self) -> Option<&crate::body::BodyPose> {
+        self.truth_pose.as_ref()
+    }
+
+    /// The joint limits of `side`'s hand of the loaded body.
+    pub fn hand_limits(&self, side: Side) -> Option<&crate::body::HandLimits> {
+        self.hand_limits.as_deref().map(|l| &l[side.index()])
+    }
+
+    /// Sets (`Some`) or drops (`None`: back to hand assembly's) `finger`'s rotations.
+    pub fn set_finger_rotations(
+        &mut self,
+        side: Side,
+        finger: Finger,
+        rotations: Option<[Vec3; 3]>,
+        gesture: Gesture,
+    ) {
+        let mut edit = self.history.current();
+        edit.hands.finger_mut(side, finger).rotations = rotations;
+        self.set_edit(edit, gesture);
+    }
+
+    /// Locks or unlocks one finger (one undo step).
+    pub fn set_finger_locked(&mut self, side: Side, finger: Finger, locked: bool) {
+        let mut edit = self.history.current();
+        edit.hands.finger_mut(side, finger).locked = locked;
+        self.set_edit(edit, Gesture::Single);
+    }
+
+    /// Locks or unlocks a whole hand: its five fingers and its wrist (one undo step).
+    pub fn set_hand_locked(&mut self, side: Side, locked: bool) {
+        let mut edit = self.history.current();
+        edit.hands.hand_mut(side).set_all_locked(locked);
+        self.set_edit(edit, Gesture::Single);
+    }
+
+    /// "Open": the selected fingers back to hand assembly's pose (one undo step).
+    pub fn open_selected_fingers(&mut self) {
+        let Some(sel) = self.finger_selection else { return };
+        let mut edit = self.history.current();
+        for finger in sel.fingers() {
+            edit.hands.finger_mut(sel.side, finger).rotations = None;
+        }
+        self.set_edit(edit, Gesture::Single);
+    }
+
+    /// "Close": the selected fingers closed one by one onto the seated object, from their current
+    /// pose ([`crate::synth::grasp::close_fingers_on`]); one undo step, and the refinement re-runs
+    /// from the new start.
+    pub fn close_selected_fingers(&mut self) {
+        let Some(sel) = self.finger_selection else { return };
+        let (Some(scene), Some(hands)) = (&self.scene, &self.run.hands) else { return };
+        let Some(object) = self.run.object_after(StageId::Seat) else {
+            self.status = "close fingers: run through seat first".into();
+            return;
+        };
+        let sdf = match crate::geometry::MeshSdf::new(&object) {
+            Ok(sdf) => sdf,
+            Err(e) => {
+                self.status = format!("close fingers: {e}");
+                return;
+            }
+        };
+        let model = &scene.model;
+        let mut edit = self.history.current();
+        let mut pose = edit.hands.applied(model, &hands.pose);
+        let fingers = sel.fingers();
+        crate::synth::grasp::close_fingers_on(model, &mut pose, sel.side, &fingers, &|p| {
+            sdf.signed_distance(p)
+        });
+        for &finger in &fingers {
+            let r = [1, 2, 3].map(|level| pose.rotations[model.hand_joint(sel.side, finger, level)]);
+            edit.hands.finger_mut(sel.side, finger).rotations = Some(r);
+        }
+        self.set_edit(edit, Gesture::Single);
+    }
+
     fn edit_changed(&mut self) {
         self.views.edit_changed();
         let edit = self.history.current();
@@ -565,7 +660,7 @@ impl EditorApp {
         for update in updates {
             match update {
                 JobUpdate::Status(status) => self.status = status,
-                JobUpdate::Show { run, edit } => self.accept_run(run, edit),
+                JobUpdate::Show { run, edit } => self.accept_run(run, *edit),
                 JobUpdate::Finished { error } => self.failure = error,
             }
         }

@@ -10,8 +10,10 @@ use glam::Vec2;
 
 use super::actions::{Action, Export};
 use super::edits::Gesture;
+use super::fingers::{self, FingerSelection};
 use super::view_cache::{View, ViewSlot};
 use super::{DragMode, EditorApp, StageStatus};
+use crate::body::{Finger, Side};
 use crate::io::gltf_scene::Keyframes;
 use crate::pipeline::StageId;
 
@@ -267,6 +269,8 @@ fn stage_list(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
 fn inspector(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     edit_panel(app, ui, actions);
     ui.separator();
+    finger_panel(app, ui, actions);
+    ui.separator();
     metrics_panel(app, ui);
     ui.separator();
     loss_panel(app, ui);
@@ -335,6 +339,132 @@ fn edit_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     });
 }
 
+/// The finger tools: pick a hand and a finger, bend it (curl, spread, each joint's flexion, in the
+/// joint limits unless "past the limits"), lock it or the hand, close or open the selection.
+fn finger_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
+    egui::CollapsingHeader::new("Fingers").default_open(false).show(ui, |ui| finger_tools(app, ui, actions));
+}
+
+fn finger_tools(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
+    let (Some(scene), Some(hands)) = (app.scene(), &app.run().hands) else {
+        ui.weak("assemble the hands to edit fingers (run through hands)");
+        return;
+    };
+    let sides: Vec<Side> =
+        Side::BOTH.into_iter().filter(|s| hands.hands.iter().any(|h| h.side == *s)).collect();
+    let Some(&first) = sides.first() else {
+        ui.weak("no hand was assembled");
+        return;
+    };
+    let selection = app.finger_selection;
+    let side = selection.map_or(first, |s| s.side);
+    ui.horizontal(|ui| {
+        for &s in &sides {
+            let on = selection.is_some_and(|sel| sel.side == s);
+            if ui.selectable_label(on, format!("{} hand", s.name())).clicked() {
+                let finger = selection.and_then(|sel| sel.finger);
+                actions.push(Action::SelectFingers(Some(FingerSelection { side: s, finger })));
+            }
+        }
+    });
+    ui.horizontal_wrapped(|ui| {
+        for finger in Finger::OPENPOSE_ORDER {
+            let on = selection == Some(FingerSelection { side, finger: Some(finger) });
+            if ui.selectable_label(on, finger.name()).clicked() {
+                let pick = (!on).then_some(FingerSelection { side, finger: Some(finger) });
+                actions.push(Action::SelectFingers(pick));
+            }
+        }
+        let on = selection == Some(FingerSelection { side, finger: None });
+        if ui.selectable_label(on, "whole hand").clicked() {
+            actions.push(Action::SelectFingers((!on).then_some(FingerSelection { side, finger: None })));
+        }
+    });
+    let edit = app.edit();
+    let Some(sel) = selection else {
+        ui.weak("select a finger to bend, lock, close or open it");
+        return;
+    };
+    if let (Some(finger), Some(limits)) = (sel.finger, app.hand_limits(sel.side)) {
+        let l = fingers::finger_limits(limits, finger);
+        let now = fingers::current_rotations(&edit.hands, &scene.model, &hands.pose, sel.side, finger);
+        let past = app.past_limits;
+        let clamp = !past;
+        let slider = |ui: &mut egui::Ui, label: &str, value: f64, range: (f64, f64)| {
+            let (lo, hi) = fingers::slider_range(range, past);
+            let mut deg = value.to_degrees();
+            let widget = egui::Slider::new(&mut deg, lo.to_degrees()..=hi.to_degrees())
+                .text(label)
+                .suffix("°")
+                .fixed_decimals(1)
+                .clamping(if past { egui::SliderClamping::Never } else { egui::SliderClamping::Always });
+            let response = ui.add(widget);
+            (response, deg.to_radians())
+        };
+        let mut push = |response: egui::Response, rotations: [glam::Vec3; 3]| {
+            if response.changed() {
+                let gesture = if response.dragged() { Gesture::FingerSlider } else { Gesture::Single };
+                actions.push(Action::SetFingerRotations {
+                    side: sel.side,
+                    finger,
+                    rotations: Some(rotations),
+                    gesture,
+                });
+            }
+            if response.drag_stopped() {
+                actions.push(Action::EndGesture);
+            }
+        };
+        let (r, v) = slider(ui, "curl", fingers::curl(&l, &now), fingers::curl_range(&l));
+        push(r, fingers::with_curl(&l, &now, v, clamp));
+        let (r, v) = slider(ui, "spread", fingers::spread(&l, &now), l[0].range.abduction);
+        push(r, fingers::with_spread(&l, &now, v, clamp));
+        let angles = fingers::joint_angles(&l, &now);
+        for k in 0..3 {
+            let (r, v) = slider(ui, &format!("joint {}", k + 1), angles[k].x, l[k].range.flexion);
+            push(r, fingers::with_flexion(&l, &now, k, v, clamp));
+        }
+        let entry = edit.hands.finger(sel.side, finger);
+        let mut locked = entry.locked;
+        if ui.checkbox(&mut locked, format!("lock {}", finger.name())).changed() {
+            actions.push(Action::SetFingerLocked(sel.side, finger, locked));
+        }
+    }
+    let mut hand_locked = edit.hands.hand(sel.side).fully_locked();
+    if ui
+        .checkbox(&mut hand_locked, format!("lock {} hand", sel.side.name()))
+        .on_hover_text("pin the hand's fingers and wrist in the refinement")
+        .changed()
+    {
+        actions.push(Action::SetHandLocked(sel.side, hand_locked));
+    }
+    let mut past = app.past_limits;
+    if ui
+        .checkbox(&mut past, "past the limits")
+        .on_hover_text("the sliders ignore the joint limits")
+        .changed()
+    {
+        actions.push(Action::SetPastLimits(past));
+    }
+    ui.horizontal(|ui| {
+        if ui
+            .add_enabled(app.run().seat.is_some(), egui::Button::new("Close"))
+            .on_hover_text("close the selected fingers onto the object, one by one")
+            .clicked()
+        {
+            actions.push(Action::CloseFingers);
+        }
+        let edited = sel.fingers().iter().any(|&f| edit.hands.finger(sel.side, f).rotations.is_some());
+        if ui
+            .add_enabled(edited, egui::Button::new("Open"))
+            .on_hover_text("the selected fingers back to the input pose")
+            .clicked()
+        {
+            actions.push(Action::OpenFingers);
+        }
+    });
+}
+
 fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         ui.strong("Hand–object metrics");
@@ -374,6 +504,42 @@ fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
         ui.label("");
         ui.label(fmt(m.visible_iou));
         ui.end_row();
+    });
+    finger_table(app, ui);
+}
+
+/// Per finger: the refinement's turn of each joint (degrees) and, with ground truth, the mean
+/// distance of its joints to the true ones.
+fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
+    let (Some(scene), Some(refine), Some(hands)) = (app.scene(), &app.run().refine, &app.run().hands) else {
+        return;
+    };
+    let model = &scene.model;
+    let start = app.run().body_pose_after(StageId::Seat, &scene.bundle, model);
+    let sides: Vec<Side> = hands.hands.iter().map(|h| h.side).collect();
+    let rows = fingers::finger_table(model, &sides, &start, &refine.pose, app.truth_pose());
+    let errors: Vec<f64> = rows.iter().filter_map(|r| r.truth_error_mm).flatten().collect();
+    if !errors.is_empty() {
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        let max = errors.iter().copied().fold(0.0, f64::max);
+        ui.label(format!("finger joints to the truth: mean {mean:.1} mm, max {max:.1} mm"));
+    }
+    egui::CollapsingHeader::new("Per finger").default_open(false).show(ui, |ui| {
+        egui::Grid::new("finger table").num_columns(3).striped(true).show(ui, |ui| {
+            ui.weak("finger");
+            ui.weak("turned ° (1, 2, 3)");
+            ui.weak("to truth mm");
+            ui.end_row();
+            for r in &rows {
+                ui.label(format!("{} {}", r.side.name(), r.finger.name()));
+                let [a, b, c] = r.change_deg;
+                ui.label(format!("{a:.1}, {b:.1}, {c:.1}"));
+                ui.label(
+                    r.truth_error_mm.map_or("–".into(), |e| format!("{:.1}", e.iter().sum::<f64>() / 3.0)),
+                );
+                ui.end_row();
+            }
+        });
     });
 }
 
@@ -526,6 +692,17 @@ fn views(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> [Opti
 }
 
 /// A placeholder for the view at `rect`, at this place in `ui`'s paint order.
+/// The `ghost` and `truth` layer switches of a view's toolbar (truth only with a bundle that has
+/// ground truth).
+fn ghost_toggles(app: &EditorApp, ui: &mut egui::Ui, l: &mut crate::scene_view::Layers, labels: [&str; 2]) {
+    ui.toggle_value(&mut l.ghost, labels[0])
+        .on_hover_text("the input hands (white) and the seated hands (orange) over the shown ones");
+    let has_truth = app.scene().is_some_and(|s| s.bundle.manifest.ground_truth.is_some());
+    ui.add_enabled_ui(has_truth, |ui| {
+        ui.toggle_value(&mut l.truth, labels[1]).on_hover_text("the true hands and object (green)");
+    });
+}
+
 fn view_slot(ui: &egui::Ui, rect: egui::Rect) -> ViewSlot {
     let slot = ui.painter().add(egui::Shape::Noop);
     ViewSlot { painter: ui.painter().clone(), slot, rect, pixels_per_point: ui.ctx().pixels_per_point() }
@@ -546,6 +723,7 @@ fn image_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
         ui.toggle_value(&mut l.keypoints, "Keypoints");
         ui.toggle_value(&mut l.skeleton, "Skeleton");
         ui.toggle_value(&mut l.pairs, "Pairs");
+        ghost_toggles(app, ui, &mut l, ["Ghosts", "Truth"]);
         if l != app.image_layers {
             actions.push(Action::SetLayers(View::Image, l));
         }
@@ -591,6 +769,7 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
         ui.toggle_value(&mut l.object, "Object");
         ui.toggle_value(&mut l.heatmap, "Heatmap");
         ui.toggle_value(&mut l.pairs, "Pair lines");
+        ghost_toggles(app, ui, &mut l, ["Ghost hands", "True scene"]);
         if l != app.orbit_layers {
             actions.push(Action::SetLayers(View::Orbit, l));
         }

@@ -67,6 +67,8 @@ pub struct LayerKey {
     pub s_vis: bool,
     pub s_occ: bool,
     pub s_a: bool,
+    pub ghost: bool,
+    pub truth: bool,
 }
 
 impl From<&sv::Layers> for LayerKey {
@@ -84,8 +86,24 @@ impl From<&sv::Layers> for LayerKey {
             s_vis,
             s_occ,
             s_a,
+            ghost,
+            truth,
         } = *layers;
-        Self { background, body, hands, object, heatmap, pairs, keypoints, skeleton, s_vis, s_occ, s_a }
+        Self {
+            background,
+            body,
+            hands,
+            object,
+            heatmap,
+            pairs,
+            keypoints,
+            skeleton,
+            s_vis,
+            s_occ,
+            s_a,
+            ghost,
+            truth,
+        }
     }
 }
 
@@ -502,8 +520,14 @@ fn split_layers(layers: &sv::Layers) -> [sv::Layers; 3] {
     let none = sv::Layers::none();
     let fixed = sv::Layers { body: layers.body, hands: layers.hands, heatmap: layers.heatmap, ..none };
     let object = sv::Layers { object: layers.object, heatmap: layers.heatmap, ..none };
-    let overlays =
-        sv::Layers { pairs: layers.pairs, keypoints: layers.keypoints, skeleton: layers.skeleton, ..none };
+    let overlays = sv::Layers {
+        pairs: layers.pairs,
+        keypoints: layers.keypoints,
+        skeleton: layers.skeleton,
+        ghost: layers.ghost,
+        truth: layers.truth,
+        ..none
+    };
     [fixed, object, overlays]
 }
 
@@ -519,6 +543,7 @@ fn same_drawing(a: &sv::StageState, b: &sv::StageState) -> bool {
         keypoints,
         projected_keypoints,
         model_keypoints,
+        ghosts,
     } = a;
     *body == b.body
         && *hand_regions == b.hand_regions
@@ -527,6 +552,7 @@ fn same_drawing(a: &sv::StageState, b: &sv::StageState) -> bool {
         && *keypoints == b.keypoints
         && *projected_keypoints == b.projected_keypoints
         && *model_keypoints == b.model_keypoints
+        && *ghosts == b.ghosts
 }
 
 #[cfg(test)]

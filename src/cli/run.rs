@@ -217,7 +217,11 @@ pub(super) fn produce(
             object_size_ratio: f64::from(pb.extent().length() / tb.extent().length()),
         });
     }
-    let edits = edit.map(|e| EditsRecord { object_edit: e.object_edit.to_cols_array(), seat_n: e.seat_n });
+    let edits = edit.map(|e| EditsRecord {
+        object_edit: e.object_edit.to_cols_array(),
+        seat_n: e.seat_n,
+        fingers: finger_record(&e.hands),
+    });
     let states = run.result_states(&bundle, &model);
     let parameters = ParametersSection::of(&model, &states);
     // serde_json writes a non-finite number as `null`: the typed values are checked first.
@@ -275,6 +279,30 @@ pub(super) fn produce(
 struct EditsRecord {
     object_edit: [f32; 12],
     seat_n: Option<f64>,
+    /// The edited fingers and locks, one entry each ("right index bent", "left wrist locked").
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    fingers: Vec<String>,
+}
+
+/// The finger edits of `hands` as [`EditsRecord::fingers`] lists them.
+fn finger_record(hands: &crate::pipeline::HandEdits) -> Vec<String> {
+    let mut out = Vec::new();
+    for side in crate::body::Side::BOTH {
+        if hands.hand(side).wrist_locked {
+            out.push(format!("{} wrist locked", side.name()));
+        }
+        for finger in crate::body::Finger::OPENPOSE_ORDER {
+            let f = hands.finger(side, finger);
+            let what = match (f.rotations.is_some(), f.locked) {
+                (true, true) => "bent, locked",
+                (true, false) => "bent",
+                (false, true) => "locked",
+                (false, false) => continue,
+            };
+            out.push(format!("{} {} {what}", side.name(), finger.name()));
+        }
+    }
+    out
 }
 
 /// The first non-finite number of the stage records, found on the typed outputs the records

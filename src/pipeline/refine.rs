@@ -13,7 +13,7 @@ use super::config::RefineConfig;
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyPose, Finger, Side};
 use crate::optim::grasp_fit::{
-    ContactTerm, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
+    ContactTerm, FixedJoints, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
     StageOptions, fit_grasp_with_progress,
 };
 pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
@@ -116,6 +116,7 @@ fn fit_options(c: &RefineConfig) -> GraspFitOptions {
         joint_limits: c.joint_limits,
         object_scale_anchor: c.object_scale_anchor,
         closing_barrier_deg: c.closing_barrier_deg,
+        fixed: FixedJoints::NONE,
     }
 }
 
@@ -126,18 +127,21 @@ pub fn refine_grasp(
     config: &RefineConfig,
     warnings: &mut Vec<Warning>,
 ) -> Result<RefineOutput, StageError> {
-    refine_grasp_with_progress(inputs, config, warnings, &mut |_| {})
+    refine_grasp_with_progress(inputs, config, FixedJoints::NONE, warnings, &mut |_| {})
 }
 
-/// [`refine_grasp`], calling `progress` with the fraction of the fit's planned steps taken.
+/// [`refine_grasp`] with the joints of `fixed` pinned at their start (the editor's locks),
+/// calling `progress` with the fraction of the fit's planned steps taken.
 pub fn refine_grasp_with_progress(
     inputs: &RefineInputs<'_>,
     config: &RefineConfig,
+    fixed: FixedJoints,
     warnings: &mut Vec<Warning>,
     progress: &mut dyn FnMut(f64),
 ) -> Result<RefineOutput, StageError> {
     let hands = inputs.hands;
-    let fit = fit_grasp_with_progress(inputs, &fit_options(config), progress).map_err(stage_error)?;
+    let options = GraspFitOptions { fixed, ..fit_options(config) };
+    let fit = fit_grasp_with_progress(inputs, &options, progress).map_err(stage_error)?;
     if fit.hands.is_empty() {
         warn(warnings, "no contacting hand: nothing refined");
     } else {

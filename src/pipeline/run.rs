@@ -17,6 +17,7 @@ use super::contact::{ContactOutput, associate_contacts};
 use super::contact_gate::{ClosingEvidence, contact_hands};
 use super::depth::{DepthGauge, apply_gauge, depth_gauge};
 use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
+use super::hand_edit::HandEdits;
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
 use super::pose::{PoseOutput, initial_pose};
@@ -40,6 +41,9 @@ pub struct Overrides {
     pub object_edit: Option<Affine3A>,
     /// The seating depth N, replacing the grid search's choice.
     pub seat_n: Option<f64>,
+    /// Finger rotations replacing hand assembly's (from `pairs` on) and the joints the
+    /// refinement must leave as they start (`refine`).
+    pub hands: HandEdits,
 }
 
 /// What one stage did.
@@ -95,7 +99,10 @@ pub struct PipelineRun {
     pub seat: Option<SeatOutput>,
     pub refine: Option<RefineOutput>,
     pub metrics: Option<MetricsOutput>,
-    /// The body pose after the last stage that changed it (hands, refine).
+    /// Hand assembly's pose with the editor's finger edits (`Overrides::hands`), set by `pairs`
+    /// when there are any: what `pairs`, `seat` and `refine` start from.
+    pub edited_pose: Option<BodyPose>,
+    /// The body pose after the last stage that changed it (hands, pairs with finger edits, refine).
     pub body_pose: Option<BodyPose>,
 }
 
@@ -126,6 +133,7 @@ impl PipelineRun {
         }
         if !keep(StageId::Pairs) {
             self.pairs = None;
+            self.edited_pose = None;
         }
         if !keep(StageId::Contact) {
             self.contact = None;
@@ -160,10 +168,11 @@ impl PipelineRun {
             && from > StageId::Hands
             && let Some(h) = &self.hands
         {
-            if self.body_pose.as_ref() != Some(&h.pose) {
-                self.body_mesh = Some(model.pose_mesh(&h.pose));
+            let start = self.edited_pose.as_ref().unwrap_or(&h.pose);
+            if self.body_pose.as_ref() != Some(start) {
+                self.body_mesh = Some(model.pose_mesh(start));
             }
-            self.body_pose = Some(h.pose.clone());
+            self.body_pose = Some(start.clone());
         }
     }
 
@@ -198,6 +207,11 @@ impl PipelineRun {
             && let Some(r) = &self.refine
         {
             return r.pose.clone();
+        }
+        if stage >= StageId::Pairs
+            && let Some(e) = &self.edited_pose
+        {
+            return e.clone();
         }
         if stage >= StageId::Hands
             && let Some(h) = &self.hands
@@ -401,6 +415,13 @@ pub fn run_stages(
                 json
             }
             StageId::Pairs => {
+                if overrides.hands.bends_any() {
+                    let hands = run.hands.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
+                    let edited = overrides.hands.applied(model, &hands.pose);
+                    run.body_mesh = Some(model.pose_mesh(&edited));
+                    run.body_pose = Some(edited.clone());
+                    run.edited_pose = Some(edited);
+                }
                 let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
                 let contacts = run.contact.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
                 let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
@@ -436,8 +457,14 @@ pub fn run_stages(
                 let sdf = object_sdf(run, overrides.object_edit, &config.sdf, stage)?;
                 let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
-                let pose =
-                    run.hands.as_ref().map(|h| h.pose.clone()).ok_or_else(|| needs(stage, StageId::Hands))?;
+                let pose = match &run.edited_pose {
+                    Some(edited) => edited.clone(),
+                    None => run
+                        .hands
+                        .as_ref()
+                        .map(|h| h.pose.clone())
+                        .ok_or_else(|| needs(stage, StageId::Hands))?,
+                };
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
                 let evidence = ClosingEvidence { amodal, sdf: &sdf, scale: seat.n };
                 let hands = contact_hands(
@@ -461,6 +488,7 @@ pub fn run_stages(
                         hands: &hands,
                     },
                     &config.refine,
+                    overrides.hands.fixed_joints(),
                     &mut warnings,
                     &mut |fraction| progress(Progress::Step { stage, fraction }),
                 )?;

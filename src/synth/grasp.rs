@@ -186,11 +186,11 @@ pub fn grasp_orientation(object: &TriMesh, palm: &PalmFrame, up_axis: Option<Vec
 
 /// The deepest penetration (m, ≥ 0) of `points` into the object, and whether any point is within
 /// [`TOUCH_M`] of its surface or inside.
-fn depth_and_touch(sdf: &MeshSdf, points: &[Vec3]) -> (f32, bool) {
+fn depth_and_touch(signed_distance: &dyn Fn(Vec3) -> f32, points: &[Vec3]) -> (f32, bool) {
     let mut deepest = 0.0_f32;
     let mut touch = false;
     for &p in points {
-        let d = sdf.signed_distance(p);
+        let d = signed_distance(p);
         deepest = deepest.max(-d);
         touch |= d <= TOUCH_M;
     }
@@ -235,8 +235,25 @@ pub fn seat_object(
 
 /// Closes the fingers of `side` on `object_sdf` (the posed object), starting from `pose`.
 pub fn close_fingers(model: &BodyModel, pose: &mut BodyPose, side: Side, object_sdf: &MeshSdf) {
+    let fingers = [Finger::Thumb, Finger::Index, Finger::Middle, Finger::Ring, Finger::Pinky];
+    close_fingers_on(model, pose, side, &fingers, &|p| object_sdf.signed_distance(p));
+}
+
+/// Closes `fingers` of `side` one after the other, starting from `pose`, on the object whose
+/// signed distance (metres, negative inside) `signed_distance` gives: each finger's three joints
+/// flex together in small steps about their flexion axes until a segment touches (it and the
+/// joints before it stop) or a step would sink a vertex deeper than [`MAX_DEPTH_M`]. The
+/// editor's "Close" tool.
+pub fn close_fingers_on(
+    model: &BodyModel,
+    pose: &mut BodyPose,
+    side: Side,
+    fingers: &[Finger],
+    signed_distance: &dyn Fn(Vec3) -> f32,
+) {
+    let object_sdf = signed_distance;
     let hand_ids = model.hand_region(side);
-    for finger in [Finger::Thumb, Finger::Index, Finger::Middle, Finger::Ring, Finger::Pinky] {
+    for &finger in fingers {
         let joints: [usize; 3] = [1, 2, 3].map(|level| model.hand_joint(side, finger, level));
         // Vertices that move with this finger: those weighted on any of its joints.
         let segment_of = |v: u32| -> Option<usize> {

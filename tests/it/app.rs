@@ -416,3 +416,109 @@ fn app_profile_frame_time_and_edit_latency() {
         latencies.join(", ")
     );
 }
+
+/// The rotations of `finger` of `side` in `pose`, as bits.
+fn finger_bits(
+    model: &grasphoi::body::BodyModel,
+    pose: &grasphoi::body::BodyPose,
+    side: grasphoi::body::Side,
+    finger: grasphoi::body::Finger,
+) -> [[u32; 3]; 3] {
+    [1, 2, 3].map(|l| pose.rotations[model.hand_joint(side, finger, l)].to_array().map(f32::to_bits))
+}
+
+#[test]
+fn finger_tools_bend_lock_close_open_and_undo() {
+    use grasphoi::app::fingers::{self, FingerSelection};
+    use grasphoi::body::{Finger, HandLimits};
+    let mut h = harness();
+    let model = &fixture().scene.model;
+    let side = h.state().run().hands.as_ref().unwrap().hands[0].side;
+    h.get_by_label("Fingers").click();
+    h.run();
+    h.get_by_label(&format!("{} hand", side.name())).click();
+    h.run();
+    h.get_by_label("index").click();
+    h.run();
+    assert_eq!(h.state().finger_selection, Some(FingerSelection { side, finger: Some(Finger::Index) }));
+
+    // Bend: a drag of the curl slider is one undo step, inside the joint limits.
+    let slider = h.get_by_role_and_label(egui::Role::Slider, "curl").rect();
+    let from = slider.left_center() + egui::vec2(0.6 * slider.width(), 0.0);
+    drag(&mut h, from, from + egui::vec2(25.0, 0.0), egui::Modifiers::NONE);
+    assert_eq!(h.state().history().undo_len(), 1, "one slider drag, one undo step");
+    let bent = h.state().edit();
+    let rotations = bent.hands.finger(side, Finger::Index).rotations.expect("the drag bent the index");
+    let limits = HandLimits::new(model, side);
+    let l = fingers::finger_limits(&limits, Finger::Index);
+    for (k, a) in fingers::joint_angles(&l, &rotations).iter().enumerate() {
+        let (lo, hi) = l[k].range.flexion;
+        assert!(a.x >= lo - 1e-6 && a.x <= hi + 1e-6, "joint {k} flexion {} in [{lo}, {hi}]", a.x);
+    }
+    wait_for_worker(&mut h);
+    let app = h.state();
+    assert_eq!(app.run_edit(), bent);
+    assert!(app.failure().is_none(), "{:?}", app.failure());
+    let start = app.run().edited_pose.as_ref().expect("the bend starts the refinement");
+    let want = rotations.map(|r| r.to_array().map(f32::to_bits));
+    assert_eq!(finger_bits(model, start, side, Finger::Index), want);
+    let refined = &app.run().refine.as_ref().unwrap().pose;
+    assert_ne!(finger_bits(model, refined, side, Finger::Index), want, "free, the fit moves the finger");
+
+    // Lock it: the re-run leaves it exactly as edited; a second re-run too.
+    h.get_by_label("lock index").click();
+    h.run();
+    assert!(h.state().edit().hands.finger(side, Finger::Index).locked);
+    wait_for_worker(&mut h);
+    let refined = h.state().run().refine.as_ref().unwrap().pose.clone();
+    assert_eq!(finger_bits(model, &refined, side, Finger::Index), want, "a locked finger is bit-identical");
+    let image = snapshot(&mut h, "app_fingers");
+    screenshot(&image, "editor_fingers");
+    h.state_mut().rerun_from(StageId::Refine);
+    wait_for_worker(&mut h);
+    let again = &h.state().run().refine.as_ref().unwrap().pose;
+    assert_eq!(finger_bits(model, again, side, Finger::Index), want);
+
+    // Close the middle finger: one step, the finger flexes, the refinement re-runs from it.
+    h.get_by_label("middle").click();
+    h.run();
+    let before = fingers::current_rotations(
+        &h.state().edit().hands,
+        model,
+        &fixture().run.hands.as_ref().unwrap().pose,
+        side,
+        Finger::Middle,
+    );
+    h.get_by_label("Close").click();
+    h.run();
+    let closed = h.state().edit();
+    let after = closed.hands.finger(side, Finger::Middle).rotations.expect("closing set the middle finger");
+    let lm = fingers::finger_limits(&limits, Finger::Middle);
+    assert!(fingers::curl(&lm, &after) > fingers::curl(&lm, &before), "closing flexes the finger");
+    assert_eq!(h.state().history().undo_len(), 3);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), closed);
+    let start = h.state().run().edited_pose.clone().unwrap();
+    assert_eq!(
+        finger_bits(model, &start, side, Finger::Middle),
+        after.map(|r| r.to_array().map(f32::to_bits))
+    );
+
+    // Open: back to the input pose; undo walks back through every step, redo forward.
+    h.get_by_label("Open").click();
+    h.run();
+    assert!(h.state().edit().hands.finger(side, Finger::Middle).rotations.is_none());
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert_eq!(h.state().edit(), closed);
+    for _ in 0..3 {
+        h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+        h.run();
+    }
+    assert!(h.state().edit().is_identity());
+    h.key_press_modifiers(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z);
+    h.run();
+    assert_eq!(h.state().edit(), bent);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), bent);
+}

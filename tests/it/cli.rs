@@ -183,6 +183,20 @@ fn run_applies_the_editors_saved_edits() {
     let seat = v["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "seat").unwrap();
     assert_eq!(seat["output"]["n"].as_f64(), Some(1.03));
     assert_eq!(seat["output"]["n_from_edit"].as_bool(), Some(true));
+    // Finger edits and locks (written as the editor writes them) are applied and recorded.
+    let fingers = r#"{ "generator": "grasphoi", "format": 1,
+        "object_edit": { "rotation_xyzw": [0, 0, 0, 1], "translation_m": [0, 0, 0] }, "seat_n": null,
+        "fingers": [ { "side": "right", "finger": "index", "locked": true,
+                       "rotations": [[0.0, 0.0, 0.3], [0.0, 0.0, 0.3], [0.0, 0.0, 0.3]] },
+                     { "side": "right", "finger": "thumb", "locked": true } ],
+        "locked_wrists": ["right"] }"#;
+    std::fs::write(scene.join("edits.json"), fingers).unwrap();
+    let out = grasphoi().args(["run", "--json", "--to", "refine"]).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let listed: Vec<&str> =
+        v["edits"]["fingers"].as_array().unwrap().iter().filter_map(|f| f.as_str()).collect();
+    assert_eq!(listed, ["right wrist locked", "right thumb locked", "right index bent, locked"]);
     // A broken edits file is an error naming it, and nothing is written.
     std::fs::write(scene.join("edits.json"), "{ not json").unwrap();
     let bad = grasphoi().args(["run", "--out"]).arg(dir.join("other")).arg(&scene).output().unwrap();

@@ -292,3 +292,76 @@ fn resuming_from_seat_and_contact_applies_the_edits() {
             .unwrap_err();
     assert!(e.to_string().contains("depth"), "{e}");
 }
+
+/// The editor's finger edits and locks on a two-handed scene: a bent finger is where refinement
+/// starts, a locked finger (and a locked hand's wrist) comes out of a re-run bit-identical to
+/// that start while the free fingers move, and the stages before `pairs` are kept.
+#[test]
+fn finger_edits_start_the_refinement_and_locked_fingers_stay_bit_identical() {
+    use grasphoi::body::Finger;
+    use grasphoi::pipeline::HandEdits;
+    let s = scene("ball", 2, HandsChoice::Both, NoisePreset::Paper);
+    let config = PipelineConfig::default();
+    let mut run = run_all(&s, &config);
+    let hands_pose = run.hands.as_ref().unwrap().pose.clone();
+    let refined_free = run.refine.as_ref().unwrap().pose.clone();
+    let sides: Vec<Side> = run.hands.as_ref().unwrap().hands.iter().map(|h| h.side).collect();
+    assert_eq!(sides.len(), 2, "a two-handed scene");
+    let m = &s.model;
+    let joints = |side, finger| [1, 2, 3].map(|l| m.hand_joint(side, finger, l));
+
+    let mut edits = HandEdits::default();
+    // Right index bent 0.2 rad further about its current axes and locked; left thumb locked as
+    // it is; the whole left hand's wrist locked.
+    let bent = joints(Side::Right, Finger::Index).map(|j| hands_pose.rotations[j] * 1.2 + Vec3::splat(0.01));
+    edits.finger_mut(Side::Right, Finger::Index).rotations = Some(bent);
+    edits.finger_mut(Side::Right, Finger::Index).locked = true;
+    edits.finger_mut(Side::Left, Finger::Thumb).locked = true;
+    edits.hand_mut(Side::Left).wrist_locked = true;
+    let overrides = Overrides { hands: edits, ..Overrides::default() };
+    let silhouette = run.record(StageId::Silhouette).unwrap().seconds;
+    run_stages(&s.bundle, &s.model, &config, &mut run, StageId::Pairs, StageId::Metrics, &overrides, |_| {})
+        .unwrap();
+    assert_eq!(run.record(StageId::Silhouette).unwrap().seconds, silhouette, "placement was kept");
+    let edited = run.edited_pose.clone().expect("the bent finger makes an edited start");
+    assert_eq!(run.body_pose_after(StageId::Seat, &s.bundle, m), edited);
+    let refined = run.refine.as_ref().unwrap().pose.clone();
+    let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+    for (j, r) in joints(Side::Right, Finger::Index).into_iter().zip(bent) {
+        assert_eq!(bits(edited.rotations[j]), bits(r), "the edit is the start");
+        assert_eq!(bits(refined.rotations[j]), bits(r), "a locked finger is not moved");
+    }
+    let pinned_left: Vec<usize> =
+        joints(Side::Left, Finger::Thumb).into_iter().chain([m.joint(Joint::Wrist(Side::Left))]).collect();
+    for &j in &pinned_left {
+        assert_eq!(bits(refined.rotations[j]), bits(hands_pose.rotations[j]));
+        assert_ne!(refined_free.rotations[j], hands_pose.rotations[j], "joint {j} moves when free");
+    }
+    // Free fingers still move.
+    let free = joints(Side::Right, Finger::Middle)[0];
+    assert_ne!(refined.rotations[free], edited.rotations[free]);
+
+    // A re-run of the refinement alone (a lock toggled back on: the editor's path) leaves every
+    // locked joint as it was, bit for bit.
+    let again = refined.clone();
+    run_stages(&s.bundle, &s.model, &config, &mut run, StageId::Refine, StageId::Metrics, &overrides, |_| {})
+        .unwrap();
+    let refined2 = &run.refine.as_ref().unwrap().pose;
+    for j in joints(Side::Right, Finger::Index).into_iter().chain(pinned_left) {
+        assert_eq!(bits(refined2.rotations[j]), bits(again.rotations[j]));
+    }
+    // No edits: back to the unedited run exactly.
+    run_stages(
+        &s.bundle,
+        &s.model,
+        &config,
+        &mut run,
+        StageId::Pairs,
+        StageId::Metrics,
+        &Overrides::default(),
+        |_| {},
+    )
+    .unwrap();
+    assert!(run.edited_pose.is_none());
+    assert_eq!(run.refine.as_ref().unwrap().pose, refined_free);
+}

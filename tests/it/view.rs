@@ -380,6 +380,59 @@ fn render_orbit_view_matches_its_golden() {
     assert_image_matches("render_orbit_metrics", &image, &Tolerance::RENDER_3D);
 }
 
+/// `--layers ghost,truth`: the input and seated hands and the truth as translucent wireframes
+/// over the refined hands and object.
+#[test]
+fn render_ghost_and_truth_layers_match_their_golden() {
+    let image = render_cli(
+        "ghost",
+        &[
+            "--stage",
+            "metrics",
+            "--view",
+            "orbit",
+            "--size",
+            "320x240",
+            "--focus-hands",
+            "--yaw=-150",
+            "--pitch",
+            "25",
+            "--layers",
+            "hands,object,ghost,truth",
+        ],
+    );
+    assert_eq!(image.dimensions(), (320, 240));
+    assert_image_matches("render_ghost_truth", &image, &Tolerance::RENDER_3D);
+}
+
+/// The ghosts are there from the right stages, drawn only with their layers, as lines on top.
+#[test]
+fn ghosts_follow_the_stages_and_their_layers() {
+    use grasphoi::scene_view::GhostKind;
+    let f = fixture();
+    let kinds = |s: &StageState| s.ghosts.iter().map(|g| g.kind).collect::<Vec<_>>();
+    let hands = state(StageId::Hands);
+    assert!(kinds(&hands).contains(&GhostKind::Input) && !kinds(&hands).contains(&GhostKind::Seated));
+    let done = state(StageId::Metrics);
+    for kind in [GhostKind::Input, GhostKind::Seated, GhostKind::TrueHand, GhostKind::TrueObject] {
+        assert!(kinds(&done).contains(&kind), "{kind:?} in {:?}", kinds(&done));
+    }
+    // The seated ghost is the refinement's start: the refined hand moved away from it.
+    let seated = done.ghosts.iter().find(|g| g.kind == GhostKind::Seated).unwrap();
+    assert_eq!(seated.mesh.triangles, done.hand_regions[0].1.triangles);
+    assert!(max_vertex_distance(&seated.mesh, &done.hand_regions[0].1) > 1e-4);
+    let view = ViewKind::Orbit(grasphoi::scene_view::default_orbit());
+    let none = scene_draw(&f.bundle, &f.run, &done, &Layers::none(), &view, None, None);
+    assert!(none.lines.is_empty());
+    let ghost =
+        scene_draw(&f.bundle, &f.run, &done, &Layers { ghost: true, ..Layers::none() }, &view, None, None);
+    let truth =
+        scene_draw(&f.bundle, &f.run, &done, &Layers { truth: true, ..Layers::none() }, &view, None, None);
+    assert!(!ghost.lines.is_empty() && !truth.lines.is_empty());
+    assert!(ghost.lines.iter().chain(&truth.lines).all(|l| l.colour[3] < 255), "translucent");
+    assert!(ghost.meshes.is_empty() && truth.meshes.is_empty());
+}
+
 #[test]
 fn render_errors_are_clear_and_exit_1() {
     let dir = temp_dir("errors");

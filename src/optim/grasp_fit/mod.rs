@@ -206,6 +206,50 @@ pub struct GraspFitOptions {
     pub object_scale_anchor: f64,
     /// The barrier's threshold `τ` (degrees) for the joints of a closing finger.
     pub closing_barrier_deg: f64,
+    /// Joints pinned at their starting rotation (the editor's locks): their parameters get no
+    /// update in either stage, so they come back bit-identical.
+    pub fixed: FixedJoints,
+}
+
+/// A per-hand mask of the refined joints whose rotations the fit must not change: bit `k` of a
+/// side is joint `k` of the hand's list (0 shoulder, 1 elbow, 2 wrist, then `3 + mano_index`
+/// of each finger joint, [`Finger::mano_index`] · 3 + level − 1).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FixedJoints {
+    /// Left, right.
+    bits: [u32; 2],
+}
+
+impl FixedJoints {
+    /// No joint pinned.
+    pub const NONE: Self = Self { bits: [0; 2] };
+
+    fn slot(side: Side) -> usize {
+        match side {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+
+    /// Pins the three joints of `finger` of `side`.
+    pub fn fix_finger(&mut self, side: Side, finger: Finger) {
+        let first = 3 + 3 * finger.mano_index();
+        self.bits[Self::slot(side)] |= 0b111 << first;
+    }
+
+    /// Pins the wrist of `side`.
+    pub fn fix_wrist(&mut self, side: Side) {
+        self.bits[Self::slot(side)] |= 1 << 2;
+    }
+
+    /// Whether joint `k` of `side`'s list (see the type docs) is pinned.
+    pub fn is_fixed(&self, side: Side, k: usize) -> bool {
+        k < 32 && self.bits[Self::slot(side)] & (1 << k) != 0
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.bits == [0; 2]
+    }
 }
 
 impl Default for GraspFitOptions {
@@ -235,6 +279,7 @@ impl Default for GraspFitOptions {
             joint_limits: 0.0,
             object_scale_anchor: 0.0,
             closing_barrier_deg: 30.0,
+            fixed: FixedJoints::NONE,
         }
     }
 }

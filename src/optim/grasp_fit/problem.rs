@@ -110,6 +110,8 @@ pub(super) struct Problem<'a> {
     pub(super) joint_limits: f64,
     pub(super) scale_anchor: f64,
     pub(super) contact_hands: usize,
+    /// The joints pinned at their start ([`GraspFitOptions::fixed`]).
+    pub(super) fixed: super::FixedJoints,
 }
 
 /// Reused buffers.
@@ -357,11 +359,18 @@ impl<'a> Problem<'a> {
             joint_limits: options.joint_limits,
             scale_anchor: options.object_scale_anchor,
             contact_hands,
+            fixed: options.fixed,
         })
     }
 
     pub(super) fn num_params(&self) -> usize {
         PARAMS_PER_HAND * self.hands.len() + 1
+    }
+
+    /// Whether parameter `i` belongs to a pinned joint.
+    pub(super) fn is_fixed_param(&self, i: usize) -> bool {
+        let h = i / PARAMS_PER_HAND;
+        self.hands.get(h).is_some_and(|hand| self.fixed.is_fixed(hand.side, (i % PARAMS_PER_HAND) / 3))
     }
 
     pub(super) fn scale_index(&self) -> usize {

@@ -68,7 +68,7 @@ impl Problem<'_> {
             if i == scale_index {
                 !schedule.scale
             } else {
-                !schedule.fingers && (i % PARAMS_PER_HAND) >= 3 * ARM_JOINTS
+                (!schedule.fingers && (i % PARAMS_PER_HAND) >= 3 * ARM_JOINTS) || self.is_fixed_param(i)
             }
         };
         for t in 0..=iterations {

@@ -442,6 +442,49 @@ fn errors_and_stops_read_as_the_stage_always_wrote_them() {
     }
 }
 
+#[test]
+fn fixed_joints_keep_their_start_bit_for_bit_while_the_rest_moves() {
+    // Two hands (coarse then fine stage), fingers opened so the fit has work to do; the right
+    // index finger and the left wrist and thumb are pinned.
+    let f = both();
+    let mut pose0 = f.scene.body_pose.clone();
+    for h in &f.hands {
+        pose0 = opened(&f.model, &pose0, h.side, 10.0);
+    }
+    let mut fixed = FixedJoints::NONE;
+    fixed.fix_finger(Side::Right, Finger::Index);
+    fixed.fix_finger(Side::Left, Finger::Thumb);
+    fixed.fix_wrist(Side::Left);
+    let short = |fixed| GraspFitOptions {
+        fine: StageOptions { iterations: 60, ..GraspFitOptions::default().fine },
+        coarse: StageOptions { iterations: 30, ..GraspFitOptions::default().coarse },
+        fixed,
+        ..GraspFitOptions::default()
+    };
+    let inputs = inputs(f, &pose0, &f.scene.object_camera, &f.sdf, &f.hands);
+    let free = fit_grasp(&inputs, &short(FixedJoints::NONE)).unwrap();
+    let pinned = fit_grasp(&inputs, &short(fixed)).unwrap();
+    let pinned_joints: Vec<usize> = [(Side::Right, Finger::Index), (Side::Left, Finger::Thumb)]
+        .into_iter()
+        .flat_map(|(side, finger)| (1..=3).map(move |l| (side, finger, l)))
+        .map(|(side, finger, l)| f.model.hand_joint(side, finger, l))
+        .chain([f.model.joint(Joint::Wrist(Side::Left))])
+        .collect();
+    for &j in &pinned_joints {
+        // Without the mask the fit turns these joints; with it they are the start, bit for bit.
+        assert_ne!(free.pose.rotations[j], pose0.rotations[j], "joint {j} moves when free");
+        assert_eq!(
+            pinned.pose.rotations[j].to_array().map(f32::to_bits),
+            pose0.rotations[j].to_array().map(f32::to_bits)
+        );
+    }
+    // The other fingers of the right hand still move.
+    let middle = f.model.hand_joint(Side::Right, Finger::Middle, 1);
+    assert_ne!(pinned.pose.rotations[middle], pose0.rotations[middle]);
+    assert!(fixed.is_fixed(Side::Left, 2) && !fixed.is_fixed(Side::Right, 2));
+    assert!(!fixed.is_empty() && FixedJoints::NONE.is_empty());
+}
+
 /// `cargo test --release --lib optim::grasp_fit -- --ignored timing --nocapture`
 #[test]
 #[ignore]
