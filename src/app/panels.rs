@@ -280,6 +280,7 @@ fn inspector(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
         ui.separator();
         heat_legend(app, ui);
     }
+    finger_table(app, ui);
 }
 
 fn edit_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
@@ -397,7 +398,9 @@ fn finger_tools(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
                 .text(label)
                 .suffix("°")
                 .fixed_decimals(1)
-                .clamping(if past { egui::SliderClamping::Never } else { egui::SliderClamping::Always });
+                // Never: a pose already outside the limits must not count as a change; the
+                // finger maths clamps what the artist sets.
+                .clamping(egui::SliderClamping::Never);
             let response = ui.add(widget);
             (response, deg.to_radians())
         };
@@ -505,7 +508,6 @@ fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
         ui.label(fmt(m.visible_iou));
         ui.end_row();
     });
-    finger_table(app, ui);
 }
 
 /// Per finger: the refinement's turn of each joint (degrees) and, with ground truth, the mean
@@ -769,7 +771,7 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
         ui.toggle_value(&mut l.object, "Object");
         ui.toggle_value(&mut l.heatmap, "Heatmap");
         ui.toggle_value(&mut l.pairs, "Pair lines");
-        ghost_toggles(app, ui, &mut l, ["Ghost hands", "True scene"]);
+        ghost_toggles(app, ui, &mut l, ["Ghost", "True"]);
         if l != app.orbit_layers {
             actions.push(Action::SetLayers(View::Orbit, l));
         }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable as _;
-use grasphoi::app::edits::Edit;
+use grasphoi::app::edits::{Edit, Gesture};
 use grasphoi::app::worker::Scene;
 use grasphoi::app::{EditorApp, StageStatus, Startup};
 use grasphoi::pipeline::{PipelineRun, StageId, run_pipeline};
@@ -467,7 +467,7 @@ fn finger_tools_bend_lock_close_open_and_undo() {
 
     // Lock it: the re-run leaves it exactly as edited; a second re-run too.
     h.get_by_label("lock index").click();
-    h.run();
+    h.run_steps(2);
     assert!(h.state().edit().hands.finger(side, Finger::Index).locked);
     wait_for_worker(&mut h);
     let refined = h.state().run().refine.as_ref().unwrap().pose.clone();
@@ -479,23 +479,27 @@ fn finger_tools_bend_lock_close_open_and_undo() {
     let again = &h.state().run().refine.as_ref().unwrap().pose;
     assert_eq!(finger_bits(model, again, side, Finger::Index), want);
 
-    // Close the middle finger: one step, the finger flexes, the refinement re-runs from it.
+    // Close the middle finger (opened by 35° first, as an upstream error would leave it): one
+    // step, the finger flexes back towards the object, the refinement re-runs from it.
     h.get_by_label("middle").click();
-    h.run();
-    let before = fingers::current_rotations(
+    h.run_steps(2);
+    let input = fingers::current_rotations(
         &h.state().edit().hands,
         model,
         &fixture().run.hands.as_ref().unwrap().pose,
         side,
         Finger::Middle,
     );
+    let lm = fingers::finger_limits(&limits, Finger::Middle);
+    let opened = fingers::with_curl(&lm, &input, fingers::curl(&lm, &input) - 35f64.to_radians(), true);
+    h.state_mut().set_finger_rotations(side, Finger::Middle, Some(opened), Gesture::Single);
     h.get_by_label("Close").click();
-    h.run();
+    h.run_steps(2);
     let closed = h.state().edit();
     let after = closed.hands.finger(side, Finger::Middle).rotations.expect("closing set the middle finger");
-    let lm = fingers::finger_limits(&limits, Finger::Middle);
-    assert!(fingers::curl(&lm, &after) > fingers::curl(&lm, &before), "closing flexes the finger");
-    assert_eq!(h.state().history().undo_len(), 3);
+    let gained = fingers::curl(&lm, &after) - fingers::curl(&lm, &opened);
+    assert!(gained > 5f64.to_radians(), "closing flexes the finger: {:.1}°", gained.to_degrees());
+    assert_eq!(h.state().history().undo_len(), 4);
     wait_for_worker(&mut h);
     assert_eq!(h.state().run_edit(), closed);
     let start = h.state().run().edited_pose.clone().unwrap();
@@ -506,19 +510,39 @@ fn finger_tools_bend_lock_close_open_and_undo() {
 
     // Open: back to the input pose; undo walks back through every step, redo forward.
     h.get_by_label("Open").click();
-    h.run();
+    h.run_steps(2);
     assert!(h.state().edit().hands.finger(side, Finger::Middle).rotations.is_none());
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
-    h.run();
+    h.run_steps(2);
     assert_eq!(h.state().edit(), closed);
-    for _ in 0..3 {
+    for _ in 0..4 {
         h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
-        h.run();
+        h.run_steps(2);
     }
     assert!(h.state().edit().is_identity());
     h.key_press_modifiers(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z);
-    h.run();
+    h.run_steps(2);
     assert_eq!(h.state().edit(), bent);
     wait_for_worker(&mut h);
     assert_eq!(h.state().run_edit(), bent);
+}
+
+#[test]
+fn ghosts_and_truth_toggle_in_both_views() {
+    let mut h = harness();
+    let before = h.state().view_counters();
+    h.get_by_label("Ghost").click();
+    h.get_by_label("True").click();
+    h.get_by_label("Ghosts").click();
+    h.run();
+    let (image, orbit) = (h.state().image_layers, h.state().orbit_layers);
+    assert!(orbit.ghost && orbit.truth && image.ghost && !image.truth, "{image:?} {orbit:?}");
+    let after = h.state().view_counters();
+    assert!(after[0].0 > before[0].0 && after[1].0 > before[1].0, "both views re-rendered");
+    let image = snapshot(&mut h, "app_ghosts");
+    screenshot(&image, "editor_ghosts");
+    h.get_by_label("Ghost").click();
+    h.get_by_label("Ghosts").click();
+    h.run();
+    assert!(!h.state().orbit_layers.ghost && !h.state().image_layers.ghost && h.state().orbit_layers.truth);
 }
