@@ -16,7 +16,13 @@
 //!
 //! `object_edit` is `object ← edit · object` in the camera frame (metres), applied to the object
 //! as placement (`silhouette`) left it; `seat_n` replaces the seating stage's search (`null`: the
-//! search decides). The file is written atomically and only over an earlier `edits.json` this tool
+//! search decides).
+//! Optional (files written before finger edits have neither, and load as before):
+//! `"fingers": [{ "side": "right", "finger": "index", "rotations": [[x, y, z], [..], [..]],
+//! "locked": true }]` — a finger's three joint rotations (axis-angle, radians, levels 1–3)
+//! replacing hand assembly's, and/or its lock in the refinement — and `"locked_wrists":
+//! ["left"]` (a locked hand is its five fingers and its wrist locked). Each finger at most once,
+//! rotations finite and at most [`MAX_FINGER_ROTATION`]. The file is written atomically and only over an earlier `edits.json` this tool
 //! wrote; no other file of the bundle is touched.
 //!
 //! Reading validates physically sensible values, reporting every problem with its field:
