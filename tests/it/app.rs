@@ -546,3 +546,64 @@ fn ghosts_and_truth_toggle_in_both_views() {
     h.run();
     assert!(!h.state().orbit_layers.ghost && !h.state().image_layers.ghost && h.state().orbit_layers.truth);
 }
+
+/// A two-handed synthetic scene: both hands are listed; locking the left hand from the panel
+/// re-runs only the refinement, and the left hand's fingers and wrist come out bit-identical to
+/// where it starts while the right hand is still refined.
+#[test]
+fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
+    use grasphoi::body::{Finger, Joint, Side};
+    use grasphoi::synth::scene::{HandsChoice, SynthOptions};
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-two-hands-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let model = grasphoi::body::BodyModel::builtin_makehuman().unwrap();
+    let options =
+        SynthOptions { object: "ball".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
+    let synth = grasphoi::synth::scene::generate(&model, &options).unwrap();
+    grasphoi::synth::write::write_bundle(&synth, &model, &dir.join("bundle")).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&dir.join("bundle")).unwrap());
+    let run = Arc::new(
+        run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
+            .expect("two hands run"),
+    );
+    let start = run.body_pose_after(StageId::Seat, &scene.bundle, &scene.model);
+    let free = run.refine.as_ref().unwrap().pose.clone();
+    let m = scene.model.clone();
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.run();
+    h.get_by_label("Fingers").click();
+    h.run();
+    h.get_by_label("left hand").click();
+    h.run();
+    h.get_by_label("right hand");
+    // Picking a hand selects all of it.
+    assert_eq!(
+        h.state().finger_selection,
+        Some(grasphoi::app::fingers::FingerSelection { side: Side::Left, finger: None })
+    );
+    h.get_by_label("lock left hand").click();
+    h.run_steps(2);
+    assert!(h.state().edit().hands.hand(Side::Left).fully_locked());
+    wait_for_worker(&mut h);
+    let run = h.state().run().clone();
+    assert!(run.edited_pose.is_none(), "a lock alone bends nothing");
+    let refined = &run.refine.as_ref().unwrap().pose;
+    let bits = |p: &grasphoi::body::BodyPose, j: usize| p.rotations[j].to_array().map(f32::to_bits);
+    let left: Vec<usize> = Finger::OPENPOSE_ORDER
+        .into_iter()
+        .flat_map(|f| (1..=3).map(move |l| (f, l)))
+        .map(|(f, l)| m.hand_joint(Side::Left, f, l))
+        .chain([m.joint(Joint::Wrist(Side::Left))])
+        .collect();
+    for &j in &left {
+        assert_eq!(bits(refined, j), bits(&start, j), "left joint {j} pinned");
+    }
+    assert!(left.iter().any(|&j| free.rotations[j] != start.rotations[j]), "unlocked, the left hand moves");
+    let right = m.hand_joint(Side::Right, Finger::Index, 1);
+    assert_ne!(refined.rotations[right], start.rotations[right], "the right hand is still refined");
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
+}
