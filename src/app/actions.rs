@@ -45,6 +45,8 @@ pub enum Action {
     Redo,
     ResetEdits,
     SelectStage(StageId),
+    /// A/B: back to the stage selected before the current one (again: forth).
+    SwapStages,
     PreviousStage,
     NextStage,
     SelectPair(Option<usize>),
@@ -118,7 +120,13 @@ impl EditorApp {
             Action::Undo => self.undo(),
             Action::Redo => self.redo(),
             Action::ResetEdits => self.reset_edits(),
-            Action::SelectStage(stage) => self.selected_stage = stage,
+            Action::SelectStage(stage) => {
+                if stage != self.selected_stage {
+                    self.ab_stage = self.selected_stage;
+                }
+                self.selected_stage = stage;
+            }
+            Action::SwapStages => std::mem::swap(&mut self.selected_stage, &mut self.ab_stage),
             Action::PreviousStage => {
                 let i = self.selected_stage.index();
                 if i > 0 {
@@ -213,6 +221,9 @@ pub fn shortcuts(ctx: &egui::Context) -> Vec<Action> {
     if pressed(Key::Space) {
         actions.push(Action::RunAll);
     }
+    if pressed(Key::B) {
+        actions.push(Action::SwapStages);
+    }
     let digits = [
         Key::Num1,
         Key::Num2,
@@ -282,6 +293,7 @@ mod tests {
         assert_eq!(press(Key::H, Modifiers::NONE), [Action::ToggleHelp]);
         assert_eq!(press(Key::F1, Modifiers::NONE), [Action::ToggleHelp]);
         assert_eq!(press(Key::Space, Modifiers::NONE), [Action::RunAll]);
+        assert_eq!(press(Key::B, Modifiers::NONE), [Action::SwapStages]);
         assert_eq!(press(Key::R, Modifiers::NONE), [Action::ResetOrbit { keep_focus_hands: false }]);
         // A held modifier makes them no shortcut.
         assert_eq!(press(Key::Num1, Modifiers::SHIFT), []);

@@ -126,6 +126,8 @@ pub struct EditorApp {
     jobs: Jobs,
     views: ViewCache,
     pub selected_stage: StageId,
+    /// The other stage of the A/B swap (key B): the one selected before.
+    pub ab_stage: StageId,
     pub image_layers: sv::Layers,
     pub orbit_layers: sv::Layers,
     pub orbit: OrbitControl,
@@ -232,6 +234,7 @@ impl EditorApp {
             jobs: Jobs::spawn(move || ctx.request_repaint()),
             views: ViewCache::new(cc.wgpu_render_state.as_ref().map(GpuViews::new)),
             selected_stage: StageId::Metrics,
+            ab_stage: StageId::Seat,
             image_layers: sv::Layers::default(),
             orbit_layers: sv::Layers::default(),
             orbit: OrbitControl::default(),

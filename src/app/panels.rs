@@ -27,6 +27,7 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
     ("Space", "run all stages"),
     ("1 … 9, 0, -", "select stage 1 … 11"),
     ("Up, Down", "previous, next stage"),
+    ("B", "A/B: swap with the stage selected before (seat at first)"),
     ("R", "reset the 3D view"),
     ("H, F1", "show or hide this help"),
     ("image view: drag", "move the object in the image plane"),

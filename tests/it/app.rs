@@ -133,6 +133,13 @@ fn every_stage_shows_its_state_and_overlays_toggle() {
     h.key_press(egui::Key::Minus);
     h.run();
     assert_eq!(h.state().selected_stage, StageId::Metrics);
+    // A/B: B swaps back to the stage selected before, and again forth.
+    h.key_press(egui::Key::B);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Pose);
+    h.key_press(egui::Key::B);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Metrics);
 
     // A frame with nothing changed renders nothing again.
     let counters = h.state().view_counters();
