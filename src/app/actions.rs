@@ -8,7 +8,10 @@
 //! [`Action::SetDragMode`] of the same drag, [`Action::PickPair`] and [`Action::PanOrbit`] use the
 //! camera the view was painted with in this frame.
 
-use glam::Vec2;
+use glam::{Vec2, Vec3};
+
+use super::fingers::FingerSelection;
+use crate::body::{Finger, Side};
 
 use super::edits::Gesture;
 use super::view_cache::View;
@@ -42,6 +45,8 @@ pub enum Action {
     Redo,
     ResetEdits,
     SelectStage(StageId),
+    /// A/B: back to the stage selected before the current one (again: forth).
+    SwapStages,
     PreviousStage,
     NextStage,
     SelectPair(Option<usize>),
@@ -64,6 +69,24 @@ pub enum Action {
     },
     ShowHelp(bool),
     ToggleHelp,
+    /// What the finger tools act on (`None`: nothing).
+    SelectFingers(Option<FingerSelection>),
+    /// A finger's rotations (`None`: back to hand assembly's) as part of a gesture.
+    SetFingerRotations {
+        side: Side,
+        finger: Finger,
+        rotations: Option<[Vec3; 3]>,
+        gesture: Gesture,
+    },
+    SetFingerLocked(Side, Finger, bool),
+    /// Locks or unlocks a hand's fingers and wrist.
+    SetHandLocked(Side, bool),
+    /// The finger sliders go past the joint limits.
+    SetPastLimits(bool),
+    /// Closes the selected fingers onto the object.
+    CloseFingers,
+    /// Opens the selected fingers back to the input pose.
+    OpenFingers,
 }
 
 /// What to export.
@@ -97,7 +120,13 @@ impl EditorApp {
             Action::Undo => self.undo(),
             Action::Redo => self.redo(),
             Action::ResetEdits => self.reset_edits(),
-            Action::SelectStage(stage) => self.selected_stage = stage,
+            Action::SelectStage(stage) => {
+                if stage != self.selected_stage {
+                    self.ab_stage = self.selected_stage;
+                }
+                self.selected_stage = stage;
+            }
+            Action::SwapStages => std::mem::swap(&mut self.selected_stage, &mut self.ab_stage),
             Action::PreviousStage => {
                 let i = self.selected_stage.index();
                 if i > 0 {
@@ -140,6 +169,15 @@ impl EditorApp {
             }
             Action::ShowHelp(show) => self.show_help = show,
             Action::ToggleHelp => self.show_help = !self.show_help,
+            Action::SelectFingers(selection) => self.finger_selection = selection,
+            Action::SetFingerRotations { side, finger, rotations, gesture } => {
+                self.set_finger_rotations(side, finger, rotations, gesture);
+            }
+            Action::SetFingerLocked(side, finger, locked) => self.set_finger_locked(side, finger, locked),
+            Action::SetHandLocked(side, locked) => self.set_hand_locked(side, locked),
+            Action::SetPastLimits(on) => self.past_limits = on,
+            Action::CloseFingers => self.close_selected_fingers(),
+            Action::OpenFingers => self.open_selected_fingers(),
         }
     }
 }
@@ -182,6 +220,9 @@ pub fn shortcuts(ctx: &egui::Context) -> Vec<Action> {
     }
     if pressed(Key::Space) {
         actions.push(Action::RunAll);
+    }
+    if pressed(Key::B) {
+        actions.push(Action::SwapStages);
     }
     let digits = [
         Key::Num1,
@@ -252,6 +293,7 @@ mod tests {
         assert_eq!(press(Key::H, Modifiers::NONE), [Action::ToggleHelp]);
         assert_eq!(press(Key::F1, Modifiers::NONE), [Action::ToggleHelp]);
         assert_eq!(press(Key::Space, Modifiers::NONE), [Action::RunAll]);
+        assert_eq!(press(Key::B, Modifiers::NONE), [Action::SwapStages]);
         assert_eq!(press(Key::R, Modifiers::NONE), [Action::ResetOrbit { keep_focus_hands: false }]);
         // A held modifier makes them no shortcut.
         assert_eq!(press(Key::Num1, Modifiers::SHIFT), []);

@@ -267,6 +267,7 @@ pub fn frame_view(doc: &AnimDoc, scene: &AnimatedScene, frame: i64, output: u64)
         keypoints: Vec::new(),
         projected_keypoints: Vec::new(),
         model_keypoints: Vec::new(),
+        ghosts: Vec::new(),
     };
     let heat = sv::penetration_heat(&state);
     FrameView { frame, output, state, heat, metrics }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable as _;
-use grasphoi::app::edits::Edit;
+use grasphoi::app::edits::{Edit, Gesture};
 use grasphoi::app::worker::Scene;
 use grasphoi::app::{EditorApp, StageStatus, Startup};
 use grasphoi::pipeline::{PipelineRun, StageId, run_pipeline};
@@ -131,6 +131,13 @@ fn every_stage_shows_its_state_and_overlays_toggle() {
     h.run();
     assert_eq!(h.state().selected_stage, StageId::Pose);
     h.key_press(egui::Key::Minus);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Metrics);
+    // A/B: B swaps back to the stage selected before, and again forth.
+    h.key_press(egui::Key::B);
+    h.run();
+    assert_eq!(h.state().selected_stage, StageId::Pose);
+    h.key_press(egui::Key::B);
     h.run();
     assert_eq!(h.state().selected_stage, StageId::Metrics);
 
@@ -415,4 +422,195 @@ fn app_profile_frame_time_and_edit_latency() {
         app.timings.mean_frame_ms(),
         latencies.join(", ")
     );
+}
+
+/// The rotations of `finger` of `side` in `pose`, as bits.
+fn finger_bits(
+    model: &grasphoi::body::BodyModel,
+    pose: &grasphoi::body::BodyPose,
+    side: grasphoi::body::Side,
+    finger: grasphoi::body::Finger,
+) -> [[u32; 3]; 3] {
+    [1, 2, 3].map(|l| pose.rotations[model.hand_joint(side, finger, l)].to_array().map(f32::to_bits))
+}
+
+#[test]
+fn finger_tools_bend_lock_close_open_and_undo() {
+    use grasphoi::app::fingers::{self, FingerSelection};
+    use grasphoi::body::{Finger, HandLimits};
+    let mut h = harness();
+    let model = &fixture().scene.model;
+    let side = h.state().run().hands.as_ref().unwrap().hands[0].side;
+    h.get_by_label("Fingers").click();
+    h.run();
+    h.get_by_label(&format!("{} hand", side.name())).click();
+    h.run();
+    h.get_by_label("index").click();
+    h.run();
+    assert_eq!(h.state().finger_selection, Some(FingerSelection { side, finger: Some(Finger::Index) }));
+
+    // Bend: a drag of the curl slider is one undo step, inside the joint limits.
+    let slider = h.get_by_role_and_label(egui::Role::Slider, "curl").rect();
+    let from = slider.left_center() + egui::vec2(0.6 * slider.width(), 0.0);
+    drag(&mut h, from, from + egui::vec2(25.0, 0.0), egui::Modifiers::NONE);
+    assert_eq!(h.state().history().undo_len(), 1, "one slider drag, one undo step");
+    let bent = h.state().edit();
+    let rotations = bent.hands.finger(side, Finger::Index).rotations.expect("the drag bent the index");
+    let limits = HandLimits::new(model, side);
+    let l = fingers::finger_limits(&limits, Finger::Index);
+    for (k, a) in fingers::joint_angles(&l, &rotations).iter().enumerate() {
+        let (lo, hi) = l[k].range.flexion;
+        assert!(a.x >= lo - 1e-6 && a.x <= hi + 1e-6, "joint {k} flexion {} in [{lo}, {hi}]", a.x);
+    }
+    wait_for_worker(&mut h);
+    let app = h.state();
+    assert_eq!(app.run_edit(), bent);
+    assert!(app.failure().is_none(), "{:?}", app.failure());
+    let start = app.run().edited_pose.as_ref().expect("the bend starts the refinement");
+    let want = rotations.map(|r| r.to_array().map(f32::to_bits));
+    assert_eq!(finger_bits(model, start, side, Finger::Index), want);
+    let refined = &app.run().refine.as_ref().unwrap().pose;
+    assert_ne!(finger_bits(model, refined, side, Finger::Index), want, "free, the fit moves the finger");
+
+    // Lock it: the re-run leaves it exactly as edited; a second re-run too.
+    h.get_by_label("lock index").click();
+    h.run_steps(2);
+    assert!(h.state().edit().hands.finger(side, Finger::Index).locked);
+    wait_for_worker(&mut h);
+    let refined = h.state().run().refine.as_ref().unwrap().pose.clone();
+    assert_eq!(finger_bits(model, &refined, side, Finger::Index), want, "a locked finger is bit-identical");
+    let image = snapshot(&mut h, "app_fingers");
+    screenshot(&image, "editor_fingers");
+    h.state_mut().rerun_from(StageId::Refine);
+    wait_for_worker(&mut h);
+    let again = &h.state().run().refine.as_ref().unwrap().pose;
+    assert_eq!(finger_bits(model, again, side, Finger::Index), want);
+
+    // Close the middle finger (opened by 35° first, as an upstream error would leave it): one
+    // step, the finger flexes back towards the object, the refinement re-runs from it.
+    h.get_by_label("middle").click();
+    h.run_steps(2);
+    let input = fingers::current_rotations(
+        &h.state().edit().hands,
+        model,
+        &fixture().run.hands.as_ref().unwrap().pose,
+        side,
+        Finger::Middle,
+    );
+    let lm = fingers::finger_limits(&limits, Finger::Middle);
+    let opened = fingers::with_curl(&lm, &input, fingers::curl(&lm, &input) - 35f64.to_radians(), true);
+    h.state_mut().set_finger_rotations(side, Finger::Middle, Some(opened), Gesture::Single);
+    h.get_by_label("Close").click();
+    h.run_steps(2);
+    let closed = h.state().edit();
+    let after = closed.hands.finger(side, Finger::Middle).rotations.expect("closing set the middle finger");
+    let gained = fingers::curl(&lm, &after) - fingers::curl(&lm, &opened);
+    assert!(gained > 5f64.to_radians(), "closing flexes the finger: {:.1}°", gained.to_degrees());
+    assert_eq!(h.state().history().undo_len(), 4);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), closed);
+    let start = h.state().run().edited_pose.clone().unwrap();
+    assert_eq!(
+        finger_bits(model, &start, side, Finger::Middle),
+        after.map(|r| r.to_array().map(f32::to_bits))
+    );
+
+    // Open: back to the input pose; undo walks back through every step, redo forward.
+    h.get_by_label("Open").click();
+    h.run_steps(2);
+    assert!(h.state().edit().hands.finger(side, Finger::Middle).rotations.is_none());
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().edit(), closed);
+    for _ in 0..4 {
+        h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+        h.run_steps(2);
+    }
+    assert!(h.state().edit().is_identity());
+    h.key_press_modifiers(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().edit(), bent);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), bent);
+}
+
+#[test]
+fn ghosts_and_truth_toggle_in_both_views() {
+    let mut h = harness();
+    let before = h.state().view_counters();
+    h.get_by_label("Ghost").click();
+    h.get_by_label("True").click();
+    h.get_by_label("Ghosts").click();
+    h.run();
+    let (image, orbit) = (h.state().image_layers, h.state().orbit_layers);
+    assert!(orbit.ghost && orbit.truth && image.ghost && !image.truth, "{image:?} {orbit:?}");
+    let after = h.state().view_counters();
+    assert!(after[0].0 > before[0].0 && after[1].0 > before[1].0, "both views re-rendered");
+    let image = snapshot(&mut h, "app_ghosts");
+    screenshot(&image, "editor_ghosts");
+    h.get_by_label("Ghost").click();
+    h.get_by_label("Ghosts").click();
+    h.run();
+    assert!(!h.state().orbit_layers.ghost && !h.state().image_layers.ghost && h.state().orbit_layers.truth);
+}
+
+/// A two-handed synthetic scene: both hands are listed; locking the left hand from the panel
+/// re-runs only the refinement, and the left hand's fingers and wrist come out bit-identical to
+/// where it starts while the right hand is still refined.
+#[test]
+fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
+    use grasphoi::body::{Finger, Joint, Side};
+    use grasphoi::synth::scene::{HandsChoice, SynthOptions};
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-two-hands-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let model = grasphoi::body::BodyModel::builtin_makehuman().unwrap();
+    let options =
+        SynthOptions { object: "ball".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
+    let synth = grasphoi::synth::scene::generate(&model, &options).unwrap();
+    grasphoi::synth::write::write_bundle(&synth, &model, &dir.join("bundle")).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&dir.join("bundle")).unwrap());
+    let run = Arc::new(
+        run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
+            .expect("two hands run"),
+    );
+    let start = run.body_pose_after(StageId::Seat, &scene.bundle, &scene.model);
+    let free = run.refine.as_ref().unwrap().pose.clone();
+    let m = scene.model.clone();
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.run();
+    h.get_by_label("Fingers").click();
+    h.run();
+    h.get_by_label("left hand").click();
+    h.run();
+    h.get_by_label("right hand");
+    // Picking a hand selects all of it.
+    assert_eq!(
+        h.state().finger_selection,
+        Some(grasphoi::app::fingers::FingerSelection { side: Side::Left, finger: None })
+    );
+    h.get_by_label("lock left hand").click();
+    h.run_steps(2);
+    assert!(h.state().edit().hands.hand(Side::Left).fully_locked());
+    wait_for_worker(&mut h);
+    let run = h.state().run().clone();
+    assert!(run.edited_pose.is_none(), "a lock alone bends nothing");
+    let refined = &run.refine.as_ref().unwrap().pose;
+    let bits = |p: &grasphoi::body::BodyPose, j: usize| p.rotations[j].to_array().map(f32::to_bits);
+    let left: Vec<usize> = Finger::OPENPOSE_ORDER
+        .into_iter()
+        .flat_map(|f| (1..=3).map(move |l| (f, l)))
+        .map(|(f, l)| m.hand_joint(Side::Left, f, l))
+        .chain([m.joint(Joint::Wrist(Side::Left))])
+        .collect();
+    for &j in &left {
+        assert_eq!(bits(refined, j), bits(&start, j), "left joint {j} pinned");
+    }
+    assert!(left.iter().any(|&j| free.rotations[j] != start.rotations[j]), "unlocked, the left hand moves");
+    let right = m.hand_joint(Side::Right, Finger::Index, 1);
+    assert_ne!(refined.rotations[right], start.rotations[right], "the right hand is still refined");
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
 }
