@@ -97,6 +97,19 @@ impl JointRange {
     }
 }
 
+/// The anatomical axes along which a joint has no active motion of its own (flexion,
+/// abduction, twist): the interphalangeal joints (PIP, DIP, thumb IP) are hinges, neither
+/// abducting nor twisting; the MCP joints (thumb MCP included) abduct but do not twist; the
+/// thumb's CMC saddle joint has none (Kapandji, vol. 1). [`JointLimit::hinge`] pulls these axes
+/// toward zero, inside the box of [`JointRange`] too.
+pub const fn hinge_axes(finger: Finger, level: u8) -> [bool; 3] {
+    match (finger, level) {
+        (Finger::Thumb, 1) => [false, false, false],
+        (_, 1) | (Finger::Thumb, 2) => [false, false, true],
+        _ => [false, true, true],
+    }
+}
+
 /// One joint's anatomical frame (unit axes in its parent's rest frame) and its range.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointLimit {
@@ -126,6 +139,23 @@ impl JointLimit {
         let r = self.range.axes();
         let c = DVec3::new(a.x.clamp(r[0].0, r[0].1), a.y.clamp(r[1].0, r[1].1), a.z.clamp(r[2].0, r[2].1));
         self.rotation(c).as_vec3()
+    }
+
+    /// The hinge prior `H(θ) = Σ x_k²` over the joint's [`hinge_axes`] (its angles that no
+    /// muscle drives), and `∇_θ H = Σ 2 x_k e_k`. Unlike [`JointLimit::prior`] it has no dead
+    /// band: a twist of 3° at a PIP joint costs `(3°)²`.
+    pub fn hinge(&self, theta: DVec3) -> (f64, DVec3) {
+        let a = self.angles(theta);
+        let mask = hinge_axes(self.joint.finger, self.joint.level);
+        let mut value = 0.0;
+        let mut grad = DVec3::ZERO;
+        for k in 0..3 {
+            if mask[k] {
+                value += a[k] * a[k];
+                grad += (2.0 * a[k]) * self.axes[k];
+            }
+        }
+        (value, grad)
     }
 
     /// `P(θ)` and `∇_θ P` (see the module docs).
@@ -363,6 +393,35 @@ mod tests {
                     l.joint.finger,
                     l.joint.level
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn the_hinge_prior_is_zero_for_flexion_and_pulls_twist_back() {
+        let limits = HandLimits::new(&model(), Side::Right);
+        let mut rng = crate::math::Rng::new(5);
+        for l in &limits.joints {
+            let mask = hinge_axes(l.joint.finger, l.joint.level);
+            // Pure flexion (and abduction where the joint has its own) costs nothing.
+            let free = l.rotation(DVec3::new(1.2, if mask[1] { 0.0 } else { 0.2 }, 0.0));
+            let (v, g) = l.hinge(free);
+            assert!(v.abs() < 1e-12 && g.length() < 1e-12, "{:?}: {v} {g}", l.joint);
+            if mask[2] {
+                let twisted = l.rotation(DVec3::new(1.2, 0.0, 0.1));
+                let (v, g) = l.hinge(twisted);
+                assert!((v - 0.01).abs() < 1e-9 && g.dot(l.axes[2]) > 0.0, "{:?}: {v} {g}", l.joint);
+            }
+            for _ in 0..4 {
+                let theta =
+                    DVec3::new(rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0), rng.uniform(-2.0, 2.0));
+                let (_, g) = l.hinge(theta);
+                for c in 0..3 {
+                    let mut e = DVec3::ZERO;
+                    e[c] = 1e-6;
+                    let fd = (l.hinge(theta + e).0 - l.hinge(theta - e).0) / 2e-6;
+                    assert!((fd - g[c]).abs() < 1e-6 * (1.0 + g[c].abs()), "{:?}: {fd} vs {}", l.joint, g[c]);
+                }
             }
         }
     }

@@ -236,6 +236,13 @@ pub struct RefineConfig {
     /// Our addition: `λ_lim` of the anatomical joint-limit prior of the finger joints
     /// (`body::limits`) inside L_reg. Default 10. 0 turns it off.
     pub joint_limits: f64,
+    /// Our addition: `λ_h` of the hinge prior inside L_reg (`body::limits::JointLimit::hinge`):
+    /// no abduction or twist at the interphalangeal hinges, no twist at the MCP joints. 0 turns
+    /// it off.
+    pub hinge_prior: f64,
+    /// Our addition: the fine stage's finger keypoints aligned to the hand's placement by the 2D
+    /// similarity of its palm keypoints (`optim::grasp_fit`).
+    pub align_keypoints: bool,
     /// Our addition: `λ_s` of the size anchor `λ_s (ln s_o)²` inside L_reg, which makes the
     /// penetration term's push on `s_o` two-sided. Default 1000 (a 1 % change of size costs
     /// `w_reg · 0.1`). 0 turns it off.
@@ -369,6 +376,8 @@ impl Default for RefineConfig {
             coarse_w_contact: 1e4,
             coarse_w_regularisation: 100.0,
             joint_limits: 10.0,
+            hinge_prior: 0.0,
+            align_keypoints: false,
             object_scale_anchor: 1000.0,
             close_fingers: true,
             closing_max_mm: 40.0,
@@ -410,7 +419,7 @@ pub const MAX_WEIGHT: f64 = 1e9;
 impl PipelineConfig {
     /// Every loss weight, by its `config` path: the terms' weights and λs of the silhouette fit
     /// (Eq. 2–5), the seating (Eq. 6) and the refinement (Eq. 7–11).
-    pub fn weights(&self) -> [(&'static str, f64); 21] {
+    pub fn weights(&self) -> [(&'static str, f64); 22] {
         let (s, r) = (&self.silhouette, &self.refine);
         [
             (".silhouette.barrier_weight", s.barrier_weight),
@@ -433,6 +442,7 @@ impl PipelineConfig {
             (".refine.coarse_w_contact", r.coarse_w_contact),
             (".refine.coarse_w_regularisation", r.coarse_w_regularisation),
             (".refine.joint_limits", r.joint_limits),
+            (".refine.hinge_prior", r.hinge_prior),
             (".refine.object_scale_anchor", r.object_scale_anchor),
         ]
     }

@@ -114,6 +114,8 @@ fn fit_options(c: &RefineConfig) -> GraspFitOptions {
         finger_barrier_power: c.finger_barrier_power,
         finger_barrier_scale: c.finger_barrier_scale,
         joint_limits: c.joint_limits,
+        hinge_prior: c.hinge_prior,
+        align_keypoints: c.align_keypoints,
         object_scale_anchor: c.object_scale_anchor,
         closing_barrier_deg: c.closing_barrier_deg,
     }

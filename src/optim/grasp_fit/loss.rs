@@ -288,12 +288,18 @@ impl Problem<'_> {
             }
             reg += scale * value;
             // The anatomical joint-limit prior of the finger joints (`body::limits`).
-            let (lim, lim_grad) = if finger && self.joint_limits > 0.0 {
+            let (mut lim, mut lim_grad) = if finger && self.joint_limits > 0.0 {
                 let (v, g) = hand.limits.joints[k - ARM_JOINTS].prior(theta);
                 (self.joint_limits * v, self.joint_limits * g)
             } else {
                 (0.0, glam::DVec3::ZERO)
             };
+            // The hinge prior: no abduction or twist where the joint has none of its own.
+            if finger && self.hinge > 0.0 {
+                let (v, g) = hand.limits.joints[k - ARM_JOINTS].hinge(theta);
+                lim += self.hinge * v;
+                lim_grad += self.hinge * g;
+            }
             reg += lim;
             if let Some(d) = d_rotations.as_deref_mut() {
                 let g = so3::left_jacobian_f64(theta).transpose() * (r0 * (coef * phi)) * (w_reg * scale)

@@ -36,6 +36,24 @@
 //!   [`crate::body::limits`] (zero inside the published ranges, quadratic outside), gradient
 //!   `λ_lim ∇_θ P`. It is the only term that sees the axial twist of a hinge joint (PIP, DIP, IP),
 //!   which neither the keypoints (a twist barely moves a joint centre) nor contact constrain.
+//! - **Hinge prior** in L_reg (off by default): `λ_h Σ_fingers H(θ_k)`, `H` the squared abduction
+//!   and twist of the joints that have none of their own (interphalangeal hinges; MCP twist), no
+//!   dead band ([`crate::body::limits::JointLimit::hinge`], Kapandji vol. 1). The synthetic noise
+//!   rotates every finger joint 15° about a random axis, two thirds of it off the flexion axis,
+//!   and the true synthetic grasps are pure flexion, so this is the term that sees that part.
+//!   Measured on the tuning set of `tests/it/accuracy.rs` (median hand PA-MPJPE 12.62 mm before
+//!   refinement; after: 11.18 with the defaults): λ_h = 1000 gives 12.32 mm (CPP 99.2 → 94.5 %),
+//!   with a 15° finger barrier and `w_kp` 1 11.79 mm; λ_h = 100 with the aligned keypoints, a 15°
+//!   barrier and `w_kp` 1: 11.37 mm (CPP 96.8 %). Against the 3° barrier the prior cannot turn a
+//!   joint far enough, and with a looser barrier the contact terms, not the image, decide the articulation.
+//! - **Palm-aligned keypoints** (fine stage, off by default): the finger keypoints mapped by the
+//!   2D similarity that takes the palm's keypoints onto the palm's projections at the stage's
+//!   start (`Problem::align_finger_targets`), so that the hand's placement error (depth bias,
+//!   wrist position, roll) is not made up for by bending the fingers. Tuning set: PA-MPJPE 11.21
+//!   mm alone (PD 1.32 → 1.28 mm); with a 15° barrier and `w_kp` 1: 11.18 mm, PD 1.11 mm, wrist
+//!   error 8.9 → 7.3 mm, centre error 17.8 → 14.8 mm; with a 30° barrier and `w_kp` 10: **9.68
+//!   mm** (−23 %; CPP 100 → 97.0 %, PD 1.35 mm, IV 0.69 cm³), the most promising setting, not
+//!   yet the default (its noise-free and held-out checks are still to be run).
 //! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
 //!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
 //!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.
@@ -202,6 +220,14 @@ pub struct GraspFitOptions {
     pub finger_barrier_scale: f64,
     /// `λ_lim` of the anatomical joint-limit prior in the regulariser (0: off).
     pub joint_limits: f64,
+    /// `λ_h` of the hinge prior in the regulariser (0: off): `λ_h Σ_fingers H(θ_k)`, the
+    /// abduction and twist of the joints that have none of their own ([`JointLimit::hinge`]).
+    ///
+    /// [`JointLimit::hinge`]: crate::body::limits::JointLimit::hinge
+    pub hinge_prior: f64,
+    /// Fine stage: the finger keypoints mapped by the 2D similarity that takes the palm's
+    /// keypoints onto its projections at the stage's start (`Problem::align_finger_targets`).
+    pub align_keypoints: bool,
     /// `λ_s` of the object-size anchor `λ_s (ln s_o)²` in the regulariser (0: off).
     pub object_scale_anchor: f64,
     /// The barrier's threshold `τ` (degrees) for the joints of a closing finger.
@@ -233,6 +259,8 @@ impl Default for GraspFitOptions {
             finger_barrier_power: 4.0,
             finger_barrier_scale: 20.0,
             joint_limits: 0.0,
+            hinge_prior: 0.0,
+            align_keypoints: false,
             object_scale_anchor: 0.0,
             closing_barrier_deg: 30.0,
         }
@@ -434,6 +462,9 @@ pub fn fit_grasp_with_progress(
         None
     };
     problem.set_reference(&params, &mut ws);
+    if options.align_keypoints {
+        problem.align_finger_targets(&params, &mut ws);
+    }
     let fine = problem.run_stage(&Schedule::fine(&options.fine), &mut params, &mut ws, &mut |t| {
         progress(f64::from(coarse_steps + t) / planned)
     });

@@ -78,6 +78,13 @@ pub(super) struct HandProblem {
     pub(super) targets: [Vec2; POINTS_PER_HAND],
     /// MSE weights (0 for a keypoint left out).
     pub(super) point_weights: [f32; POINTS_PER_HAND],
+    /// The WiLoR keypoints of the 15 finger joints as given (`targets` may be them aligned).
+    pub(super) finger_keypoints: [Vec2; 15],
+    /// The palm's keypoints (wrist and the four finger MCPs, OpenPose 0, 5, 9, 13, 17): points,
+    /// WiLoR positions and confidences (0: left out).
+    pub(super) palm_points: [SkinnedPoint; 5],
+    pub(super) palm_keypoints: [Vec2; 5],
+    pub(super) palm_weights: [f32; 5],
     /// `R⁰` of each joint (the stage's start).
     pub(super) reference: [DQuat; JOINTS_PER_HAND],
     /// The anatomical limits of the 15 finger joints.
@@ -108,6 +115,7 @@ pub(super) struct Problem<'a> {
     pub(super) barrier_power: f64,
     pub(super) barrier_alpha: f64,
     pub(super) joint_limits: f64,
+    pub(super) hinge: f64,
     pub(super) scale_anchor: f64,
     pub(super) contact_hands: usize,
 }
@@ -311,6 +319,11 @@ impl<'a> Problem<'a> {
                 points[15 + a] = SkinnedPoint::Joint(joints[a]);
                 point_weights[15 + a] = 1.0 / (2.0 * ARM_JOINTS as f32);
             }
+            let finger_keypoints = std::array::from_fn(|k| targets[k]);
+            let palm_ids = [0usize, 5, 9, 13, 17];
+            let palm_points = palm_ids.map(|i| kp_points[i]);
+            let palm_keypoints = palm_ids.map(|i| hand.keypoints[i]);
+            let palm_weights = palm_ids.map(|i| if valid(i) { hand.confidences[i] } else { 0.0 });
             out.push(HandProblem {
                 side,
                 joints,
@@ -322,6 +335,10 @@ impl<'a> Problem<'a> {
                 points,
                 targets,
                 point_weights,
+                finger_keypoints,
+                palm_points,
+                palm_keypoints,
+                palm_weights,
                 reference: [DQuat::IDENTITY; JOINTS_PER_HAND],
                 limits: HandLimits::new(model, side),
                 closing,
@@ -355,6 +372,7 @@ impl<'a> Problem<'a> {
             barrier_power: options.finger_barrier_power,
             barrier_alpha: options.finger_barrier_scale,
             joint_limits: options.joint_limits,
+            hinge: options.hinge_prior,
             scale_anchor: options.object_scale_anchor,
             contact_hands,
         })
@@ -417,6 +435,63 @@ impl<'a> Problem<'a> {
                         hand.point_weights[15 + a] = 1.0 / (2.0 * ARM_JOINTS as f32);
                     }
                     None => hand.point_weights[15 + a] = 0.0,
+                }
+            }
+        }
+    }
+}
+
+impl Problem<'_> {
+    /// Palm-aligned keypoints: maps the finger keypoints of every hand by the 2D similarity
+    /// (scale, rotation, translation; least squares, confidence-weighted) that takes the palm's
+    /// WiLoR keypoints onto the palm's projections at `params`. The palm is rigid in the model, so
+    /// what separates its keypoints from its projections is the placement of the hand (its depth,
+    /// wrist position and roll), not the fingers; without the alignment the fingers bend to make
+    /// up for it. A hand with fewer than two palm keypoints keeps its targets.
+    pub(super) fn align_finger_targets(&mut self, params: &[f64], ws: &mut Workspace) {
+        self.set_skeleton(params, ws);
+        for hand in &mut self.hands {
+            let mut sw = 0.0f64;
+            let (mut ca, mut cb) = (glam::DVec2::ZERO, glam::DVec2::ZERO);
+            let mut pairs = [(glam::DVec2::ZERO, glam::DVec2::ZERO, 0.0f64); 5];
+            let mut n = 0;
+            for k in 0..5 {
+                let w = f64::from(hand.palm_weights[k]);
+                let Some(b) = self.camera.project(self.model.point_position(&ws.skel, hand.palm_points[k]))
+                else {
+                    continue;
+                };
+                if w <= 0.0 {
+                    continue;
+                }
+                let a = hand.palm_keypoints[k].as_dvec2();
+                pairs[n] = (a, b.as_dvec2(), w);
+                n += 1;
+                sw += w;
+                ca += w * a;
+                cb += w * b.as_dvec2();
+            }
+            if n < 2 {
+                continue;
+            }
+            (ca, cb) = (ca / sw, cb / sw);
+            // z = Σ w conj(a') b' / Σ w |a'|², complex numbers as 2D vectors.
+            let (mut re, mut im, mut aa) = (0.0, 0.0, 0.0);
+            for &(a, b, w) in &pairs[..n] {
+                let (a, b) = (a - ca, b - cb);
+                re += w * (a.x * b.x + a.y * b.y);
+                im += w * (a.x * b.y - a.y * b.x);
+                aa += w * a.length_squared();
+            }
+            if aa.is_nan() || aa <= 0.0 {
+                continue;
+            }
+            let (zr, zi) = (re / aa, im / aa);
+            for k in 0..15 {
+                if hand.point_weights[k] > 0.0 {
+                    let d = hand.finger_keypoints[k].as_dvec2() - ca;
+                    let m = cb + glam::DVec2::new(zr * d.x - zi * d.y, zi * d.x + zr * d.y);
+                    hand.targets[k] = m.as_vec2();
                 }
             }
         }

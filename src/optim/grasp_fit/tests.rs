@@ -364,7 +364,12 @@ fn closing_limits_and_size_anchor_gradients_match_finite_differences() {
     let pose0 = opened(&f.model, &f.scene.body_pose, Side::Right, 20.0);
     let mut hands = f.hands.clone();
     hands[0].closing_fingers = crate::body::Finger::MANO_ORDER.to_vec();
-    let options = GraspFitOptions { joint_limits: 10.0, object_scale_anchor: 1000.0, ..Default::default() };
+    let options = GraspFitOptions {
+        joint_limits: 10.0,
+        hinge_prior: 5.0,
+        object_scale_anchor: 1000.0,
+        ..Default::default()
+    };
     let mut problem =
         Problem::new(&inputs(f, &pose0, &f.scene.object_camera, &f.sdf, &hands), &options).unwrap();
     assert_eq!(problem.hands[0].closing.len(), 5);
@@ -393,6 +398,7 @@ fn closing_limits_and_size_anchor_gradients_match_finite_differences() {
         assert!((a[i] - n).abs() <= 2e-3 * n.abs().max(1e-2), "reg param {i}: {} vs {n}", a[i]);
     }
     problem.joint_limits = 0.0;
+    problem.hinge = 0.0;
     problem.scale_anchor = 0.0;
     let without = problem.evaluate(&params, w, true, &mut ws, false).reg;
     assert!(with > without + 1e-3, "the limits and the anchor add to L_reg: {with} vs {without}");
@@ -504,4 +510,32 @@ fn timing() {
         problem.dirty.len(),
         hand.vertices.len()
     );
+}
+
+#[test]
+fn palm_aligned_keypoints_undo_the_hands_placement() {
+    // Keypoints of the true pose, then the hand moved in the image by a similarity (scaled by
+    // 1.1, turned 8°, shifted): aligned on the palm, the finger targets are the projections again.
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    let mut hands = f.hands.clone();
+    let kp = f.model.hand_keypoints(&f.model.forward(pose0), Side::Right);
+    let (c, r) = (glam::Vec2::new(300.0, 200.0), glam::Vec2::from_angle(8f32.to_radians()));
+    for (k, p) in hands[0].keypoints.iter_mut().zip(kp) {
+        let q = f.scene.camera.project(p).unwrap();
+        *k = c + 1.1 * r.rotate(q - c) + glam::Vec2::new(7.0, -4.0);
+    }
+    hands[0].confidences = [1.0; 21];
+    let options = GraspFitOptions::default();
+    let mut problem =
+        Problem::new(&inputs(f, pose0, &f.scene.object_camera, &f.sdf, &hands), &options).unwrap();
+    let mut ws = Workspace::new(&f.model, pose0, &problem);
+    let params = problem.params_from_pose(pose0);
+    problem.set_reference(&params, &mut ws);
+    let w = LossWeights { kp: 1.0, cont: 0.0, pen: 0.0, reg: 0.0 };
+    let raw = problem.evaluate(&params, w, true, &mut ws, false).kp;
+    problem.align_finger_targets(&params, &mut ws);
+    let aligned = problem.evaluate(&params, w, true, &mut ws, false).kp;
+    assert!(raw > 10.0, "the moved keypoints are off: {raw} px²");
+    assert!(aligned < 1e-3, "aligned on the palm, the fingers fit: {aligned} px²");
 }
