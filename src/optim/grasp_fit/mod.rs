@@ -53,7 +53,9 @@
 //!   mm alone (PD 1.32 → 1.28 mm); with a 15° barrier and `w_kp` 1: 11.18 mm, PD 1.11 mm, wrist
 //!   error 8.9 → 7.3 mm, centre error 17.8 → 14.8 mm; with a 30° barrier and `w_kp` 10: **9.68
 //!   mm** (−23 %; CPP 100 → 97.0 %, PD 1.35 mm, IV 0.69 cm³), the most promising setting, not
-//!   yet the default (its noise-free and held-out checks are still to be run).
+//!   yet the default: on the held-out set PA-MPJPE 12.32 → 8.72 mm (−29 %; CPP 97.9 %, PD 1.20 mm,
+//!   IV 0.25 cm³), but a noise-free lemon's joints move 38.6 mm and the `hard` preset's CPP
+//!   falls 100 → 70.3 %.
 //! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
 //!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
 //!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.

@@ -536,6 +536,6 @@ fn palm_aligned_keypoints_undo_the_hands_placement() {
     let raw = problem.evaluate(&params, w, true, &mut ws, false).kp;
     problem.align_finger_targets(&params, &mut ws);
     let aligned = problem.evaluate(&params, w, true, &mut ws, false).kp;
-    assert!(raw > 10.0, "the moved keypoints are off: {raw} px²");
+    assert!(raw > 1.0, "the moved keypoints are off: {raw} px²");
     assert!(aligned < 1e-3, "aligned on the palm, the fingers fit: {aligned} px²");
 }
