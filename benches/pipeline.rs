@@ -1,5 +1,6 @@
 //! The pipeline's long stages and a whole run on a synthetic scene.
-//! Targets (issue "Object placement"): `silhouette` ≤ 1 s for a 5k-face mesh; the run through
+//! Targets (issue "Object placement", then issue 17): `silhouette` ≤ 0.4 s for a 5k-face mesh (the
+//! fit coarse to fine, as the pipeline runs it; the bench keeps its old name); the run through
 //! `silhouette` ≤ 2 s. (Issue "Contact, seating and refinement"): seating ≤ 20 ms, fine
 //! refinement of one hand ≤ 50 ms, two hands with the coarse stage ≤ 150 ms, the whole run ≤ 3 s.
 
@@ -44,6 +45,11 @@ fn silhouette(c: &mut Criterion) {
     let opts = FitOptions::default();
     g.bench_function("fit_300_iterations/icosphere_5k_384px", |b| {
         b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &opts).unwrap())
+    });
+    // The fit before issue 17: 300 iterations at 384², for a before → after in one run.
+    let single = opts.single_level();
+    g.bench_function("fit_single_level_300/icosphere_5k_384px", |b| {
+        b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &single).unwrap())
     });
     g.finish();
 }

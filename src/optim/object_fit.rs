@@ -25,7 +25,10 @@
 //!
 //! # The fit
 //! [`fit_object`] crops around the target mask, corrects the initial scale, runs Adam and keeps the
-//! iterate with the lowest `L_sil + L_cnt`. The losses and their gradients are in `(q, t, s)`;
+//! iterate with the lowest `L_sil + L_cnt`. It runs coarse to fine (see [`FitOptions`]): most
+//! steps on 96² and 192² crops of the same image region, where an iteration costs a sixteenth and
+//! a quarter of one at 384², then at full resolution until the best loss stops falling; the
+//! [`StopReason`] says which ended it. [`FitOptions::single_level`] is the paper's single 384² run. The losses and their gradients are in `(q, t, s)`;
 //! Adam runs on coordinates in which one learning rate suits everything, each unit step moving the
 //! outline by about the same number of pixels, and in which depth and apparent size separate:
 //! - `ω`, radians: a rotation increment about the mesh centre in the camera frame,
@@ -447,25 +450,16 @@ impl<T: Real> ObjectObjective<T> {
 
         let s_hat = self.raster.silhouette();
         let s_a = &self.target.silhouette;
-        let pred_sum: f64 = s_hat.iter().sum();
-        if pred_sum.is_nan() || pred_sum <= 1e-9 {
-            return Err(FitError::EmptyRender);
-        }
-
-        // Eq. 3.
-        let a_sum = self.target.silhouette_sum;
-        let (mut miss, mut extra) = (0.0, 0.0);
-        for (&s, &t) in s_hat.iter().zip(s_a) {
+        let c_m = self.raster.contour();
+        // One pass for the sums of Eq. 3 and 4 (each accumulated in pixel order).
+        let (mut pred_sum, mut miss, mut extra) = (-0.0, 0.0, 0.0);
+        let (mut c_sum, mut c_d2, mut c_max, mut c_arg) = (0.0, 0.0, 0.0, 0usize);
+        for (k, (((&s, &t), &c), &d2)) in
+            s_hat.iter().zip(s_a).zip(c_m).zip(&self.target.distance2).enumerate()
+        {
+            pred_sum += s;
             miss += t * (1.0 - s);
             extra += s * (1.0 - t);
-        }
-        let (a, b) = (miss / a_sum, extra / pred_sum);
-        let l_sil = (100.0 * (a + b)).powi(2);
-
-        // Eq. 4.
-        let c_m = self.raster.contour();
-        let (mut c_sum, mut c_d2, mut c_max, mut c_arg) = (0.0, 0.0, 0.0, 0usize);
-        for (k, (&c, &d2)) in c_m.iter().zip(&self.target.distance2).enumerate() {
             c_sum += c;
             c_d2 += c * d2;
             if c > c_max {
@@ -473,6 +467,16 @@ impl<T: Real> ObjectObjective<T> {
                 c_arg = k;
             }
         }
+        if pred_sum.is_nan() || pred_sum <= 1e-9 {
+            return Err(FitError::EmptyRender);
+        }
+
+        // Eq. 3.
+        let a_sum = self.target.silhouette_sum;
+        let (a, b) = (miss / a_sum, extra / pred_sum);
+        let l_sil = (100.0 * (a + b)).powi(2);
+
+        // Eq. 4.
         if !(c_sum > 1e-12 && c_max > 0.0) {
             return Err(FitError::EmptyRender);
         }
@@ -603,22 +607,47 @@ pub enum KernelPrecision {
     F64,
 }
 
-/// Settings of [`fit_object`]; the defaults are the paper's.
+/// The smallest crop side a coarse level of [`FitOptions`] uses, pixels: a level that would be
+/// smaller is left out.
+pub const MIN_LEVEL_CROP: u32 = 64;
+
+/// Settings of [`fit_object`]; the defaults are the paper's losses and step, run coarse to fine.
+///
+/// Coarse to fine: the fit first runs `coarse_iterations` Adam steps on each of `coarse_levels`
+/// smaller crops of the same image region (each half the side of the next, down from
+/// `crop_size`), then polishes at `crop_size`. The optimiser coordinates do not depend on the
+/// crop's resolution (see the module docs), so each level starts where the previous one's best
+/// iterate was, with a fresh Adam. The contour weight ramps from its first to its last value over
+/// the coarse levels (over the whole fit without them); the full-resolution level runs at the
+/// last weight, the one its best iterate is judged at, and stops when its best `L_sil + L_cnt`
+/// has converged.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FitOptions {
+    /// Adam steps over all levels at most: the coarse levels' share, the rest (at least one) at
+    /// full resolution.
     pub iterations: usize,
     pub learning_rate: f64,
     /// Side of the square crop, pixels.
     pub crop_size: u32,
     /// Crop side over the target box's larger side.
     pub crop_margin: f64,
-    /// `w_c` at the first and the last iteration (linear in between).
+    /// `w_c` at the first iteration and at the end of the ramp (linear in between; see above).
     pub contour_weight: (f64, f64),
     pub loss: LossParams,
     pub raster: SoftRasterParams,
     pub precision: KernelPrecision,
     /// Correct the initial scale from the rendered-to-target box ratio (see the module docs).
     pub box_scale_init: bool,
+    /// Coarse levels before the full-resolution crop (levels under [`MIN_LEVEL_CROP`] pixels are
+    /// left out); 0 fits at `crop_size` alone.
+    pub coarse_levels: u32,
+    /// Adam steps at each coarse level.
+    pub coarse_iterations: usize,
+    /// The full-resolution level stops once its best `L_sil + L_cnt` has not dropped by more than
+    /// `converge_tolerance` of itself over the last `converge_window` iterations; 0 turns this
+    /// off (every iteration runs).
+    pub converge_window: usize,
+    pub converge_tolerance: f64,
 }
 
 impl Default for FitOptions {
@@ -633,38 +662,105 @@ impl Default for FitOptions {
             raster: SoftRasterParams::default(),
             precision: KernelPrecision::F32,
             box_scale_init: true,
+            coarse_levels: 2,
+            coarse_iterations: 120,
+            converge_window: 20,
+            converge_tolerance: 1e-3,
         }
     }
+}
+
+impl FitOptions {
+    /// One level at `crop_size` for every iteration, no convergence test: the fit as the paper
+    /// runs it.
+    pub fn single_level(self) -> Self {
+        Self { coarse_levels: 0, converge_window: 0, ..self }
+    }
+
+    /// The crop side of each level, coarse to fine, with its most Adam steps.
+    pub fn levels(&self) -> Vec<(u32, usize)> {
+        let mut sizes: Vec<u32> = (1..=self.coarse_levels.min(16))
+            .rev()
+            .map(|k| self.crop_size >> k)
+            .filter(|&s| s >= MIN_LEVEL_CROP)
+            .collect();
+        let coarse = sizes.len() * self.coarse_iterations;
+        let fine = self.iterations.saturating_sub(coarse).max(1);
+        let mut levels: Vec<(u32, usize)> = sizes.drain(..).map(|s| (s, self.coarse_iterations)).collect();
+        levels.push((self.crop_size, fine));
+        levels
+    }
+}
+
+/// Why a fit (or its last level) ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StopReason {
+    /// Every iteration ran.
+    IterationLimit,
+    /// The best loss had converged (see [`FitOptions::converge_window`]) after this many steps of
+    /// the full-resolution level.
+    Converged { steps: usize },
+    /// An evaluation failed part-way (e.g. the object left the crop): the best iterate so far was
+    /// kept.
+    Failed(FitError),
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::IterationLimit => write!(f, "iteration limit"),
+            Self::Converged { steps } => write!(f, "converged after {steps} full-resolution steps"),
+            Self::Failed(e) => write!(f, "stopped early: {e}"),
+        }
+    }
+}
+
+/// One level of a coarse-to-fine fit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LevelReport {
+    /// Crop side, pixels.
+    pub crop_size: u32,
+    /// Adam steps taken.
+    pub steps: usize,
+    /// Index into [`FitResult::history`] of the level's best iterate.
+    pub best_iteration: usize,
 }
 
 /// What [`fit_object`] found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitResult {
-    /// The iterate with the lowest `L_sil + L_cnt`.
+    /// The full-resolution iterate with the lowest `L_sil + L_cnt`.
     pub pose: ObjectPose,
     /// The pose the optimisation started from (after the box scale correction).
     pub initial_pose: ObjectPose,
-    /// IoU of the hard silhouette `Ŝ > ½` at `pose` with the binary target, in the crop.
+    /// IoU of the hard silhouette `Ŝ > ½` at `pose` with the binary target, in the
+    /// full-resolution crop.
     pub iou: f64,
-    /// Losses at `initial_pose` (total with the first contour weight).
+    /// Losses at `initial_pose` on the first level (total with the first contour weight).
     pub initial_loss: LossTerms,
-    /// Losses at `pose` (total with the last contour weight).
+    /// Losses at `pose` at full resolution (total with the last contour weight).
     pub final_loss: LossTerms,
     /// Index into `history` of `pose`.
     pub best_iteration: usize,
-    /// Losses of every evaluated iterate: `iterations + 1` entries (the last one after the final
-    /// step), each total with that iteration's contour weight.
+    /// Losses of every evaluated iterate, level after level (each level's steps plus one, the
+    /// last after the final step), each total with that iteration's contour weight and in that
+    /// level's pixels.
     pub history: Vec<LossTerms>,
-    /// The crop camera the losses live in.
+    /// The levels, coarse to fine.
+    pub levels: Vec<LevelReport>,
+    /// The full-resolution crop camera the losses live in.
     pub crop: CropCamera,
     /// Set when an evaluation failed part-way (e.g. the object left the crop): the fit stopped
     /// there and kept the best iterate so far.
     pub stopped: Option<FitError>,
+    /// Why the fit ended.
+    pub stop: StopReason,
 }
 
 /// Refines the object pose against the target mask (paper §"Metric object placement", supplement
 /// "Metric object reconstruction"): crop, box scale correction, Adam on `(ω, α, β, ζ, μ)` (see the
-/// module docs), contour weight ramped linearly, best iterate by `L_sil + L_cnt`.
+/// module docs) coarse to fine (see [`FitOptions`]), contour weight ramped linearly, best iterate
+/// by `L_sil + L_cnt`.
 pub fn fit_object(
     mesh: &TriMesh,
     camera: &CameraIntrinsics,
@@ -675,8 +771,8 @@ pub fn fit_object(
     fit_object_with_progress(mesh, camera, target, init, options, &mut |_| {})
 }
 
-/// [`fit_object`], calling `progress` with the fraction of the iterations done (after each
-/// step, so last with 1).
+/// [`fit_object`], calling `progress` with the fraction of the iteration budget done (after each
+/// step, and 1 at the end).
 pub fn fit_object_with_progress(
     mesh: &TriMesh,
     camera: &CameraIntrinsics,
@@ -691,36 +787,47 @@ pub fn fit_object_with_progress(
     if !(options.contour_weight.0.is_finite() && options.contour_weight.1.is_finite()) {
         return Err(FitError::BadOptions("contour weights must be finite"));
     }
+    if !(options.converge_tolerance.is_finite() && options.converge_tolerance >= 0.0) {
+        return Err(FitError::BadOptions("the convergence tolerance must be finite and not negative"));
+    }
     if !init.is_valid() {
         return Err(FitError::BadPose);
     }
     mesh.sanity_check()?;
-    let crop = CropTarget::new(camera, target, options.crop_size, options.crop_margin)?;
     match options.precision {
-        KernelPrecision::F32 => {
-            let obj = ObjectObjective::<f32>::new(crop, mesh, options.raster, options.loss)?;
-            run_fit(obj, init, options, progress)
-        }
-        KernelPrecision::F64 => {
-            let obj = ObjectObjective::<f64>::new(crop, mesh, options.raster, options.loss)?;
-            run_fit(obj, init, options, progress)
-        }
+        KernelPrecision::F32 => run_fit::<f32>(mesh, camera, target, init, options, progress),
+        KernelPrecision::F64 => run_fit::<f64>(mesh, camera, target, init, options, progress),
     }
 }
 
 fn run_fit<T: Real>(
-    mut obj: ObjectObjective<T>,
+    mesh: &TriMesh,
+    camera: &CameraIntrinsics,
+    target: &Mask,
     init: &ObjectPose,
     options: &FitOptions,
     progress: &mut dyn FnMut(f64),
 ) -> Result<FitResult, FitError> {
-    let (w0, w1) = options.contour_weight;
-    let weight_at = |i: usize| {
-        let n = options.iterations.max(1) as f64;
-        LossWeights::paper(w0 + (w1 - w0) * (i as f64 / n).min(1.0))
+    let levels = options.levels();
+    let objective = |size: u32| -> Result<ObjectObjective<T>, FitError> {
+        let crop = CropTarget::new(camera, target, size, options.crop_margin)?;
+        ObjectObjective::<T>::new(crop, mesh, options.raster, options.loss)
     };
+    let (w0, w1) = options.contour_weight;
+    // The ramp runs over the coarse levels, or over the only level.
+    let ramp = if levels.len() > 1 {
+        levels[..levels.len() - 1].iter().map(|l| l.1).sum::<usize>()
+    } else {
+        levels[0].1
+    };
+    let weight_at = |global: usize| {
+        let n = ramp.max(1) as f64;
+        LossWeights::paper(w0 + (w1 - w0) * (global as f64 / n).min(1.0))
+    };
+    let budget: usize = levels.iter().map(|l| l.1).sum();
 
     // Initial scale from the box ratio, keeping the mesh centre in place.
+    let mut obj = objective(levels[0].0)?;
     let local = obj.local.clone();
     let bb =
         crate::geometry::Aabb::from_points(local.iter().map(|v| v.as_vec3())).ok_or(FitError::EmptyRender)?;
@@ -769,66 +876,103 @@ fn run_fit<T: Real>(
         let pose = ObjectPose { q, t: c - s * (rot * centre), s };
         (pose, rot, c, z)
     };
+
     let mut x = [0.0; 7];
-    let mut adam = Adam::new(7, options.learning_rate);
-    let mut history = Vec::with_capacity(options.iterations + 1);
-    let (mut best, mut best_i, mut best_value) = (start, 0usize, f64::INFINITY);
+    let mut history = Vec::with_capacity(budget + levels.len());
+    let mut reports = Vec::with_capacity(levels.len());
     let mut stopped = None;
+    let mut stop = StopReason::IterationLimit;
+    let mut done = 0usize;
+    let mut best = (start, 0usize, [0.0; 7]);
     let mut g = PoseGradient::default();
-    for i in 0..=options.iterations {
-        let (pose, rot, c, z) = pose_of(&x);
-        let last = i == options.iterations;
-        let terms = match obj.evaluate(&pose, &weight_at(i), if last { None } else { Some(&mut g) }) {
-            Ok(t) => t,
-            Err(e) => {
-                if i == 0 {
-                    return Err(e);
+    for (level, &(size, steps)) in levels.iter().enumerate() {
+        let fine = level + 1 == levels.len();
+        if level > 0 {
+            obj = objective(size)?;
+            x = best.2;
+        }
+        let mut adam = Adam::new(7, options.learning_rate);
+        let (mut level_best, mut level_best_i, mut best_value) =
+            (pose_of(&x).0, history.len(), f64::INFINITY);
+        let mut level_best_x = x;
+        // Best value at each step of this level, for the convergence test.
+        let mut best_trace: Vec<f64> = Vec::with_capacity(steps + 1);
+        let mut taken = 0usize;
+        for i in 0..=steps {
+            let (pose, rot, c, z) = pose_of(&x);
+            let last = i == steps;
+            let weights = if fine && levels.len() > 1 { LossWeights::paper(w1) } else { weight_at(done) };
+            let terms = match obj.evaluate(&pose, &weights, if last { None } else { Some(&mut g) }) {
+                Ok(t) => t,
+                Err(e) => {
+                    if i == 0 && (level == 0 || fine) {
+                        return Err(e);
+                    }
+                    stopped = Some(e.clone());
+                    stop = StopReason::Failed(e);
+                    break;
                 }
-                stopped = Some(e);
+            };
+            history.push(terms);
+            if terms.selection() < best_value {
+                (level_best, level_best_i, best_value, level_best_x) =
+                    (pose, history.len() - 1, terms.selection(), x);
+            }
+            best_trace.push(best_value);
+            if last {
                 break;
             }
-        };
-        history.push(terms);
-        if terms.selection() < best_value {
-            (best, best_i, best_value) = (pose, i, terms.selection());
+            let window = options.converge_window;
+            if fine && window > 0 && i >= window {
+                let before = best_trace[i - window];
+                if before - best_value <= options.converge_tolerance * best_value.abs() {
+                    stop = StopReason::Converged { steps: i };
+                    break;
+                }
+            }
+            // Chain (∂L/∂φ, ∂L/∂t, ∂L/∂s) at fixed t to the centre parameterisation: t = c − s R c̃.
+            let rc = rot * centre;
+            let d_phi = obj.last_left_rotation_grad - pose.s * rc.cross(g.t);
+            let d_s = g.s - rc.dot(g.t);
+            let d_omega = left_jacobian(DVec3::new(x[0], x[1], x[2])).transpose() * d_phi;
+            let ray = DVec3::new(c.x / z, c.y / z, 1.0);
+            let grad = [
+                d_omega.x,
+                d_omega.y,
+                d_omega.z,
+                g.t.x * z * lateral,
+                g.t.y * z * lateral,
+                (g.t.dot(ray) * z + d_s * pose.s) * unit,
+                d_s * pose.s,
+            ];
+            if !grad.iter().all(|v| v.is_finite()) {
+                stopped = Some(FitError::NonFinite);
+                stop = StopReason::Failed(FitError::NonFinite);
+                break;
+            }
+            adam.step(&mut x, &grad);
+            taken += 1;
+            done += 1;
+            progress(done as f64 / budget as f64);
         }
-        if last {
-            break;
-        }
-        // Chain (∂L/∂φ, ∂L/∂t, ∂L/∂s) at fixed t to the centre parameterisation: t = c − s R c̃.
-        let rc = rot * centre;
-        let d_phi = obj.last_left_rotation_grad - pose.s * rc.cross(g.t);
-        let d_s = g.s - rc.dot(g.t);
-        let d_omega = left_jacobian(DVec3::new(x[0], x[1], x[2])).transpose() * d_phi;
-        let ray = DVec3::new(c.x / z, c.y / z, 1.0);
-        let grad = [
-            d_omega.x,
-            d_omega.y,
-            d_omega.z,
-            g.t.x * z * lateral,
-            g.t.y * z * lateral,
-            (g.t.dot(ray) * z + d_s * pose.s) * unit,
-            d_s * pose.s,
-        ];
-        if !grad.iter().all(|v| v.is_finite()) {
-            stopped = Some(FitError::NonFinite);
-            break;
-        }
-        adam.step(&mut x, &grad);
-        progress((i + 1) as f64 / options.iterations as f64);
+        reports.push(LevelReport { crop_size: size, steps: taken, best_iteration: level_best_i });
+        best = (level_best, level_best_i, level_best_x);
     }
+    progress(1.0);
     let initial_loss = history[0];
-    let final_loss = obj.evaluate(&best, &weight_at(options.iterations), None)?;
+    let final_loss = obj.evaluate(&best.0, &LossWeights::paper(w1), None)?;
     Ok(FitResult {
-        pose: best,
+        pose: best.0,
         initial_pose: start,
         iou: obj.hard_iou(),
         initial_loss,
         final_loss,
-        best_iteration: best_i,
+        best_iteration: best.1,
         history,
+        levels: reports,
         crop: obj.target.camera,
         stopped,
+        stop,
     })
 }
 
@@ -1032,11 +1176,50 @@ mod tests {
             fit.final_loss.total
         );
         assert!(fit.stopped.is_none());
-        assert_eq!(fit.history.len(), 301);
+        let sizes: Vec<u32> = fit.levels.iter().map(|l| l.crop_size).collect();
+        assert_eq!(sizes, [96, 192, 384]);
+        assert_eq!(fit.history.len(), fit.levels.iter().map(|l| l.steps + 1).sum::<usize>());
+        assert_eq!(fit.best_iteration, fit.levels[2].best_iteration);
+        assert!(fit.levels[2].steps < 60, "{:?}", fit.stop);
         assert!(fit.iou >= 0.9, "IoU {}", fit.iou);
         assert!(centre_err < 5e-3, "centre off by {centre_err} m");
         assert!(scale_err < 0.03, "scale off by {scale_err}");
         assert!(fit.final_loss.selection() < fit.initial_loss.selection());
+    }
+
+    #[test]
+    fn coarse_to_fine_lands_where_the_single_level_fit_does() {
+        let mesh = TriMesh::icosphere(Vec3::ZERO, 0.05, 2);
+        let cam = full_camera();
+        let truth = ObjectPose { q: DVec3::new(0.3, -0.2, 0.1), t: DVec3::new(-0.02, 0.01, 0.42), s: 1.0 };
+        // An ellipsoid, so that rotation matters.
+        let mesh = TriMesh::new(
+            mesh.positions.iter().map(|p| *p * Vec3::new(1.0, 0.6, 0.8)).collect(),
+            mesh.triangles.clone(),
+        );
+        let mask = target_mask(&mesh, &truth, &cam);
+        let init = ObjectPose {
+            q: truth.q + DVec3::new(0.08, 0.05, -0.06),
+            t: truth.t + DVec3::new(0.012, -0.008, 0.0),
+            s: 0.85,
+        };
+        let single = fit_object(&mesh, &cam, &mask, &init, &FitOptions::default().single_level()).unwrap();
+        assert_eq!(single.history.len(), 301);
+        assert_eq!(single.stop, StopReason::IterationLimit);
+        let pyramid = fit_object(&mesh, &cam, &mask, &init, &FitOptions::default()).unwrap();
+        assert!(matches!(pyramid.stop, StopReason::Converged { .. }), "{:?}", pyramid.stop);
+        eprintln!(
+            "single: IoU {:.4}, s {:.4}; coarse to fine: IoU {:.4}, s {:.4}, levels {:?}",
+            single.iou, single.pose.s, pyramid.iou, pyramid.pose.s, pyramid.levels
+        );
+        assert!((pyramid.iou - single.iou).abs() <= 0.005, "{} vs {}", pyramid.iou, single.iou);
+        assert!(
+            (pyramid.pose.s / single.pose.s - 1.0).abs() <= 0.005,
+            "{} vs {}",
+            pyramid.pose.s,
+            single.pose.s
+        );
+        assert!((pyramid.pose.s / truth.s - 1.0).abs() < 0.03);
     }
 
     #[test]

@@ -103,6 +103,17 @@ pub struct SilhouetteConfig {
     pub contour_weight_end: f64,
     /// A final IoU below this flags the placement as unreliable. Default 0.7 (S2.4).
     pub reliable_iou: f64,
+    /// Coarse levels before the `crop_px` crop, each half the side of the next (the fit runs
+    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 2 (96², 192², then 384²);
+    /// 0 fits at `crop_px` alone, as the paper does.
+    pub coarse_levels: u32,
+    /// Adam iterations at each coarse level, out of `iterations`. Default 120.
+    pub coarse_iterations: u32,
+    /// The full-resolution level stops once its best loss has dropped by no more than
+    /// `converge_tolerance` of itself over this many iterations. Default 20; 0 runs them all.
+    pub converge_window: u32,
+    /// See `converge_window`. Default 1e-3.
+    pub converge_tolerance: f64,
 }
 
 /// Stage 7 (paper §3.3).
@@ -308,6 +319,10 @@ impl Default for SilhouetteConfig {
             contour_weight_start: 0.3,
             contour_weight_end: 1.0,
             reliable_iou: 0.7,
+            coarse_levels: 2,
+            coarse_iterations: 120,
+            converge_window: 20,
+            converge_tolerance: 1e-3,
         }
     }
 }

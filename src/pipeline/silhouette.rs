@@ -1,7 +1,9 @@
 //! Stage 6, silhouette and contour refinement of the object placement (paper §3.2, Eq. 2–5,
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
-//! [`crate::optim::object_fit::fit_object`] (300 Adam iterations, lr 3e-3, contour weight
-//! 0.3 → 1, best iterate kept). A final IoU below 0.7 flags the placement as unreliable.
+//! [`crate::optim::object_fit::fit_object`] (at most 300 Adam iterations, lr 3e-3, contour
+//! weight 0.3 → 1, best iterate kept), run coarse to fine: 120 iterations each on 96² and 192²
+//! crops of the same region, then at 384² until the best loss has converged (the output records
+//! the levels and why the fit stopped). A final IoU below 0.7 flags the placement as unreliable.
 //!
 //! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
 //! mesh above [`PROXY_MAX_FACES`] faces is fitted through a proxy of at most that many faces
@@ -38,12 +40,26 @@ pub struct SilhouetteOutput {
     pub loss_start: f64,
     pub loss_end: f64,
     pub best_iteration: usize,
-    /// Total loss per iteration.
+    /// Total loss per iteration, level after level (each in its own crop's pixels).
     pub loss_history: Vec<f64>,
+    /// The coarse-to-fine levels: crop side, Adam steps, best iterate (index into
+    /// `loss_history`).
+    pub levels: Vec<SilhouetteLevel>,
+    /// Why the fit ended: `iteration limit`, `converged after N full-resolution steps`, or
+    /// `stopped early: …`.
+    pub stop_reason: String,
     /// Faces of the decimated proxy fitted instead of the mesh, when it had more than
     /// [`PROXY_MAX_FACES`]; absent otherwise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub proxy_faces: Option<usize>,
+}
+
+/// One level of the coarse-to-fine silhouette fit.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SilhouetteLevel {
+    pub crop_px: u32,
+    pub steps: usize,
+    pub best_iteration: usize,
 }
 
 impl SilhouetteOutput {
@@ -95,6 +111,10 @@ pub fn refine_silhouette_with_progress(
             scale_tolerance: config.scale_tolerance,
             position_tolerance: config.position_tolerance,
         },
+        coarse_levels: config.coarse_levels,
+        coarse_iterations: config.coarse_iterations as usize,
+        converge_window: config.converge_window as usize,
+        converge_tolerance: config.converge_tolerance,
         ..FitOptions::default()
     };
     let proxy = (sphere_scaled.num_triangles() > PROXY_MAX_FACES).then(|| {
@@ -144,6 +164,16 @@ pub fn refine_silhouette_with_progress(
         loss_end: fit.final_loss.total,
         best_iteration: fit.best_iteration,
         loss_history: fit.history.iter().map(|l| l.total).collect(),
+        levels: fit
+            .levels
+            .iter()
+            .map(|l| SilhouetteLevel {
+                crop_px: l.crop_size,
+                steps: l.steps,
+                best_iteration: l.best_iteration,
+            })
+            .collect(),
+        stop_reason: fit.stop.to_string(),
         proxy_faces: proxy.map(|p| p.num_triangles()),
     })
 }

@@ -67,7 +67,7 @@ fn run_stage_outputs_match_the_goldens_on_every_shipped_object() {
             .collect();
         chunks.into_iter().flat_map(|h| h.join().unwrap()).collect()
     });
-    let mut failures = Vec::new();
+    let mut failures = silhouette_within_reference(&outputs);
     for (object, now) in outputs {
         let path = golden_dir().join(format!("{object}.json"));
         match std::fs::read_to_string(&path) {
@@ -82,4 +82,33 @@ fn run_stage_outputs_match_the_goldens_on_every_shipped_object() {
         }
     }
     assert!(failures.is_empty(), "stage outputs changed:\n{}", failures.join("\n"));
+}
+
+/// The silhouette stage's IoU and scale on each object against
+/// `tests/goldens/silhouette_reference.json` (the single-level fit's, before the fit ran coarse
+/// to fine): within ±0.005 IoU and ±0.5 % scale, whatever the goldens say now.
+fn silhouette_within_reference(outputs: &[(String, String)]) -> Vec<String> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens/silhouette_reference.json");
+    let reference: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut failures = Vec::new();
+    for (object, now) in outputs {
+        let stages: serde_json::Value = serde_json::from_str(now).unwrap();
+        let out = &stages.as_array().unwrap().iter().find(|s| s["stage"] == "silhouette").unwrap()["output"];
+        let r = &reference["objects"][object.as_str()];
+        let (iou, scale) = (out["iou"].as_f64().unwrap(), out["scale"].as_f64().unwrap());
+        let (iou_ref, scale_ref) = (r["iou"].as_f64().unwrap(), r["scale"].as_f64().unwrap());
+        eprintln!(
+            "{object}: silhouette IoU {iou_ref:.4} → {iou:.4}, scale {scale_ref:.5} → {scale:.5} ({:+.3} %), {}",
+            100.0 * (scale / scale_ref - 1.0),
+            out["stop_reason"]
+        );
+        if (iou - iou_ref).abs() > 0.005 || (scale / scale_ref - 1.0).abs() > 0.005 {
+            failures.push(format!(
+                "{object}: silhouette IoU {iou} (reference {iou_ref}) or scale {scale} (reference {scale_ref}) \
+                 beyond ±0.005 / ±0.5 %"
+            ));
+        }
+    }
+    failures
 }
