@@ -1,6 +1,6 @@
 //! The pipeline's long stages and a whole run on a synthetic scene.
-//! Targets (issue "Object placement", then issue 17): `silhouette` ≤ 0.4 s for a 5k-face mesh (the
-//! fit coarse to fine, as the pipeline runs it; the bench keeps its old name); the run through
+//! Targets (issue "Object placement", then issue 17): `silhouette` ≤ 0.4 s for a 5k-face mesh
+//! (`fit_coarse_to_fine`; the single level is the default for now); the run through
 //! `silhouette` ≤ 2 s. (Issue "Contact, seating and refinement"): seating ≤ 20 ms, fine
 //! refinement of one hand ≤ 50 ms, two hands with the coarse stage ≤ 150 ms, the whole run ≤ 3 s.
 
@@ -46,10 +46,10 @@ fn silhouette(c: &mut Criterion) {
     g.bench_function("fit_300_iterations/icosphere_5k_384px", |b| {
         b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &opts).unwrap())
     });
-    // The fit before issue 17: 300 iterations at 384², for a before → after in one run.
-    let single = opts.single_level();
-    g.bench_function("fit_single_level_300/icosphere_5k_384px", |b| {
-        b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &single).unwrap())
+    // Coarse to fine (96², 192², then 384² until converged), beside the single level above.
+    let pyramid = opts.coarse_to_fine();
+    g.bench_function("fit_coarse_to_fine/icosphere_5k_384px", |b| {
+        b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &pyramid).unwrap())
     });
     g.finish();
 }

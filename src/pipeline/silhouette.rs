@@ -1,9 +1,10 @@
 //! Stage 6, silhouette and contour refinement of the object placement (paper §3.2, Eq. 2–5,
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
 //! [`crate::optim::object_fit::fit_object`] (at most 300 Adam iterations, lr 3e-3, contour
-//! weight 0.3 → 1, best iterate kept), run coarse to fine: 120 iterations each on 96² and 192²
-//! crops of the same region, then at 384² until the best loss has converged (the output records
-//! the levels and why the fit stopped). A final IoU below 0.7 flags the placement as unreliable.
+//! weight 0.3 → 1, best iterate kept), at 384² or, with `coarse_levels: 2`, coarse to fine: 120
+//! iterations each on 96² and 192² crops of the same region, then at 384² until the best loss has
+//! converged (the output records the levels and why the fit stopped). A final IoU below 0.7 flags
+//! the placement as unreliable.
 //!
 //! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
 //! mesh above [`PROXY_MAX_FACES`] faces is fitted through a proxy of at most that many faces
@@ -20,7 +21,7 @@ use super::pose::PoseOutput;
 use super::{StageError, StageId, Warning};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
-use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, fit_object_with_progress};
+use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, StopReason, fit_object_with_progress};
 use crate::raster::Mask;
 
 /// The most faces the silhouette fit renders: a larger object mesh is fitted through a decimated
@@ -42,16 +43,22 @@ pub struct SilhouetteOutput {
     pub best_iteration: usize,
     /// Total loss per iteration, level after level (each in its own crop's pixels).
     pub loss_history: Vec<f64>,
-    /// The coarse-to-fine levels: crop side, Adam steps, best iterate (index into
-    /// `loss_history`).
+    /// The coarse-to-fine levels (crop side, Adam steps, best iterate as an index into
+    /// `loss_history`), when there was more than one.
+    #[serde(skip_serializing_if = "levels_absent")]
     pub levels: Vec<SilhouetteLevel>,
-    /// Why the fit ended: `iteration limit`, `converged after N full-resolution steps`, or
-    /// `stopped early: …`.
-    pub stop_reason: String,
+    /// Why the fit ended, when not after every iteration: `converged after N full-resolution
+    /// steps` or `stopped early: …`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_reason: Option<String>,
     /// Faces of the decimated proxy fitted instead of the mesh, when it had more than
     /// [`PROXY_MAX_FACES`]; absent otherwise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub proxy_faces: Option<usize>,
+}
+
+fn levels_absent(levels: &[SilhouetteLevel]) -> bool {
+    levels.len() <= 1
 }
 
 /// One level of the coarse-to-fine silhouette fit.
@@ -173,7 +180,7 @@ pub fn refine_silhouette_with_progress(
                 best_iteration: l.best_iteration,
             })
             .collect(),
-        stop_reason: fit.stop.to_string(),
+        stop_reason: (fit.stop != StopReason::IterationLimit).then(|| fit.stop.to_string()),
         proxy_faces: proxy.map(|p| p.num_triangles()),
     })
 }
