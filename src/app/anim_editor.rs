@@ -30,7 +30,9 @@ use crate::geometry::TriMesh;
 use crate::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON, TrsPath};
 use crate::metrics::report::{HandObjectReport, hand_object_report};
 use crate::pipeline::StageId;
-use crate::pipeline::keyframe_fix::{FixOptions, FixReport, FrameChoice, fix_scene, frame_of, prop_node};
+use crate::pipeline::keyframe_fix::{
+    FixOptions, FixReport, FrameChoice, SEAT_RANGE_M, fix_scene, frame_of, prop_node,
+};
 use crate::scene_view as sv;
 
 /// Frames per second the frames are counted in (as `grasphoi fix`'s default `--fps`).
@@ -114,6 +116,11 @@ pub struct AnimEdit {
     pub fixed: Vec<i64>,
     /// The prop's move at a frame, world metres, sorted by frame (no zero moves).
     pub prop_moves: Vec<(i64, Vec3)>,
+    /// "Seat the prop": the fix seats the prop against the hands first (`grasphoi fix --seat`).
+    pub seat: bool,
+    /// With `seat`: the seating offset (mm toward the palm) given at a frame instead of the
+    /// search's, sorted by frame.
+    pub seat_offsets_mm: Vec<(i64, f64)>,
 }
 
 impl AnimEdit {
@@ -131,6 +138,20 @@ impl AnimEdit {
             }
             _ => {}
         }
+        e
+    }
+
+    /// The edit with seating on or off (the given offsets are kept for when it is on again).
+    pub fn with_seat(&self, seat: bool) -> Self {
+        Self { seat, ..self.clone() }
+    }
+
+    /// The edit with the seating offset at `frame` given as `mm`.
+    pub fn with_seat_offset(&self, frame: i64, mm: f64) -> Self {
+        let mut e = self.clone();
+        e.seat_offsets_mm.retain(|(f, _)| *f != frame);
+        let i = e.seat_offsets_mm.partition_point(|(f, _)| *f < frame);
+        e.seat_offsets_mm.insert(i, (frame, mm));
         e
     }
 
@@ -213,6 +234,8 @@ pub fn apply_edit(doc: &AnimDoc, edit: &AnimEdit) -> anyhow::Result<AnimOutput> 
         let options = FixOptions {
             frames: FrameChoice::Frames(edit.fixed.clone()),
             fps: doc.fps,
+            seat: edit.seat,
+            seat_offsets_mm: edit.seat_offsets_mm.clone(),
             ..Default::default()
         };
         let (fixed, r) = fix_scene(&scene, &doc.rig, &options)?;
@@ -642,6 +665,33 @@ impl AnimEditorApp {
         self.set_edit(edit, false);
     }
 
+    /// "Seat the prop" on or off; used by the fixes.
+    pub fn set_seat(&mut self, seat: bool) {
+        let Some(edit) = self.edit() else { return };
+        let edit = edit.with_seat(seat);
+        self.set_edit(edit, false);
+    }
+
+    /// The seating of the current frame in the shown file (seating on and the frame fixed).
+    pub fn seat_move(&self) -> Option<&crate::pipeline::keyframe_fix::SeatMove> {
+        let s = self.session.as_ref()?;
+        if !(s.output.edit.seat && s.output.edit.is_fixed(s.frame)) {
+            return None;
+        }
+        s.output.report.as_ref()?.frames.iter().find(|f| f.frame == s.frame)?.seat.as_ref()
+    }
+
+    /// Gives the current frame's seating offset (mm toward the palm); `drag`: part of a drag.
+    /// The fix re-runs on the worker.
+    pub fn set_seat_offset(&mut self, mm: f64, drag: bool) {
+        let (Some(edit), Some(frame)) = (self.edit(), self.frame()) else { return };
+        if !mm.is_finite() {
+            return;
+        }
+        let edit = edit.with_seat_offset(frame, mm);
+        self.set_edit(edit, drag);
+    }
+
     /// Moves the prop by `by` (world metres) at the current frame; `drag`: part of a drag.
     pub fn move_prop(&mut self, by: Vec3, drag: bool) {
         let (Some(edit), Some(frame)) = (self.edit(), self.frame()) else { return };
@@ -801,6 +851,9 @@ impl AnimEditorApp {
                     a.iv_cm3,
                     b.iv_cm3
                 ));
+            }
+            if let Some(seat) = &f.seat {
+                lines.push(format!("seat: {}", seat.describe()));
             }
             return lines;
         }
@@ -1017,7 +1070,38 @@ impl AnimEditorApp {
         if let Some(by) = nudge {
             self.move_prop(by, false);
         }
-        ui.label("Seating is off in the keyframe fix: the prop stays where it is placed.");
+        let mut seat = self.edit().is_some_and(|e| e.seat);
+        if ui
+            .checkbox(&mut seat, "Seat the prop")
+            .on_hover_text("Fix this frame / Fix all keyframes move the prop toward the palm first")
+            .changed()
+        {
+            self.set_seat(seat);
+        }
+        if !seat {
+            ui.label("Seating off: the prop stays where it is placed.");
+        } else if let Some(m) = self.seat_move().cloned() {
+            ui.label(format!("seat: {}", m.describe()));
+            let mut mm = m.offset_mm;
+            let r = ui.add(
+                egui::DragValue::new(&mut mm)
+                    .speed(0.05)
+                    .range(-1e3 * SEAT_RANGE_M..=1e3 * SEAT_RANGE_M)
+                    .suffix(" mm")
+                    .fixed_decimals(2),
+            );
+            if r.changed() {
+                self.set_seat_offset(mm, true);
+            }
+            if r.drag_stopped() || r.lost_focus() {
+                self.end_gesture();
+            }
+            if let Some(found) = m.searched_mm {
+                ui.label(format!("the search found {found:.2} mm"));
+            }
+        } else {
+            ui.label("Seating on: fix this frame to seat the prop here.");
+        }
         ui.separator();
         ui.label("Heat map: signed distance, red inside, white at the surface, blue up to 1 cm apart.");
     }

@@ -25,6 +25,7 @@ pub struct FixRequest<'a> {
     pub blend: u32,
     pub fps: f32,
     pub json: bool,
+    pub seat: bool,
     pub force: bool,
     pub as_new_animation: bool,
 }
@@ -63,6 +64,7 @@ pub fn run(r: &FixRequest<'_>) -> anyhow::Result<()> {
         blend: r.blend,
         fps: r.fps,
         new_animation: r.as_new_animation.then(|| AS_NEW_ANIMATION_NAME.to_owned()),
+        seat: r.seat,
         ..Default::default()
     };
     let (glb, report) = fix_scene(&scene, &rig, &options)?;
@@ -85,6 +87,16 @@ pub fn text_report(report: &FixReport, out: &Path) -> String {
         if f.hands.is_empty() {
             let _ = writeln!(s, "frame {}: no hand near the prop, unchanged", f.frame);
         }
+        if let Some(seat) = &f.seat {
+            let _ = writeln!(
+                s,
+                "frame {} seat: {} (deepest hand vertex {:.2} → {:.2} mm)",
+                f.frame,
+                seat.describe(),
+                seat.max_penetration_mm_before,
+                seat.max_penetration_mm
+            );
+        }
         for h in &f.hands {
             let (a, b) = (&h.before, &h.after);
             let _ = writeln!(
@@ -102,6 +114,9 @@ pub fn text_report(report: &FixReport, out: &Path) -> String {
                 b.iv_cm3
             );
         }
+    }
+    if report.translation_keys_written > 0 {
+        let _ = writeln!(s, "{} translation keys of the prop written", report.translation_keys_written);
     }
     let _ = writeln!(s, "{} rotation keys written to {}", report.keys_written, out.display());
     s

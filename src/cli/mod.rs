@@ -342,6 +342,11 @@ pub enum Command {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
+        /// Seat the prop against the hand(s) first: a 1-D search of its translation toward the
+        /// palm (Eq. 6's pair distances with the penetration penalty); its size never changes.
+        /// The move is written into the prop's translation keys.
+        #[arg(long)]
+        seat: bool,
         /// Replace OUT if it exists.
         #[arg(long)]
         force: bool,
@@ -439,6 +444,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             blend,
             fps,
             json,
+            seat,
             force,
             as_new_animation,
         } => fix::run(&fix::FixRequest {
@@ -452,6 +458,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             blend,
             fps,
             json,
+            seat,
             force,
             as_new_animation,
         }),

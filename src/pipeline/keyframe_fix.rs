@@ -5,8 +5,8 @@
 //! animation's, and the body's pose is the rig's at that time ([`RigBinding::pose`]). The hands
 //! refined are the ones named, or those with a hand-region vertex within
 //! [`FixOptions::contact_distance_m`] of the prop. Contact is the nearest-surface rule of the
-//! pipeline's pair fallback (palm vertices attracted to the surface, `nearest_surface`); there is
-//! no seating (the artist placed the prop). The refinement is the grasp fit
+//! pipeline's pair fallback (palm vertices attracted to the surface, `nearest_surface`). The
+//! refinement is the grasp fit
 //! ([`crate::optim::grasp_fit`]) with the keypoint term off (weight 0: no keypoints, and the arm
 //! projections are not anchored) and the object scale fixed at 1; its regulariser pulls every
 //! refined joint towards the frame's animated pose (Eq. 10 with `R⁰` the animated rotations), so
@@ -20,6 +20,33 @@
 //! joint to the root keeps its animated rotations (the arms are held stiff in the fit, and the
 //! carrier chain is reset to the animated pose afterwards), and only the fingers move.
 //!
+//! **Seating** ([`FixOptions::seat`], off by default: the artist placed the prop). Before the
+//! refinement, the prop is moved by `t d` (its size never changes): a 1-D version of the seat
+//! stage's Eq. 6 ([`crate::pipeline::seat`]). The direction `d` is the palm normal reversed
+//! (`pipeline::pairs::palm_of`'s mean normal of the palmar vertices, out of the palm), summed
+//! over the contacting hands and normalised, so `t > 0` moves the prop toward the palm(s). We
+//! first tried the other candidate, the prop's outward normal at the palm centre (`∇S` of its
+//! signed distance there), and dropped it: the palm centre is the centroid of the wrist and
+//! knuckle joints, inside the hand, and for a prop held in a curled hand its nearest surface
+//! point is often on the side the fingers wrap rather than under the palm, so on the test scene
+//! (a prop pulled 4 mm off along the palm normal) that direction pointed away from the palm
+//! and the search moved the prop 5 mm further off. The palm normal is the hand's own
+//! statement of where it holds the prop, whatever the prop's shape. With two hands on opposite
+//! sides the directions cancel; below
+//! [`SEAT_MIN_DIRECTION`] there is no direction and the prop is not moved. The data term is the
+//! squared signed distance of each paired hand vertex (the nearest-surface pairs, or the palm
+//! vertices when there are none) to the moved prop, `mean S(h_i − t d)²`: a distance to the
+//! surface rather than to a fixed surface point, so the pairs beside the prop (fingers along a
+//! can) do not hold it back. As in the seat stage: a first pass with `λ = 0` over
+//! `t ∈ [−SEAT_RANGE_M, SEAT_RANGE_M]`; if a hand-region vertex is then deeper than
+//! `seat.penetration_mm`, a second pass with `λ = seat.penetration_weight` and `L_pen(t)` the
+//! mean squared depth of the hand-region vertices inside; then the trimmed pass, the pairs
+//! within `seat.contact_gate_mm` of the surface at that `t` re-deciding it over `t ±` the gate
+//! (with the penetration term when the second pass ran). The searches are the seat stage's own
+//! ([`crate::pipeline::seat::grid_search_linear`], [`crate::pipeline::seat::penetration_by`]).
+//! The offset is reported per frame and written into the prop's translation keys (blended over
+//! `±K` frames like the rotations); an editor may give it instead ([`FixOptions::seat_offsets_mm`]).
+//!
 //! `blend K` spreads each joint's correction `Δ = R'_f R_fᵀ` (node-local) over the frames
 //! `f ± k`, `k ≤ K`, as `slerp(1, Δ, 1 − k/(K+1)) R_{f±k}`, so the fix does not pop.
 
@@ -28,9 +55,11 @@ use glam::{Affine3A, Quat, Vec2, Vec3};
 use crate::body::{BodyModel, BodyPose, Side};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::{MeshSdf, SdfGrid, SdfGridOptions, SurfacePoint, TriMesh};
-use crate::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON, slerp_shortest};
+use crate::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON, TrsPath, slerp_shortest};
 use crate::metrics::report::{HandObjectReport, hand_object_report};
 use crate::optim::grasp_fit::{GraspFitInputs, GraspFitOptions, RefineHand, fit_grasp};
+use crate::pipeline::config::SeatConfig;
+use crate::pipeline::seat::{grid_search_linear, penetration_by};
 
 /// The fit's frame: the world moved this far along +z, in front of the nominal camera.
 pub const FIT_OFFSET_M: f32 = 10.0;
@@ -40,6 +69,12 @@ pub const CARRIED_REG_ARMS: f64 = 1e4;
 
 /// Node-local rotations closer than this (quaternion components) are unchanged.
 pub const KEY_EPSILON: f32 = 1e-6;
+
+/// Seating searches the prop's offset over `±` this (metres).
+pub const SEAT_RANGE_M: f64 = 0.02;
+
+/// Below this length the summed palm directions are taken to cancel: no seating direction.
+pub const SEAT_MIN_DIRECTION: f32 = 0.25;
 
 /// Which frames to fix.
 #[derive(Clone, Debug, PartialEq)]
@@ -91,6 +126,14 @@ pub struct FixOptions {
     pub fit: GraspFitOptions,
     /// Write the corrected channels as a new animation of this name, the file's own untouched.
     pub new_animation: Option<String>,
+    /// Seat the prop against the hands before the refinement (module docs). Off by default.
+    pub seat: bool,
+    /// With `seat`: the offset (mm, toward the palm) to use at these frames instead of the
+    /// search's, sorted by frame (an editor's edit).
+    pub seat_offsets_mm: Vec<(i64, f64)>,
+    /// The seat stage's settings seating uses (penetration threshold and weight, contact gate,
+    /// grid levels, trimmed pass's minimum pairs).
+    pub seat_config: SeatConfig,
 }
 
 impl Default for FixOptions {
@@ -111,6 +154,9 @@ impl Default for FixOptions {
             pair_distance_m: 0.005,
             fit,
             new_animation: None,
+            seat: false,
+            seat_offsets_mm: Vec::new(),
+            seat_config: SeatConfig::default(),
         }
     }
 }
@@ -136,6 +182,10 @@ pub enum FixError {
     NoFrames { path: String },
     #[error("frame {frame}: {message}")]
     Fit { frame: i64, message: String },
+    #[error(
+        "seating writes the prop's translation keys into the file's animation: it cannot be combined with a new animation"
+    )]
+    SeatNewAnimation,
 }
 
 /// Hand–prop metrics of one hand at one frame, before and after.
@@ -154,6 +204,105 @@ pub struct FrameFix {
     pub hands: Vec<HandFix>,
     /// Joints whose keys changed at this frame.
     pub changed_joints: Vec<String>,
+    /// How the prop was seated (with seating on and a hand near the prop).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seat: Option<SeatMove>,
+}
+
+/// The seating of one frame: the prop moved by `offset_mm` along `direction`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SeatMove {
+    /// The prop's move toward the palm(s), mm (negative: away from them).
+    pub offset_mm: f64,
+    /// What the search found, when the offset was given instead (an editor's edit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub searched_mm: Option<f64>,
+    /// Unit direction (world) of a positive offset: the prop's outward normal at the palm(s).
+    pub direction: [f32; 3],
+    /// Hand vertices in the data term (the pairs, or the palm vertices when no hand has pairs).
+    pub points_used: usize,
+    /// True when the palm vertices stood in for pairs.
+    pub nearest_surface: bool,
+    pub second_pass: bool,
+    /// Points the trimmed pass kept (0 when it did not run).
+    pub trimmed_points: usize,
+    /// Deepest hand-region vertex inside the prop, mm: before and after the move.
+    pub max_penetration_mm_before: f64,
+    pub max_penetration_mm: f64,
+}
+
+impl SeatMove {
+    /// "moved 3.2 mm toward the palm".
+    pub fn describe(&self) -> String {
+        let given = if self.searched_mm.is_some() { " (given)" } else { "" };
+        if self.offset_mm >= 0.0 {
+            format!("moved {:.1} mm toward the palm{given}", self.offset_mm)
+        } else {
+            format!("moved {:.1} mm away from the palm{given}", -self.offset_mm)
+        }
+    }
+}
+
+/// What seating searches over at one frame (the fit's frame).
+struct SeatProblem<'a> {
+    sdf: &'a SdfGrid,
+    /// Paired hand vertices (or palm vertices when there are none).
+    points: Vec<Vec3>,
+    nearest_surface: bool,
+    /// Every hand-region vertex of the contacting hands.
+    region: Vec<Vec3>,
+    /// Each contacting hand's palm normal (unit, out of the palm).
+    palm_normals: Vec<Vec3>,
+}
+
+/// Seats the prop along the palms' direction (module docs); `None` when there is no direction
+/// or nothing to seat on. `given_m`: the offset to use instead of the search's.
+fn seat_along(problem: &SeatProblem<'_>, given_m: Option<f64>, config: &SeatConfig) -> Option<SeatMove> {
+    let sdf = problem.sdf;
+    // Toward the palms: against their normals.
+    let sum: Vec3 = problem.palm_normals.iter().map(|&n| -n).sum();
+    let count = problem.palm_normals.len().max(1) as f32;
+    if problem.points.is_empty() || sum.length() / count < SEAT_MIN_DIRECTION {
+        return None;
+    }
+    let d = sum.normalize();
+    let at = |p: Vec3, t: f64| sdf.value(p - t as f32 * d);
+    let data = |points: &[Vec3], t: f64| {
+        points.iter().map(|&p| f64::from(at(p, t)).powi(2)).sum::<f64>() / points.len().max(1) as f64
+    };
+    let pen = |t: f64| penetration_by(&problem.region, |p| at(p, t));
+    let levels = config.grid_levels.max(1);
+    let (t_first, _) = grid_search_linear(-SEAT_RANGE_M, SEAT_RANGE_M, levels, |t| data(&problem.points, t));
+    let mut t = t_first;
+    let second_pass = 1e3 * pen(t_first).0 > config.penetration_mm;
+    let w = if second_pass { config.penetration_weight } else { 0.0 };
+    let penalised = |points: &[Vec3], t: f64| data(points, t) + if w > 0.0 { w * pen(t).1 } else { 0.0 };
+    if second_pass {
+        (t, _) = grid_search_linear(-SEAT_RANGE_M, SEAT_RANGE_M, levels, |t| penalised(&problem.points, t));
+    }
+    let gate = config.contact_gate_mm * 1e-3;
+    let mut trimmed_points = 0;
+    if gate > 0.0 && !problem.nearest_surface {
+        let kept: Vec<Vec3> =
+            problem.points.iter().copied().filter(|&p| f64::from(at(p, t)).abs() <= gate).collect();
+        if kept.len() >= config.trim_min_pairs.max(1) as usize {
+            (t, _) = grid_search_linear(t - gate, t + gate, levels, |t| penalised(&kept, t));
+            trimmed_points = kept.len();
+        }
+    }
+    let searched = t;
+    let t = given_m.unwrap_or(searched);
+    Some(SeatMove {
+        offset_mm: 1e3 * t,
+        searched_mm: given_m.map(|_| 1e3 * searched),
+        direction: d.to_array(),
+        points_used: problem.points.len(),
+        nearest_surface: problem.nearest_surface,
+        second_pass,
+        trimmed_points,
+        max_penetration_mm_before: 1e3 * pen(0.0).0,
+        max_penetration_mm: 1e3 * pen(t).0,
+    })
 }
 
 /// What [`fix_scene`] did.
@@ -165,6 +314,13 @@ pub struct FixReport {
     pub frames: Vec<FrameFix>,
     /// Rotation keys written (blended frames included).
     pub keys_written: usize,
+    /// The prop's translation keys written by seating (blended frames included).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub translation_keys_written: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// The prop node: the named one, or the only mesh node without a skin.
@@ -274,6 +430,9 @@ pub fn fix_scene(
     if !rig.check.hands_complete.iter().any(|c| *c) {
         return Err(FixError::NoHand { path: path.clone(), side: "left or right" });
     }
+    if options.seat && options.new_animation.is_some() {
+        return Err(FixError::SeatNewAnimation);
+    }
     let prop = prop_node(scene, options.prop.as_deref())?;
     let prop_local = scene.node_mesh(prop)?;
     let fps = options.fps;
@@ -340,6 +499,11 @@ pub fn fix_scene(
         list.retain(|(u, _)| (u - t).abs() >= TIME_EPSILON);
         list.push((t, q));
     };
+    let mut translation_keys: Vec<(f32, Vec3)> = Vec::new();
+    let mut add_translation = |t: f32, v: Vec3| {
+        translation_keys.retain(|(u, _)| (u - t).abs() >= TIME_EPSILON);
+        translation_keys.push((t, v));
+    };
     let mut report_frames = Vec::new();
     for &frame in &frames {
         let t = frame as f32 / fps;
@@ -371,50 +535,98 @@ pub fn fix_scene(
             .collect::<Result<_, _>>()
             .map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
         if hands.is_empty() {
-            report_frames.push(FrameFix { frame, time_s: t, hands: Vec::new(), changed_joints: Vec::new() });
+            report_frames.push(FrameFix {
+                frame,
+                time_s: t,
+                hands: Vec::new(),
+                changed_joints: Vec::new(),
+                seat: None,
+            });
             continue;
         }
         // The fit's frame.
         let shifted = BodyPose { translation: pose.translation + offset, ..pose.clone() };
-        let fit_object = TriMesh::new(
-            prop_mesh.positions.iter().map(|p| *p + offset).collect(),
-            prop_mesh.triangles.clone(),
-        );
-        let sdf = SdfGrid::build(&fit_object, SdfGridOptions::default())
-            .map_err(|e| FixError::Fit { frame, message: format!("the prop's distance field: {e}") })?;
         let fit_skel = model.forward(&shifted);
         let fit_body = model.posed_mesh(&fit_skel);
         let normals = fit_body.vertex_normals();
-        let fit_sdf = MeshSdf::new(&fit_object)
-            .map_err(|e| FixError::Fit { frame, message: format!("the prop's mesh: {e}") })?;
-        let refine_hands: Vec<RefineHand> = hands
-            .iter()
-            .map(|&side| {
-                let region = model.hand_region(side);
-                let pairs = surface_pairs(
-                    &region,
-                    &fit_body.positions,
-                    &normals,
-                    &fit_object,
-                    &fit_sdf,
-                    options.pair_distance_m,
-                );
-                let palm =
-                    super::pairs::palm_of(model, &fit_skel, side, &region, &fit_body.positions, &normals);
-                RefineHand {
-                    side,
-                    keypoints: [Vec2::ZERO; 21],
-                    confidences: [0.0; 21],
-                    nearest_surface: pairs.is_empty(),
-                    pairs,
-                    palm_vertices: palm.map(|p| p.vertices).unwrap_or_default(),
-                    // An animated frame has no keypoints to tell an open finger that should touch
-                    // from one the artist left open: nothing is closed.
-                    closing_fingers: Vec::new(),
-                    closing_palm: false,
-                }
-            })
-            .collect();
+        let fit_error = |what: &str, e: crate::geometry::MeshError| FixError::Fit {
+            frame,
+            message: format!("the prop's {what}: {e}"),
+        };
+        // The prop in the fit's frame moved by `shift`, its distance fields, and the hands'
+        // pairs and palms against it.
+        let prepare = |shift: Vec3| -> Result<_, FixError> {
+            let fit_object = TriMesh::new(
+                prop_mesh.positions.iter().map(|p| *p + offset + shift).collect(),
+                prop_mesh.triangles.clone(),
+            );
+            let sdf = SdfGrid::build(&fit_object, SdfGridOptions::default())
+                .map_err(|e| fit_error("distance field", e))?;
+            let fit_sdf = MeshSdf::new(&fit_object).map_err(|e| fit_error("mesh", e))?;
+            let refine_hands: Vec<(RefineHand, Option<Vec3>)> = hands
+                .iter()
+                .map(|&side| {
+                    let region = model.hand_region(side);
+                    let pairs = surface_pairs(
+                        &region,
+                        &fit_body.positions,
+                        &normals,
+                        &fit_object,
+                        &fit_sdf,
+                        options.pair_distance_m,
+                    );
+                    let palm =
+                        super::pairs::palm_of(model, &fit_skel, side, &region, &fit_body.positions, &normals);
+                    let normal = palm.as_ref().map(|p| p.normal);
+                    let hand = RefineHand {
+                        side,
+                        keypoints: [Vec2::ZERO; 21],
+                        confidences: [0.0; 21],
+                        nearest_surface: pairs.is_empty(),
+                        pairs,
+                        palm_vertices: palm.map(|p| p.vertices).unwrap_or_default(),
+                        // An animated frame has no keypoints to tell an open finger that should
+                        // touch from one the artist left open: nothing is closed.
+                        closing_fingers: Vec::new(),
+                        closing_palm: false,
+                    };
+                    (hand, normal)
+                })
+                .collect();
+            Ok((fit_object, sdf, refine_hands))
+        };
+        let (mut fit_object, mut sdf, mut prepared) = prepare(Vec3::ZERO)?;
+        let mut seat = None;
+        let mut shift = Vec3::ZERO;
+        if options.seat {
+            let at = |v: &u32| fit_body.positions[*v as usize];
+            let mut points: Vec<Vec3> =
+                prepared.iter().flat_map(|(h, _)| h.pairs.iter().map(|(v, _)| at(v))).collect();
+            let nearest_surface = points.is_empty();
+            if nearest_surface {
+                points = prepared.iter().flat_map(|(h, _)| h.palm_vertices.iter().map(at)).collect();
+            }
+            let problem = SeatProblem {
+                sdf: &sdf,
+                points,
+                nearest_surface,
+                region: hands.iter().flat_map(|&s| model.hand_region(s)).map(|v| at(&v)).collect(),
+                palm_normals: prepared.iter().filter_map(|(_, n)| *n).collect(),
+            };
+            let given = options.seat_offsets_mm.iter().find(|(f, _)| *f == frame).map(|(_, mm)| 1e-3 * mm);
+            seat = seat_along(&problem, given, &options.seat_config);
+            if let Some(m) = &seat
+                && m.offset_mm != 0.0
+            {
+                shift = Vec3::from(m.direction) * (1e-3 * m.offset_mm) as f32;
+                (fit_object, sdf, prepared) = prepare(shift)?;
+            }
+        }
+        let seated_prop = TriMesh::new(
+            prop_mesh.positions.iter().map(|p| *p + shift).collect(),
+            prop_mesh.triangles.clone(),
+        );
+        let refine_hands: Vec<RefineHand> = prepared.into_iter().map(|(h, _)| h).collect();
         let inputs = GraspFitInputs {
             model,
             pose: &shifted,
@@ -433,7 +645,7 @@ pub fn fix_scene(
         let fixed_body = model.pose_mesh(&fixed);
         let after: Vec<HandObjectReport> = hands
             .iter()
-            .map(|&s| hand_object_report(&hand_mesh(model, &fixed_body, s), &prop_mesh))
+            .map(|&s| hand_object_report(&hand_mesh(model, &fixed_body, s), &seated_prop))
             .collect::<Result<_, _>>()
             .map_err(|e| FixError::Fit { frame, message: e.to_string() })?;
         let old_local: Vec<Quat> = rig.joint_nodes.iter().map(|&n| trs[n].rotation).collect();
@@ -471,9 +683,38 @@ pub fn fix_scene(
                 }
             }
         }
+        if shift != Vec3::ZERO {
+            // The prop's move, in its parent's frame, keyed at the frame and blended over ±K.
+            let local_move = |trs: &[crate::io::gltf_anim::Trs], w: f32| {
+                let parent = scene.parents[prop].map_or(glam::Mat4::IDENTITY, |p| scene.world(trs)[p]);
+                trs[prop].translation + parent.inverse().transform_vector3(w * shift)
+            };
+            add_translation(t, local_move(&trs, 1.0));
+            let channel = scene.channel_of(prop, TrsPath::Translation);
+            let keyed = |tf: f32| channel.is_some_and(|c| c.key_at(tf).is_some());
+            if channel.is_some() && !keyed(t) {
+                for f in [frame - 1, frame + 1] {
+                    let tf = f as f32 / fps;
+                    if f >= first && f <= last && !frames.contains(&f) && !keyed(tf) {
+                        add_translation(tf, scene.trs_at(tf)[prop].translation);
+                    }
+                }
+            }
+            for k in 1..=options.blend as i64 {
+                let w = 1.0 - k as f32 / (options.blend as f32 + 1.0);
+                for f in [frame - k, frame + k] {
+                    if f < first || f > last || frames.contains(&f) {
+                        continue;
+                    }
+                    let tf = f as f32 / fps;
+                    add_translation(tf, local_move(&scene.trs_at(tf), w));
+                }
+            }
+        }
         report_frames.push(FrameFix {
             frame,
             time_s: t,
+            seat,
             hands: hands
                 .iter()
                 .zip(before.into_iter().zip(after))
@@ -486,7 +727,13 @@ pub fn fix_scene(
     for (_, k) in &mut keys {
         k.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
-    let glb = scene.write_rotation_keys(&keys, 1.0 / fps, options.new_animation.as_deref())?;
+    let mut glb = scene.write_rotation_keys(&keys, 1.0 / fps, options.new_animation.as_deref())?;
+    let translation_written = translation_keys.len();
+    if !translation_keys.is_empty() {
+        translation_keys.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let rotated = AnimatedScene::from_bytes(glb, &scene.path, None)?;
+        glb = rotated.write_translation_keys(&[(prop, translation_keys)], 1.0 / fps)?;
+    }
     Ok((
         glb,
         FixReport {
@@ -495,6 +742,7 @@ pub fn fix_scene(
             animation: scene.animation_name.clone(),
             frames: report_frames,
             keys_written,
+            translation_keys_written: translation_written,
         },
     ))
 }

@@ -148,22 +148,38 @@ pub fn scaled_about_camera(mesh: &TriMesh, n: f64) -> TriMesh {
 /// Coarse-to-fine search of `f` over `[lo, hi]` (`0 < lo ≤ hi`), evenly spaced in `log N`.
 /// Returns the best `N` and its value.
 pub fn grid_search(lo: f64, hi: f64, levels: u32, mut f: impl FnMut(f64) -> f64) -> (f64, f64) {
-    let (la, lb) = (lo.ln(), hi.ln());
+    let (x, v) = coarse_to_fine(lo.ln(), hi.ln(), levels, |x| f(x.exp()));
+    if v.is_finite() { (x.exp(), v) } else { (lo.max(hi.min(1.0)), v) }
+}
+
+/// [`grid_search`] evenly spaced in `x` itself (`lo ≤ hi`, any sign): the same levels and
+/// samples, for a search over an offset rather than a scale (`pipeline::keyframe_fix`'s seating
+/// along a direction). On an objective that is nowhere finite it returns the point of
+/// `[lo, hi]` nearest 0.
+pub fn grid_search_linear(lo: f64, hi: f64, levels: u32, f: impl FnMut(f64) -> f64) -> (f64, f64) {
+    let (x, v) = coarse_to_fine(lo, hi, levels, f);
+    if v.is_finite() { (x, v) } else { (lo.max(hi.min(0.0)), v) }
+}
+
+/// The shared search: [`GRID_SAMPLES`] samples per level over `[la, lb]`, the next level ±1
+/// step around the best (clamped to the first level's interval). Returns the best `x` and its
+/// value (infinite when no sample was finite).
+fn coarse_to_fine(la: f64, lb: f64, levels: u32, mut f: impl FnMut(f64) -> f64) -> (f64, f64) {
     let (mut a, mut b) = (la, lb);
-    let mut best = (lo, f64::INFINITY);
+    let mut best = (la, f64::INFINITY);
     for _ in 0..levels.max(1) {
         let step = (b - a) / (GRID_SAMPLES - 1) as f64;
         let mut level_best = (a, f64::INFINITY);
         for i in 0..GRID_SAMPLES {
             let x = a + step * i as f64;
-            let v = f(x.exp());
+            let v = f(x);
             // NaN never wins; ties keep the earlier (smaller) sample.
             if v < level_best.1 {
                 level_best = (x, v);
             }
         }
         if level_best.1 < best.1 {
-            best = (level_best.0.exp(), level_best.1);
+            best = level_best;
         }
         if step <= 0.0 || !level_best.1.is_finite() {
             break;
@@ -171,22 +187,26 @@ pub fn grid_search(lo: f64, hi: f64, levels: u32, mut f: impl FnMut(f64) -> f64)
         a = (level_best.0 - step).max(la);
         b = (level_best.0 + step).min(lb);
     }
-    if !best.1.is_finite() {
-        best.0 = lo.max(hi.min(1.0));
-    }
     best
 }
 
 /// Deepest penetration (m, ≥ 0) and the mean of `S_N(p)²` over the points of `points` inside
 /// the object scaled by `n` (0 when none is).
 fn penetration(sdf: &SdfGrid, points: &[Vec3], n: f64) -> (f64, f64) {
+    let s = n as f32;
+    penetration_by(points, |p| sdf.scaled_value_and_gradient(p, s).value)
+}
+
+/// Deepest penetration (m, ≥ 0) and the mean squared depth over the points of `points` inside
+/// the object whose signed distance is `value` (0 when none is): the `L_pen` of Eq. 6 for any
+/// placement of the object.
+pub fn penetration_by(points: &[Vec3], value: impl Fn(Vec3) -> f32) -> (f64, f64) {
     if points.is_empty() {
         return (0.0, 0.0);
     }
     let (mut max, mut sum, mut inside) = (0.0_f64, 0.0_f64, 0usize);
-    let s = n as f32;
     for &p in points {
-        let d = f64::from(-sdf.scaled_value_and_gradient(p, s).value).max(0.0);
+        let d = f64::from(-value(p)).max(0.0);
         max = max.max(d);
         sum += d * d;
         inside += usize::from(d > 0.0);

@@ -272,3 +272,44 @@ fn anim_editor_shows_one_clear_error_for_a_file_it_cannot_edit() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn anim_editor_seats_the_prop_when_asked_and_its_offset_is_an_undoable_edit() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-anim-editor-seat-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let input = animated_scene(&dir);
+    let mut h = harness(&input);
+    wait(&mut h);
+    h.state_mut().set_frame(2);
+    h.run_steps(3);
+    wait(&mut h);
+    assert!(!h.state().edit().unwrap().seat, "seating is off by default");
+    h.get_by_label("Seat the prop").click();
+    h.run_steps(3);
+    wait(&mut h);
+    assert!(h.state().edit().unwrap().seat);
+    h.get_by_label("Fix this frame").click();
+    h.run_steps(3);
+    wait(&mut h);
+    let prop = h.state().doc().unwrap().prop;
+    let doc_scene = h.state().doc().unwrap().scene.clone();
+    let at = |s: &AnimatedScene, f: i64| s.world(&s.trs_at(t(f)))[prop].w_axis.truncate();
+    let m = h.state().seat_move().cloned().expect("the fixed frame was seated");
+    // The prop was pushed into the palm: seating moves it out, by what it reports.
+    assert!(m.offset_mm < 0.0, "{m:?}");
+    let moved = at(&h.state().output().unwrap().scene, 2) - at(&doc_scene, 2);
+    assert!((moved.length() - (-1e-3 * m.offset_mm) as f32).abs() < 1e-5, "{moved} vs {m:?}");
+    // An edited offset re-runs the fix at that offset, and records the search's.
+    h.state_mut().set_seat_offset(m.offset_mm + 1.0, false);
+    h.run_steps(3);
+    wait(&mut h);
+    let edited = h.state().seat_move().cloned().unwrap();
+    assert!((edited.offset_mm - (m.offset_mm + 1.0)).abs() < 1e-9, "{edited:?}");
+    assert_eq!(edited.searched_mm, Some(m.offset_mm));
+    // Undo: the searched offset again.
+    h.get_by_label("Undo").click();
+    h.run_steps(3);
+    wait(&mut h);
+    assert_eq!(h.state().seat_move().map(|m| m.offset_mm), Some(m.offset_mm));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -23,9 +23,19 @@ const FRAME: i64 = 2;
 /// How far the prop is pushed into the hand at that key.
 const PUSH_M: f64 = 0.006;
 
+/// How far the prop is pulled off the hand at `FRAME` for seating.
+const PULL_M: f64 = 0.004;
+
 /// The demo scene run through the pipeline and exported, with the prop moved `PUSH_M` toward
 /// the right palm at key `FRAME`.
 fn penetrating_scene(dir: &Path) -> PathBuf {
+    pushed_scene(dir, PUSH_M, false)
+}
+
+/// The demo scene run through the pipeline and exported, with the prop moved `push_m` toward
+/// the right palm at key `FRAME` (negative: away from it): from the prop's centre toward the
+/// hand region's, or with `palm_normal` against the palm's normal.
+fn pushed_scene(dir: &Path, push_m: f64, palm_normal: bool) -> PathBuf {
     let model = BodyModel::builtin_makehuman().unwrap();
     std::fs::remove_dir_all(dir).ok();
     let scene = generate(&model, &SynthOptions::default()).unwrap();
@@ -42,8 +52,22 @@ fn penetrating_scene(dir: &Path) -> PathBuf {
         region.iter().map(|&v| body.positions[v as usize]).sum::<Vec3>() / region.len() as f32;
     let a = s.camera_from_object.as_mut().unwrap();
     let object_centre = a.translation;
-    let toward = (hand_centre.as_dvec3() - object_centre).normalize();
-    a.translation += PUSH_M * toward;
+    let mut toward = (hand_centre.as_dvec3() - object_centre).normalize();
+    if palm_normal {
+        let skel = model.forward(&s.pose);
+        let normals = body.vertex_normals();
+        let palm = grasphoi::pipeline::pairs::palm_of(
+            &model,
+            &skel,
+            Side::Right,
+            &region,
+            &body.positions,
+            &normals,
+        )
+        .unwrap();
+        toward = -palm.normal.as_dvec3();
+    }
+    a.translation += push_m * toward;
     let glb = scene_glb(&SceneExport {
         model: &model,
         camera: bundle.manifest.camera,
@@ -352,5 +376,108 @@ fn artist_fix_of_a_prop_carried_by_the_hand_moves_only_the_fingers() {
         before.pd_max_mm, after.pd_max_mm, before.cpp_percent, after.cpp_percent
     );
     assert!(after.pd_max_mm < before.pd_max_mm && after.iv_cm3 < before.iv_cm3, "{before:?} → {after:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The prop's world position at `frame` of a file.
+fn prop_position(scene: &AnimatedScene, frame: i64) -> Vec3 {
+    let prop = scene.names.iter().position(|n| n == "object").unwrap();
+    scene.world(&scene.trs_at(frame as f32 / 24.0))[prop].w_axis.truncate()
+}
+
+#[test]
+fn artist_fix_seat_brings_a_prop_pulled_off_the_hand_back_and_only_with_seat() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-artist-seat-{}", std::process::id()));
+    // Pulled off along the palm's normal.
+    let input = pushed_scene(&dir, -PULL_M, true);
+    let before = measured(&input, FRAME);
+    let fix = |out: &Path, seat: bool| -> serde_json::Value {
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            "fix".as_ref(),
+            input.as_os_str(),
+            "--frames".as_ref(),
+            "2".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--json".as_ref(),
+        ];
+        if seat {
+            args.push("--seat".as_ref());
+        }
+        let run = grasphoi(&args);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        serde_json::from_slice(&run.stdout).unwrap()
+    };
+    let a = AnimatedScene::load(&input, None).unwrap();
+
+    // Without --seat the prop's keys are unchanged.
+    let plain = dir.join("plain.glb");
+    let report = fix(&plain, false);
+    assert!(report["frames"][0].get("seat").is_none(), "{report}");
+    let b = AnimatedScene::load(&plain, None).unwrap();
+    let prop = a.names.iter().position(|n| n == "object").unwrap();
+    for c in a.channels.iter().filter(|c| c.node == prop) {
+        let d = b.channels.iter().find(|d| d.node == prop && d.path == c.path).unwrap();
+        assert_eq!((&c.times, &c.values), (&d.times, &d.values), "{:?}", c.path);
+    }
+
+    // With --seat: moved back about the 4 mm it was pulled, CPP up, PD within 2 mm.
+    let seated = dir.join("seated.glb");
+    let report = fix(&seated, true);
+    let seat = &report["frames"][0]["seat"];
+    let offset_mm = seat["offset_mm"].as_f64().unwrap();
+    let after = measured(&seated, FRAME);
+    eprintln!(
+        "seat {seat}: CPP {:.1} → {:.1} %, PD max {:.2} → {:.2} mm, mean {:.2} → {:.2}",
+        before.cpp_percent,
+        after.cpp_percent,
+        before.pd_max_mm,
+        after.pd_max_mm,
+        before.pd_mean_mm,
+        after.pd_mean_mm
+    );
+    let c0 = AnimatedScene::load(&seated, None).unwrap();
+    {
+        let zero = pushed_scene(&dir.join("zero"), 0.0, true);
+        let z = AnimatedScene::load(&zero, None).unwrap();
+        let pull = prop_position(&c0, FRAME) - prop_position(&z, FRAME);
+        let pa = prop_position(&a, FRAME) - prop_position(&z, FRAME);
+        eprintln!("DIAG pull {pa} seated-zero {pull} zero {:?}", measured(&zero, FRAME));
+    }
+    assert!((offset_mm - 1e3 * PULL_M).abs() < 1.0, "offset {offset_mm} mm");
+    assert!(after.cpp_percent > before.cpp_percent, "{before:?} → {after:?}");
+    assert!(after.pd_max_mm <= 2.0, "{after:?}");
+    // The move is the prop's translation key at the frame, along the reported direction, and
+    // every other frame is where it was.
+    let c = AnimatedScene::load(&seated, None).unwrap();
+    {
+        let zero = pushed_scene(&dir.join("zero"), 0.0, true);
+        let z = AnimatedScene::load(&zero, None).unwrap();
+        let pull = prop_position(&a, FRAME) - prop_position(&z, FRAME);
+        eprintln!("DIAG pull {pull} before-zero {:?}", measured(&zero, FRAME));
+    }
+    let direction = Vec3::from_slice(
+        &seat["direction"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect::<Vec<_>>(),
+    );
+    let moved = prop_position(&c, FRAME) - prop_position(&a, FRAME);
+    assert!((moved - direction * (1e-3 * offset_mm) as f32).length() < 1e-5, "{moved}");
+    for frame in [0, 1] {
+        assert_eq!(a.trs_at(frame as f32 / 24.0), c.trs_at(frame as f32 / 24.0), "frame {frame}");
+    }
+    assert!(report["translation_keys_written"].as_u64().unwrap() >= 1, "{report}");
+
+    // Seating writes into the file's animation: not with a new one.
+    let run = grasphoi(&[
+        "fix".as_ref(),
+        input.as_os_str(),
+        "--frames".as_ref(),
+        "2".as_ref(),
+        "--out".as_ref(),
+        dir.join("new.glb").as_os_str(),
+        "--seat".as_ref(),
+        "--as-new-animation".as_ref(),
+    ]);
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("seating"));
+    assert!(!dir.join("new.glb").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
