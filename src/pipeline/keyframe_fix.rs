@@ -156,7 +156,8 @@ impl Default for FixOptions {
             new_animation: None,
             seat: false,
             seat_offsets_mm: Vec::new(),
-            seat_config: SeatConfig::default(),
+            // The penetration pass engages at the fit's compliance, not a photo's 2 mm.
+            seat_config: SeatConfig { penetration_mm: 0.5, ..SeatConfig::default() },
         }
     }
 }
