@@ -464,7 +464,6 @@ fn artist_fix_seat_brings_a_prop_pulled_off_the_hand_back_and_only_with_seat() {
         before.pd_mean_mm,
         after.pd_mean_mm
     );
-    let c0 = AnimatedScene::load(&seated, None).unwrap();
     assert!((offset_mm - 1e3 * PULL_M).abs() < 1.0, "offset {offset_mm} mm");
     // (The metrics' CPP already reads 100 % with the prop 4 mm off: it cannot rise here.)
     assert!(after.cpp_percent >= before.cpp_percent.max(85.0), "{after:?}");
@@ -472,6 +471,10 @@ fn artist_fix_seat_brings_a_prop_pulled_off_the_hand_back_and_only_with_seat() {
     // The move is the prop's translation key at the frame, along the reported direction, and
     // every other frame is where it was.
     let c = AnimatedScene::load(&seated, None).unwrap();
+    let direction: Vec<f32> =
+        seat["direction"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+    let moved = prop_position(&c, FRAME) - prop_position(&a, FRAME);
+    assert!((moved - Vec3::from_slice(&direction) * (1e-3 * offset_mm) as f32).length() < 1e-5, "{moved}");
     for frame in [0, 1] {
         assert_eq!(a.trs_at(frame as f32 / 24.0), c.trs_at(frame as f32 / 24.0), "frame {frame}");
     }
