@@ -24,13 +24,12 @@
 //! refinement, the prop is moved by `t d` (its size never changes): a 1-D version of the seat
 //! stage's Eq. 6 ([`crate::pipeline::seat`]). The direction `d` is the palm normal reversed
 //! (`pipeline::pairs::palm_of`'s mean normal of the palmar vertices, out of the palm), summed
-//! over the contacting hands and normalised, so `t > 0` moves the prop toward the palm(s). We
-//! first tried the other candidate, the prop's outward normal at the palm centre (`∇S` of its
-//! signed distance there), and dropped it: the palm centre is the centroid of the wrist and
-//! knuckle joints, inside the hand, and for a prop held in a curled hand its nearest surface
-//! point is often on the side the fingers wrap rather than under the palm, so on the test scene
-//! (a prop pulled 4 mm off along the palm normal) that direction pointed away from the palm
-//! and the search moved the prop 5 mm further off. The palm normal is the hand's own
+//! over the contacting hands and normalised, so `t > 0` moves the prop toward the palm(s). The
+//! other candidate, the prop's outward normal at the palm centre (`∇S` of its signed distance
+//! there), gave nearly the same direction on the demo scenes (within 6°), but the palm centre
+//! is the centroid of the wrist and knuckle joints, inside the hand, and for a prop held in a
+//! curled hand its nearest surface point can lie on the side the fingers wrap, so that
+//! direction depends on the prop's shape near the fingers. The palm normal is the hand's own
 //! statement of where it holds the prop, whatever the prop's shape. With two hands on opposite
 //! sides the directions cancel; below
 //! [`SEAT_MIN_DIRECTION`] there is no direction and the prop is not moved. The data term is the
