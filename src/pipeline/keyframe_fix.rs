@@ -26,7 +26,7 @@
 //! (`pipeline::pairs::palm_of`'s mean normal of the palmar vertices, out of the palm), summed
 //! over the contacting hands and normalised, so `t > 0` moves the prop toward the palm(s). The
 //! other candidate, the prop's outward normal at the palm centre (`∇S` of its signed distance
-//! there), gave nearly the same direction on the demo scenes (within 6°), but the palm centre
+//! there), was 5° from it on the demo scene (its pipeline result at the last key), but the palm centre
 //! is the centroid of the wrist and knuckle joints, inside the hand, and for a prop held in a
 //! curled hand its nearest surface point can lie on the side the fingers wrap, so that
 //! direction depends on the prop's shape near the fingers. The palm normal is the hand's own
