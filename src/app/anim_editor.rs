@@ -839,19 +839,7 @@ impl AnimEditorApp {
                 lines.push("fixed: no hand near the prop, unchanged".to_owned());
             }
             for h in &f.hands {
-                let (a, b) = (&h.before, &h.after);
-                lines.push(format!(
-                    "{} hand (fixed): CPP {:.1} -> {:.1} %, PD {:.2} -> {:.2} mm (max {:.2} -> {:.2}), IV {:.2} -> {:.2} cm3",
-                    h.side.name(),
-                    a.cpp_percent,
-                    b.cpp_percent,
-                    a.pd_mean_mm,
-                    b.pd_mean_mm,
-                    a.pd_max_mm,
-                    b.pd_max_mm,
-                    a.iv_cm3,
-                    b.iv_cm3
-                ));
+                lines.push(format!("{} hand (fixed): {}", h.side.name(), h.before_after(true)));
             }
             if let Some(seat) = &f.seat {
                 lines.push(format!("seat: {}", seat.describe()));

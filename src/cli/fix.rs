@@ -98,21 +98,7 @@ pub fn text_report(report: &FixReport, out: &Path) -> String {
             );
         }
         for h in &f.hands {
-            let (a, b) = (&h.before, &h.after);
-            let _ = writeln!(
-                s,
-                "frame {} {} hand: CPP {:.1} → {:.1} %, PD {:.2} → {:.2} mm (max {:.2} → {:.2}), IV {:.2} → {:.2} cm³",
-                f.frame,
-                h.side.name(),
-                a.cpp_percent,
-                b.cpp_percent,
-                a.pd_mean_mm,
-                b.pd_mean_mm,
-                a.pd_max_mm,
-                b.pd_max_mm,
-                a.iv_cm3,
-                b.iv_cm3
-            );
+            let _ = writeln!(s, "frame {} {} hand: {}", f.frame, h.side.name(), h.before_after(false));
         }
     }
     if report.translation_keys_written > 0 {

@@ -161,6 +161,21 @@ impl Default for FixOptions {
     }
 }
 
+/// The frames within `blend` of a fixed `frame` (inside `first..=last`, not fixed themselves)
+/// with the weight of the fix's correction there, falling linearly to zero past the last.
+fn blend_weights(frame: i64, blend: u32, (first, last): (i64, i64), fixed: &[i64]) -> Vec<(i64, f32)> {
+    let mut out = Vec::new();
+    for k in 1..=i64::from(blend) {
+        let w = 1.0 - k as f32 / (blend as f32 + 1.0);
+        for f in [frame - k, frame + k] {
+            if f >= first && f <= last && !fixed.contains(&f) {
+                out.push((f, w));
+            }
+        }
+    }
+    out
+}
+
 /// Why a fix cannot be made; nothing is written then.
 #[derive(Debug, thiserror::Error)]
 pub enum FixError {
@@ -194,6 +209,26 @@ pub struct HandFix {
     pub side: Side,
     pub before: HandObjectReport,
     pub after: HandObjectReport,
+}
+
+impl HandFix {
+    /// "CPP a → b %, PD … mm (max …), IV … cm³": the metrics before → after, in ASCII
+    /// (`->`, `cm3`) when the font at hand has no arrows.
+    pub fn before_after(&self, ascii: bool) -> String {
+        let (a, b) = (&self.before, &self.after);
+        let (to, cm3) = if ascii { ("->", "cm3") } else { ("→", "cm³") };
+        format!(
+            "CPP {:.1} {to} {:.1} %, PD {:.2} {to} {:.2} mm (max {:.2} {to} {:.2}), IV {:.2} {to} {:.2} {cm3}",
+            a.cpp_percent,
+            b.cpp_percent,
+            a.pd_mean_mm,
+            b.pd_mean_mm,
+            a.pd_max_mm,
+            b.pd_max_mm,
+            a.iv_cm3,
+            b.iv_cm3
+        )
+    }
 }
 
 /// One fixed frame.
@@ -670,17 +705,11 @@ pub fn fix_scene(
             }
             add_key(n, t, b);
             let delta = (b * a.inverse()).normalize();
-            for k in 1..=options.blend as i64 {
-                let w = 1.0 - k as f32 / (options.blend as f32 + 1.0);
-                for f in [frame - k, frame + k] {
-                    if f < first || f > last || frames.contains(&f) {
-                        continue;
-                    }
-                    let tf = f as f32 / fps;
-                    let old = scene.trs_at(tf)[n].rotation;
-                    let q = (slerp_shortest(Quat::IDENTITY, delta, w) * old).normalize();
-                    add_key(n, tf, if q.dot(old) < 0.0 { -q } else { q });
-                }
+            for (f, w) in blend_weights(frame, options.blend, (first, last), &frames) {
+                let tf = f as f32 / fps;
+                let old = scene.trs_at(tf)[n].rotation;
+                let q = (slerp_shortest(Quat::IDENTITY, delta, w) * old).normalize();
+                add_key(n, tf, if q.dot(old) < 0.0 { -q } else { q });
             }
         }
         if shift != Vec3::ZERO {
@@ -700,15 +729,9 @@ pub fn fix_scene(
                     }
                 }
             }
-            for k in 1..=options.blend as i64 {
-                let w = 1.0 - k as f32 / (options.blend as f32 + 1.0);
-                for f in [frame - k, frame + k] {
-                    if f < first || f > last || frames.contains(&f) {
-                        continue;
-                    }
-                    let tf = f as f32 / fps;
-                    add_translation(tf, local_move(&scene.trs_at(tf), w));
-                }
+            for (f, w) in blend_weights(frame, options.blend, (first, last), &frames) {
+                let tf = f as f32 / fps;
+                add_translation(tf, local_move(&scene.trs_at(tf), w));
             }
         }
         report_frames.push(FrameFix {
