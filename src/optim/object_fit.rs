@@ -970,7 +970,10 @@ fn run_fit<T: Real>(
         reports.push(LevelReport { crop_size: size, steps: taken, best_iteration: level_best_i });
         best = (level_best, level_best_i, level_best_x);
     }
-    progress(1.0);
+    if done < budget {
+        // Stopped early (converged or failed): the stage is done all the same.
+        progress(1.0);
+    }
     let initial_loss = history[0];
     let final_loss = obj.evaluate(&best.0, &LossWeights::paper(w1), None)?;
     Ok(FitResult {
