@@ -155,5 +155,40 @@ fn whole_run(c: &mut Criterion) {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-criterion_group!(benches, silhouette, whole_run);
+/// What the editor's UI thread does when a new result arrives (issue 17's target: ≤ 3 ms): the
+/// state after the shown stage (`scene_view::stage_state`: the posed skeleton, hand regions,
+/// ghosts, pair lines) and the meshes both views draw (`view_cache::view_meshes`: normals and
+/// colours), with the default layers; the upload to the GPU is not counted.
+fn editor_ui(c: &mut Criterion) {
+    use grasphoi::app::view_cache::view_meshes;
+    use grasphoi::scene_view as sv;
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let dir = std::env::temp_dir().join(format!("grasphoi-bench-ui-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = generate(&model, &SynthOptions::default()).unwrap();
+    grasphoi::synth::write::write_bundle(&scene, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&bundle).unwrap();
+    let done = run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Metrics, |_| {}).unwrap();
+    let layers = sv::Layers::default();
+    let kind = sv::ViewKind::Orbit(sv::default_orbit());
+    let mut g = c.benchmark_group("editor_ui");
+    g.bench_function("new_result/synthetic_can", |b| {
+        b.iter(|| {
+            let state = sv::stage_state(black_box(&bundle), &body, &done, StageId::Refine);
+            view_meshes(&bundle, &done, &state, &layers, &kind, None)
+        })
+    });
+    g.bench_function("stage_state/synthetic_can", |b| {
+        b.iter(|| sv::stage_state(black_box(&bundle), &body, &done, StageId::Refine))
+    });
+    let state = sv::stage_state(&bundle, &body, &done, StageId::Refine);
+    g.bench_function("view_meshes/synthetic_can", |b| {
+        b.iter(|| view_meshes(black_box(&bundle), &done, &state, &layers, &kind, None))
+    });
+    g.finish();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+criterion_group!(benches, silhouette, whole_run, editor_ui);
 criterion_main!(benches);

@@ -8,6 +8,7 @@
 //! - [`math`]: glam re-exports, a seeded random number generator, space conventions.
 //! - [`camera`]: the pinhole camera (`scene.json`'s intrinsics): projection, rays, back-projection.
 //! - [`raster`]: binary masks and metric depth maps.
+//! - [`phase`]: named phases of a stage, timed on the thread that runs them (`run --profile`).
 //! - [`input`]: opening user files safely (regular files only, paths confined to their folder,
 //!   bounded JSON, `.npy`/`.npz` headers checked before allocating).
 //! - [`geometry`]: triangle meshes, loaders, sampling, BVH queries, winding numbers, signed distance.
@@ -38,6 +39,7 @@ pub mod io;
 pub mod math;
 pub mod metrics;
 pub mod optim;
+pub mod phase;
 pub mod pipeline;
 pub mod raster;
 pub mod render;

@@ -449,11 +449,8 @@ impl ViewCache {
             object_transform,
             &camera,
             photo,
-            || ViewMeshes {
-                // Unmoved: a previewed edit moves the object's mesh by `object_transform`.
-                fixed: sv::scene_draw(bundle, run, &base, &fixed_layers, &kind, heat, None),
-                object: sv::scene_draw(bundle, run, &base, &object_layers, &kind, heat, None),
-            },
+            // Unmoved: a previewed edit moves the object's mesh by `object_transform`.
+            || view_meshes(bundle, run, &base, &layers, &kind, heat),
             || sv::scene_draw(bundle, run, &state, &overlay_layers, &kind, heat, selected_pair),
         );
         self.seconds += render_start.elapsed().as_secs_f64();
@@ -511,6 +508,23 @@ impl ViewCache {
         let gpu = self.gpu.as_ref().context("no GPU renderer")?;
         let viewport = &self.viewports[view.index()];
         Ok(viewport.read_image(gpu).context("the view has not been drawn yet")??)
+    }
+}
+
+/// The meshes of a view of `state` with `layers` (the object's apart, see [`ViewMeshes`]): what
+/// the UI thread makes, once for both views, when a new result or stage is shown.
+pub fn view_meshes(
+    bundle: &crate::io::SceneBundle,
+    run: &PipelineRun,
+    state: &sv::StageState,
+    layers: &sv::Layers,
+    kind: &sv::ViewKind,
+    heat: Option<&sv::Heat>,
+) -> ViewMeshes {
+    let [fixed_layers, object_layers, _] = split_layers(layers);
+    ViewMeshes {
+        fixed: sv::scene_draw(bundle, run, state, &fixed_layers, kind, heat, None),
+        object: sv::scene_draw(bundle, run, state, &object_layers, kind, heat, None),
     }
 }
 

@@ -138,6 +138,11 @@ pub enum Command {
         /// Put the photo in result.glb as an image plane behind the scene.
         #[arg(long)]
         with_photo: bool,
+        /// Print where the time went: each stage and its phases (SDF grid, silhouette fit,
+        /// grasp fit, scoring, …) and the loading and writing around them (to stderr with
+        /// --json). result.json's stage records hold the same phases.
+        #[arg(long)]
+        profile: bool,
     },
     /// Render the scene after a stage to a PNG: the photo with the reconstruction overlaid
     /// (image view) or an orbit view of body, hands and object.
@@ -491,15 +496,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let png = png.map(|path| metrics::PngRequest { path, yaw_deg: yaw, pitch_deg: pitch, force });
             metrics::run(&hand_mesh, &object_mesh, offset, json, png.as_ref())
         }
-        Command::Run { bundle, out, to, json, force, keyframes, with_photo } => run::run(&run::RunRequest {
-            bundle: &bundle,
-            out: out.as_deref(),
-            to: &to,
-            json,
-            force,
-            keyframes: &keyframes,
-            with_photo,
-        }),
+        Command::Run { bundle, out, to, json, force, keyframes, with_photo, profile } => {
+            run::run(&run::RunRequest {
+                bundle: &bundle,
+                out: out.as_deref(),
+                to: &to,
+                json,
+                force,
+                keyframes: &keyframes,
+                with_photo,
+                profile,
+            })
+        }
         Command::Render { bundle, stage, view, out, layers, size, yaw, pitch, focus_hands, force } => {
             render::run(&render::RenderRequest {
                 bundle: &bundle,

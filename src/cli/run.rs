@@ -16,6 +16,7 @@ use crate::io::finite::{NonFinite, check_finite, find_non_finite};
 use crate::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
 use crate::io::params::{PARAMS_FILE, ParametersSection, params_npz_bytes};
 use crate::io::results::{GENERATOR, RESULT_FILE, ResultFile, ResultFolder, files_section};
+use crate::phase::{PhaseTime, time};
 use crate::pipeline::run::{load_body_model, run_stages};
 use crate::pipeline::{PipelineConfig, PipelineRun, Progress, StageId};
 
@@ -32,6 +33,8 @@ pub struct RunRequest<'a> {
     pub keyframes: &'a str,
     /// The photo as an image plane in `result.glb`.
     pub with_photo: bool,
+    /// Print where the time went: per stage, per phase, and the loading and writing around them.
+    pub profile: bool,
 }
 
 /// The ground-truth errors of the placed object, when the bundle has them.
@@ -98,10 +101,16 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
             }
         }
     })?;
+    let total_seconds = start.elapsed().as_secs_f64();
     if !json {
-        eprintln!("done in {:.2} s", start.elapsed().as_secs_f64());
+        eprintln!("done in {total_seconds:.2} s");
     }
-    let Produced { text, run, truth, written, out_dir } = produced;
+    let Produced { text, run, truth, written, out_dir, phases } = produced;
+    if req.profile {
+        // With --json, stdout is result.json alone.
+        let table = profile_table(&phases, &run, total_seconds);
+        if json { eprint!("{table}") } else { print!("{table}") }
+    }
     if json {
         print!("{text}");
         return Ok(());
@@ -145,7 +154,38 @@ pub(super) struct Produced {
     /// The files written besides `result.json`.
     pub written: Vec<String>,
     pub out_dir: std::path::PathBuf,
+    /// The time spent outside the stages (loading, writing) and in them, in the order it was spent;
+    /// the stages' own phases are in their records.
+    pub phases: Vec<PhaseTime>,
 }
+
+/// `grasphoi run --profile`'s table: every phase of `produce` with the stages (and their phases)
+/// under `stages`, in milliseconds and as a share of the whole command.
+fn profile_table(phases: &[PhaseTime], run: &PipelineRun, total_seconds: f64) -> String {
+    let mut s = format!("profile (wall time; share of {:.1} ms):\n", 1e3 * total_seconds);
+    for p in phases {
+        s.push_str(&crate::phase::table(std::slice::from_ref(p), total_seconds, 2));
+        if p.name == STAGES_PHASE {
+            for r in &run.records {
+                let stage = PhaseTime { name: r.stage.name().into(), depth: 1, seconds: r.seconds };
+                s.push_str(&crate::phase::table(std::slice::from_ref(&stage), total_seconds, 2));
+                s.push_str(&crate::phase::table(&r.phases, total_seconds, 6));
+                let covered: f64 = r.phases.iter().filter(|q| q.depth == 0).map(|q| q.seconds).sum();
+                if !r.phases.is_empty() && r.seconds - covered > 0.05 * r.seconds {
+                    let rest = PhaseTime { name: "(other)".into(), depth: 0, seconds: r.seconds - covered };
+                    s.push_str(&crate::phase::table(std::slice::from_ref(&rest), total_seconds, 6));
+                }
+            }
+        }
+    }
+    let covered: f64 = phases.iter().map(|p| p.seconds).sum();
+    let rest = PhaseTime { name: "(other)".into(), depth: 0, seconds: (total_seconds - covered).max(0.0) };
+    s.push_str(&crate::phase::table(std::slice::from_ref(&rest), total_seconds, 2));
+    s
+}
+
+/// The phase of [`produce`] that runs the stages.
+const STAGES_PHASE: &str = "stages";
 
 /// `config` laid over `base`: objects merged key by key, anything else replaced.
 pub(super) fn merged_config(base: Option<&serde_json::Value>, over: &serde_json::Value) -> serde_json::Value {
@@ -171,8 +211,9 @@ pub(super) fn produce(
     say: &mut dyn FnMut(String),
     progress: impl FnMut(Progress<'_>),
 ) -> anyhow::Result<Produced> {
+    let recording = crate::phase::Recording::start();
     let to = req.to;
-    let bundle = SceneBundle::load(req.bundle)?;
+    let bundle = time("load bundle", || SceneBundle::load(req.bundle))?;
     let config = match req.config {
         None => PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
             .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?,
@@ -187,13 +228,15 @@ pub(super) fn produce(
             })?
         }
     };
-    let model = load_body_model(&bundle)?;
+    let model = time("load body model", || load_body_model(&bundle))?;
     // Edits saved by the editor (`edits.json`) apply to the stages from `contact` on.
     let edit = crate::app::edits::load_edits(&bundle.root)?;
     let out_dir = req.out.map_or_else(|| bundle.root.join("results"), Path::to_owned);
     // Everything about the output folder is checked (and the folder locked) before the pipeline
     // runs.
-    let folder = ResultFolder::claim(&out_dir, &super::bundle_inputs(req.bundle, &bundle), req.force)?;
+    let folder = time("claim output folder", || {
+        ResultFolder::claim(&out_dir, &super::bundle_inputs(req.bundle, &bundle), req.force)
+    })?;
     for note in folder.notes() {
         say(format!("note: {note}"));
     }
@@ -205,7 +248,9 @@ pub(super) fn produce(
         ));
     }
     let mut run = PipelineRun::default();
-    run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, progress)?;
+    time(STAGES_PHASE, || {
+        run_stages(&bundle, &model, &config, &mut run, StageId::Depth, to, &overrides, progress)
+    })?;
 
     let mut truth = None;
     if let Some(t) = crate::pipeline::bundle_truth(&bundle, &model)?
@@ -222,7 +267,7 @@ pub(super) fn produce(
         seat_n: e.seat_n,
         fingers: finger_record(&e.hands),
     });
-    let states = run.result_states(&bundle, &model);
+    let states = time("result states", || run.result_states(&bundle, &model));
     let parameters = ParametersSection::of(&model, &states);
     // serde_json writes a non-finite number as `null`: the typed values are checked first.
     let finite = check_stage_outputs(&run)
@@ -244,7 +289,7 @@ pub(super) fn produce(
         keyframes: req.keyframes,
         photo: req.with_photo.then_some(&bundle.image),
     };
-    let mut files = result_files(&run, &model, &scene)
+    let mut files = time("export meshes and glb", || result_files(&run, &model, &scene))
         .with_context(|| format!("nothing was written to {}", folder.dir().display()))?;
     // The parameters of the last state (the refined one when refinement ran).
     if let Some(last) = parameters.last() {
@@ -268,10 +313,11 @@ pub(super) fn produce(
     let written: Vec<String> = files.iter().map(|f| f.name.clone()).collect();
     files.push(ResultFile { name: RESULT_FILE.into(), bytes: text.clone().into_bytes() });
     let out_dir = folder.dir().to_owned();
-    for note in folder.commit(&files)? {
+    for note in time("write folder", || folder.commit(&files))? {
         say(format!("note: {note}"));
     }
-    Ok(Produced { text, run, truth, written, out_dir })
+    let phases = recording.finish();
+    Ok(Produced { text, run, truth, written, out_dir, phases })
 }
 
 /// The editor's edit as `result.json` records it.

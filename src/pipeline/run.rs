@@ -31,6 +31,7 @@ use crate::body::{BodyModel, BodyPose, Joint, Side};
 use crate::geometry::{SdfGrid, TriMesh};
 use crate::io::SceneBundle;
 use crate::io::manifest::BUILTIN_MAKEHUMAN;
+use crate::phase::time;
 use crate::raster::{DepthMap, Mask};
 
 /// What an editor changed, applied when the stages after placement run.
@@ -54,6 +55,10 @@ pub struct StageRecord {
     pub warnings: Vec<String>,
     /// The stage's decisions (γ, s_sph, pose, IoU, …) as JSON.
     pub output: serde_json::Value,
+    /// Where the stage's time went ([`crate::phase`]), in the order the phases began; what no
+    /// phase covers is the rest of `seconds`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub phases: Vec<crate::phase::PhaseTime>,
     /// One line saying what the stage decided ([`StageSummary`]), for the command line.
     #[serde(skip)]
     pub summary: String,
@@ -285,12 +290,13 @@ pub fn run_stages(
     for stage in StageId::ALL.into_iter().filter(|s| (from..=to).contains(s)) {
         progress(Progress::Started(stage));
         let start = Instant::now();
+        let recording = crate::phase::Recording::start();
         let mut warnings: Vec<Warning> = Vec::new();
         let (output, summary) = match stage {
             StageId::Depth => {
                 let pose = bundle_body_pose(bundle, model);
-                let body = model.pose_mesh(&pose);
-                let g = depth_gauge(&body, &camera, &bundle.depth)?;
+                let body = time("body mesh", || model.pose_mesh(&pose));
+                let g = time("depth gauge", || depth_gauge(&body, &camera, &bundle.depth))?;
                 run.gauged_depth = Some(apply_gauge(&bundle.depth, g.gamma));
                 run.body_mesh = Some(body);
                 run.body_pose = Some(pose);
@@ -300,15 +306,17 @@ pub fn run_stages(
             }
             StageId::Hands => {
                 let pose = bundle_body_pose(bundle, model);
-                let out = assemble_hands(
-                    model,
-                    &pose,
-                    &camera,
-                    &bundle.manifest.hands,
-                    &config.hands,
-                    &mut warnings,
-                )?;
-                run.body_mesh = Some(model.pose_mesh(&out.pose));
+                let out = time("assemble hands", || {
+                    assemble_hands(
+                        model,
+                        &pose,
+                        &camera,
+                        &bundle.manifest.hands,
+                        &config.hands,
+                        &mut warnings,
+                    )
+                })?;
+                run.body_mesh = Some(time("body mesh", || model.pose_mesh(&out.pose)));
                 run.body_pose = Some(out.pose.clone());
                 let json = (serde_json::to_value(&out.hands).unwrap_or_default(), out.summary());
                 run.hands = Some(out);
@@ -384,15 +392,17 @@ pub fn run_stages(
                 let mesh = run.sphere_scaled.clone().unwrap_or_else(|| bundle.object_mesh.clone());
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
                 let init = run.pose.clone().ok_or_else(|| StageError::needs(stage, StageId::Pose))?;
-                let out = refine_silhouette_with_progress(
-                    &mesh,
-                    &camera,
-                    amodal,
-                    &init,
-                    &config.silhouette,
-                    &mut warnings,
-                    &mut |fraction| progress(Progress::Step { stage, fraction }),
-                )?;
+                let out = time("silhouette fit", || {
+                    refine_silhouette_with_progress(
+                        &mesh,
+                        &camera,
+                        amodal,
+                        &init,
+                        &config.silhouette,
+                        &mut warnings,
+                        &mut |fraction| progress(Progress::Step { stage, fraction }),
+                    )
+                })?;
                 let json = recorded(&out);
                 run.silhouette = Some(out);
                 json
@@ -418,7 +428,7 @@ pub fn run_stages(
                 if overrides.hands.bends_any() {
                     let hands = run.hands.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
                     let edited = overrides.hands.applied(model, &hands.pose);
-                    run.body_mesh = Some(model.pose_mesh(&edited));
+                    run.body_mesh = Some(time("body mesh", || model.pose_mesh(&edited)));
                     run.body_pose = Some(edited.clone());
                     run.edited_pose = Some(edited);
                 }
@@ -426,35 +436,39 @@ pub fn run_stages(
                 let contacts = run.contact.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
                 let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
-                let out = palmar_pairs(
-                    model,
-                    pose,
-                    &camera,
-                    &bundle.object_mask,
-                    amodal,
-                    placed,
-                    contacts,
-                    &bundle.manifest.hands,
-                    &config.pairs,
-                    &mut warnings,
-                )?;
+                let out = time("palmar pairs", || {
+                    palmar_pairs(
+                        model,
+                        pose,
+                        &camera,
+                        &bundle.object_mask,
+                        amodal,
+                        placed,
+                        contacts,
+                        &bundle.manifest.hands,
+                        &config.pairs,
+                        &mut warnings,
+                    )
+                })?;
                 let json = recorded(&out);
                 run.pairs = Some(out);
                 json
             }
             StageId::Seat => {
-                let sdf = object_sdf(run, overrides.object_edit, &config.sdf, stage)?;
+                let sdf = time("object sdf", || object_sdf(run, overrides.object_edit, &config.sdf, stage))?;
                 let placed = run.placed_object.as_ref().ok_or_else(|| needs(stage, StageId::Contact))?;
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose = run.body_pose.as_ref().ok_or_else(|| needs(stage, StageId::Hands))?;
                 let inputs = SeatInputs { model, pose, object_camera: placed, sdf: &sdf, pairs };
-                let out = seat_object(&inputs, overrides.seat_n, &config.seat, &mut warnings)?;
+                let out = time("seat search", || {
+                    seat_object(&inputs, overrides.seat_n, &config.seat, &mut warnings)
+                })?;
                 let json = recorded(&out);
                 run.seat = Some(out);
                 json
             }
             StageId::Refine => {
-                let sdf = object_sdf(run, overrides.object_edit, &config.sdf, stage)?;
+                let sdf = time("object sdf", || object_sdf(run, overrides.object_edit, &config.sdf, stage))?;
                 let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
                 let pairs = run.pairs.as_ref().ok_or_else(|| needs(stage, StageId::Pairs))?;
                 let pose = match &run.edited_pose {
@@ -467,39 +481,43 @@ pub fn run_stages(
                 };
                 let amodal = run.amodal.as_ref().map_or(&bundle.object_mask, |a| &a.amodal);
                 let evidence = ClosingEvidence { amodal, sdf: &sdf, scale: seat.n };
-                let hands = contact_hands(
-                    &bundle.manifest.hands,
-                    pairs,
-                    model,
-                    &pose,
-                    &seat.seated,
-                    Some(evidence),
-                    config,
-                    &mut warnings,
-                );
-                let out = refine_grasp_with_progress(
-                    &RefineInputs {
+                let hands = time("contact gate", || {
+                    contact_hands(
+                        &bundle.manifest.hands,
+                        pairs,
                         model,
-                        pose: &pose,
-                        camera: &camera,
-                        object: &seat.seated,
-                        sdf: &sdf,
-                        sdf_scale: seat.n,
-                        hands: &hands,
-                    },
-                    &config.refine,
-                    overrides.hands.fixed_joints(),
-                    &mut warnings,
-                    &mut |fraction| progress(Progress::Step { stage, fraction }),
-                )?;
-                run.body_mesh = Some(model.pose_mesh(&out.pose));
+                        &pose,
+                        &seat.seated,
+                        Some(evidence),
+                        config,
+                        &mut warnings,
+                    )
+                });
+                let out = time("grasp fit", || {
+                    refine_grasp_with_progress(
+                        &RefineInputs {
+                            model,
+                            pose: &pose,
+                            camera: &camera,
+                            object: &seat.seated,
+                            sdf: &sdf,
+                            sdf_scale: seat.n,
+                            hands: &hands,
+                        },
+                        &config.refine,
+                        overrides.hands.fixed_joints(),
+                        &mut warnings,
+                        &mut |fraction| progress(Progress::Step { stage, fraction }),
+                    )
+                })?;
+                run.body_mesh = Some(time("body mesh", || model.pose_mesh(&out.pose)));
                 run.body_pose = Some(out.pose.clone());
                 let json = recorded(&out);
                 run.refine = Some(out);
                 json
             }
             StageId::Metrics => {
-                let truth = bundle_truth(bundle, model)?;
+                let truth = time("ground truth", || bundle_truth(bundle, model))?;
                 let seat = run.seat.as_ref().ok_or_else(|| needs(stage, StageId::Seat))?;
                 let hands_pose =
                     run.hands.as_ref().map(|h| &h.pose).ok_or_else(|| needs(stage, StageId::Hands))?;
@@ -517,25 +535,29 @@ pub fn run_stages(
                     .as_ref()
                     .map(|c| c.contacting().map(|h| h.side).collect())
                     .unwrap_or_default();
-                let out = score_result(
-                    model,
-                    &camera,
-                    &bundle.object_mask,
-                    &contacting,
-                    SceneState { pose: hands_pose, object: &seat.seated },
-                    SceneState { pose: final_pose, object: &final_object },
-                    truth.as_ref(),
-                )?;
+                let out = time("score", || {
+                    score_result(
+                        model,
+                        &camera,
+                        &bundle.object_mask,
+                        &contacting,
+                        SceneState { pose: hands_pose, object: &seat.seated },
+                        SceneState { pose: final_pose, object: &final_object },
+                        truth.as_ref(),
+                    )
+                })?;
                 let json = recorded(&out);
                 run.metrics = Some(out);
                 json
             }
         };
+        let phases = recording.finish();
         run.records.push(StageRecord {
             stage,
             seconds: start.elapsed().as_secs_f64(),
             warnings: warnings.into_iter().map(|w| w.message).collect(),
             output,
+            phases,
             summary,
         });
         if let Some(record) = run.records.last() {

@@ -13,7 +13,6 @@ use glam::{DAffine3, Vec3};
 use grasphoi::app::anim_editor::{AnimDoc, AnimEditorApp};
 use grasphoi::body::{BodyModel, MapChoice, Side};
 use grasphoi::io::gltf_anim::AnimatedScene;
-use grasphoi::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
 use grasphoi::io::params::ResultState;
 use grasphoi::synth::scene::{SynthOptions, generate};
 
@@ -51,19 +50,14 @@ fn animated_scene(dir: &Path) -> PathBuf {
     let toward = (palm.as_dvec3() - placed.translation).normalize();
     let pushed = DAffine3 { translation: placed.translation + PUSH_M * toward, ..placed };
     let states = [state("input", placed), state("seated", placed), state("refined", pushed)];
-    let glb = scene_glb(&SceneExport {
-        model: &model,
-        camera: synth.camera,
-        states: &states,
-        object_mesh: Some(&synth.object_model),
-        keyframes: Keyframes::All,
-        photo: None,
-    })
-    .unwrap();
     std::fs::create_dir_all(dir).unwrap();
-    let path = dir.join("scene.glb");
-    std::fs::write(&path, glb).unwrap();
-    path
+    crate::artist::write_three_key_glb(
+        &model,
+        synth.camera,
+        &states,
+        &synth.object_model,
+        &dir.join("scene.glb"),
+    )
 }
 
 fn harness(path: &Path) -> Harness<'static, AnimEditorApp> {

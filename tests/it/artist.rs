@@ -9,10 +9,12 @@ use std::process::Command;
 
 use glam::{Vec3, Vec4};
 use grasphoi::body::{BodyModel, MapChoice, Side};
+use grasphoi::camera::CameraIntrinsics;
 use grasphoi::geometry::TriMesh;
 use grasphoi::io::SceneBundle;
 use grasphoi::io::gltf_anim::{AnimatedScene, RigBinding, TIME_EPSILON};
 use grasphoi::io::gltf_scene::{Keyframes, SceneExport, scene_glb};
+use grasphoi::io::params::ResultState;
 use grasphoi::metrics::report::hand_object_report;
 use grasphoi::pipeline::run::load_body_model;
 use grasphoi::pipeline::{PipelineConfig, StageId, run_pipeline};
@@ -53,18 +55,29 @@ fn pushed_scene(dir: &Path, push_m: f64) -> PathBuf {
     let object_centre = a.translation;
     let toward = (hand_centre.as_dvec3() - object_centre).normalize();
     a.translation += push_m * toward;
+    write_three_key_glb(&model, bundle.manifest.camera, &states, &bundle.object_mesh, &dir.join("pushed.glb"))
+}
+
+/// Writes the animated scene of three states (frames 0, 1, 2: every state a keyframe) to `path`,
+/// as `grasphoi run` exports one, and returns the path.
+pub(crate) fn write_three_key_glb(
+    model: &BodyModel,
+    camera: CameraIntrinsics,
+    states: &[ResultState],
+    object: &TriMesh,
+    path: &Path,
+) -> PathBuf {
     let glb = scene_glb(&SceneExport {
-        model: &model,
-        camera: bundle.manifest.camera,
-        states: &states,
-        object_mesh: Some(&bundle.object_mesh),
+        model,
+        camera,
+        states,
+        object_mesh: Some(object),
         keyframes: Keyframes::All,
         photo: None,
     })
     .unwrap();
-    let path = dir.join("pushed.glb");
-    std::fs::write(&path, glb).unwrap();
-    path
+    std::fs::write(path, glb).unwrap();
+    path.to_owned()
 }
 
 /// The right hand region and the prop, posed from a file at `frame`, as the metrics see them.
@@ -368,7 +381,6 @@ fn artist_fix_of_a_prop_carried_by_the_hand_moves_only_the_fingers() {
 /// pulled `pull_m` off the right palm along its normal at key `FRAME`.
 fn pulled_true_grasp(dir: &Path, pull_m: f64) -> PathBuf {
     use glam::DAffine3;
-    use grasphoi::io::params::ResultState;
     let model = BodyModel::builtin_makehuman().unwrap();
     std::fs::remove_dir_all(dir).ok();
     std::fs::create_dir_all(dir).unwrap();
@@ -393,18 +405,7 @@ fn pulled_true_grasp(dir: &Path, pull_m: f64) -> PathBuf {
         object_scale_refine: 1.0,
     };
     let states = [state("input", placed), state("seated", placed), state("refined", pulled)];
-    let glb = scene_glb(&SceneExport {
-        model: &model,
-        camera: synth.camera,
-        states: &states,
-        object_mesh: Some(&synth.object_model),
-        keyframes: Keyframes::All,
-        photo: None,
-    })
-    .unwrap();
-    let path = dir.join("pulled.glb");
-    std::fs::write(&path, glb).unwrap();
-    path
+    write_three_key_glb(&model, synth.camera, &states, &synth.object_model, &dir.join("pulled.glb"))
 }
 
 /// The prop's world position at `frame` of a file.

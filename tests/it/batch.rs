@@ -133,7 +133,9 @@ fn results_without_times(dir: &Path) -> Vec<(String, String, Vec<u8>)> {
             if file_name == "result.json" {
                 let mut v: Value = serde_json::from_slice(&bytes).unwrap();
                 for s in v["stages"].as_array_mut().unwrap() {
-                    s.as_object_mut().unwrap().remove("seconds");
+                    let s = s.as_object_mut().unwrap();
+                    s.remove("seconds");
+                    s.remove("phases");
                 }
                 bytes = serde_json::to_vec(&v).unwrap();
             }

@@ -166,6 +166,59 @@ fn run_writes_result_json_with_every_stage_so_far_and_refuses_unknown_stages() {
 }
 
 #[test]
+fn run_profile_shows_where_each_stage_spends_its_time() {
+    let dir = std::env::temp_dir().join(format!("grasphoi-cli-profile-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = dir.join("scene");
+    let synth = grasphoi().args(["synth", "--seed", "5", "--out"]).arg(&scene).output().unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+
+    // --json --profile: stdout stays result.json alone, the table goes to stderr, and the stage
+    // records hold their phases, each inside its stage's time.
+    let out = grasphoi().args(["run", "--json", "--profile"]).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is result.json alone");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("profile (wall time"), "{stderr}");
+    let mut names = Vec::new();
+    for record in v["stages"].as_array().unwrap() {
+        let seconds = record["seconds"].as_f64().unwrap();
+        let phases = record["phases"].as_array().map(Vec::as_slice).unwrap_or_default();
+        let top: f64 =
+            phases.iter().filter(|p| p["depth"] == 0).map(|p| p["seconds"].as_f64().unwrap()).sum();
+        assert!(top <= seconds + 1e-6, "{}: phases {top} s in a stage of {seconds} s", record["stage"]);
+        names.extend(
+            phases
+                .iter()
+                .map(|p| format!("{}/{}", record["stage"].as_str().unwrap(), p["name"].as_str().unwrap())),
+        );
+    }
+    for expected in ["silhouette/silhouette fit", "pairs/object sdf", "refine/grasp fit", "metrics/score"] {
+        assert!(names.iter().any(|n| n == expected), "no phase {expected} in {names:?}");
+    }
+
+    // Without --json: the table on stdout, after the summary, with the loading and writing
+    // around the stages and every stage under `stages`.
+    let out = grasphoi().args(["run", "--profile"]).arg(&scene).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let table = &stdout[stdout.find("profile (wall time").expect("a profile table")..];
+    for row in
+        ["load bundle", "load body model", "stages", "silhouette", "grasp fit", "write folder", "(other)"]
+    {
+        assert!(table.lines().any(|l| l.trim_start().starts_with(row)), "no row {row} in\n{table}");
+    }
+    // The top-level rows are the whole command: their shares add up to 100 %.
+    let share = |l: &str| {
+        l.trim_end().trim_end_matches('%').split_whitespace().last().unwrap().parse::<f64>().unwrap()
+    };
+    let top: f64 =
+        table.lines().skip(1).filter(|l| l.starts_with("  ") && !l.starts_with("   ")).map(share).sum();
+    assert!((top - 100.0).abs() < 0.5, "top-level shares add up to {top} %\n{table}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn run_applies_the_editors_saved_edits() {
     let dir = std::env::temp_dir().join(format!("grasphoi-cli-edits-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();

@@ -18,11 +18,14 @@ fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens/run")
 }
 
-/// The stage records of a `result.json` with each stage's wall time removed, pretty-printed.
+/// The stage records of a `result.json` with each stage's wall time and phase times removed,
+/// pretty-printed.
 fn stage_outputs(result: &serde_json::Value) -> String {
     let mut stages = result["stages"].clone();
     for s in stages.as_array_mut().expect("result.json has a stages array") {
-        s.as_object_mut().expect("a stage record is an object").remove("seconds");
+        let s = s.as_object_mut().expect("a stage record is an object");
+        s.remove("seconds");
+        s.remove("phases");
     }
     serde_json::to_string_pretty(&stages).unwrap() + "\n"
 }
