@@ -106,12 +106,10 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
         eprintln!("done in {total_seconds:.2} s");
     }
     let Produced { text, run, truth, written, out_dir, phases } = produced;
-    if req.profile {
-        // With --json, stdout is result.json alone.
-        let table = profile_table(&phases, &run, total_seconds);
-        if json { eprint!("{table}") } else { print!("{table}") }
-    }
+    let profile = req.profile.then(|| profile_table(&phases, &run, total_seconds));
     if json {
+        // stdout is result.json alone.
+        eprint!("{}", profile.unwrap_or_default());
         print!("{text}");
         return Ok(());
     }
@@ -127,6 +125,7 @@ pub fn run(req: &RunRequest<'_>) -> anyhow::Result<()> {
     }
     let written = if written.is_empty() { String::new() } else { format!(" and {}", written.join(", ")) };
     println!("wrote {RESULT_FILE}{written} in {}", out_dir.display());
+    print!("{}", profile.unwrap_or_default());
     Ok(())
 }
 

@@ -125,7 +125,7 @@ pub fn refine_silhouette_with_progress(
         ..FitOptions::default()
     };
     let proxy = (sphere_scaled.num_triangles() > PROXY_MAX_FACES).then(|| {
-        let (proxy, cell) = sphere_scaled.decimated(PROXY_MAX_FACES);
+        let (proxy, cell) = crate::phase::time("decimate proxy", || sphere_scaled.decimated(PROXY_MAX_FACES));
         warnings.push(Warning {
             stage: StageId::Silhouette,
             message: format!(

@@ -193,7 +193,7 @@ fn run_profile_shows_where_each_stage_spends_its_time() {
                 .map(|p| format!("{}/{}", record["stage"].as_str().unwrap(), p["name"].as_str().unwrap())),
         );
     }
-    for expected in ["silhouette/silhouette fit", "pairs/object sdf", "refine/grasp fit", "metrics/score"] {
+    for expected in ["silhouette/silhouette fit", "seat/object sdf", "refine/grasp fit", "metrics/score"] {
         assert!(names.iter().any(|n| n == expected), "no phase {expected} in {names:?}");
     }
 
