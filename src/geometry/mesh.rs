@@ -274,6 +274,33 @@ impl TriMesh {
         acc.into_iter().map(Vec3::normalize_or_zero).collect()
     }
 
+    /// Unit normal of each vertex for shading: the angle-weighted mean of its faces' normals, as
+    /// [`Self::vertex_normals`], with each edge normalised once and the corner angles from a
+    /// polynomial arccosine ([`acos_approx`], within 7e-5 rad), the third angle of each triangle
+    /// being π minus the other two. Several times cheaper, for the renderer, which makes these for
+    /// every mesh it is given; within 0.01° of [`Self::vertex_normals`], which the pipeline's
+    /// geometry keeps using (its results are reproducible to the bit).
+    pub fn shading_normals(&self) -> Vec<Vec3> {
+        let mut acc = vec![Vec3::ZERO; self.positions.len()];
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|v| self.positions[v as usize]);
+            // Edges a→b, b→c, c→a, unit length.
+            let (ab, bc, ca) =
+                ((b - a).normalize_or_zero(), (c - b).normalize_or_zero(), (a - c).normalize_or_zero());
+            let n = ab.cross(-ca).normalize_or_zero();
+            let angle_a = acos_approx(-ca.dot(ab));
+            let angle_b = acos_approx(-ab.dot(bc));
+            let angle_c = (std::f32::consts::PI - angle_a - angle_b).max(0.0);
+            acc[tri[0] as usize] += angle_a * n;
+            acc[tri[1] as usize] += angle_b * n;
+            acc[tri[2] as usize] += angle_c * n;
+        }
+        for n in &mut acc {
+            *n = n.normalize_or_zero();
+        }
+        acc
+    }
+
     /// Signed enclosed volume by the divergence theorem (m³); positive for a closed,
     /// outward-oriented mesh. Computed in f64 about the bounding-box centre.
     pub fn signed_volume(&self) -> f64 {
@@ -700,6 +727,14 @@ impl TriMesh {
     }
 }
 
+/// arccos of `x` (clamped to [−1, 1]) within 7e-5 rad: Abramowitz & Stegun 4.4.45,
+/// `acos(x) ≈ √(1 − x)·(a₀ + a₁x + a₂x² + a₃x³)` on [0, 1], and `π − acos(−x)` below 0.
+fn acos_approx(x: f32) -> f32 {
+    let ax = x.abs().min(1.0);
+    let r = (1.0 - ax).sqrt() * (1.570_728_8 + ax * (-0.212_114_4 + ax * (0.074_261_0 - 0.018_729_3 * ax)));
+    if x < 0.0 { std::f32::consts::PI - r } else { r }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -841,6 +876,40 @@ mod tests {
         assert!(bar.with_short_edges(0.004, 50).0.num_triangles() < dense.num_triangles());
         assert_eq!(SurfacePoint::vertex(3).at(&bar.positions), Some(bar.positions[3]));
         assert_eq!(SurfacePoint::vertex(99).at(&bar.positions), None);
+    }
+
+    #[test]
+    fn the_approximate_arccosine_is_within_its_bound() {
+        let worst = (-1000..=1000)
+            .map(|k| k as f32 / 1000.0)
+            .map(|x| (acos_approx(x) - x.acos()).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 7e-5, "worst error {worst} rad");
+        assert_eq!(acos_approx(2.0), acos_approx(1.0), "clamped");
+    }
+
+    #[test]
+    fn shading_normals_are_the_angle_weighted_normals_within_a_hundredth_of_a_degree() {
+        // An uneven mesh, where area and angle weighting differ: a cuboid's corners and a sphere
+        // with a few vertices dragged, plus a vertex in no face (zero either way).
+        let mut sphere = TriMesh::icosphere(Vec3::ZERO, 0.05, 3);
+        for (k, p) in sphere.positions.iter_mut().enumerate().step_by(7) {
+            *p *= 1.0 + 0.2 * ((k % 5) as f32 / 5.0);
+        }
+        sphere.positions.push(Vec3::splat(1.0));
+        for mesh in [sphere, TriMesh::cuboid(Vec3::ZERO, Vec3::new(0.1, 0.02, 0.05))] {
+            let exact = mesh.vertex_normals();
+            let fast = mesh.shading_normals();
+            for (k, (e, f)) in exact.iter().zip(&fast).enumerate() {
+                if *e == Vec3::ZERO {
+                    assert_eq!(*f, Vec3::ZERO, "vertex {k}");
+                    continue;
+                }
+                // The chord between unit vectors is the angle between them to first order.
+                let degrees = (*e - *f).length().to_degrees();
+                assert!(degrees < 0.01, "vertex {k}: {e} vs {f}, {degrees}°");
+            }
+        }
     }
 
     #[test]

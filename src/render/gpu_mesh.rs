@@ -24,14 +24,15 @@ pub struct CpuMesh {
 }
 
 impl CpuMesh {
-    /// `mesh` with its angle-weighted vertex normals and one colour for every vertex.
+    /// `mesh` with its shading normals ([`TriMesh::shading_normals`]) and one colour for every
+    /// vertex.
     ///
     /// Never panics: if `mesh` has out-of-range indices, the normals are left zero and
     /// [`Self::sanity_check`] (called by [`GpuMesh::new`]) reports the bad index.
     pub fn from_tri_mesh(mesh: &TriMesh, colour: Rgba8) -> Self {
         let num_vertices = mesh.positions.len();
         let indices_valid = mesh.triangles.iter().flatten().all(|&i| (i as usize) < num_vertices);
-        let normals = if indices_valid { mesh.vertex_normals() } else { vec![Vec3::ZERO; num_vertices] };
+        let normals = if indices_valid { mesh.shading_normals() } else { vec![Vec3::ZERO; num_vertices] };
         Self {
             positions: mesh.positions.clone(),
             normals,
