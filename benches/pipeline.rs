@@ -172,17 +172,20 @@ fn editor_ui(c: &mut Criterion) {
     let done = run_pipeline(&bundle, &body, &PipelineConfig::default(), StageId::Metrics, |_| {}).unwrap();
     let layers = sv::Layers::default();
     let kind = sv::ViewKind::Orbit(sv::default_orbit());
+    // The editor loads the ground truth once per bundle.
+    let truth = grasphoi::pipeline::bundle_truth(&bundle, &body).unwrap();
+    let truth = truth.as_ref();
     let mut g = c.benchmark_group("editor_ui");
     g.bench_function("new_result/synthetic_can", |b| {
         b.iter(|| {
-            let state = sv::stage_state(black_box(&bundle), &body, &done, StageId::Refine);
+            let state = sv::stage_state_with_truth(black_box(&bundle), &body, truth, &done, StageId::Refine);
             view_meshes(&bundle, &done, &state, &layers, &kind, None)
         })
     });
     g.bench_function("stage_state/synthetic_can", |b| {
-        b.iter(|| sv::stage_state(black_box(&bundle), &body, &done, StageId::Refine))
+        b.iter(|| sv::stage_state_with_truth(black_box(&bundle), &body, truth, &done, StageId::Refine))
     });
-    let state = sv::stage_state(&bundle, &body, &done, StageId::Refine);
+    let state = sv::stage_state_with_truth(&bundle, &body, truth, &done, StageId::Refine);
     g.bench_function("view_meshes/synthetic_can", |b| {
         b.iter(|| view_meshes(black_box(&bundle), &done, &state, &layers, &kind, None))
     });

@@ -289,6 +289,7 @@ fn posed_regions(
 fn ghosts_of(
     bundle: &SceneBundle,
     model: &BodyModel,
+    truth: Option<&crate::pipeline::Truth>,
     run: &PipelineRun,
     shown: Option<StageId>,
     regions: &[(Side, TriMesh, Vec<u32>)],
@@ -302,11 +303,10 @@ fn ghosts_of(
         let seated = run.body_pose_after(StageId::Seat, bundle, model);
         out.extend(posed_regions(model, &seated, regions, GhostKind::Seated));
     }
-    // An unreadable truth is the metrics stage's error to report; here it is just not drawn.
-    if let Ok(Some(truth)) = crate::pipeline::bundle_truth(bundle, model) {
+    if let Some(truth) = truth {
         out.extend(posed_regions(model, &truth.pose, regions, GhostKind::TrueHand));
-        if let Some(object) = truth.object {
-            out.push(Ghost { kind: GhostKind::TrueObject, mesh: object });
+        if let Some(object) = &truth.object {
+            out.push(Ghost { kind: GhostKind::TrueObject, mesh: object.clone() });
         }
     }
     out
@@ -340,6 +340,20 @@ fn shown_stage(run: &PipelineRun, stage: StageId) -> Option<StageId> {
 /// [`StageState::stage`]). Never panics on a partial run: what a stage's output lacks is left
 /// out.
 pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, stage: StageId) -> StageState {
+    // An unreadable truth is the metrics stage's error to report; here it is just not drawn.
+    let truth = crate::pipeline::bundle_truth(bundle, model).ok().flatten();
+    stage_state_with_truth(bundle, model, truth.as_ref(), run, stage)
+}
+
+/// [`stage_state`] with the bundle's ground truth loaded already (the editor loads it once per
+/// bundle, not once per result).
+pub fn stage_state_with_truth(
+    bundle: &SceneBundle,
+    model: &BodyModel,
+    truth: Option<&crate::pipeline::Truth>,
+    run: &PipelineRun,
+    stage: StageId,
+) -> StageState {
     let shown = shown_stage(run, stage);
     let pose = match shown {
         Some(s) => run.body_pose_after(s, bundle, model),
@@ -380,7 +394,7 @@ pub fn stage_state(bundle: &SceneBundle, model: &BodyModel, run: &PipelineRun, s
             (side, body.submesh(&region), region)
         })
         .collect::<Vec<_>>();
-    let ghosts = ghosts_of(bundle, model, run, shown, &hand_regions);
+    let ghosts = ghosts_of(bundle, model, truth, run, shown, &hand_regions);
 
     let mut pairs = Vec::new();
     if shown.is_some_and(|s| s >= StageId::Pairs)

@@ -175,7 +175,8 @@ pub fn load_scene(path: &Path) -> anyhow::Result<Scene> {
     let config = PipelineConfig::from_overrides(bundle.manifest.config.as_ref())
         .with_context(|| format!("in {}", bundle.root.join("scene.json").display()))?;
     let model = crate::pipeline::run::load_body_model(&bundle)?;
-    Ok(Scene { bundle, model, config })
+    let truth = crate::pipeline::bundle_truth(&bundle, &model).ok().flatten();
+    Ok(Scene { bundle, model, config, truth })
 }
 
 /// Writes the built-in demo scene (the default synthetic scene) into `dir` (which must not exist
@@ -439,7 +440,7 @@ impl EditorApp {
         let model = &scene.model;
         self.hand_limits = Some(Arc::new(Side::BOTH.map(|side| crate::body::HandLimits::new(model, side))));
         self.finger_selection = None;
-        self.truth_pose = crate::pipeline::bundle_truth(&scene.bundle, model).ok().flatten().map(|t| t.pose);
+        self.truth_pose = scene.truth.as_ref().map(|t| t.pose.clone());
         self.scene = Some(scene);
         self.views.new_bundle();
         self.run = Arc::new(PipelineRun::default());

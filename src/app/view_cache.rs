@@ -322,7 +322,8 @@ impl ViewCache {
         let cache = match self.stage.take() {
             Some(c) if c.key == key => c,
             old => {
-                let state = sv::stage_state(&scene.bundle, &scene.model, run, stage);
+                let state =
+                    sv::stage_state_with_truth(&scene.bundle, &scene.model, scene.truth.as_ref(), run, stage);
                 let old = old.or_else(|| self.replaced.take());
                 self.replaced = None;
                 match old {

@@ -22,6 +22,9 @@ pub struct Scene {
     pub bundle: SceneBundle,
     pub model: BodyModel,
     pub config: PipelineConfig,
+    /// The bundle's ground truth, posed, when it has one it can read (for the ghosts and the
+    /// per-joint distances; the metrics stage reads and checks it on its own).
+    pub truth: Option<crate::pipeline::Truth>,
 }
 
 /// One request: run `from..=to` on a copy of `base` with `edit`'s overrides.
