@@ -5,12 +5,14 @@
 //! An action that depends on state another action of the same frame may change says so rather
 //! than carrying a value read during layout: [`Action::NextStage`] steps from the stage selected
 //! when it is applied, [`Action::DragObject`] uses the drag mode set by an
-//! [`Action::SetDragMode`] of the same drag, [`Action::PickPair`] and [`Action::PanOrbit`] use the
-//! camera the view was painted with in this frame.
+//! [`Action::SetDragMode`] of the same drag, [`Action::PickPair`], [`Action::ClickOrbit`],
+//! [`Action::BeginOrbitDrag`] and [`Action::PanOrbit`] use the camera the view was painted with in
+//! this frame.
 
 use glam::{Vec2, Vec3};
 
 use super::fingers::FingerSelection;
+use super::gizmo::JointId;
 use crate::body::{Finger, Side};
 
 use super::edits::Gesture;
@@ -57,8 +59,18 @@ pub enum Action {
     SetLayers(View, sv::Layers),
     /// The 3D view frames the hands and the object (else the whole body).
     SetFocusHands(bool),
-    /// Orbits the 3D view by a drag of this many points.
+    /// Orbits the 3D view by a drag of this many points (not while the drag bends a joint).
     RotateOrbit(egui::Vec2),
+    /// A click on the 3D view at this position (points): selects the finger joint under it, else
+    /// the pair line under it.
+    ClickOrbit(egui::Pos2),
+    /// A primary drag of the 3D view starts, pressed here (points): on a ring of the selected
+    /// joint's gizmo it bends the joint instead of orbiting.
+    BeginOrbitDrag(egui::Pos2),
+    /// The 3D view's drag has its pointer here (points): bends the joint of a gizmo drag.
+    DragGizmo(egui::Pos2),
+    /// The 3D view's primary drag ended.
+    EndOrbitDrag,
     /// Pans the 3D view by a drag of this many points.
     PanOrbit(egui::Vec2),
     /// Zooms the 3D view by this scroll.
@@ -71,6 +83,8 @@ pub enum Action {
     ToggleHelp,
     /// What the finger tools act on (`None`: nothing).
     SelectFingers(Option<FingerSelection>),
+    /// Selects a finger joint (its hand and finger in the finger tools), or no joint.
+    SelectJoint(Option<JointId>),
     /// A finger's rotations (`None`: back to hand assembly's) as part of a gesture.
     SetFingerRotations {
         side: Side,
@@ -149,7 +163,15 @@ impl EditorApp {
             Action::SetLayers(View::Image, layers) => self.image_layers = layers,
             Action::SetLayers(View::Orbit, layers) => self.orbit_layers = layers,
             Action::SetFocusHands(on) => self.orbit.focus_hands = on,
-            Action::RotateOrbit(delta) => self.orbit.rotate(delta),
+            Action::RotateOrbit(delta) => {
+                if !self.gizmo_dragging() {
+                    self.orbit.rotate(delta);
+                }
+            }
+            Action::ClickOrbit(pos) => self.click_orbit(pos),
+            Action::BeginOrbitDrag(press) => self.begin_orbit_drag(press),
+            Action::DragGizmo(pointer) => self.drag_gizmo(pointer),
+            Action::EndOrbitDrag => self.end_orbit_drag(),
             Action::PanOrbit(delta) => {
                 if let Some(drawn) = self.views.drawn(View::Orbit) {
                     let camera = &drawn.camera;
@@ -169,7 +191,13 @@ impl EditorApp {
             }
             Action::ShowHelp(show) => self.show_help = show,
             Action::ToggleHelp => self.show_help = !self.show_help,
-            Action::SelectFingers(selection) => self.finger_selection = selection,
+            Action::SelectFingers(selection) => {
+                if selection != self.finger_selection {
+                    self.select_joint(None);
+                }
+                self.finger_selection = selection;
+            }
+            Action::SelectJoint(joint) => self.select_joint(joint),
             Action::SetFingerRotations { side, finger, rotations, gesture } => {
                 self.set_finger_rotations(side, finger, rotations, gesture);
             }

@@ -109,6 +109,8 @@ pub enum Gesture {
     SeatSlider,
     /// Dragging one of a finger's sliders (curl, spread, a joint's flexion).
     FingerSlider,
+    /// Dragging a ring of the 3D view's rotate gizmo (from press to release).
+    FingerGizmo,
     /// Scroll ticks over the N slider; ticks less than [`SCROLL_COALESCE`] apart merge.
     SeatScroll,
     /// Anything done in one go (typed value, reset, loaded file).

@@ -43,6 +43,8 @@ pub mod browser;
 pub mod edits;
 pub mod export;
 pub mod fingers;
+pub mod gizmo;
+mod gizmo_ui;
 pub mod jobs;
 pub mod panels;
 pub mod profile;
@@ -153,6 +155,11 @@ pub struct EditorApp {
     pub finger_selection: Option<fingers::FingerSelection>,
     /// The finger sliders go past the joint limits.
     pub past_limits: bool,
+    /// The finger joint picked in the 3D view (of the selected finger; see
+    /// [`Self::selected_joint`]).
+    picked_joint: Option<gizmo::JointId>,
+    /// The gizmo ring being dragged.
+    gizmo_drag: Option<gizmo_ui::GizmoDrag>,
     /// The joint limits of the loaded body's hands (left, right).
     hand_limits: Option<Arc<[crate::body::HandLimits; 2]>>,
     /// The ground truth's body pose, when the bundle has one.
@@ -254,6 +261,8 @@ impl EditorApp {
             browser: None,
             finger_selection: None,
             past_limits: false,
+            picked_joint: None,
+            gizmo_drag: None,
             hand_limits: None,
             truth_pose: None,
         };
@@ -439,6 +448,8 @@ impl EditorApp {
         let model = &scene.model;
         self.hand_limits = Some(Arc::new(Side::BOTH.map(|side| crate::body::HandLimits::new(model, side))));
         self.finger_selection = None;
+        self.picked_joint = None;
+        self.gizmo_drag = None;
         self.truth_pose = crate::pipeline::bundle_truth(&scene.bundle, model).ok().flatten().map(|t| t.pose);
         self.scene = Some(scene);
         self.views.new_bundle();
@@ -708,6 +719,9 @@ impl EditorApp {
             };
             if let Err(e) = self.views.paint(view, &source, slot) {
                 self.status = format!("cannot draw the view: {e}");
+            }
+            if view == View::Orbit {
+                self.paint_joint_tools(slot);
             }
         }
         for fill in layout.fills {

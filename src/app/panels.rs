@@ -795,8 +795,21 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
     let slot = view_slot(ui, rect);
+    // A drag that starts on a ring of the selected joint's gizmo bends the joint; the app decides
+    // with the camera it paints this frame, so the press goes first and the orbit is ignored.
+    if response.drag_started_by(egui::PointerButton::Primary)
+        && let Some(press) = ui.input(|i| i.pointer.press_origin())
+    {
+        actions.push(Action::BeginOrbitDrag(press));
+    }
     if response.dragged_by(egui::PointerButton::Primary) {
         actions.push(Action::RotateOrbit(response.drag_delta()));
+        if let Some(pointer) = response.interact_pointer_pos() {
+            actions.push(Action::DragGizmo(pointer));
+        }
+    }
+    if response.drag_stopped_by(egui::PointerButton::Primary) {
+        actions.push(Action::EndOrbitDrag);
     }
     if response.dragged_by(egui::PointerButton::Secondary) || response.dragged_by(egui::PointerButton::Middle)
     {
@@ -813,7 +826,7 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
     } else if response.clicked()
         && let Some(pos) = response.interact_pointer_pos()
     {
-        actions.push(Action::PickPair(View::Orbit, pos));
+        actions.push(Action::ClickOrbit(pos));
     }
     Some(slot)
 }

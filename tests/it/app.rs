@@ -614,3 +614,216 @@ fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
     drop(h);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A click at `pos`: moved there, pressed, released, one frame each.
+fn click_at(h: &mut Harness<'static, EditorApp>, pos: egui::Pos2) {
+    h.hover_at(pos);
+    h.drag_at(pos);
+    h.event(egui::Event::PointerButton {
+        pos,
+        button: egui::PointerButton::Primary,
+        pressed: false,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.step();
+    h.run();
+}
+
+/// Clicks every finger joint of `side` where the 3D view shows it; returns the joints a click
+/// selected (each click selects its own joint or, hidden behind the hand or the object, another
+/// one within the pick radius, or nothing).
+fn click_each_joint(
+    h: &mut Harness<'static, EditorApp>,
+    side: grasphoi::body::Side,
+) -> Vec<grasphoi::app::gizmo::JointId> {
+    use grasphoi::app::gizmo::JointId;
+    let mut picked = Vec::new();
+    for finger in grasphoi::body::Finger::OPENPOSE_ORDER {
+        for level in 1..=3 {
+            let joint = JointId { side, finger, level };
+            let Some(pos) = h.state().joint_in_orbit_view(joint) else { continue };
+            let view = h.get_by_label("3D view").rect();
+            if !view.shrink(4.0).contains(pos) {
+                continue;
+            }
+            let before = h.state().selected_joint();
+            click_at(h, pos);
+            let after = h.state().selected_joint();
+            if after == Some(joint) {
+                picked.push(joint);
+            } else if after != before {
+                let other = after.expect("a click on a joint never clears the selection");
+                let at = h.state().joint_in_orbit_view(other).unwrap();
+                assert!(at.distance(pos) <= 12.5, "{other:?} picked {} pt from the click", at.distance(pos));
+            }
+            if let Some(sel) = after {
+                let fingers = h.state().finger_selection.expect("a picked joint selects its finger");
+                assert_eq!((fingers.side, fingers.finger), (sel.side, Some(sel.finger)));
+            }
+        }
+    }
+    picked
+}
+
+/// Drags the selected joint's flexion ring along its tangent by the arc length of 0.5 rad (towards
+/// the side of its range with room) and checks the edit: that joint's flexion turned by 0.5 rad,
+/// the finger's other angles kept, one undo step. Returns the edited rotations.
+fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
+    use grasphoi::app::fingers;
+    use grasphoi::app::gizmo::Handle;
+    let joint = h.state().selected_joint().expect("a joint is selected");
+    let k = usize::from(joint.level) - 1;
+    let app = h.state();
+    let scene = app.scene().unwrap().clone();
+    let limits = app.hand_limits(joint.side).unwrap().clone();
+    let l = fingers::finger_limits(&limits, joint.finger);
+    let base = &app.run().hands.as_ref().unwrap().pose;
+    let before = fingers::current_rotations(&app.edit().hands, &scene.model, base, joint.side, joint.finger);
+    let a0 = fingers::joint_angles(&l, &before);
+    let (lo, hi) = l[k].range.flexion;
+    let theta = if hi - a0[k].x > a0[k].x - lo { 0.5 } else { -0.5 };
+    let undo_before = app.history().undo_len();
+    let (at, tangent) = app.gizmo_handle_in_orbit_view(Handle::Flexion).expect("the flexion ring is drawn");
+    let step = tangent.normalize() * (tangent.length() * theta as f32);
+    drag(h, at, at + egui::vec2(step.x, step.y), egui::Modifiers::NONE);
+    let app = h.state();
+    assert!(!app.gizmo_dragging(), "the release ended the gizmo drag");
+    assert_eq!(app.history().undo_len(), undo_before + 1, "one gizmo drag, one undo step");
+    let after = app.edit().hands.finger(joint.side, joint.finger).rotations.expect("the drag bent the finger");
+    let a1 = fingers::joint_angles(&l, &after);
+    let turned = a1[k].x - a0[k].x;
+    assert!((turned - theta).abs() < 1f64.to_radians(), "{joint:?}: turned {:.2}°", turned.to_degrees());
+    for m in 0..3 {
+        assert!((a1[m].y - a0[m].y).abs() < 1e-5 && (a1[m].z - a0[m].z).abs() < 1e-5, "joint {m}");
+        if m != k {
+            assert!((a1[m].x - a0[m].x).abs() < 1e-5, "joint {m} kept");
+        }
+    }
+    after
+}
+
+/// The demo: clicking a finger joint in the 3D view selects it (hand, finger, joint), its gizmo's
+/// flexion ring dragged by the arc length of an angle bends it by that angle as one undo step,
+/// re-run on the worker; undo restores the edit bit for bit, redo re-applies it, and the edit is
+/// saved in edits.json.
+#[test]
+fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
+    let f = fixture();
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    // A copy of the bundle, so the shared one stays unedited.
+    let bundle_dir = dir.join("bundle");
+    f.scene.bundle.save_as(&bundle_dir).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&bundle_dir).unwrap());
+    let run = f.run.clone();
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .with_render_cursor(false)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.state_mut().hide_timings = true;
+    h.run();
+    let side = h.state().run().hands.as_ref().unwrap().hands[0].side;
+    assert!(h.state().selected_joint().is_none());
+    let picked = click_each_joint(&mut h, side);
+    assert!(picked.len() >= 5, "clicks on at least a third of the joints select them: {picked:?}");
+    // An empty corner of the view selects no other joint.
+    let view = h.get_by_label("3D view").rect();
+    let selected = h.state().selected_joint();
+    click_at(&mut h, view.right_bottom() - egui::vec2(6.0, 6.0));
+    assert_eq!(h.state().selected_joint(), selected);
+
+    // The gizmo on a picked joint with a long flexion range (a PIP when one was picked).
+    let joint = *picked.iter().find(|j| j.level == 2).unwrap_or(&picked[0]);
+    let pos = h.state().joint_in_orbit_view(joint).unwrap();
+    click_at(&mut h, pos);
+    assert_eq!(h.state().selected_joint(), Some(joint));
+    let original = h.state().edit();
+    let bent_rotations = drag_flexion_ring(&mut h);
+    let bent = h.state().edit();
+    assert!(h.state().is_busy() || h.state().shown_job() > 0, "the drag asked the worker for a re-run");
+    wait_for_worker(&mut h);
+    let app = h.state();
+    assert_eq!(app.run_edit(), bent, "the shown run was made with the newest edit");
+    assert!(app.failure().is_none(), "{:?}", app.failure());
+    let start = app.run().edited_pose.as_ref().expect("the bend starts the refinement");
+    assert_eq!(
+        finger_bits(&f.scene.model, start, side, joint.finger),
+        bent_rotations.map(|r| r.to_array().map(f32::to_bits))
+    );
+    assert_eq!(app.selected_joint(), Some(joint), "the selection survives the re-run");
+    let image = snapshot(&mut h, "app_gizmo");
+    screenshot(&image, "editor_gizmo");
+
+    // Undo: the edit before the drag, bit for bit; redo: the drag's.
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().edit(), original);
+    assert!(h.state().edit().hands.finger(side, joint.finger).rotations.is_none());
+    h.key_press_modifiers(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().edit(), bent);
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), bent);
+
+    // Saved in edits.json as the sliders' edits are.
+    let saved = h.state_mut().save_edits().unwrap();
+    assert_eq!(saved, bundle_dir.join("edits.json"));
+    let loaded = grasphoi::app::edits::load_edits(&bundle_dir).unwrap().unwrap();
+    let r = loaded.hands.finger(side, joint.finger).rotations.expect("the bend is saved");
+    for (a, b) in r.iter().zip(&bent_rotations) {
+        assert!(a.abs_diff_eq(*b, 1e-7), "{a} vs {b}");
+    }
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A two-handed synthetic scene: a click picks a joint of either hand (the finger tools select
+/// that hand), and the gizmo bends the left hand's joint while the right hand keeps no edit.
+#[test]
+fn the_gizmo_picks_and_bends_either_hand_of_a_two_handed_scene() {
+    use grasphoi::body::Side;
+    use grasphoi::synth::scene::{HandsChoice, SynthOptions};
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-two-hands-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let model = grasphoi::body::BodyModel::builtin_makehuman().unwrap();
+    let options =
+        SynthOptions { object: "ball".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
+    let synth = grasphoi::synth::scene::generate(&model, &options).unwrap();
+    grasphoi::synth::write::write_bundle(&synth, &model, &dir.join("bundle")).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&dir.join("bundle")).unwrap());
+    let run = Arc::new(
+        run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
+            .expect("two hands run"),
+    );
+    let mut h = Harness::builder()
+        .with_size(SIZE)
+        .wgpu()
+        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
+    h.run();
+    let right = click_each_joint(&mut h, Side::Right);
+    assert!(!right.is_empty(), "some right-hand joint is pickable");
+    assert_eq!(h.state().finger_selection.unwrap().side, Side::Right);
+    let left = click_each_joint(&mut h, Side::Left);
+    assert!(!left.is_empty(), "some left-hand joint is pickable");
+    let joint = *left.last().unwrap();
+    if h.state().selected_joint() != Some(joint) {
+        let pos = h.state().joint_in_orbit_view(joint).unwrap();
+        click_at(&mut h, pos);
+    }
+    assert_eq!(h.state().selected_joint(), Some(joint));
+    assert_eq!(h.state().finger_selection.unwrap().side, Side::Left);
+    drag_flexion_ring(&mut h);
+    let edit = h.state().edit();
+    for finger in grasphoi::body::Finger::OPENPOSE_ORDER {
+        assert!(edit.hands.finger(Side::Right, finger).rotations.is_none(), "right {finger:?} unedited");
+        let left_edited = edit.hands.finger(Side::Left, finger).rotations.is_some();
+        assert_eq!(left_edited, finger == joint.finger, "left {finger:?}");
+    }
+    wait_for_worker(&mut h);
+    assert_eq!(h.state().run_edit(), edit);
+    assert!(h.state().failure().is_none(), "{:?}", h.state().failure());
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
+}
