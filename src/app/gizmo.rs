@@ -95,11 +95,7 @@ pub fn pick_joint(
         })
         .collect();
     let nearest = candidates.iter().map(|c| c.1).min_by(f32::total_cmp)?;
-    candidates
-        .iter()
-        .filter(|c| c.1 <= nearest + TIE_PX)
-        .min_by(|a, b| a.2.total_cmp(&b.2))
-        .map(|c| c.0)
+    candidates.iter().filter(|c| c.1 <= nearest + TIE_PX).min_by(|a, b| a.2.total_cmp(&b.2)).map(|c| c.0)
 }
 
 /// The ray (origin, unit direction; world) of `camera` through target pixel `px`.
@@ -308,7 +304,10 @@ mod tests {
     /// A square of side `half`·2 at depth `z` facing the camera, centred on `(x, y)`.
     fn plate(x: f32, y: f32, z: f32, half: f32) -> TriMesh {
         let p = |dx: f32, dy: f32| Vec3::new(x + dx, y + dy, z);
-        TriMesh::new(vec![p(-half, -half), p(half, -half), p(half, half), p(-half, half)], vec![[0, 1, 2], [0, 2, 3]])
+        TriMesh::new(
+            vec![p(-half, -half), p(half, -half), p(half, half), p(-half, half)],
+            vec![[0, 1, 2], [0, 2, 3]],
+        )
     }
 
     #[test]
@@ -405,10 +404,7 @@ mod tests {
         // A camera 40 cm in front of the hand, looking at it.
         let centre = skel.joint_position(l[0].model_joint);
         let eye = centre + Vec3::new(0.0, 0.0, -0.4);
-        let cam = Camera {
-            camera_from_world: Affine3A::from_translation(-eye),
-            ..camera()
-        };
+        let cam = Camera { camera_from_world: Affine3A::from_translation(-eye), ..camera() };
         let joint = JointId { side, finger, level: 1 };
         let rings = joint_rings(&model, &skel, joint, l[0], &cam, 30.0);
         assert_eq!(rings.len(), 2, "a first joint has a flexion and a spread ring");

@@ -127,7 +127,9 @@ impl EditorApp {
     /// gizmo it bends the joint (until [`Self::end_orbit_drag`]), else it orbits.
     pub fn begin_orbit_drag(&mut self, press: egui::Pos2) {
         self.gizmo_drag = None;
-        let (Some(drawn), Some(skel)) = (self.views.drawn(View::Orbit), self.shown_skeleton()) else { return };
+        let (Some(drawn), Some(skel)) = (self.views.drawn(View::Orbit), self.shown_skeleton()) else {
+            return;
+        };
         if !self.orbit_shows_hands() {
             return;
         }
@@ -136,13 +138,15 @@ impl EditorApp {
         let Some(grab) = gizmo::grab_ring(&drawn.camera, &rings, to_px(&drawn, press), tolerance) else {
             return;
         };
-        let (Some(scene), Some(hands), Some(limits)) = (&self.scene, &self.run.hands, self.hand_limits(joint.side))
+        let (Some(scene), Some(hands), Some(limits)) =
+            (&self.scene, &self.run.hands, self.hand_limits(joint.side))
         else {
             return;
         };
         let l = fingers::finger_limits(limits, joint.finger);
         let edit = self.history.current();
-        let start = fingers::current_rotations(&edit.hands, &scene.model, &hands.pose, joint.side, joint.finger);
+        let start =
+            fingers::current_rotations(&edit.hands, &scene.model, &hands.pose, joint.side, joint.finger);
         let angles = fingers::joint_angles(&l, &start);
         let start_value = match grab.handle {
             Handle::Flexion => angles[usize::from(joint.level) - 1].x,
@@ -230,7 +234,8 @@ impl EditorApp {
         let camera = &drawn.camera;
         let at = |p: Vec3| camera.pixel_from_world(p).map(|px| to_pos(&drawn, px));
         let joint_pos = |j: JointId| skel.joint_position(scene.model.hand_joint(j.side, j.finger, j.level));
-        let outline = egui::Stroke::new(3.0, egui::Color32::from_black_alpha(160));
+        let edge = egui::Color32::from_black_alpha(150);
+        let outline = egui::Stroke::new(4.0, edge);
 
         let rings = self.selected_rings(&skel, &drawn);
         let dragging = self.gizmo_drag.map(|d| d.handle);
@@ -253,21 +258,18 @@ impl EditorApp {
                     .into_iter()
                     .map(|p| p.map(|px| to_pos(&drawn, px)))
                     .collect();
-                // Closed, and broken where a point is behind the camera.
+                // Closed, and broken where a point is behind the camera; a dark edge under it
+                // keeps it readable over the skin and the pair lines.
                 let n = points.len();
-                let mut run = Vec::new();
+                let mut runs = vec![Vec::new()];
                 for k in 0..=n {
                     match points[k % n] {
-                        Some(p) => run.push(p),
-                        None => {
-                            if run.len() > 1 {
-                                painter.add(egui::Shape::line(std::mem::take(&mut run), egui::Stroke::new(width, colour)));
-                            }
-                            run.clear();
-                        }
+                        Some(p) => runs.last_mut().expect("never empty").push(p),
+                        None => runs.push(Vec::new()),
                     }
                 }
-                if run.len() > 1 {
+                for run in runs.into_iter().filter(|r| r.len() > 1) {
+                    painter.add(egui::Shape::line(run.clone(), egui::Stroke::new(width + 2.0, edge)));
                     painter.add(egui::Shape::line(run, egui::Stroke::new(width, colour)));
                 }
             }
@@ -277,8 +279,13 @@ impl EditorApp {
                 painter.circle_filled(p, 2.5, egui::Color32::WHITE);
                 let text = self.joint_readout(*joint, dragging.or(hovered_ring));
                 let font = egui::FontId::proportional(12.0);
-                let anchor = p + egui::vec2(12.0, -22.0);
                 let galley = painter.layout_no_wrap(text, font, egui::Color32::WHITE);
+                // Centred above the rings, kept inside the view.
+                let above = gizmo::SPREAD_RING_SCALE * gizmo::RING_RADIUS_PT + 8.0 + galley.size().y;
+                let mut anchor = p - egui::vec2(0.5 * galley.size().x, above);
+                let inside = slot.rect.shrink(4.0);
+                anchor.x = anchor.x.min(inside.right() - galley.size().x).max(inside.left());
+                anchor.y = anchor.y.min(inside.bottom() - galley.size().y).max(inside.top());
                 let bg = egui::Rect::from_min_size(anchor, galley.size()).expand(3.0);
                 painter.rect_filled(bg, 3.0, egui::Color32::from_black_alpha(170));
                 painter.galley(anchor, galley, egui::Color32::WHITE);
@@ -298,13 +305,15 @@ impl EditorApp {
 
     /// The selected joint's name and its edited angles (degrees), the handle's first.
     fn joint_readout(&self, joint: JointId, handle: Option<Handle>) -> String {
-        let (Some(scene), Some(hands), Some(limits)) = (&self.scene, &self.run.hands, self.hand_limits(joint.side))
+        let (Some(scene), Some(hands), Some(limits)) =
+            (&self.scene, &self.run.hands, self.hand_limits(joint.side))
         else {
             return joint.label();
         };
         let l = fingers::finger_limits(limits, joint.finger);
         let edit = self.history.current();
-        let now = fingers::current_rotations(&edit.hands, &scene.model, &hands.pose, joint.side, joint.finger);
+        let now =
+            fingers::current_rotations(&edit.hands, &scene.model, &hands.pose, joint.side, joint.finger);
         let angles = fingers::joint_angles(&l, &now);
         let flexion = format!("flexion {:.1}°", angles[usize::from(joint.level) - 1].x.to_degrees());
         if joint.level != 1 {

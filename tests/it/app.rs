@@ -666,8 +666,8 @@ fn click_each_joint(
 }
 
 /// Drags the selected joint's flexion ring along its tangent by the arc length of 0.5 rad (towards
-/// the side of its range with room) and checks the edit: that joint's flexion turned by 0.5 rad,
-/// the finger's other angles kept, one undo step. Returns the edited rotations.
+/// the side of its range with room) and checks the edit: that joint's flexion turned by 0.5 rad
+/// (within 1°), the finger's other angles kept, one undo step. Returns the edited rotations.
 fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
     use grasphoi::app::fingers;
     use grasphoi::app::gizmo::Handle;
@@ -689,15 +689,16 @@ fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
     let app = h.state();
     assert!(!app.gizmo_dragging(), "the release ended the gizmo drag");
     assert_eq!(app.history().undo_len(), undo_before + 1, "one gizmo drag, one undo step");
-    let after = app.edit().hands.finger(joint.side, joint.finger).rotations.expect("the drag bent the finger");
+    let after =
+        app.edit().hands.finger(joint.side, joint.finger).rotations.expect("the drag bent the finger");
     let a1 = fingers::joint_angles(&l, &after);
     let turned = a1[k].x - a0[k].x;
     assert!((turned - theta).abs() < 1f64.to_radians(), "{joint:?}: turned {:.2}°", turned.to_degrees());
+    // The finger tools' own maths from the finger as it was: the other angles kept (each joint
+    // clamped into its limits, as the sliders clamp).
+    let expected = fingers::with_flexion(&l, &before, k, a1[k].x, true);
     for m in 0..3 {
-        assert!((a1[m].y - a0[m].y).abs() < 1e-5 && (a1[m].z - a0[m].z).abs() < 1e-5, "joint {m}");
-        if m != k {
-            assert!((a1[m].x - a0[m].x).abs() < 1e-5, "joint {m} kept");
-        }
+        assert!(after[m].abs_diff_eq(expected[m], 1e-6), "joint {m}: {} vs {}", after[m], expected[m]);
     }
     after
 }
@@ -734,10 +735,20 @@ fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
     click_at(&mut h, view.right_bottom() - egui::vec2(6.0, 6.0));
     assert_eq!(h.state().selected_joint(), selected);
 
-    // The gizmo on a picked joint with a long flexion range (a PIP when one was picked).
-    let joint = *picked.iter().find(|j| j.level == 2).unwrap_or(&picked[0]);
+    eprintln!("picked by clicking on them: {picked:?}");
+    // The gizmo on a finger's first joint (flexion and spread rings) when one was picked.
+    let first =
+        |j: &&grasphoi::app::gizmo::JointId| j.level == 1 && j.finger != grasphoi::body::Finger::Thumb;
+    let joint = *picked.iter().find(first).unwrap_or(&picked[0]);
     let pos = h.state().joint_in_orbit_view(joint).unwrap();
     click_at(&mut h, pos);
+    assert_eq!(h.state().selected_joint(), Some(joint));
+    // A drag that starts off the gizmo still orbits the view (and edits nothing).
+    let orbit = h.state().orbit;
+    let corner = view.left_bottom() + egui::vec2(10.0, -10.0);
+    drag(&mut h, corner, corner + egui::vec2(80.0, 0.0), egui::Modifiers::NONE);
+    assert!(h.state().orbit.orbit.yaw < orbit.orbit.yaw - 0.3, "the drag orbited");
+    assert_eq!(h.state().history().undo_len(), 0);
     assert_eq!(h.state().selected_joint(), Some(joint));
     let original = h.state().edit();
     let bent_rotations = drag_flexion_ring(&mut h);
