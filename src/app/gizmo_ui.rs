@@ -60,12 +60,15 @@ impl EditorApp {
         }
     }
 
-    /// The skeleton of the pose the views show (the shown stage's), when hands are assembled.
+    /// The skeleton of the pose the views show (the shown stage's), once hands are assembled
+    /// (before, the views show the bundle's body, which the finger tools do not edit).
     fn shown_skeleton(&self) -> Option<PosedSkeleton> {
         let scene = self.scene.as_ref()?;
         self.run.hands.as_ref()?;
         let stage = self.views.state(self.selected_stage).map_or(self.selected_stage, |s| s.stage);
-        let stage = stage.max(StageId::Hands);
+        if stage < StageId::Hands {
+            return None;
+        }
         Some(scene.model.forward(&self.run.body_pose_after(stage, &scene.bundle, &scene.model)))
     }
 

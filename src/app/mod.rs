@@ -24,6 +24,9 @@
 //!   a paint callback; meshes uploaded once per key and shared by the views, a previewed drag only
 //!   moves the object's), the panels' fills drawn by the same cheap pipeline, and the orbit
 //!   camera controls.
+//! - [`gizmo`]: the 3D view's joint picking and rotate gizmo as maths on the painted camera;
+//!   `gizmo_ui` puts it on the app (a click selects a finger joint for the finger tools, a drag
+//!   on one of its rings bends it as one undo step, the rings painted over the view).
 //! - [`run_queries`]: what the editor reads off a run by hand (the placed object's centre, the
 //!   searched N, the previewed move of an edit).
 //! - [`export`]: glTF, OBJ and PNG exports.

@@ -828,5 +828,9 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
     {
         actions.push(Action::ClickOrbit(pos));
     }
+    response.on_hover_text(
+        "drag: orbit · right or middle drag: pan · scroll: zoom · click a finger joint to select it, \
+         drag its rings to bend it",
+    );
     Some(slot)
 }

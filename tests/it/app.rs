@@ -665,10 +665,11 @@ fn click_each_joint(
     picked
 }
 
-/// Drags the selected joint's flexion ring along its tangent by the arc length of 0.5 rad (towards
-/// the side of its range with room) and checks the edit: that joint's flexion turned by 0.5 rad
-/// (within 1°), the finger's other angles kept, one undo step. Returns the edited rotations.
-fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
+/// Drags the selected joint's `handle` ring along its tangent by the arc length of an angle θ
+/// (up to 0.5 rad, towards the side of the angle's range with room) and checks the edit: that
+/// angle turned by θ (within 1°), the finger's other angles kept, one undo step. Returns the
+/// edited rotations.
+fn drag_ring(h: &mut Harness<'static, EditorApp>, handle: grasphoi::app::gizmo::Handle) -> [glam::Vec3; 3] {
     use grasphoi::app::fingers;
     use grasphoi::app::gizmo::Handle;
     let joint = h.state().selected_joint().expect("a joint is selected");
@@ -679,11 +680,22 @@ fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
     let l = fingers::finger_limits(&limits, joint.finger);
     let base = &app.run().hands.as_ref().unwrap().pose;
     let before = fingers::current_rotations(&app.edit().hands, &scene.model, base, joint.side, joint.finger);
-    let a0 = fingers::joint_angles(&l, &before);
-    let (lo, hi) = l[k].range.flexion;
-    let theta = if hi - a0[k].x > a0[k].x - lo { 0.5 } else { -0.5 };
+    let angle = |r: &[glam::Vec3; 3]| {
+        let a = fingers::joint_angles(&l, r);
+        match handle {
+            Handle::Flexion => a[k].x,
+            Handle::Spread => a[0].y,
+        }
+    };
+    let a0 = angle(&before);
+    let (lo, hi) = match handle {
+        Handle::Flexion => l[k].range.flexion,
+        Handle::Spread => l[0].range.abduction,
+    };
+    assert!((lo..=hi).contains(&a0), "{joint:?} {handle:?} starts inside its limits");
+    let theta = if hi - a0 > a0 - lo { (0.8 * (hi - a0)).min(0.5) } else { -(0.8 * (a0 - lo)).min(0.5) };
     let undo_before = app.history().undo_len();
-    let (at, tangent) = app.gizmo_handle_in_orbit_view(Handle::Flexion).expect("the flexion ring is drawn");
+    let (at, tangent) = app.gizmo_handle_in_orbit_view(handle).expect("the ring is drawn");
     let step = tangent.normalize() * (tangent.length() * theta as f32);
     drag(h, at, at + egui::vec2(step.x, step.y), egui::Modifiers::NONE);
     let app = h.state();
@@ -691,12 +703,19 @@ fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
     assert_eq!(app.history().undo_len(), undo_before + 1, "one gizmo drag, one undo step");
     let after =
         app.edit().hands.finger(joint.side, joint.finger).rotations.expect("the drag bent the finger");
-    let a1 = fingers::joint_angles(&l, &after);
-    let turned = a1[k].x - a0[k].x;
-    assert!((turned - theta).abs() < 1f64.to_radians(), "{joint:?}: turned {:.2}°", turned.to_degrees());
+    let turned = angle(&after) - a0;
+    assert!(
+        (turned - theta).abs() < 1f64.to_radians(),
+        "{joint:?} {handle:?}: turned {:.2}° for {:.2}°",
+        turned.to_degrees(),
+        theta.to_degrees()
+    );
     // The finger tools' own maths from the finger as it was: the other angles kept (each joint
     // clamped into its limits, as the sliders clamp).
-    let expected = fingers::with_flexion(&l, &before, k, a1[k].x, true);
+    let expected = match handle {
+        Handle::Flexion => fingers::with_flexion(&l, &before, k, angle(&after), true),
+        Handle::Spread => fingers::with_spread(&l, &before, angle(&after), true),
+    };
     for m in 0..3 {
         assert!(after[m].abs_diff_eq(expected[m], 1e-6), "joint {m}: {} vs {}", after[m], expected[m]);
     }
@@ -709,6 +728,7 @@ fn drag_flexion_ring(h: &mut Harness<'static, EditorApp>) -> [glam::Vec3; 3] {
 /// saved in edits.json.
 #[test]
 fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
+    use grasphoi::app::gizmo::Handle;
     let f = fixture();
     let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
@@ -751,7 +771,7 @@ fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
     assert_eq!(h.state().history().undo_len(), 0);
     assert_eq!(h.state().selected_joint(), Some(joint));
     let original = h.state().edit();
-    let bent_rotations = drag_flexion_ring(&mut h);
+    let bent_rotations = drag_ring(&mut h, Handle::Flexion);
     let bent = h.state().edit();
     assert!(h.state().is_busy() || h.state().shown_job() > 0, "the drag asked the worker for a re-run");
     wait_for_worker(&mut h);
@@ -785,6 +805,13 @@ fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
     let r = loaded.hands.finger(side, joint.finger).rotations.expect("the bend is saved");
     for (a, b) in r.iter().zip(&bent_rotations) {
         assert!(a.abs_diff_eq(*b, 1e-7), "{a} vs {b}");
+    }
+
+    // A first joint's spread ring turns its spread the same way.
+    if joint.level == 1 {
+        drag_ring(&mut h, Handle::Spread);
+        wait_for_worker(&mut h);
+        assert!(h.state().failure().is_none(), "{:?}", h.state().failure());
     }
     drop(h);
     std::fs::remove_dir_all(&dir).ok();
@@ -825,7 +852,7 @@ fn the_gizmo_picks_and_bends_either_hand_of_a_two_handed_scene() {
     }
     assert_eq!(h.state().selected_joint(), Some(joint));
     assert_eq!(h.state().finger_selection.unwrap().side, Side::Left);
-    drag_flexion_ring(&mut h);
+    drag_ring(&mut h, grasphoi::app::gizmo::Handle::Flexion);
     let edit = h.state().edit();
     for finger in grasphoi::body::Finger::OPENPOSE_ORDER {
         assert!(edit.hands.finger(Side::Right, finger).rotations.is_none(), "right {finger:?} unedited");
