@@ -82,17 +82,24 @@ pub fn pick_joint(
     radius_px: f32,
     occluders: &[&TriMesh],
 ) -> Option<JointId> {
-    let (eye, dir) = ray_through(camera, click_px);
-    let surface = occluders.iter().filter_map(|m| first_hit(m, eye, dir)).min_by(f32::total_cmp);
-    let candidates: Vec<(JointId, f32, f32)> = joints
+    let near: Vec<(JointId, Vec3, f32, f32)> = joints
         .iter()
         .filter_map(|&(id, p)| {
             let depth = camera.camera_from_world.transform_point3(p).z;
-            let px = camera.pixel_from_world(p)?;
-            let d = px.distance(click_px);
-            let hidden = surface.is_some_and(|s| (p - eye).dot(dir) > s + OCCLUSION_SLACK_M);
-            (d <= radius_px && !hidden && depth > 0.0).then_some((id, d, depth))
+            let d = camera.pixel_from_world(p)?.distance(click_px);
+            (d <= radius_px && depth > 0.0).then_some((id, p, d, depth))
         })
+        .collect();
+    if near.is_empty() {
+        // Most of a view is far from every joint: no ray cast for a hover there.
+        return None;
+    }
+    let (eye, dir) = ray_through(camera, click_px);
+    let surface = occluders.iter().filter_map(|m| first_hit(m, eye, dir)).min_by(f32::total_cmp);
+    let candidates: Vec<(JointId, f32, f32)> = near
+        .into_iter()
+        .filter(|&(_, p, _, _)| surface.is_none_or(|s| (p - eye).dot(dir) <= s + OCCLUSION_SLACK_M))
+        .map(|(id, _, d, depth)| (id, d, depth))
         .collect();
     let nearest = candidates.iter().map(|c| c.1).min_by(f32::total_cmp)?;
     candidates.iter().filter(|c| c.1 <= nearest + TIE_PX).min_by(|a, b| a.2.total_cmp(&b.2)).map(|c| c.0)
