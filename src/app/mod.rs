@@ -24,6 +24,9 @@
 //!   a paint callback; meshes uploaded once per key and shared by the views, a previewed drag only
 //!   moves the object's), the panels' fills drawn by the same cheap pipeline, and the orbit
 //!   camera controls.
+//! - [`gizmo`]: the 3D view's joint picking and rotate gizmo as maths on the painted camera;
+//!   `gizmo_ui` puts it on the app (a click selects a finger joint for the finger tools, a drag
+//!   on one of its rings bends it as one undo step, the rings painted over the view).
 //! - [`run_queries`]: what the editor reads off a run by hand (the placed object's centre, the
 //!   searched N, the previewed move of an edit).
 //! - [`export`]: glTF, OBJ and PNG exports.
@@ -43,6 +46,8 @@ pub mod browser;
 pub mod edits;
 pub mod export;
 pub mod fingers;
+pub mod gizmo;
+mod gizmo_ui;
 pub mod jobs;
 pub mod panels;
 pub mod profile;
@@ -153,6 +158,11 @@ pub struct EditorApp {
     pub finger_selection: Option<fingers::FingerSelection>,
     /// The finger sliders go past the joint limits.
     pub past_limits: bool,
+    /// The finger joint picked in the 3D view (of the selected finger; see
+    /// [`Self::selected_joint`]).
+    picked_joint: Option<gizmo::JointId>,
+    /// The gizmo ring being dragged.
+    gizmo_drag: Option<gizmo_ui::GizmoDrag>,
     /// The joint limits of the loaded body's hands (left, right).
     hand_limits: Option<Arc<[crate::body::HandLimits; 2]>>,
     /// The ground truth's body pose, when the bundle has one.
@@ -255,6 +265,8 @@ impl EditorApp {
             browser: None,
             finger_selection: None,
             past_limits: false,
+            picked_joint: None,
+            gizmo_drag: None,
             hand_limits: None,
             truth_pose: None,
         };
@@ -440,6 +452,8 @@ impl EditorApp {
         let model = &scene.model;
         self.hand_limits = Some(Arc::new(Side::BOTH.map(|side| crate::body::HandLimits::new(model, side))));
         self.finger_selection = None;
+        self.picked_joint = None;
+        self.gizmo_drag = None;
         self.truth_pose = scene.truth.as_ref().map(|t| t.pose.clone());
         self.scene = Some(scene);
         self.views.new_bundle();
@@ -709,6 +723,9 @@ impl EditorApp {
             };
             if let Err(e) = self.views.paint(view, &source, slot) {
                 self.status = format!("cannot draw the view: {e}");
+            }
+            if view == View::Orbit {
+                self.paint_joint_tools(slot);
             }
         }
         for fill in layout.fills {
