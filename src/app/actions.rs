@@ -67,6 +67,16 @@ pub enum Action {
     ResetOrbit {
         keep_focus_hands: bool,
     },
+    /// Zooms the image view by this factor about this point (points).
+    ZoomImage(egui::Pos2, f32),
+    /// Pans the image view by a drag of this many points.
+    PanImage(egui::Vec2),
+    /// The image view shows the whole photo.
+    ResetImageZoom,
+    /// The image view frames the hands (`true`) or the object.
+    FrameInImage {
+        hands: bool,
+    },
     ShowHelp(bool),
     ToggleHelp,
     /// What the finger tools act on (`None`: nothing).
@@ -167,6 +177,10 @@ impl EditorApp {
                 };
                 self.orbit = OrbitControl { focus_hands, ..OrbitControl::default() };
             }
+            Action::ZoomImage(pos, factor) => self.zoom_image(pos, factor),
+            Action::PanImage(delta) => self.pan_image(delta),
+            Action::ResetImageZoom => self.reset_image_zoom(),
+            Action::FrameInImage { hands } => self.frame_in_image(hands),
             Action::ShowHelp(show) => self.show_help = show,
             Action::ToggleHelp => self.show_help = !self.show_help,
             Action::SelectFingers(selection) => self.finger_selection = selection,
@@ -215,8 +229,14 @@ pub fn shortcuts(ctx: &egui::Context) -> Vec<Action> {
     if pressed(Key::R) {
         actions.push(Action::ResetOrbit { keep_focus_hands: false });
     }
-    if pressed(Key::H) || pressed(Key::F1) {
+    if pressed(Key::F1) {
         actions.push(Action::ToggleHelp);
+    }
+    if pressed(Key::H) {
+        actions.push(Action::FrameInImage { hands: true });
+    }
+    if pressed(Key::O) {
+        actions.push(Action::FrameInImage { hands: false });
     }
     if pressed(Key::Space) {
         actions.push(Action::RunAll);
@@ -290,8 +310,11 @@ mod tests {
         assert_eq!(press(Key::Minus, Modifiers::NONE), [Action::SelectStage(StageId::Metrics)]);
         assert_eq!(press(Key::ArrowDown, Modifiers::NONE), [Action::NextStage]);
         assert_eq!(press(Key::ArrowUp, Modifiers::NONE), [Action::PreviousStage]);
-        assert_eq!(press(Key::H, Modifiers::NONE), [Action::ToggleHelp]);
         assert_eq!(press(Key::F1, Modifiers::NONE), [Action::ToggleHelp]);
+        assert_eq!(press(Key::H, Modifiers::NONE), [Action::FrameInImage { hands: true }]);
+        assert_eq!(press(Key::O, Modifiers::NONE), [Action::FrameInImage { hands: false }]);
+        // Ctrl+O opens a bundle and frames nothing.
+        assert_eq!(press(Key::O, Modifiers::COMMAND), [Action::OpenDialog]);
         assert_eq!(press(Key::Space, Modifiers::NONE), [Action::RunAll]);
         assert_eq!(press(Key::B, Modifiers::NONE), [Action::SwapStages]);
         assert_eq!(press(Key::R, Modifiers::NONE), [Action::ResetOrbit { keep_focus_hands: false }]);

@@ -14,6 +14,8 @@
 use glam::{DVec3, Vec3};
 
 use crate::body::{BodyModel, BodyPose, Finger, HandLimits, JointLimit, Side};
+use crate::geometry::{MeshError, TriMesh};
+use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
 use crate::pipeline::HandEdits;
 
 /// What the finger tools act on: one finger of a hand, or the whole hand (`finger: None`).
@@ -168,6 +170,72 @@ pub fn finger_table(
     rows
 }
 
+/// One finger against the object, for the per-finger table's contact columns: the metrics'
+/// own definitions ([`crate::metrics::contact`]) on the finger's vertices alone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FingerContact {
+    pub side: Side,
+    pub finger: Finger,
+    /// In contact as the metrics count it: a vertex inside or within
+    /// [`CONTACT_TOLERANCE_MM`](crate::metrics::contact::CONTACT_TOLERANCE_MM) of the object.
+    pub contact: bool,
+    /// The deepest penetration of its vertices, mm (0 when none is inside).
+    pub pd_max_mm: f64,
+    /// Signed distance of its vertex nearest the surface, mm: positive outside (the gap to
+    /// close), negative inside (then minus `pd_max_mm`).
+    pub surface_distance_mm: f64,
+}
+
+/// The finger's vertices among a hand region's body vertex ids `region`: those whose summed
+/// skinning weight on the finger's three joints exceeds one half (the rule of
+/// [`BodyModel::hand_region`], per finger). Returns positions into `region`.
+pub fn finger_vertices(model: &BodyModel, region: &[u32], side: Side, finger: Finger) -> Vec<usize> {
+    let joints = [1, 2, 3].map(|level| model.hand_joint(side, finger, level));
+    region
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| {
+            model.weights.get(**v as usize).is_some_and(|inf| {
+                inf.iter().filter(|(j, _)| joints.contains(j)).map(|(_, w)| w).sum::<f32>() > 0.5
+            })
+        })
+        .map(|(k, _)| k)
+        .collect()
+}
+
+/// The contact columns of every finger of `hand_regions` (a stage state's: side, the region's
+/// posed submesh, its body vertex ids) against `object`.
+pub fn finger_contacts(
+    model: &BodyModel,
+    hand_regions: &[(Side, TriMesh, Vec<u32>)],
+    object: &TriMesh,
+) -> Result<Vec<FingerContact>, MeshError> {
+    let sdf = SignedDistanceToMesh::new(object)?;
+    let mut rows = Vec::new();
+    for (side, mesh, ids) in hand_regions {
+        for finger in Finger::OPENPOSE_ORDER {
+            let points: Vec<glam::Vec3> = finger_vertices(model, ids, *side, finger)
+                .into_iter()
+                .filter_map(|k| mesh.positions.get(k).copied())
+                .collect();
+            rows.push(finger_contact(*side, finger, &points, &sdf));
+        }
+    }
+    Ok(rows)
+}
+
+/// The contact columns of one finger whose vertices are `points`.
+pub fn finger_contact(
+    side: Side,
+    finger: Finger,
+    points: &[glam::Vec3],
+    sdf: &SignedDistanceToMesh,
+) -> FingerContact {
+    let m = contact_metrics(points, sdf);
+    let surface_distance_mm = m.signed_distances_mm.iter().copied().fold(f64::INFINITY, f64::min);
+    FingerContact { side, finger, contact: m.contact, pd_max_mm: m.pd_max_mm, surface_distance_mm }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,6 +264,70 @@ mod tests {
         let own = finger_table(&model, &[Side::Right], &start, &refined, Some(&refined));
         assert!(own.iter().all(|r| r.truth_error_mm.unwrap().iter().all(|&e| e < 1e-9)));
         assert!(finger_table(&model, &[Side::Right], &start, &refined, None)[0].truth_error_mm.is_none());
+    }
+
+    /// A finger of the rest body against a sphere placed at a known distance from its nearest
+    /// vertex, then pushed in by a known depth: the columns match ρ − R per vertex.
+    #[test]
+    fn finger_contacts_read_the_distance_and_depth_of_a_sphere() {
+        let model = BodyModel::builtin_makehuman().unwrap();
+        let side = Side::Right;
+        let region = model.hand_region(side);
+        let rest = &model.rest_vertices;
+        let mesh =
+            TriMesh { positions: region.iter().map(|&v| rest[v as usize]).collect(), triangles: Vec::new() };
+        let index = finger_vertices(&model, &region, side, Finger::Index);
+        assert!(index.len() > 20, "the index finger has vertices: {}", index.len());
+        // Every finger's vertices are its own: no vertex in two fingers.
+        let mut seen = vec![false; region.len()];
+        for f in Finger::OPENPOSE_ORDER {
+            for k in finger_vertices(&model, &region, side, f) {
+                assert!(!seen[k], "vertex {k} in two fingers");
+                seen[k] = true;
+            }
+        }
+        // The index fingertip: its vertex farthest along the finger from the wrist.
+        let wrist = model.rest_joints[model.joint(crate::body::Joint::Wrist(side))];
+        let tip = index
+            .iter()
+            .map(|&k| mesh.positions[k])
+            .max_by(|a, b| (*a - wrist).length().total_cmp(&(*b - wrist).length()))
+            .unwrap();
+        let out = (tip - wrist).normalize();
+        let radius = 0.03;
+        for gap in [0.004f32, 0.012, -0.003] {
+            // Centre beyond the tip so that the tip is `gap` from the sphere's surface.
+            let centre = tip + out * (radius + gap);
+            let object = TriMesh::icosphere(centre, radius, 5);
+            let rows = finger_contacts(&model, &[(side, mesh.clone(), region.clone())], &object).unwrap();
+            assert_eq!(rows.len(), 5);
+            let analytic = |f: Finger| -> Vec<f64> {
+                finger_vertices(&model, &region, side, f)
+                    .iter()
+                    .map(|&k| 1e3 * f64::from((mesh.positions[k] - centre).length() - radius))
+                    .collect()
+            };
+            for row in &rows {
+                let d = analytic(row.finger);
+                let nearest = d.iter().copied().fold(f64::INFINITY, f64::min);
+                let deepest = d.iter().copied().filter(|x| *x < 0.0).fold(0.0, |a: f64, x| a.max(-x));
+                assert!((row.surface_distance_mm - nearest).abs() < 0.15, "{gap}: {row:?} vs {nearest}");
+                assert!((row.pd_max_mm - deepest).abs() < 0.15, "{gap}: {row:?} vs {deepest}");
+                if (nearest - 5.0).abs() > 0.15 {
+                    assert_eq!(row.contact, nearest <= 5.0, "{gap}: {row:?}");
+                }
+            }
+            let index_row = rows.iter().find(|r| r.finger == Finger::Index).unwrap();
+            // The tip is the nearest vertex: the gap itself (within the icosphere's 0.1 mm).
+            assert!((index_row.surface_distance_mm - 1e3 * f64::from(gap)).abs() < 0.15, "{index_row:?}");
+            assert_eq!(index_row.contact, gap < 0.005);
+            if gap < 0.0 {
+                assert!((index_row.pd_max_mm + index_row.surface_distance_mm).abs() < 1e-9);
+                assert!((index_row.pd_max_mm - 3.0).abs() < 0.15, "{index_row:?}");
+            } else {
+                assert_eq!(index_row.pd_max_mm, 0.0);
+            }
+        }
     }
 
     #[test]

@@ -43,6 +43,7 @@ pub mod browser;
 pub mod edits;
 pub mod export;
 pub mod fingers;
+pub mod image_zoom;
 pub mod jobs;
 pub mod panels;
 pub mod profile;
@@ -73,6 +74,9 @@ use crate::io::SceneBundle;
 use crate::pipeline::{PipelineConfig, PipelineRun, StageError, StageId};
 
 use crate::scene_view as sv;
+
+/// The margin around what H and O frame in the image view, a fraction of its size per side.
+const FRAME_MARGIN: f32 = 0.15;
 
 /// What the editor opens with.
 #[derive(Debug)]
@@ -157,6 +161,19 @@ pub struct EditorApp {
     hand_limits: Option<Arc<[crate::body::HandLimits; 2]>>,
     /// The ground truth's body pose, when the bundle has one.
     truth_pose: Option<crate::body::BodyPose>,
+    /// The image view's zoom and pan (the whole photo when a bundle is shown).
+    image_zoom: image_zoom::ImageZoom,
+    /// The per-finger contact columns of the selected stage's state, made once per shown run
+    /// and stage.
+    finger_contacts: Option<FingerContactCache>,
+}
+
+/// [`fingers::finger_contacts`] of one run's state after one stage (the run is kept so that the
+/// key cannot name a newer run at the same address).
+struct FingerContactCache {
+    run: Arc<PipelineRun>,
+    stage: StageId,
+    rows: Result<Vec<fingers::FingerContact>, String>,
 }
 
 impl std::fmt::Debug for EditorApp {
@@ -256,6 +273,8 @@ impl EditorApp {
             past_limits: false,
             hand_limits: None,
             truth_pose: None,
+            image_zoom: image_zoom::ImageZoom::whole(Vec2::ONE),
+            finger_contacts: None,
         };
         app.image_layers.heatmap = false;
         app.orbit_layers.background = false;
@@ -448,6 +467,7 @@ impl EditorApp {
         self.failure = None;
         self.selected_pair = None;
         self.orbit = OrbitControl::default();
+        self.image_zoom = image_zoom::ImageZoom::whole(self.photo_size());
         self.jobs.forget_in_flight();
         match run {
             Some(run) => {
@@ -558,6 +578,117 @@ impl EditorApp {
     /// The ground truth's body pose, when the bundle has one.
     pub fn truth_pose(&self) -> Option<&crate::body::BodyPose> {
         self.truth_pose.as_ref()
+    }
+
+    /// The image view's zoom and pan.
+    pub fn image_zoom(&self) -> image_zoom::ImageZoom {
+        self.image_zoom
+    }
+
+    /// The shown photo's size, pixels (1 × 1 without a bundle).
+    pub fn photo_size(&self) -> Vec2 {
+        self.scene.as_ref().map_or(Vec2::ONE, |s| {
+            let (w, h) = s.bundle.image.dimensions();
+            Vec2::new(w as f32, h as f32)
+        })
+    }
+
+    /// Where the image view was laid out in the last frame (points).
+    pub fn image_view_rect(&self) -> Option<egui::Rect> {
+        self.view_rects[View::Image.index()]
+    }
+
+    /// Zooms the image view by `factor` about `pos` (points), the photo point under it kept.
+    pub fn zoom_image(&mut self, pos: egui::Pos2, factor: f32) {
+        let Some(rect) = self.image_view_rect() else { return };
+        self.image_zoom = self.image_zoom.zoomed_about(rect, self.photo_size(), pos, factor);
+    }
+
+    /// Pans the image view by a drag of `delta` points.
+    pub fn pan_image(&mut self, delta: egui::Vec2) {
+        let Some(rect) = self.image_view_rect() else { return };
+        self.image_zoom = self.image_zoom.panned_by(rect, self.photo_size(), delta);
+    }
+
+    /// The image view shows the whole photo again.
+    pub fn reset_image_zoom(&mut self) {
+        self.image_zoom = image_zoom::ImageZoom::whole(self.photo_size());
+    }
+
+    /// The box (photo pixels) of the hands at the selected stage: the bundle's 2D keypoints and
+    /// the hand regions of the stage's pose projected through the bundle camera.
+    pub fn hand_box(&self) -> Option<(Vec2, Vec2)> {
+        let scene = self.scene.as_ref()?;
+        let state = self.views.state(self.selected_stage)?;
+        let camera = &scene.bundle.manifest.camera;
+        let keypoints = state.keypoints.iter().flat_map(|(_, kp)| kp.iter().copied());
+        let regions = state.hand_regions.iter().flat_map(|(_, mesh, _)| mesh.positions.iter());
+        image_zoom::bounding_box(keypoints.chain(regions.filter_map(|&p| camera.project(p))))
+    }
+
+    /// The box (photo pixels) of the object at the selected stage: its mesh projected through
+    /// the bundle camera, moved by an edit still re-running; before the object is placed, the
+    /// bundle's object mask.
+    pub fn object_box(&self) -> Option<(Vec2, Vec2)> {
+        let scene = self.scene.as_ref()?;
+        let camera = &scene.bundle.manifest.camera;
+        let state = self.views.state(self.selected_stage);
+        if let Some(object) = state.and_then(|s| s.object.as_ref()) {
+            let moved = self.preview_transform().unwrap_or(Affine3A::IDENTITY);
+            let projected =
+                object.positions.iter().filter_map(|&p| camera.project(moved.transform_point3(p)));
+            if let Some(b) = image_zoom::bounding_box(projected) {
+                return Some(b);
+            }
+        }
+        let mask = &scene.bundle.object_mask;
+        let w = mask.width.max(1) as usize;
+        let pixels = mask.data.iter().enumerate().filter(|(_, on)| **on).map(|(i, _)| (i % w, i / w));
+        // Pixel (i, j) covers [i, i + 1] × [j, j + 1].
+        let corners = pixels
+            .flat_map(|(i, j)| [Vec2::new(i as f32, j as f32), Vec2::new(i as f32 + 1.0, j as f32 + 1.0)]);
+        image_zoom::bounding_box(corners)
+    }
+
+    /// Frames the hands ([`Self::hand_box`]) or the object ([`Self::object_box`]) in the image
+    /// view with a margin; says so when there is nothing to frame.
+    pub fn frame_in_image(&mut self, hands: bool) {
+        let what = if hands { "the hands" } else { "the object" };
+        let (Some(rect), Some((lo, hi))) =
+            (self.image_view_rect(), if hands { self.hand_box() } else { self.object_box() })
+        else {
+            self.status = format!("nothing to frame: {what} are not in this stage's state");
+            return;
+        };
+        self.image_zoom = image_zoom::ImageZoom::framing(rect, self.photo_size(), lo, hi, FRAME_MARGIN);
+        self.status = format!("image view: {what}");
+    }
+
+    /// The per-finger contact columns of the selected stage's state, if made (see
+    /// [`Self::prepare_finger_contacts`]); an error says why there are none.
+    pub fn finger_contacts(&self) -> Option<&Result<Vec<fingers::FingerContact>, String>> {
+        self.finger_contacts
+            .as_ref()
+            .filter(|c| Arc::ptr_eq(&c.run, &self.run) && c.stage == self.selected_stage)
+            .map(|c| &c.rows)
+    }
+
+    /// Makes the per-finger contact columns of the selected stage's state when the run or the
+    /// stage changed (a few milliseconds: the object's distance structures and the fingers'
+    /// vertices, once per result, not per frame).
+    fn prepare_finger_contacts(&mut self) {
+        if self.finger_contacts().is_some() {
+            return;
+        }
+        let (Some(scene), Some(state)) = (&self.scene, self.views.state(self.selected_stage)) else { return };
+        let rows = match &state.object {
+            Some(object) if !state.hand_regions.is_empty() => {
+                fingers::finger_contacts(&scene.model, &state.hand_regions, object).map_err(|e| e.to_string())
+            }
+            _ => Err("no object or hands at this stage".into()),
+        };
+        self.finger_contacts =
+            Some(FingerContactCache { run: self.run.clone(), stage: self.selected_stage, rows });
     }
 
     /// The joint limits of `side`'s hand of the loaded body.
@@ -705,6 +836,7 @@ impl EditorApp {
                 orbit: &self.orbit,
                 selected_pair: self.selected_pair,
                 preview,
+                image_zoom: self.image_zoom,
             };
             if let Err(e) = self.views.paint(view, &source, slot) {
                 self.status = format!("cannot draw the view: {e}");
@@ -757,6 +889,7 @@ impl eframe::App for EditorApp {
         if let Some(scene) = &self.scene {
             let heat = self.orbit_layers.heatmap || self.image_layers.heatmap;
             self.views.prepare(scene, &self.run, self.selected_stage, heat);
+            self.prepare_finger_contacts();
         }
         let mut actions = Vec::new();
         let layout = panels::ui(self, ui, &mut actions);

@@ -29,7 +29,12 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
     ("Up, Down", "previous, next stage"),
     ("B", "A/B: swap with the stage selected before (seat at first)"),
     ("R", "reset the 3D view"),
-    ("H, F1", "show or hide this help"),
+    ("F1", "show or hide this help"),
+    ("H", "image view: frame the hands"),
+    ("O", "image view: frame the object"),
+    ("image view: scroll", "zoom about the pointer"),
+    ("image view: right or middle drag", "pan"),
+    ("image view: double-click", "the whole photo again"),
     ("image view: drag", "move the object in the image plane"),
     ("image view: Shift+drag", "move the object in depth (up: away)"),
     ("image view: Ctrl+drag", "turn the object about its centre"),
@@ -162,6 +167,18 @@ fn menu_bar(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
             if ui.button("Reset 3D view").clicked() {
                 actions.push(Action::ResetOrbit { keep_focus_hands: false });
             }
+            ui.separator();
+            let enabled = app.scene.is_some();
+            for (label, key, action) in [
+                ("Image: frame the hands", "H", Action::FrameInImage { hands: true }),
+                ("Image: frame the object", "O", Action::FrameInImage { hands: false }),
+                ("Image: whole photo", "double-click", Action::ResetImageZoom),
+            ] {
+                if ui.add_enabled(enabled, egui::Button::new(label).shortcut_text(key)).clicked() {
+                    actions.push(action);
+                }
+            }
+            ui.separator();
             egui::global_theme_preference_buttons(ui);
         });
         if ui.button("Help").clicked() {
@@ -511,106 +528,219 @@ fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
     });
 }
 
-/// Per finger: the refinement's turn of each joint (degrees) and, with ground truth, the mean
-/// distance of its joints to the true ones.
+/// Per finger: the refinement's turn of each joint (degrees), with ground truth the mean
+/// distance of its joints to the true ones, and against the object at the selected stage:
+/// contact, deepest penetration and the signed distance of its nearest vertex (mm).
 fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
-    let (Some(scene), Some(refine), Some(hands)) = (app.scene(), &app.run().refine, &app.run().hands) else {
-        return;
+    let Some(scene) = app.scene() else { return };
+    let contacts = app.finger_contacts();
+    let turns = match (&app.run().refine, &app.run().hands) {
+        (Some(refine), Some(hands)) => {
+            let model = &scene.model;
+            let start = app.run().body_pose_after(StageId::Seat, &scene.bundle, model);
+            let sides: Vec<Side> = hands.hands.iter().map(|h| h.side).collect();
+            fingers::finger_table(model, &sides, &start, &refine.pose, app.truth_pose())
+        }
+        _ => Vec::new(),
     };
-    let model = &scene.model;
-    let start = app.run().body_pose_after(StageId::Seat, &scene.bundle, model);
-    let sides: Vec<Side> = hands.hands.iter().map(|h| h.side).collect();
-    let rows = fingers::finger_table(model, &sides, &start, &refine.pose, app.truth_pose());
-    let errors: Vec<f64> = rows.iter().filter_map(|r| r.truth_error_mm).flatten().collect();
+    if turns.is_empty() && contacts.is_none_or(|c| c.is_err()) {
+        return;
+    }
+    let errors: Vec<f64> = turns.iter().filter_map(|r| r.truth_error_mm).flatten().collect();
     if !errors.is_empty() {
         let mean = errors.iter().sum::<f64>() / errors.len() as f64;
         let max = errors.iter().copied().fold(0.0, f64::max);
         ui.label(format!("finger joints to the truth: mean {mean:.1} mm, max {max:.1} mm"));
     }
+    let contact_rows = contacts.and_then(|c| c.as_ref().ok());
     egui::CollapsingHeader::new("Per finger").default_open(false).show(ui, |ui| {
-        egui::Grid::new("finger table").num_columns(3).striped(true).show(ui, |ui| {
-            ui.weak("finger");
-            ui.weak("turned ° (1, 2, 3)");
-            ui.weak("to truth mm");
-            ui.end_row();
-            for r in &rows {
-                ui.label(format!("{} {}", r.side.name(), r.finger.name()));
-                let [a, b, c] = r.change_deg;
-                ui.label(format!("{a:.1}, {b:.1}, {c:.1}"));
-                ui.label(
-                    r.truth_error_mm.map_or("–".into(), |e| format!("{:.1}", e.iter().sum::<f64>() / 3.0)),
-                );
+        if !turns.is_empty() {
+            egui::Grid::new("finger table").num_columns(3).striped(true).show(ui, |ui| {
+                ui.weak("finger");
+                ui.weak("turned ° (1, 2, 3)");
+                ui.weak("to truth mm");
                 ui.end_row();
+                for r in &turns {
+                    ui.label(format!("{} {}", r.side.name(), r.finger.name()));
+                    let [a, b, c] = r.change_deg;
+                    ui.label(format!("{a:.1}, {b:.1}, {c:.1}"));
+                    ui.label(
+                        r.truth_error_mm.map_or("–".into(), |e| format!("{:.1}", e.iter().sum::<f64>() / 3.0)),
+                    );
+                    ui.end_row();
+                }
+            });
+        }
+        // Two tables: the inspector is too narrow for six columns.
+        ui.add_space(4.0);
+        ui.weak(format!("against the object at {}:", app.selected_stage.name()))
+            .on_hover_text("contact: a vertex inside or within 5 mm (the metrics' rule); PD: the deepest vertex; to surface: the nearest vertex's signed distance, − inside");
+        match contacts {
+            Some(Ok(_)) => {
+                egui::Grid::new("finger contact table").num_columns(4).striped(true).show(ui, |ui| {
+                    for title in ["finger", "contact", "PD mm", "to surface mm"] {
+                        ui.weak(title);
+                    }
+                    ui.end_row();
+                    for c in contact_rows.into_iter().flatten() {
+                        ui.label(format!("{} {}", c.side.name(), c.finger.name()));
+                        ui.label(if c.contact { "yes" } else { "no" });
+                        ui.label(format!("{:.1}", c.pd_max_mm));
+                        ui.label(format!("{:+.1}", c.surface_distance_mm));
+                        ui.end_row();
+                    }
+                });
             }
-        });
+            Some(Err(why)) => {
+                ui.weak(why.as_str());
+            }
+            None => {}
+        }
     });
 }
 
-/// The refinement's loss curves: total (log scale) of the fine stage and, when it ran, the
-/// coarse stage before it.
+/// The refinement's loss curves in an `egui_plot`: the fine stage's total and its four terms
+/// (unweighted, as the fit records them) and, when it ran, the coarse stage's total before it,
+/// against the Adam step. The y axis is log10 of the value (egui_plot has no log axis), its
+/// ticks labelled 10^k; hovering a curve reads its step and value; the kept iterate is marked.
 fn loss_panel(app: &EditorApp, ui: &mut egui::Ui) {
     ui.strong("Refinement loss");
     let Some(refine) = app.run.refine.clone() else {
         ui.weak("run the refine stage to see it");
         return;
     };
-    let width = ui.available_width();
-    let (rect, _) = ui.allocate_exact_size(egui::vec2(width, 90.0), egui::Sense::hover());
-    let painter = ui.painter_at(rect);
-    painter.rect_filled(rect, 2.0, ui.visuals().extreme_bg_color);
-    let mut series: Vec<(&[f32], egui::Color32)> = Vec::new();
-    if let Some(coarse) = &refine.coarse {
-        series.push((&coarse.total, egui::Color32::from_rgb(150, 150, 150)));
-    }
-    series.push((&refine.fine.total, egui::Color32::from_rgb(90, 170, 255)));
-    series.push((&refine.fine.kp, egui::Color32::from_rgb(120, 200, 120)));
-    series.push((&refine.fine.pen, egui::Color32::from_rgb(230, 90, 90)));
-    series.push((&refine.fine.cont, egui::Color32::from_rgb(230, 190, 80)));
-    let log = |v: f32| v.max(1e-9).log10();
-    let values = series.iter().flat_map(|(s, _)| s.iter().copied()).filter(|v| v.is_finite() && *v > 0.0);
-    let (lo, hi) =
-        values.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(log(v)), hi.max(log(v))));
-    if !(lo.is_finite() && hi.is_finite()) {
+    let curves = loss_curves(refine.coarse.as_ref(), &refine.fine);
+    if curves.iter().all(|c| c.points.is_empty()) {
+        ui.weak("no finite positive loss to plot");
         return;
     }
-    let span = (hi - lo).max(1e-3);
-    let inner = rect.shrink(4.0);
-    let total_len: usize = refine.coarse.as_ref().map_or(0, |c| c.total.len()) + refine.fine.total.len();
-    let mut offset = 0;
-    for (k, (values, colour)) in series.iter().enumerate() {
-        // The coarse curve comes first, the fine stage's after it.
-        if k == 1 || (k == 0 && refine.coarse.is_none()) {
-            offset = refine.coarse.as_ref().map_or(0, |c| c.total.len());
-        }
-        let points: Vec<egui::Pos2> = values
+    let coarse_steps = refine.coarse.as_ref().map_or(0, |c| c.total.len());
+    let best = (coarse_steps + refine.fine.best_iteration) as f64;
+    egui_plot::Plot::new("refinement loss")
+        .height(130.0)
+        .legend(egui_plot::Legend::default().position(egui_plot::Corner::RightTop))
+        .x_axis_label("step")
+        .y_axis_label("loss")
+        .y_axis_min_width(30.0)
+        .allow_zoom(false)
+        .allow_scroll(false)
+        .allow_drag(false)
+        .allow_boxed_zoom(false)
+        // Whole decades only: a tick between them would be no power of ten.
+        .y_grid_spacer(egui_plot::uniform_grid_spacer(|input| {
+            let decades = (input.bounds.1 - input.bounds.0).abs();
+            let step = (decades / 4.0).ceil().max(1.0);
+            [step, 5.0 * step, 25.0 * step]
+        }))
+        .y_axis_formatter(|mark, _| decade_label(mark.value))
+        .label_formatter(|hover| match hover {
+            egui_plot::HoverPosition::NearDataPoint { plot_name, position, .. } => {
+                Some(format!("{plot_name}\nstep {:.0}: {:.3e}", position.x, 10f64.powf(position.y)))
+            }
+            egui_plot::HoverPosition::Elsewhere { .. } => None,
+        })
+        .show(ui, |plot| {
+            for c in curves {
+                let line = egui_plot::Line::new(c.name, egui_plot::PlotPoints::from(c.points))
+                    .color(c.colour)
+                    .width(c.width);
+                plot.line(line);
+            }
+            plot.vline(
+                egui_plot::VLine::new("kept", best)
+                    .color(egui::Color32::from_gray(140))
+                    .style(egui_plot::LineStyle::dashed_loose()),
+            );
+        });
+    ui.weak(format!("{} steps; kept step {best:.0}", refine.iterations));
+}
+
+/// One curve of the loss plot: its legend name, (step, log10 value) points and look.
+struct LossCurve {
+    name: &'static str,
+    points: Vec<[f64; 2]>,
+    colour: egui::Color32,
+    width: f32,
+}
+
+/// The loss plot's curves: the `coarse` stage's total first when it ran (its steps before the
+/// fine stage's), then the `fine` stage's total and terms. Values that are not finite and
+/// positive have no logarithm and are left out.
+fn loss_curves(
+    coarse: Option<&crate::pipeline::LossCurves>,
+    fine: &crate::pipeline::LossCurves,
+) -> Vec<LossCurve> {
+    let points = |values: &[f32], offset: usize| -> Vec<[f64; 2]> {
+        values
             .iter()
             .enumerate()
             .filter(|(_, v)| v.is_finite() && **v > 0.0)
-            .map(|(i, v)| {
-                let x = inner.left()
-                    + inner.width() * (offset + i) as f32 / total_len.max(2).saturating_sub(1) as f32;
-                let y = inner.bottom() - inner.height() * (log(*v) - lo) / span;
-                egui::pos2(x, y)
-            })
-            .collect();
-        let width = if k == usize::from(refine.coarse.is_some()) { 1.8 } else { 1.0 };
-        painter.add(egui::Shape::line(points, egui::Stroke::new(width, *colour)));
+            .map(|(i, v)| [(offset + i) as f64, f64::from(*v).log10()])
+            .collect()
+    };
+    let mut curves = Vec::new();
+    let offset = coarse.map_or(0, |c| c.total.len());
+    if let Some(coarse) = coarse {
+        curves.push(LossCurve {
+            name: "coarse total",
+            points: points(&coarse.total, 0),
+            colour: egui::Color32::from_rgb(150, 150, 150),
+            width: 1.8,
+        });
     }
-    ui.horizontal_wrapped(|ui| {
-        ui.spacing_mut().item_spacing.x = 6.0;
-        for (name, colour) in [
-            ("total", egui::Color32::from_rgb(90, 170, 255)),
-            ("kp", egui::Color32::from_rgb(120, 200, 120)),
-            ("pen", egui::Color32::from_rgb(230, 90, 90)),
-            ("cont", egui::Color32::from_rgb(230, 190, 80)),
-        ] {
-            ui.label(egui::RichText::new(name).small().color(colour));
-        }
-        if refine.coarse.is_some() {
-            ui.label(egui::RichText::new("coarse").small().color(egui::Color32::from_rgb(150, 150, 150)));
-        }
-        ui.weak(format!("{} steps, log10 {lo:.1} to {hi:.1}", refine.iterations));
-    });
+    for (name, values, colour, width) in [
+        ("total", &fine.total, egui::Color32::from_rgb(90, 170, 255), 1.8),
+        ("kp", &fine.kp, egui::Color32::from_rgb(120, 200, 120), 1.0),
+        ("cont", &fine.cont, egui::Color32::from_rgb(230, 190, 80), 1.0),
+        ("pen", &fine.pen, egui::Color32::from_rgb(230, 90, 90), 1.0),
+        ("reg", &fine.reg, egui::Color32::from_rgb(190, 130, 230), 1.0),
+    ] {
+        curves.push(LossCurve { name, points: points(values, offset), colour, width });
+    }
+    curves
+}
+
+/// The label of a log10 axis tick at `value`: `10^k` on whole decades, nothing between them.
+fn decade_label(value: f64) -> String {
+    let k = value.round();
+    if (value - k).abs() < 1e-6 { format!("10^{}", k as i64) } else { String::new() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::LossCurves;
+
+    #[test]
+    fn decade_ticks_are_powers_of_ten_and_nothing_between() {
+        assert_eq!(decade_label(-3.0), "10^-3");
+        assert_eq!(decade_label(2.0), "10^2");
+        assert_eq!(decade_label(-0.0), "10^0");
+        assert_eq!(decade_label(-2.5), "");
+    }
+
+    #[test]
+    fn loss_curves_put_the_coarse_stage_first_and_skip_what_has_no_logarithm() {
+        let curves = |total: Vec<f32>| LossCurves { total, ..LossCurves::default() };
+        let coarse = curves(vec![100.0, 10.0, 1.0]);
+        let fine = LossCurves { kp: vec![0.01, 0.0, f32::NAN, 1e-4], ..curves(vec![1.0, 0.1]) };
+        let c = loss_curves(Some(&coarse), &fine);
+        // (step, log10 value) within f32's rounding of the values.
+        let close = |got: &[[f64; 2]], want: &[[f64; 2]]| {
+            got.len() == want.len()
+                && got.iter().zip(want).all(|(g, w)| g[0] == w[0] && (g[1] - w[1]).abs() < 1e-6)
+        };
+        assert_eq!(c[0].name, "coarse total");
+        assert!(close(&c[0].points, &[[0.0, 2.0], [1.0, 1.0], [2.0, 0.0]]), "{:?}", c[0].points);
+        assert_eq!(c[1].name, "total");
+        assert!(close(&c[1].points, &[[3.0, 0.0], [4.0, -1.0]]), "{:?}", c[1].points);
+        // Zero and NaN have no logarithm: skipped, the steps of the others kept.
+        let kp = c.iter().find(|c| c.name == "kp").unwrap();
+        assert!(close(&kp.points, &[[3.0, -2.0], [6.0, -4.0]]), "{:?}", kp.points);
+        assert!(c.iter().any(|c| c.name == "reg" && c.points.is_empty()));
+        assert!(loss_curves(None, &fine).iter().all(|c| c.name != "coarse total"));
+        assert!(close(&loss_curves(None, &fine)[0].points, &[[0.0, 0.0], [1.0, -1.0]]));
+    }
 }
 
 fn pairs_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
@@ -740,28 +870,64 @@ fn image_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
     let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "Image view"));
     let slot = view_slot(ui, rect);
-    if response.drag_started() {
+    let zoom = app.image_zoom();
+    // The object drag is the primary button's; the view pans with the others.
+    if response.drag_started_by(egui::PointerButton::Primary) {
         actions.push(Action::SetDragMode(DragMode::from_modifiers(ui.input(|i| i.modifiers))));
     }
-    if response.dragged() {
+    if response.dragged_by(egui::PointerButton::Primary) {
         let delta = response.drag_delta();
         if delta != egui::Vec2::ZERO {
-            let px = Vec2::new(delta.x, delta.y) * (pw as f32 / rect.width());
-            actions.push(Action::DragObject(px));
+            // Photo pixels: the drag in points over the points per pixel at this zoom.
+            let per_pixel = zoom.points_per_pixel(rect, glam::Vec2::new(pw as f32, ph as f32));
+            actions.push(Action::DragObject(Vec2::new(delta.x, delta.y) / per_pixel));
         }
     }
-    if response.drag_stopped() {
+    if response.drag_stopped_by(egui::PointerButton::Primary) {
         actions.push(Action::EndGesture);
     }
-    if response.clicked()
+    if response.dragged_by(egui::PointerButton::Secondary) || response.dragged_by(egui::PointerButton::Middle)
+    {
+        let delta = response.drag_delta();
+        if delta != egui::Vec2::ZERO {
+            actions.push(Action::PanImage(delta));
+        }
+    }
+    if response.hovered()
+        && let Some(pos) = response.hover_pos()
+    {
+        let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+        if scroll != 0.0 {
+            // 100 points of wheel: ×1.5.
+            actions.push(Action::ZoomImage(pos, (scroll * IMAGE_ZOOM_PER_POINT).exp()));
+        }
+    }
+    if response.double_clicked() {
+        actions.push(Action::ResetImageZoom);
+    } else if response.clicked()
         && let Some(pos) = response.interact_pointer_pos()
     {
         actions.push(Action::PickPair(View::Image, pos));
     }
-    response
-        .on_hover_text("drag: move the object · Shift: depth · Ctrl: turn · Alt: roll · click a pair line");
+    if zoom.zoom > 1.0 {
+        // Over the view, not in the layout: zooming moves nothing else.
+        let text = format!("×{:.1}", zoom.zoom);
+        let font = egui::FontId::proportional(12.0);
+        let at = rect.left_top() + egui::vec2(6.0, 4.0);
+        let galley = ui.painter().layout_no_wrap(text, font, egui::Color32::WHITE);
+        let back = egui::Rect::from_min_size(at, galley.size()).expand(3.0);
+        ui.painter().rect_filled(back, 3.0, egui::Color32::from_black_alpha(150));
+        ui.painter().galley(at, galley, egui::Color32::WHITE);
+    }
+    response.on_hover_text(
+        "drag: move the object · Shift: depth · Ctrl: turn · Alt: roll · click a pair line · scroll: zoom · \
+         right drag: pan · double-click: whole photo · H, O: frame the hands, the object",
+    );
     Some(slot)
 }
+
+/// Image-view zoom per point of scroll: `exp(100 × this)` = 1.5 for 100 points.
+const IMAGE_ZOOM_PER_POINT: f32 = 0.004_054_65;
 
 fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> Option<ViewSlot> {
     ui.horizontal_wrapped(|ui| {

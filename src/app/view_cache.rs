@@ -27,6 +27,7 @@ use std::time::Instant;
 use anyhow::Context as _;
 use glam::Affine3A;
 
+use super::image_zoom::ImageZoom;
 use super::viewport::{GpuViews, OrbitControl, ViewMeshes, Viewport};
 use super::worker::Scene;
 use crate::pipeline::{PipelineRun, StageId};
@@ -193,6 +194,8 @@ pub struct ViewSource<'a> {
     pub selected_pair: Option<usize>,
     /// How the current edit moves the object until its re-run comes back.
     pub preview: Option<Affine3A>,
+    /// The image view's zoom and pan.
+    pub image_zoom: ImageZoom,
 }
 
 /// The stage state, and what was made from it, for one run and stage.
@@ -398,7 +401,7 @@ impl ViewCache {
     /// Draws `view` of `source` into its `slot` (nothing without a GPU); the camera it used is
     /// kept as [`Self::drawn`].
     pub fn paint(&mut self, view: View, source: &ViewSource<'_>, slot: &ViewSlot) -> Result<(), RenderError> {
-        let ViewSource { scene, run, stage, layers, orbit, selected_pair, preview } = *source;
+        let ViewSource { scene, run, stage, layers, orbit, selected_pair, preview, image_zoom } = *source;
         let image_view = view == View::Image;
         let base = self.stage_state(scene, run, stage);
         let (state, object_transform, preview) = self.drawn_state(scene, run, stage, preview);
@@ -407,7 +410,12 @@ impl ViewCache {
         let kind = if image_view { sv::ViewKind::Image } else { sv::ViewKind::Orbit(orbit.orbit) };
         let focus_hands = !image_view && orbit.focus_hands;
         let mut camera = sv::view_camera_focused(&scene.bundle, &state, &kind, focus_hands, width, height);
-        if !image_view {
+        let (pw, ph) = scene.bundle.image.dimensions();
+        let photo_size = glam::Vec2::new(pw as f32, ph as f32);
+        if image_view {
+            // Meshes and overlays follow the zoom through the camera, the photo through its window.
+            camera = image_zoom.camera(camera, photo_size);
+        } else {
             camera = orbit.apply_pan(camera);
         }
         let [fixed_layers, object_layers, overlay_layers] = split_layers(&layers);
@@ -435,9 +443,10 @@ impl ViewCache {
         {
             self.tinted_photo = Some((photo_key, sv::tinted_photo(&scene.bundle, run, &layers)));
         }
+        let window = image_zoom.photo_window(photo_size);
         let photo = (image_view && layers.background).then(|| match &self.tinted_photo {
-            Some((key, tinted)) if *key == photo_key => (photo_key, tinted),
-            _ => (photo_key, &scene.bundle.image),
+            Some((key, tinted)) if *key == photo_key => (photo_key, tinted, window),
+            _ => (photo_key, &scene.bundle.image, window),
         });
         let Some(gpu) = self.gpu.as_mut() else { return Ok(()) };
         let viewport = &mut self.viewports[view.index()];

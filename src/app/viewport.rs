@@ -244,7 +244,8 @@ impl Viewport {
     /// Makes the view's picture current (false when there is nothing to show): the meshes of
     /// `keys.0` (asked of `draw_meshes` only when neither view has them uploaded), the object's
     /// moved by `object_transform`, the lines and points of `keys.1` (asked of `draw_overlays`
-    /// only when the key is new), over `photo` (an image and the key it is cached under) when given,
+    /// only when the key is new), over `photo` (an image, the key it is cached under and the part
+    /// of it in view, [`BackgroundDraw::window`]) when given,
     /// seen by `camera` (whose image size is the target's size).
     #[expect(clippy::too_many_arguments)]
     pub fn render(
@@ -253,7 +254,7 @@ impl Viewport {
         keys: (MeshKey, SceneKey),
         object_transform: Affine3A,
         camera: &Camera,
-        photo: Option<(PhotoKey, &image::RgbImage)>,
+        photo: Option<(PhotoKey, &image::RgbImage, [f32; 4])>,
         draw_meshes: impl FnOnce() -> ViewMeshes,
         draw_overlays: impl FnOnce() -> SceneDraw,
     ) -> Result<bool, RenderError> {
@@ -273,7 +274,8 @@ impl Viewport {
             self.overlays = Some(Overlays { key: overlay_key, lines: scene.lines, points: scene.points });
         }
         let (Some(up), Some(overlays)) = (&self.meshes, &self.overlays) else { return Ok(false) };
-        let photo = photo.map(|(key, image)| gpu.photo(key, image)).transpose()?;
+        let window = photo.map_or(BackgroundDraw::WHOLE, |p| p.2);
+        let photo = photo.map(|(key, image, _)| gpu.photo(key, image)).transpose()?;
         let (width, height) = (camera.width, camera.height);
         let resized = self.target.as_ref().is_none_or(|t| (t.width(), t.height()) != (width, height));
         if resized {
@@ -294,7 +296,7 @@ impl Viewport {
         });
         let draws: Vec<MeshDraw<'_>> = fixed.chain(object).collect();
         let frame = SceneFrame {
-            background: photo.as_ref().map(BackgroundDraw::new),
+            background: photo.as_ref().map(|p| BackgroundDraw::window(p, window)),
             meshes: &draws,
             lighting: up.lighting,
             lines: &overlays.lines,

@@ -6,11 +6,16 @@
 //! photo's (the camera's intrinsics are the photo's), pixel (u, v) of the photo lands on pixel
 //! (u, v) of the target, so anything projected through [`super::Camera`] lines up with it pixel
 //! for pixel. A camera with all intrinsics and the image size scaled by one factor stays
-//! registered; the photo is then resampled with the chosen [`ImageFilter`].
+//! registered; the photo is then resampled with the chosen [`ImageFilter`]. A zoomed view shows
+//! part of the photo: [`BackgroundDraw::window`] is the part (in texture coordinates) stretched
+//! over the viewport, and what of the viewport falls off the photo keeps the clear colour.
 
 use super::error::RenderError;
 use super::formats::IMAGE_FORMAT;
-use super::pipeline_builder::{DepthTest, PipelineDesc, pipeline_layout, texture_entry, wgsl_module};
+use super::pipeline_builder::{
+    DepthTest, PipelineDesc, pipeline_layout, texture_entry, uniform_entry, wgsl_module,
+};
+use wgpu::util::DeviceExt as _;
 
 const SHADER_SOURCE: &str = include_str!("../../shaders/background.wgsl");
 
@@ -136,12 +141,24 @@ pub enum ImageFilter {
 pub struct BackgroundDraw<'a> {
     pub image: &'a GpuImage,
     pub filter: ImageFilter,
+    /// The part of the photo that covers the viewport, in its texture coordinates (0 at the
+    /// top-left corner, 1 at the bottom-right): `[u_min, v_min, u_max, v_max]`. The whole photo
+    /// is [`Self::WHOLE`]; coordinates beyond 0…1 are off the photo.
+    pub window: [f32; 4],
 }
 
 impl<'a> BackgroundDraw<'a> {
-    /// `image` with [`ImageFilter::Linear`].
+    /// The whole photo.
+    pub const WHOLE: [f32; 4] = [0.0, 0.0, 1.0, 1.0];
+
+    /// All of `image` with [`ImageFilter::Linear`].
     pub fn new(image: &'a GpuImage) -> Self {
-        Self { image, filter: ImageFilter::Linear }
+        Self { image, filter: ImageFilter::Linear, window: Self::WHOLE }
+    }
+
+    /// The part `window` of `image` (see [`Self::window`]).
+    pub fn window(image: &'a GpuImage, window: [f32; 4]) -> Self {
+        Self { window, ..Self::new(image) }
     }
 }
 
@@ -176,6 +193,7 @@ impl BackgroundRenderer {
                     ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
                     count: None,
                 },
+                uniform_entry(2, wgpu::ShaderStages::VERTEX, Some(16), false),
             ],
         });
         let pipeline_layout = pipeline_layout(device, "background", &[&layout]);
@@ -211,12 +229,18 @@ impl BackgroundRenderer {
         self.colour_format
     }
 
-    /// Binds `draw`'s image and sampler (no uploads: the image was uploaded by [`GpuImage`]).
+    /// Binds `draw`'s image, sampler and window (16 bytes uploaded; the image was uploaded by
+    /// [`GpuImage`]).
     pub fn prepare(&self, device: &wgpu::Device, draw: &BackgroundDraw<'_>) -> PreparedBackground {
         let sampler = match draw.filter {
             ImageFilter::Linear => &self.linear_sampler,
             ImageFilter::Nearest => &self.nearest_sampler,
         };
+        let window = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("background window"),
+            contents: bytemuck::cast_slice(&draw.window),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("background"),
             layout: &self.layout,
@@ -226,6 +250,7 @@ impl BackgroundRenderer {
                     resource: wgpu::BindingResource::TextureView(&draw.image.view),
                 },
                 wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::Sampler(sampler) },
+                wgpu::BindGroupEntry { binding: 2, resource: window.as_entire_binding() },
             ],
         });
         PreparedBackground { bind_group }

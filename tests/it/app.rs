@@ -174,7 +174,7 @@ fn overview_snapshot_and_help() {
     let mut h = harness();
     let image = snapshot(&mut h, "app_overview");
     screenshot(&image, "editor_overview");
-    h.key_press(egui::Key::H);
+    h.key_press(egui::Key::F1);
     h.run();
     assert!(h.state().show_help);
     h.get_by_label("Ctrl+Shift+Z, Ctrl+Y");
@@ -613,4 +613,179 @@ fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
     assert_ne!(refined.rotations[right], start.rotations[right], "the right hand is still refined");
     drop(h);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Presses `button` at `from` and moves 10 points right (past the drag threshold: from then on
+/// every move counts), calls `started`, moves on to `to` in six steps and releases there.
+fn drag_measured(
+    h: &mut Harness<'static, EditorApp>,
+    button: egui::PointerButton,
+    from: egui::Pos2,
+    to: egui::Pos2,
+    started: &mut dyn FnMut(&EditorApp),
+) {
+    let event =
+        |pos, pressed| egui::Event::PointerButton { pos, button, pressed, modifiers: egui::Modifiers::NONE };
+    h.event(egui::Event::PointerMoved(from));
+    h.event(event(from, true));
+    h.step();
+    let first = from + egui::vec2(10.0, 0.0);
+    h.event(egui::Event::PointerMoved(first));
+    h.step();
+    h.step();
+    started(h.state());
+    for k in 1..=6 {
+        h.event(egui::Event::PointerMoved(first + (to - first) * (k as f32 / 6.0)));
+        h.step();
+    }
+    h.event(event(to, false));
+    h.step();
+    h.step();
+}
+
+/// Where the image view shows the photo box `b` now (points).
+fn shown_box(app: &EditorApp, b: (glam::Vec2, glam::Vec2)) -> egui::Rect {
+    let (rect, photo, zoom) = (app.image_view_rect().unwrap(), app.photo_size(), app.image_zoom());
+    egui::Rect::from_min_max(
+        zoom.screen_from_image(rect, photo, b.0),
+        zoom.screen_from_image(rect, photo, b.1),
+    )
+}
+
+#[test]
+fn image_view_zooms_about_the_pointer_pans_and_frames_the_hands_and_the_object() {
+    let mut h = harness();
+    let rect = h.get_by_label("Image view").rect();
+    let photo = h.state().photo_size();
+    assert!(h.state().image_zoom().is_whole(photo));
+    let renders = h.state().view_counters()[0].0;
+
+    // Scroll over the view: zoomed in, the photo point under the pointer stays under it.
+    let pointer = rect.min + egui::vec2(0.3 * rect.width(), 0.6 * rect.height());
+    h.hover_at(pointer);
+    h.run();
+    let under = h.state().image_zoom().image_from_screen(rect, photo, pointer);
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Point,
+        delta: egui::vec2(0.0, 120.0),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Wheel,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.run_steps(8);
+    h.run();
+    let zoom = h.state().image_zoom();
+    assert!(zoom.zoom > 1.5, "scrolling up zooms in: {zoom:?}");
+    let now = zoom.image_from_screen(rect, photo, pointer);
+    assert!(now.abs_diff_eq(under, 0.05), "the point under the pointer moved: {now} vs {under}");
+    assert!(h.state().view_counters()[0].0 > renders, "the image view re-rendered zoomed");
+    assert_eq!(h.state().history().undo_len(), 0, "zooming is no edit");
+
+    // A right drag pans: the photo point grabbed follows the pointer; still no edit.
+    let from = rect.center();
+    let to = from + egui::vec2(40.0, -25.0);
+    let mut grabbed = glam::Vec2::ZERO;
+    let mut at_start = zoom;
+    drag_measured(&mut h, egui::PointerButton::Secondary, from, to, &mut |app| {
+        at_start = app.image_zoom();
+        grabbed = at_start.image_from_screen(rect, photo, from + egui::vec2(10.0, 0.0));
+    });
+    assert_ne!(at_start, zoom, "the drag panned from its first move");
+    let panned = h.state().image_zoom();
+    assert_eq!(panned.zoom, zoom.zoom);
+    let at = panned.screen_from_image(rect, photo, grabbed);
+    assert!((at - to).length() < 0.5, "the grabbed point is at {at:?}, the pointer at {to:?}");
+    assert_eq!(h.state().history().undo_len(), 0, "panning moves no object");
+
+    // Double-click: the whole photo again.
+    h.get_by_label("Image view").click();
+    h.get_by_label("Image view").click();
+    h.run();
+    assert!(h.state().image_zoom().is_whole(photo), "{:?}", h.state().image_zoom());
+
+    // H frames the hands: every bundle keypoint and the projected hand regions in view, zoomed.
+    h.key_press(egui::Key::H);
+    h.run();
+    let hands = h.state().hand_box().expect("the demo's hands");
+    let zoom = h.state().image_zoom();
+    assert!(zoom.zoom > 2.0, "a hand of the demo photo is small: {zoom:?}");
+    let framed = shown_box(h.state(), hands);
+    assert!(rect.contains_rect(framed), "{framed:?} in {rect:?}");
+    assert!((framed.center() - rect.center()).length() < 1.0);
+    let image = snapshot(&mut h, "app_zoomed_hand");
+    screenshot(&image, "editor_zoomed_hand");
+
+    // O frames the object (the refined one at the metrics stage).
+    h.key_press(egui::Key::O);
+    h.run();
+    let object = h.state().object_box().expect("the demo's object");
+    let framed = shown_box(h.state(), object);
+    assert!(rect.contains_rect(framed) && h.state().image_zoom().zoom > 1.5, "{framed:?} in {rect:?}");
+    assert!((framed.center() - rect.center()).length() < 1.0);
+
+    // A primary drag still moves the object, by the photo pixels under the pointer's path.
+    let zoom = h.state().image_zoom();
+    let fx = fixture().scene.bundle.manifest.camera.fx as f32;
+    let mut centre = glam::Vec3::ZERO;
+    let from = rect.center();
+    drag_measured(&mut h, egui::PointerButton::Primary, from, from + egui::vec2(22.0, 0.0), &mut |app| {
+        centre = app.object_centre().unwrap();
+    });
+    assert_eq!(h.state().history().undo_len(), 1);
+    let moved = h.state().object_centre().unwrap() - centre;
+    // 12 points after the measured start.
+    let want = 12.0 / zoom.points_per_pixel(rect, photo) * centre.z / fx;
+    assert!((moved.x - want).abs() < 0.02 * want && moved.y.abs() < 1e-6, "moved {moved}, want x {want}");
+    assert_eq!(h.state().image_zoom(), zoom, "the object drag leaves the view");
+    wait_for_worker(&mut h);
+}
+
+#[test]
+fn the_loss_plot_has_a_legend_and_log_axis() {
+    let mut h = harness();
+    let refine = fixture().run.refine.as_ref().unwrap();
+    assert!(refine.coarse.is_none(), "one hand: no coarse stage");
+    for name in ["total", "kp", "cont", "pen", "reg"] {
+        h.get_by_label(name);
+    }
+    assert!(h.query_by_label("coarse total").is_none());
+    // Hiding a term from the legend.
+    h.get_by_label("reg").click();
+    h.run();
+    let image = snapshot(&mut h, "app_loss");
+    screenshot(&image, "editor_loss");
+}
+
+#[test]
+fn the_per_finger_table_shows_contact_depth_and_distance() {
+    let mut h = harness();
+    let rows = match h.state().finger_contacts() {
+        Some(Ok(rows)) => rows.clone(),
+        other => panic!("the metrics stage's state has finger contacts: {other:?}"),
+    };
+    assert_eq!(rows.len(), 5, "one hand, five fingers");
+    assert!(rows.iter().any(|r| r.contact), "the demo grasp touches: {rows:?}");
+    for r in &rows {
+        assert!(r.pd_max_mm >= 0.0 && r.surface_distance_mm.is_finite());
+        assert_eq!(r.contact, r.surface_distance_mm <= 5.0, "{r:?}");
+        if r.surface_distance_mm < 0.0 {
+            assert!((r.pd_max_mm + r.surface_distance_mm).abs() < 1e-9, "{r:?}");
+        }
+    }
+    h.get_by_label("Per finger").click();
+    h.run();
+    for title in ["contact", "PD mm", "to surface mm"] {
+        h.get_by_label(title);
+    }
+    for r in &rows {
+        assert!(
+            h.query_all_by_label(&format!("{:+.1}", r.surface_distance_mm)).next().is_some(),
+            "{r:?} is shown"
+        );
+    }
+    // Another stage, another state: the columns follow it.
+    h.get_by_label(StageId::Pairs.name()).click();
+    h.run();
+    h.run();
+    assert!(matches!(h.state().finger_contacts(), Some(Ok(r)) if r.len() == 5));
 }

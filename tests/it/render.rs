@@ -355,7 +355,11 @@ fn background_is_stretched_over_a_scaled_camera() {
     let gpu_photo = GpuImage::from_rgb(ctx.device(), ctx.queue(), &photo).expect("upload");
     assert_eq!((gpu_photo.width(), gpu_photo.height(), gpu_photo.source_size()), (32, 24, (32, 24)));
     let frame = SceneFrame {
-        background: Some(BackgroundDraw { image: &gpu_photo, filter: ImageFilter::Nearest }),
+        background: Some(BackgroundDraw {
+            image: &gpu_photo,
+            filter: ImageFilter::Nearest,
+            window: BackgroundDraw::WHOLE,
+        }),
         ..SceneFrame::default()
     };
     let target = OffscreenTarget::new(ctx, 64, 48, DEFAULT_CLEAR_COLOUR).unwrap();
@@ -371,6 +375,46 @@ fn background_is_stretched_over_a_scaled_camera() {
             x / 2,
             y / 2
         );
+    }
+}
+
+#[test]
+fn a_background_window_shows_that_part_of_the_photo_and_nothing_off_it() {
+    // A zoomed view: the window starting at photo pixel (8, 6), 16 × 12 pixels, over a 32 × 24
+    // target, so target pixel (x, y) shows photo pixel (8 + x / 2, 6 + y / 2); then a window
+    // hanging off the photo's right edge, whose part beyond it keeps the clear colour.
+    let ctx = ctx();
+    let photo = test_photo(32, 24);
+    let gpu_photo = GpuImage::from_rgb(ctx.device(), ctx.queue(), &photo).expect("upload");
+    let camera = photo_camera(32, 24);
+    let render = |window: [f32; 4]| {
+        let frame = SceneFrame {
+            background: Some(BackgroundDraw {
+                filter: ImageFilter::Nearest,
+                ..BackgroundDraw::window(&gpu_photo, window)
+            }),
+            ..SceneFrame::default()
+        };
+        let target = OffscreenTarget::new(ctx, 32, 24, DEFAULT_CLEAR_COLOUR).unwrap();
+        target.render_scene(ctx, ctx.offscreen_scene_renderer(), &camera, &frame).expect("render");
+        target.read_rgba(ctx).unwrap()
+    };
+    let zoomed = render([0.25, 0.25, 0.75, 0.75]);
+    for (x, y, p) in zoomed.enumerate_pixels() {
+        let expected = photo.get_pixel(8 + x / 2, 6 + y / 2).0;
+        let difference = (0..3).map(|c| expected[c].abs_diff(p[c])).max().unwrap();
+        assert!(difference <= 2, "pixel ({x}, {y}) is {:?}, want {expected:?}", p.0);
+    }
+    let off = render([0.5, 0.0, 1.5, 1.0]);
+    let clear = render_scene(&camera, SceneDraw::default()).get_pixel(0, 0).0;
+    for (x, y, p) in off.enumerate_pixels() {
+        if x < 16 {
+            let expected = photo.get_pixel(16 + x, y).0;
+            let difference = (0..3).map(|c| expected[c].abs_diff(p[c])).max().unwrap();
+            assert!(difference <= 2, "pixel ({x}, {y}) is {:?}, want {expected:?}", p.0);
+        } else {
+            assert_eq!(p.0, clear, "pixel ({x}, {y}) is off the photo");
+        }
     }
 }
 
