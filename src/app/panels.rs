@@ -553,37 +553,54 @@ fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
         ui.label(format!("finger joints to the truth: mean {mean:.1} mm, max {max:.1} mm"));
     }
     let contact_rows = contacts.and_then(|c| c.as_ref().ok());
+    // The inspector is narrow: fingers by name under a line per hand, short headers.
+    let hand_heading = |ui: &mut egui::Ui, side: Side, columns: usize| {
+        ui.label(egui::RichText::new(format!("{} hand", side.name())).small().strong());
+        for _ in 1..columns {
+            ui.label("");
+        }
+        ui.end_row();
+    };
     egui::CollapsingHeader::new("Per finger").default_open(false).show(ui, |ui| {
         if !turns.is_empty() {
             egui::Grid::new("finger table").num_columns(3).striped(true).show(ui, |ui| {
                 ui.weak("finger");
-                ui.weak("turned ° (1, 2, 3)");
-                ui.weak("to truth mm");
+                ui.weak("turned °").on_hover_text("the refinement's turn of joints 1, 2, 3");
+                ui.weak("truth mm").on_hover_text("mean distance of its joints to the true ones");
                 ui.end_row();
-                for r in &turns {
-                    ui.label(format!("{} {}", r.side.name(), r.finger.name()));
+                for (k, r) in turns.iter().enumerate() {
+                    if k == 0 || turns[k - 1].side != r.side {
+                        hand_heading(ui, r.side, 3);
+                    }
+                    ui.label(r.finger.name());
                     let [a, b, c] = r.change_deg;
                     ui.label(format!("{a:.1}, {b:.1}, {c:.1}"));
                     ui.label(
-                        r.truth_error_mm.map_or("–".into(), |e| format!("{:.1}", e.iter().sum::<f64>() / 3.0)),
+                        r.truth_error_mm
+                            .map_or("–".into(), |e| format!("{:.1}", e.iter().sum::<f64>() / 3.0)),
                     );
                     ui.end_row();
                 }
             });
         }
-        // Two tables: the inspector is too narrow for six columns.
         ui.add_space(4.0);
-        ui.weak(format!("against the object at {}:", app.selected_stage.name()))
-            .on_hover_text("contact: a vertex inside or within 5 mm (the metrics' rule); PD: the deepest vertex; to surface: the nearest vertex's signed distance, − inside");
+        ui.weak(format!("against the object at {}:", app.selected_stage.name())).on_hover_text(
+            "contact: a vertex inside or within 5 mm (the metrics' rule) · PD: its deepest vertex · surface: \
+             its nearest vertex's signed distance to the object (− inside)",
+        );
         match contacts {
             Some(Ok(_)) => {
                 egui::Grid::new("finger contact table").num_columns(4).striped(true).show(ui, |ui| {
-                    for title in ["finger", "contact", "PD mm", "to surface mm"] {
+                    for title in ["finger", "contact", "PD mm", "surface mm"] {
                         ui.weak(title);
                     }
                     ui.end_row();
-                    for c in contact_rows.into_iter().flatten() {
-                        ui.label(format!("{} {}", c.side.name(), c.finger.name()));
+                    let rows = contact_rows.map_or(&[][..], |r| &r[..]);
+                    for (k, c) in rows.iter().enumerate() {
+                        if k == 0 || rows[k - 1].side != c.side {
+                            hand_heading(ui, c.side, 4);
+                        }
+                        ui.label(c.finger.name());
                         ui.label(if c.contact { "yes" } else { "no" });
                         ui.label(format!("{:.1}", c.pd_max_mm));
                         ui.label(format!("{:+.1}", c.surface_distance_mm));
@@ -617,8 +634,15 @@ fn loss_panel(app: &EditorApp, ui: &mut egui::Ui) {
     let coarse_steps = refine.coarse.as_ref().map_or(0, |c| c.total.len());
     let best = (coarse_steps + refine.fine.best_iteration) as f64;
     egui_plot::Plot::new("refinement loss")
-        .height(130.0)
-        .legend(egui_plot::Legend::default().position(egui_plot::Corner::RightTop))
+        .height(150.0)
+        // Small and see-through: the inspector is narrow, the legend sits over the curves.
+        .legend(
+            egui_plot::Legend::default()
+                .position(egui_plot::Corner::RightTop)
+                .text_style(egui::TextStyle::Small)
+                .background_alpha(0.5)
+                .follow_insertion_order(true),
+        )
         .x_axis_label("step")
         .y_axis_label("loss")
         .y_axis_min_width(30.0)
@@ -631,6 +655,11 @@ fn loss_panel(app: &EditorApp, ui: &mut egui::Ui) {
             let decades = (input.bounds.1 - input.bounds.0).abs();
             let step = (decades / 4.0).ceil().max(1.0);
             [step, 5.0 * step, 25.0 * step]
+        }))
+        .x_grid_spacer(egui_plot::uniform_grid_spacer(|input| {
+            // About three labelled steps over the range: 1, 2 or 5 times a power of ten.
+            let step = nice_step((input.bounds.1 - input.bounds.0).abs() / 3.0);
+            [step / 5.0, step, 5.0 * step]
         }))
         .y_axis_formatter(|mark, _| decade_label(mark.value))
         .label_formatter(|hover| match hover {
@@ -647,12 +676,13 @@ fn loss_panel(app: &EditorApp, ui: &mut egui::Ui) {
                 plot.line(line);
             }
             plot.vline(
-                egui_plot::VLine::new("kept", best)
+                // Unnamed: no legend entry (the line under the plot says what it is).
+                egui_plot::VLine::new("", best)
                     .color(egui::Color32::from_gray(140))
                     .style(egui_plot::LineStyle::dashed_loose()),
             );
         });
-    ui.weak(format!("{} steps; kept step {best:.0}", refine.iterations));
+    ui.weak(format!("{} steps; dashed: the kept step ({best:.0})", refine.iterations));
 }
 
 /// One curve of the loss plot: its legend name, (step, log10 value) points and look.
@@ -700,6 +730,19 @@ fn loss_curves(
     curves
 }
 
+/// The smallest of 1, 2, 5 × 10^k at least `at_least` (1 for nothing positive).
+fn nice_step(at_least: f64) -> f64 {
+    if !(at_least.is_finite() && at_least > 0.0) {
+        return 1.0;
+    }
+    let decade = 10f64.powf(at_least.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * decade)
+        .find(|s| *s >= at_least * (1.0 - 1e-9))
+        .unwrap_or(10.0 * decade)
+}
+
 /// The label of a log10 axis tick at `value`: `10^k` on whole decades, nothing between them.
 fn decade_label(value: f64) -> String {
     let k = value.round();
@@ -717,6 +760,10 @@ mod tests {
         assert_eq!(decade_label(2.0), "10^2");
         assert_eq!(decade_label(-0.0), "10^0");
         assert_eq!(decade_label(-2.5), "");
+        assert_eq!(nice_step(166.7), 200.0);
+        assert_eq!(nice_step(0.3), 0.5);
+        assert_eq!(nice_step(5.0), 5.0);
+        assert_eq!(nice_step(0.0), 1.0);
     }
 
     #[test]

@@ -697,9 +697,17 @@ fn image_view_zooms_about_the_pointer_pans_and_frames_the_hands_and_the_object()
     assert!((at - to).length() < 0.5, "the grabbed point is at {at:?}, the pointer at {to:?}");
     assert_eq!(h.state().history().undo_len(), 0, "panning moves no object");
 
-    // Double-click: the whole photo again.
-    h.get_by_label("Image view").click();
-    h.get_by_label("Image view").click();
+    // Double-click: the whole photo again. (Both clicks in one frame: the harness steps a
+    // quarter second per event, slower than a double-click.)
+    let at = rect.center();
+    h.event(egui::Event::PointerMoved(at));
+    h.step();
+    for pressed in [true, false, true, false] {
+        let button = egui::PointerButton::Primary;
+        let event = egui::Event::PointerButton { pos: at, button, pressed, modifiers: egui::Modifiers::NONE };
+        h.input_mut().events.push(event);
+    }
+    h.step();
     h.run();
     assert!(h.state().image_zoom().is_whole(photo), "{:?}", h.state().image_zoom());
 
@@ -752,7 +760,13 @@ fn the_loss_plot_has_a_legend_and_log_axis() {
     // Hiding a term from the legend.
     h.get_by_label("reg").click();
     h.run();
-    let image = snapshot(&mut h, "app_loss");
+    snapshot(&mut h, "app_loss");
+    // Hovering the total curve reads its step and value (egui_plot paints the label: a picture).
+    let title = h.get_by_label("Refinement loss").rect();
+    h.hover_at(title.left_bottom() + egui::vec2(130.0, 16.0));
+    h.run_ok();
+    let image = h.render().expect("render the editor");
+    assert_image_matches("app_loss_hover", &image, &Tolerance::EDITOR);
     screenshot(&image, "editor_loss");
 }
 
@@ -772,17 +786,24 @@ fn the_per_finger_table_shows_contact_depth_and_distance() {
             assert!((r.pd_max_mm + r.surface_distance_mm).abs() < 1e-9, "{r:?}");
         }
     }
+    h.get_by_label("Per finger").scroll_to_me();
+    h.run();
     h.get_by_label("Per finger").click();
     h.run();
-    for title in ["contact", "PD mm", "to surface mm"] {
+    h.get_by_label("surface mm").scroll_to_me();
+    h.run();
+    for title in ["turned °", "truth mm", "surface mm"] {
         h.get_by_label(title);
     }
+    assert_eq!(h.query_all_by_label("PD mm").count(), 2, "the metrics' PD and the fingers'");
     for r in &rows {
         assert!(
             h.query_all_by_label(&format!("{:+.1}", r.surface_distance_mm)).next().is_some(),
             "{r:?} is shown"
         );
     }
+    let image = snapshot(&mut h, "app_finger_table");
+    screenshot(&image, "editor_finger_table");
     // Another stage, another state: the columns follow it.
     h.get_by_label(StageId::Pairs.name()).click();
     h.run();
