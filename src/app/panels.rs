@@ -749,47 +749,6 @@ fn decade_label(value: f64) -> String {
     if (value - k).abs() < 1e-6 { format!("10^{}", k as i64) } else { String::new() }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::pipeline::LossCurves;
-
-    #[test]
-    fn decade_ticks_are_powers_of_ten_and_nothing_between() {
-        assert_eq!(decade_label(-3.0), "10^-3");
-        assert_eq!(decade_label(2.0), "10^2");
-        assert_eq!(decade_label(-0.0), "10^0");
-        assert_eq!(decade_label(-2.5), "");
-        assert_eq!(nice_step(166.7), 200.0);
-        assert_eq!(nice_step(0.3), 0.5);
-        assert_eq!(nice_step(5.0), 5.0);
-        assert_eq!(nice_step(0.0), 1.0);
-    }
-
-    #[test]
-    fn loss_curves_put_the_coarse_stage_first_and_skip_what_has_no_logarithm() {
-        let curves = |total: Vec<f32>| LossCurves { total, ..LossCurves::default() };
-        let coarse = curves(vec![100.0, 10.0, 1.0]);
-        let fine = LossCurves { kp: vec![0.01, 0.0, f32::NAN, 1e-4], ..curves(vec![1.0, 0.1]) };
-        let c = loss_curves(Some(&coarse), &fine);
-        // (step, log10 value) within f32's rounding of the values.
-        let close = |got: &[[f64; 2]], want: &[[f64; 2]]| {
-            got.len() == want.len()
-                && got.iter().zip(want).all(|(g, w)| g[0] == w[0] && (g[1] - w[1]).abs() < 1e-6)
-        };
-        assert_eq!(c[0].name, "coarse total");
-        assert!(close(&c[0].points, &[[0.0, 2.0], [1.0, 1.0], [2.0, 0.0]]), "{:?}", c[0].points);
-        assert_eq!(c[1].name, "total");
-        assert!(close(&c[1].points, &[[3.0, 0.0], [4.0, -1.0]]), "{:?}", c[1].points);
-        // Zero and NaN have no logarithm: skipped, the steps of the others kept.
-        let kp = c.iter().find(|c| c.name == "kp").unwrap();
-        assert!(close(&kp.points, &[[3.0, -2.0], [6.0, -4.0]]), "{:?}", kp.points);
-        assert!(c.iter().any(|c| c.name == "reg" && c.points.is_empty()));
-        assert!(loss_curves(None, &fine).iter().all(|c| c.name != "coarse total"));
-        assert!(close(&loss_curves(None, &fine)[0].points, &[[0.0, 0.0], [1.0, -1.0]]));
-    }
-}
-
 fn pairs_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     let Some(state) = app.views.state(app.selected_stage) else { return };
     ui.strong(format!("Contact pairs ({})", state.pairs.len()));
@@ -1029,4 +988,45 @@ fn orbit_view(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> 
         actions.push(Action::PickPair(View::Orbit, pos));
     }
     Some(slot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::LossCurves;
+
+    #[test]
+    fn decade_ticks_are_powers_of_ten_and_nothing_between() {
+        assert_eq!(decade_label(-3.0), "10^-3");
+        assert_eq!(decade_label(2.0), "10^2");
+        assert_eq!(decade_label(-0.0), "10^0");
+        assert_eq!(decade_label(-2.5), "");
+        assert_eq!(nice_step(166.7), 200.0);
+        assert_eq!(nice_step(0.3), 0.5);
+        assert_eq!(nice_step(5.0), 5.0);
+        assert_eq!(nice_step(0.0), 1.0);
+    }
+
+    #[test]
+    fn loss_curves_put_the_coarse_stage_first_and_skip_what_has_no_logarithm() {
+        let curves = |total: Vec<f32>| LossCurves { total, ..LossCurves::default() };
+        let coarse = curves(vec![100.0, 10.0, 1.0]);
+        let fine = LossCurves { kp: vec![0.01, 0.0, f32::NAN, 1e-4], ..curves(vec![1.0, 0.1]) };
+        let c = loss_curves(Some(&coarse), &fine);
+        // (step, log10 value) within f32's rounding of the values.
+        let close = |got: &[[f64; 2]], want: &[[f64; 2]]| {
+            got.len() == want.len()
+                && got.iter().zip(want).all(|(g, w)| g[0] == w[0] && (g[1] - w[1]).abs() < 1e-6)
+        };
+        assert_eq!(c[0].name, "coarse total");
+        assert!(close(&c[0].points, &[[0.0, 2.0], [1.0, 1.0], [2.0, 0.0]]), "{:?}", c[0].points);
+        assert_eq!(c[1].name, "total");
+        assert!(close(&c[1].points, &[[3.0, 0.0], [4.0, -1.0]]), "{:?}", c[1].points);
+        // Zero and NaN have no logarithm: skipped, the steps of the others kept.
+        let kp = c.iter().find(|c| c.name == "kp").unwrap();
+        assert!(close(&kp.points, &[[3.0, -2.0], [6.0, -4.0]]), "{:?}", kp.points);
+        assert!(c.iter().any(|c| c.name == "reg" && c.points.is_empty()));
+        assert!(loss_curves(None, &fine).iter().all(|c| c.name != "coarse total"));
+        assert!(close(&loss_curves(None, &fine)[0].points, &[[0.0, 0.0], [1.0, -1.0]]));
+    }
 }
