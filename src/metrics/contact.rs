@@ -7,7 +7,8 @@
 
 use glam::Vec3;
 
-use crate::geometry::{MeshBvh, MeshError, TriMesh, WindingNumber};
+use super::volume::CappedWinding;
+use crate::geometry::{MeshBvh, MeshError, TriMesh};
 
 /// The band of CPP, in mm: `−2 ≤ d ≤ 10` counts as plausible contact.
 pub const CPP_INNER_MM: f64 = -2.0;
@@ -19,18 +20,24 @@ pub const CONTACT_TOLERANCE_MM: f64 = 5.0;
 /// winding number of its capped version exceeds one half.
 pub struct SignedDistanceToMesh {
     surface: MeshBvh,
-    inside: WindingNumber,
+    inside: CappedWinding,
 }
 
 impl SignedDistanceToMesh {
     pub fn new(mesh: &TriMesh) -> Result<Self, MeshError> {
-        Ok(Self { surface: MeshBvh::new(mesh)?, inside: WindingNumber::new(&mesh.capped()) })
+        Ok(Self { surface: MeshBvh::new(mesh)?, inside: CappedWinding::new(mesh) })
     }
 
     /// Signed distance of `p` in metres, positive outside.
     pub fn signed_distance(&self, p: Vec3) -> f32 {
         let d = self.surface.closest_point(p).distance;
-        if self.inside.is_inside(p) { -d } else { d }
+        if self.inside.winding().is_inside(p) { -d } else { d }
+    }
+
+    /// The capped mesh's winding number (the sign), for the IV of the same object
+    /// ([`super::volume::intersection_volume_cm3_with`]).
+    pub fn capped_winding(&self) -> &CappedWinding {
+        &self.inside
     }
 }
 

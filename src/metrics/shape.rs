@@ -54,11 +54,15 @@ pub fn chamfer_fscore(
         check_points(what, points, MAX_POINT_COORDINATE)?;
     }
     // The queries run in the spatial order of a tree over them, each seeded with the previous
-    // query's answer: far-apart clouds then cost ~10× less than in sample order. The two
-    // directions run on two threads.
-    let directed = |from: &[Vec3], to: &[Vec3]| {
-        let tree = KdTree::new(to.to_vec());
-        let order = KdTree::new(from.to_vec());
+    // query's answer: far-apart clouds then cost ~10× less than in sample order. One tree per
+    // set serves both directions (as the searched set and as the query order); the two trees
+    // are built, and the two directions run, on two threads.
+    let (predicted_tree, truth_tree) = std::thread::scope(|scope| {
+        let back = scope.spawn(|| KdTree::new(truth.to_vec()));
+        let forward = KdTree::new(predicted.to_vec());
+        (forward, back.join().unwrap_or_else(|_| KdTree::new(truth.to_vec())))
+    });
+    let directed = |order: &KdTree, tree: &KdTree, from: &[Vec3]| {
         let mut sum = 0.0_f64;
         let mut within = 0usize;
         let mut hint = None;
@@ -72,8 +76,8 @@ pub fn chamfer_fscore(
         (sum / from.len() as f64, within as f64 / from.len() as f64)
     };
     let ((to_truth, precision), (to_predicted, recall)) = std::thread::scope(|scope| {
-        let back = scope.spawn(|| directed(truth, predicted));
-        let forward = directed(predicted, truth);
+        let back = scope.spawn(|| directed(&truth_tree, &predicted_tree, truth));
+        let forward = directed(&predicted_tree, &truth_tree, predicted);
         (forward, back.join().unwrap_or((f64::NAN, f64::NAN)))
     });
     let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
@@ -106,9 +110,18 @@ pub fn raw_scores(
     truth_origin: Vec3,
     threshold: f64,
 ) -> Result<ShapeScores, MetricsError> {
-    let (p, t) = sample_pair(predicted, truth);
-    let p: Vec<Vec3> = p.into_iter().map(|x| x - predicted_origin).collect();
-    let t: Vec<Vec3> = t.into_iter().map(|x| x - truth_origin).collect();
+    raw_scores_of(&sample_pair(predicted, truth), predicted_origin, truth_origin, threshold)
+}
+
+/// [`raw_scores`] of the samples [`sample_pair`] gave.
+pub fn raw_scores_of(
+    (p, t): &(Vec<Vec3>, Vec<Vec3>),
+    predicted_origin: Vec3,
+    truth_origin: Vec3,
+    threshold: f64,
+) -> Result<ShapeScores, MetricsError> {
+    let p: Vec<Vec3> = p.iter().map(|&x| x - predicted_origin).collect();
+    let t: Vec<Vec3> = t.iter().map(|&x| x - truth_origin).collect();
     chamfer_fscore(&p, &t, threshold)
 }
 
@@ -116,7 +129,11 @@ pub fn raw_scores(
 /// minimal enclosing sphere and divided by that sphere's diameter, then compared at a threshold
 /// of 0.05 (of the diameter) as in the paper. Scores are in diameters.
 pub fn normalized_scores(predicted: &TriMesh, truth: &TriMesh) -> Result<ShapeScores, MetricsError> {
-    let (p, t) = sample_pair(predicted, truth);
+    normalized_scores_of(sample_pair(predicted, truth))
+}
+
+/// [`normalized_scores`] of the samples [`sample_pair`] gave.
+pub fn normalized_scores_of((p, t): (Vec<Vec3>, Vec<Vec3>)) -> Result<ShapeScores, MetricsError> {
     let normalize = |what: &'static str, pts: Vec<Vec3>| -> Result<Vec<Vec3>, MetricsError> {
         check_points(what, &pts, MAX_POINT_COORDINATE)?;
         let (c, r) = enclosing_sphere(&pts).ok_or(MetricsError::NoPoints { what })?;

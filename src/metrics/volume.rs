@@ -44,15 +44,54 @@ fn centre_range(lo: f32, hi: f32, h: f64) -> std::ops::RangeInclusive<i32> {
 /// over that common box of more than [`MAX_GRID_POINTS`] points (a hand in millimetres), are
 /// errors.
 pub fn intersection_volume_cm3(hand: &TriMesh, object: &TriMesh, pitch_m: f64) -> Result<f64, MetricsError> {
+    let Some(common) = common_region(hand, object, pitch_m)? else { return Ok(0.0) };
+    let count = count_centres_inside(
+        &common,
+        pitch_m,
+        &WindingNumber::new(&hand.capped()),
+        &WindingNumber::new(&object.capped()),
+    );
+    Ok(count as f64 * pitch_m.powi(3) * M3_TO_CM3)
+}
+
+/// The winding number of a mesh's boundary-capped version: the inside test of both IVs and of
+/// [`super::contact::SignedDistanceToMesh`], built once per mesh where several metrics of it
+/// are taken (the `_with` variants).
+pub struct CappedWinding(WindingNumber);
+
+impl CappedWinding {
+    pub fn new(mesh: &TriMesh) -> Self {
+        Self(WindingNumber::new(&mesh.capped()))
+    }
+
+    pub fn winding(&self) -> &WindingNumber {
+        &self.0
+    }
+}
+
+/// [`intersection_volume_cm3`] with the capped winding numbers already built (`hand_wn` of
+/// `hand`, `object_wn` of `object`): the same number and errors.
+pub fn intersection_volume_cm3_with(
+    hand: &TriMesh,
+    object: &TriMesh,
+    hand_wn: &CappedWinding,
+    object_wn: &CappedWinding,
+    pitch_m: f64,
+) -> Result<f64, MetricsError> {
+    let Some(common) = common_region(hand, object, pitch_m)? else { return Ok(0.0) };
+    let count = count_centres_inside(&common, pitch_m, &hand_wn.0, &object_wn.0);
+    Ok(count as f64 * pitch_m.powi(3) * M3_TO_CM3)
+}
+
+/// The common part of the two boxes, checked (coordinates, lattice size); `None` when the boxes
+/// do not meet.
+fn common_region(hand: &TriMesh, object: &TriMesh, pitch_m: f64) -> Result<Option<Aabb>, MetricsError> {
     check_points("hand", &hand.positions, MAX_COORDINATE_M)?;
     check_points("object", &object.positions, MAX_COORDINATE_M)?;
-    let (Some(a), Some(b)) = (hand.aabb(), object.aabb()) else { return Ok(0.0) };
-    let Some(common) = a.intersection(&b) else { return Ok(0.0) };
+    let (Some(a), Some(b)) = (hand.aabb(), object.aabb()) else { return Ok(None) };
+    let Some(common) = a.intersection(&b) else { return Ok(None) };
     check_grid(&common, pitch_m)?;
-    let hand_wn = WindingNumber::new(&hand.capped());
-    let object_wn = WindingNumber::new(&object.capped());
-    let count = count_centres_inside(&common, pitch_m, &hand_wn, &object_wn);
-    Ok(count as f64 * pitch_m.powi(3) * M3_TO_CM3)
+    Ok(Some(common))
 }
 
 /// The number of voxel centres of `region` at pitch `h`, an error above [`MAX_GRID_POINTS`].
@@ -241,21 +280,42 @@ pub fn intersection_volume_obman_cm3(
     object: &TriMesh,
     pitch_m: f64,
 ) -> Result<f64, MetricsError> {
+    let Some(hand_box) = shell_region(hand, object, pitch_m)? else { return Ok(0.0) };
+    Ok(count_shell_inside(object, pitch_m, &hand_box, &WindingNumber::new(&hand.capped())))
+}
+
+/// [`intersection_volume_obman_cm3`] with the hand's capped winding number already built: the
+/// same number and errors.
+pub fn intersection_volume_obman_cm3_with(
+    hand: &TriMesh,
+    object: &TriMesh,
+    hand_wn: &CappedWinding,
+    pitch_m: f64,
+) -> Result<f64, MetricsError> {
+    let Some(hand_box) = shell_region(hand, object, pitch_m)? else { return Ok(0.0) };
+    Ok(count_shell_inside(object, pitch_m, &hand_box, &hand_wn.0))
+}
+
+/// The hand's box, checked; `None` when the object's box is farther than a pitch from it.
+fn shell_region(hand: &TriMesh, object: &TriMesh, pitch_m: f64) -> Result<Option<Aabb>, MetricsError> {
     check_points("hand", &hand.positions, MAX_COORDINATE_M)?;
     check_points("object", &object.positions, MAX_COORDINATE_M)?;
-    let Some(hand_box) = hand.aabb() else { return Ok(0.0) };
-    let Some(object_box) = object.aabb() else { return Ok(0.0) };
+    let Some(hand_box) = hand.aabb() else { return Ok(None) };
+    let Some(object_box) = object.aabb() else { return Ok(None) };
     if hand_box.expanded(pitch_m as f32).intersection(&object_box).is_none() {
-        return Ok(0.0);
+        return Ok(None);
     }
     check_grid(&hand_box, pitch_m)?;
-    let hand_wn = WindingNumber::new(&hand.capped());
-    let count = surface_shell_voxels_near(object, pitch_m, &hand_box)
+    Ok(Some(hand_box))
+}
+
+fn count_shell_inside(object: &TriMesh, pitch_m: f64, hand_box: &Aabb, hand_wn: &WindingNumber) -> f64 {
+    let count = surface_shell_voxels_near(object, pitch_m, hand_box)
         .into_iter()
         .map(|k| (k.as_dvec3() * pitch_m).as_vec3())
         .filter(|&p| hand_box.contains(p) && hand_wn.is_inside(p))
         .count();
-    Ok(count as f64 * pitch_m.powi(3) * M3_TO_CM3)
+    count as f64 * pitch_m.powi(3) * M3_TO_CM3
 }
 
 #[cfg(test)]

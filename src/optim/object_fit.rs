@@ -53,7 +53,7 @@ use glam::{DMat3, DQuat, DVec2, DVec3};
 
 use super::adam::Adam;
 use super::crop::{CropCamera, PixelBox, resample_mask};
-use super::soft_silhouette::{Real, SoftRasterError, SoftRasterParams, SoftRasterizer};
+use super::soft_silhouette::{PixelRect, Real, SoftRasterError, SoftRasterParams, SoftRasterizer};
 use crate::body::so3;
 use crate::camera::CameraIntrinsics;
 use crate::geometry::{MeshError, TriMesh};
@@ -178,6 +178,9 @@ pub struct CropTarget {
     /// `D_a²`: squared distance of each pixel centre to the nearest pixel centre of `C_a`.
     pub distance2: Vec<f64>,
     silhouette_sum: f64,
+    /// The pixels with `S_a > 0`: outside them and outside the rendering's rectangle every
+    /// term of the losses is zero.
+    support: PixelRect,
 }
 
 impl CropTarget {
@@ -235,7 +238,14 @@ impl CropTarget {
             seeds[k as usize] = true;
         }
         let distance2 = squared_distance_transform(w, h, &seeds);
-        Ok(Self { camera: crop, silhouette, binary, target_box, contour, distance2, silhouette_sum })
+        let mut support: Option<PixelRect> = None;
+        for (k, _) in silhouette.iter().enumerate().filter(|(_, v)| **v > 0.0) {
+            let (i, j) = (k % w, k / w);
+            let r = PixelRect { i0: i, i1: i, j0: j, j1: j };
+            support = Some(support.map_or(r, |s| s.union(r)));
+        }
+        let support = support.ok_or(FitError::EmptyMask)?;
+        Ok(Self { camera: crop, silhouette, binary, target_box, contour, distance2, silhouette_sum, support })
     }
 }
 
@@ -451,20 +461,34 @@ impl<T: Real> ObjectObjective<T> {
         let s_hat = self.raster.silhouette();
         let s_a = &self.target.silhouette;
         let c_m = self.raster.contour();
-        // One pass for the sums of Eq. 3 and 4 (each accumulated in pixel order).
+        // One pass for the sums of Eq. 3 and 4 (each accumulated in pixel order). Every term is
+        // zero where both Ŝ and S_a are (C_m is zero wherever Ŝ is), so the pass covers only the
+        // rendering's rectangle and the target's support: the sums are the same to the bit.
+        let w = self.target.camera.width as usize;
+        let drawn = self.raster.drawn_rect();
+        let rect = drawn.map_or(self.target.support, |r| r.union(self.target.support));
         let (mut pred_sum, mut miss, mut extra) = (-0.0, 0.0, 0.0);
         let (mut c_sum, mut c_d2, mut c_max, mut c_arg) = (0.0, 0.0, 0.0, 0usize);
-        for (k, (((&s, &t), &c), &d2)) in
-            s_hat.iter().zip(s_a).zip(c_m).zip(&self.target.distance2).enumerate()
-        {
-            pred_sum += s;
-            miss += t * (1.0 - s);
-            extra += s * (1.0 - t);
-            c_sum += c;
-            c_d2 += c * d2;
-            if c > c_max {
-                c_max = c;
-                c_arg = k;
+        let d2_all = &self.target.distance2;
+        for j in rect.j0..=rect.j1 {
+            let row = rect.row(j, w);
+            let row0 = row.start;
+            for (x, (((&s, &t), &c), &d2)) in s_hat[row.clone()]
+                .iter()
+                .zip(&s_a[row.clone()])
+                .zip(&c_m[row.clone()])
+                .zip(&d2_all[row])
+                .enumerate()
+            {
+                pred_sum += s;
+                miss += t * (1.0 - s);
+                extra += s * (1.0 - t);
+                c_sum += c;
+                c_d2 += c * d2;
+                if c > c_max {
+                    c_max = c;
+                    c_arg = row0 + x;
+                }
             }
         }
         if pred_sum.is_nan() || pred_sum <= 1e-9 {
@@ -519,16 +543,26 @@ impl<T: Real> ObjectObjective<T> {
         // ∂L_cnt/∂C(p) = (D²(p) − first)/ΣC, plus the coverage term on C_a and at the arg-max.
         let k_sil = weights.silhouette * 2e4 * (a + b);
         let wc = weights.contour;
-        for (((ds, dc), &t), &d2) in
-            self.d_sil.iter_mut().zip(self.d_cnt.iter_mut()).zip(s_a).zip(&self.target.distance2)
-        {
-            *ds = k_sil * (-t / a_sum + (1.0 - t - b) / pred_sum);
-            *dc = wc * (d2 - first) / c_sum;
+        // The backward pass reads these only inside the rendering's rectangle (it is `Some`: C_m
+        // has a positive sum).
+        let drawn = drawn.unwrap_or(rect);
+        for j in drawn.j0..=drawn.j1 {
+            let row = drawn.row(j, w);
+            for (((ds, dc), &t), &d2) in self.d_sil[row.clone()]
+                .iter_mut()
+                .zip(self.d_cnt[row.clone()].iter_mut())
+                .zip(&s_a[row.clone()])
+                .zip(&self.target.distance2[row])
+            {
+                *ds = k_sil * (-t / a_sum + (1.0 - t - b) / pred_sum);
+                *dc = wc * (d2 - first) / c_sum;
+            }
         }
         let mut d_max = 0.0;
         for &x in &self.target.contour {
             let cx = c_m[x as usize];
             let r = 1.0 - cx / c_max;
+            // (Outside the rendering's rectangle this entry is never read.)
             self.d_cnt[x as usize] -= wc * 2.0 * eta_n * r / c_max;
             d_max += 2.0 * eta_n * r * cx / (c_max * c_max);
         }

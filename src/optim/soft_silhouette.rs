@@ -19,13 +19,15 @@
 //! than `r_c` inside. To keep the rendering continuous at both cut-offs the aggregated value is the
 //! rescaled and clamped `D̃_f = clamp((D_f − τ)/(1 − 2τ), 0, 1)`, which differs from `D_f` by at most
 //! `τ`. Each face only touches, row by row, the pixels between its three edge lines moved out by
-//! `r_c` (a superset of the triangle dilated by `r_c`, inside its dilated bounding box). A first,
-//! exponential-free pass sets `P = 0` at pixels deeper than `r_c` inside any face; the pixel
-//! kernels skip chunks of such pixels (exactly: there the factor is 0 anyway).
-//! A second pass does the same over the union's interior (pixels whose whole window of
-//! `⌈r_c⌉ + 2` pixels all round is covered by pixel centres inside faces), which also removes the
-//! small dips of `Ŝ` along interior seams, and faces lying wholly in it are skipped; see
-//! `SoftRasterizer::saturate_union`. Only the soft band along the outline is computed face by face.
+//! `r_c` (a superset of the triangle dilated by `r_c`, inside its dilated bounding box). One
+//! exponential-free scanline pass per face sets `P = 0` at pixels deeper than `r_c` inside it
+//! (the pixel kernels skip chunks of such pixels; exactly: there the factor is 0 anyway) and
+//! marks the pixel centres it covers. Then the same is done over the union's interior (pixels
+//! whose whole window of `⌈r_c⌉ + 2` pixels all round is covered by pixel centres inside faces),
+//! which also removes the small dips of `Ŝ` along interior seams, and faces lying wholly in it
+//! are skipped; see `SoftRasterizer::saturate_union`. Only the soft band along the outline is
+//! computed face by face, and every per-pixel pass runs inside the rectangle the drawn faces
+//! reach ([`PixelRect`]), outside which nothing changes from one rendering to the next.
 //!
 //! The face loops of a rendering and of its backward pass split the faces over two threads once
 //! there are [`PARALLEL_MIN_FACES`] of them (the factors of `P` commute; each thread keeps its own
@@ -67,7 +69,9 @@ mod tests;
 
 pub use super::crop::{CropCamera, PixelBox, resample_mask};
 pub use kernel::Real;
-use kernel::{FaceSetup, KernelConsts, backward_face, ceil_i32, depth_interval, floor_i32, forward_face};
+use kernel::{
+    CHUNK, FaceSetup, KernelConsts, backward_face, ceil_i32, depth_interval, floor_i32, forward_face,
+};
 
 /// Cut-off of a face's soft coverage: pixels where `D_f < τ` are not touched.
 pub const CUTOFF: f64 = 1e-4;
@@ -148,8 +152,43 @@ pub struct SoftRasterizer<T: Real = f64> {
     /// (scratch of [`Self::saturate_union`]).
     covered: Vec<u8>,
     deep: Vec<u8>,
-    /// Summed-area table of pixels outside the eroded interior, `(w + 1) × (h + 1)`.
+    /// Summed-area table of pixels outside the eroded interior, over [`Self::rect`] with a
+    /// leading zero row and column.
     shallow_sum: Vec<u32>,
+    /// The pixels the last rendering may have changed (see [`PixelRect`]); every buffer holds its
+    /// untouched value (`P = 1`, `Ŝ = 0`, `C_m = 0`, …) outside it.
+    rect: Option<PixelRect>,
+}
+
+/// An inclusive rectangle of pixels, columns `i0..=i1` and rows `j0..=j1`.
+///
+/// Every per-pixel pass of a rendering and of its backward pass is confined to the rectangle that
+/// holds the dilated footprints of the drawn faces (with a margin for the kernels' chunk padding
+/// and the contour's 4-neighbours): outside it nothing is drawn, so `P = 1`, `Ŝ = 0`, `C_m = 0`
+/// and no gradient arises there. The results are the same as over the whole crop, bit for bit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PixelRect {
+    pub i0: usize,
+    pub i1: usize,
+    pub j0: usize,
+    pub j1: usize,
+}
+
+impl PixelRect {
+    /// The smallest rectangle holding both.
+    pub fn union(self, o: Self) -> Self {
+        Self { i0: self.i0.min(o.i0), i1: self.i1.max(o.i1), j0: self.j0.min(o.j0), j1: self.j1.max(o.j1) }
+    }
+
+    pub fn width(&self) -> usize {
+        self.i1 + 1 - self.i0
+    }
+
+    /// The index range of row `j` inside the rectangle, in an image `w` pixels wide.
+    #[inline]
+    pub fn row(&self, j: usize, w: usize) -> std::ops::Range<usize> {
+        j * w + self.i0..j * w + self.i1 + 1
+    }
 }
 
 impl<T: Real> SoftRasterizer<T> {
@@ -192,6 +231,7 @@ impl<T: Real> SoftRasterizer<T> {
             covered: vec![0; n],
             deep: vec![0; n],
             shallow_sum: vec![0; (camera.width as usize + 1) * (camera.height as usize + 1)],
+            rect: None,
         })
     }
 
@@ -228,6 +268,11 @@ impl<T: Real> SoftRasterizer<T> {
         self.valid.get(v).copied().unwrap_or(false)
     }
 
+    /// The pixels the last rendering may have drawn; `None` when it drew nothing.
+    pub fn drawn_rect(&self) -> Option<PixelRect> {
+        self.rect
+    }
+
     /// Number of faces the last rendering drew (all corners projected, footprint in the crop).
     pub fn num_drawn_faces(&self) -> usize {
         self.faces.len()
@@ -257,11 +302,26 @@ impl<T: Real> SoftRasterizer<T> {
             }
         }
 
-        self.transmittance.fill(T::ONE);
-        self.saturate_interiors();
-        self.saturate_union();
+        // Back to the untouched values where the previous rendering drew, then draw only inside
+        // this one's rectangle.
+        if let Some(old) = self.rect.take() {
+            let w = self.camera.width as usize;
+            for j in old.j0..=old.j1 {
+                let row = old.row(j, w);
+                self.transmittance[row.clone()].fill(T::ONE);
+                self.silhouette[row.clone()].fill(0.0);
+                self.sharp[row.clone()].fill((0.0, 0.0));
+                self.contour[row.clone()].fill(0.0);
+                self.contour_arg[row.clone()].fill(u32::MAX);
+                self.covered[row].fill(0);
+            }
+        }
+        self.rect = self.faces_rect();
+        let Some(rect) = self.rect else { return Ok(()) };
+        self.saturate_union(rect);
         let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
         let (r_c, width) = (self.r_c, self.camera.width);
+        let w = width as usize;
         let active: Vec<&FaceSetup> = self.faces.iter().filter(|f| !f.interior).collect();
         if active.len() < PARALLEL_MIN_FACES {
             for f in &active {
@@ -269,9 +329,14 @@ impl<T: Real> SoftRasterizer<T> {
             }
         } else {
             // Two threads, each multiplying half of the faces into its own copy of P; the
-            // factors commute, so the product of the two copies is the same rendering.
+            // factors commute, so the product of the two copies is the same rendering. Both
+            // copies only differ from 1 inside the rectangle.
             let (first, second) = active.split_at(active.len() / 2);
-            self.transmittance_b.clone_from(&self.transmittance);
+            self.transmittance_b.resize(self.transmittance.len(), T::ONE);
+            for j in rect.j0..=rect.j1 {
+                let row = rect.row(j, w);
+                self.transmittance_b[row.clone()].copy_from_slice(&self.transmittance[row]);
+            }
             let (a, b) = (&mut self.transmittance, &mut self.transmittance_b);
             std::thread::scope(|scope| {
                 scope.spawn(|| {
@@ -283,25 +348,34 @@ impl<T: Real> SoftRasterizer<T> {
                     forward_face(f, &kc, r_c, width, a);
                 }
             });
-            for (p, &q) in self.transmittance.iter_mut().zip(&self.transmittance_b) {
-                *p = *p * q;
+            for j in rect.j0..=rect.j1 {
+                let row = rect.row(j, w);
+                for (p, &q) in self.transmittance[row.clone()].iter_mut().zip(&self.transmittance_b[row]) {
+                    *p = *p * q;
+                }
             }
         }
-        for (((s, h), &p), c) in
-            self.silhouette.iter_mut().zip(&mut self.sharp).zip(&self.transmittance).zip(&mut self.contour)
-        {
-            // Most pixels are saturated (P = 0) or untouched (P = 1).
-            (*s, *h) = if p == T::ZERO {
-                (1.0, (1.0, 0.0))
-            } else if p == T::ONE {
-                (0.0, (0.0, 0.0))
-            } else {
-                let v = 1.0 - p.to_f64();
-                (v, sharpen(v))
-            };
-            *c = 0.0;
+        for j in rect.j0..=rect.j1 {
+            let row = rect.row(j, w);
+            for (((s, h), &p), c) in self.silhouette[row.clone()]
+                .iter_mut()
+                .zip(&mut self.sharp[row.clone()])
+                .zip(&self.transmittance[row.clone()])
+                .zip(&mut self.contour[row])
+            {
+                // Most pixels are saturated (P = 0) or untouched (P = 1).
+                (*s, *h) = if p == T::ZERO {
+                    (1.0, (1.0, 0.0))
+                } else if p == T::ONE {
+                    (0.0, (0.0, 0.0))
+                } else {
+                    let v = 1.0 - p.to_f64();
+                    (v, sharpen(v))
+                };
+                *c = 0.0;
+            }
         }
-        self.inner_boundary();
+        self.inner_boundary(rect);
         Ok(())
     }
 
@@ -326,24 +400,41 @@ impl<T: Real> SoftRasterizer<T> {
                 expected: self.vertices.len(),
             });
         }
+        // Nothing was drawn outside the rectangle: no gradient arises there (H = H' = 0, and no
+        // face reads G there).
+        let Some(rect) = self.rect else { return Ok(()) };
+        let w = self.camera.width as usize;
         // C(p) = H(p) (1 − H(q*)) with q* the argmax neighbour.
-        self.d_total.copy_from_slice(d_silhouette);
-        for (k, &dc) in d_contour.iter().enumerate() {
-            let (h, dh) = self.sharp[k];
-            let q = self.contour_arg[k];
-            let (hq, dhq) = if q == u32::MAX { (0.0, 0.0) } else { self.sharp[q as usize] };
-            // Outside the window (Ŝ ≤ 0.6 or ≥ 0.9 at p and at q*) C_m has no gradient.
-            if dc == 0.0 || (dh == 0.0 && dhq == 0.0) {
-                continue;
-            }
-            self.d_total[k] += dc * dh * (1.0 - hq);
-            if q != u32::MAX {
-                self.d_total[q as usize] -= dc * h * dhq;
+        for j in rect.j0..=rect.j1 {
+            let row = rect.row(j, w);
+            self.d_total[row.clone()].copy_from_slice(&d_silhouette[row]);
+        }
+        for j in rect.j0..=rect.j1 {
+            for k in rect.row(j, w) {
+                let dc = d_contour[k];
+                let (h, dh) = self.sharp[k];
+                let q = self.contour_arg[k];
+                let (hq, dhq) = if q == u32::MAX { (0.0, 0.0) } else { self.sharp[q as usize] };
+                // Outside the window (Ŝ ≤ 0.6 or ≥ 0.9 at p and at q*) C_m has no gradient.
+                if dc == 0.0 || (dh == 0.0 && dhq == 0.0) {
+                    continue;
+                }
+                self.d_total[k] += dc * dh * (1.0 - hq);
+                if q != u32::MAX {
+                    self.d_total[q as usize] -= dc * h * dhq;
+                }
             }
         }
         // ∂Ŝ/∂(1 − D̃_f) = −P/(1 − D̃_f): the kernels get G = ∂L/∂Ŝ · P, shared by every face.
-        for ((g, &d), &p) in self.d_kernel.iter_mut().zip(&self.d_total).zip(&self.transmittance) {
-            *g = T::from_f64(d * p.to_f64());
+        for j in rect.j0..=rect.j1 {
+            let row = rect.row(j, w);
+            for ((g, &d), &p) in self.d_kernel[row.clone()]
+                .iter_mut()
+                .zip(&self.d_total[row.clone()])
+                .zip(&self.transmittance[row])
+            {
+                *g = T::from_f64(d * p.to_f64());
+            }
         }
         let kc = KernelConsts::<T>::new(self.inv_sigma, self.u_max);
         let scale = T::from_f64(-2.0 * self.inv_sigma / (1.0 - 2.0 * CUTOFF));
@@ -472,26 +563,6 @@ impl<T: Real> SoftRasterizer<T> {
         Some(f)
     }
 
-    /// Sets `P = 0` at every pixel centre deeper than `r_c` (plus a rounding margin) inside some
-    /// face: there that face's `1 − D̃` is exactly 0 anyway, and the kernels skip chunks of such
-    /// pixels. A cheap scanline pass (no exponentials) that pays off for large faces.
-    fn saturate_interiors(&mut self) {
-        let w = self.camera.width;
-        let depth = self.r_c + 1e-3;
-        for f in self.faces.iter().filter(|f| !f.degenerate) {
-            for j in f.j0..=f.j1 {
-                let Some((lo, hi)) = depth_interval(f, f64::from(j) + 0.5, depth) else { continue };
-                if hi <= lo {
-                    continue;
-                }
-                if let Some((i0, i1)) = centre_columns(lo, hi, w) {
-                    let row = j as usize * w as usize;
-                    self.transmittance[row + i0..=row + i1].fill(T::ZERO);
-                }
-            }
-        }
-    }
-
     /// Saturates the union's interior: pixels whose whole `(2h + 1)²` window, `h = ⌈r_c⌉ + 2`,
     /// has its pixel centres inside some face get `P = 0` (`Ŝ = 1`), and faces whose dilated
     /// footprint lies entirely in that region are skipped by the pixel loops.
@@ -506,42 +577,59 @@ impl<T: Real> SoftRasterizer<T> {
     /// footprint dilated by `r_c` all around, mostly over its neighbours' interiors). The region is
     /// piecewise constant in the vertex positions, so the gradient of what is rendered stays exact
     /// away from the (measure-zero) configurations where a pixel centre crosses an edge.
-    fn saturate_union(&mut self) {
+    fn saturate_union(&mut self, rect: PixelRect) {
         let (w, h) = (self.camera.width as usize, self.camera.height as usize);
-        self.covered.fill(0);
+        // `covered` is all 0 here (outside the last rectangle it always is, and that one was
+        // cleared). One scanline pass per face fills both the coverage and, deeper than r_c
+        // inside the face, `P = 0` (an exponential-free pass that pays off for large faces: the kernels skip chunks
+        // of such pixels, whose factor is exactly 0 anyway).
+        let depth = self.r_c + 1e-3;
         for f in self.faces.iter().filter(|f| !f.degenerate) {
             for j in f.j0..=f.j1 {
+                let y = f64::from(j) + 0.5;
+                let row = j as usize * w;
+                if let Some((lo, hi)) = depth_interval(f, y, depth)
+                    && hi > lo
+                    && let Some((i0, i1)) = centre_columns(lo, hi, w as u32)
+                {
+                    self.transmittance[row + i0..=row + i1].fill(T::ZERO);
+                }
                 // Depth 0: the pixel centre is inside the triangle.
-                let Some((lo, hi)) = depth_interval(f, f64::from(j) + 0.5, 0.0) else { continue };
+                let Some((lo, hi)) = depth_interval(f, y, 0.0) else { continue };
                 if hi < lo {
                     continue;
                 }
                 if let Some((i0, i1)) = centre_columns(lo, hi, w as u32) {
-                    let row = j as usize * w;
                     self.covered[row + i0..=row + i1].fill(1);
                 }
             }
         }
         // Erode by a (2r + 1)² square, separably: rows into `deep`, then columns back into
-        // `covered`; outside the crop counts as uncovered.
+        // `covered`; outside the crop counts as uncovered (and so does everything outside the
+        // rectangle, which no face covers).
         let r = self.r_c.ceil() as usize + 2;
-        erode_rows(&self.covered, &mut self.deep, w, h, r);
-        erode_columns(&self.deep, &mut self.covered, w, h, r);
+        erode_rows(&self.covered, &mut self.deep, w, rect, r);
+        erode_columns(&self.deep, &mut self.covered, w, h, rect, r);
         let eroded = &self.covered;
-        // Summed-area table of the pixels outside the eroded interior.
-        let sw = w + 1;
+        // Summed-area table of the pixels outside the eroded interior, over the rectangle.
+        let (rw, rh) = (rect.width(), rect.j1 + 1 - rect.j0);
+        let sw = rw + 1;
         self.shallow_sum[..sw].fill(0);
-        for j in 0..h {
+        for jj in 0..rh {
             let mut run = 0u32;
-            self.shallow_sum[(j + 1) * sw] = 0;
-            for i in 0..w {
-                run += u32::from(eroded[j * w + i] == 0);
-                self.shallow_sum[(j + 1) * sw + i + 1] = self.shallow_sum[j * sw + i + 1] + run;
+            self.shallow_sum[(jj + 1) * sw] = 0;
+            let src = &eroded[rect.row(rect.j0 + jj, w)];
+            for (ii, &e) in src.iter().enumerate() {
+                run += u32::from(e == 0);
+                self.shallow_sum[(jj + 1) * sw + ii + 1] = self.shallow_sum[jj * sw + ii + 1] + run;
             }
         }
-        for (p, &e) in self.transmittance.iter_mut().zip(eroded) {
-            if e != 0 {
-                *p = T::ZERO;
+        for j in rect.j0..=rect.j1 {
+            let row = rect.row(j, w);
+            for (p, &e) in self.transmittance[row.clone()].iter_mut().zip(&eroded[row]) {
+                if e != 0 {
+                    *p = T::ZERO;
+                }
             }
         }
         let (wf, hf) = (w as f64, h as f64);
@@ -554,18 +642,39 @@ impl<T: Real> SoftRasterizer<T> {
             if i1 < i0 as i32 || j1 < j0 as i32 {
                 continue;
             }
-            let (i1, j1) = (i1 as usize + 1, j1 as usize + 1);
+            // In the rectangle's coordinates (it holds every face's box, see `faces_rect`).
+            let (i0, j0) = (i0 - rect.i0, j0 - rect.j0);
+            let (i1, j1) = (i1 as usize + 1 - rect.i0, j1 as usize + 1 - rect.j0);
             let shallow = sum[j1 * sw + i1] + sum[j0 * sw + i0] - sum[j0 * sw + i1] - sum[j1 * sw + i0];
             f.interior = shallow == 0;
         }
     }
 
+    /// The rectangle holding every pixel a drawn face may touch: its rows and dilated x extent
+    /// (see [`FaceSetup`]), widened by the kernels' chunk padding and one pixel all round for the
+    /// contour's neighbours; `None` without faces.
+    fn faces_rect(&self) -> Option<PixelRect> {
+        let (w, h) = (self.camera.width as i32, self.camera.height as i32);
+        let pad = (CHUNK + 1) as i32;
+        let mut rect: Option<PixelRect> = None;
+        for f in &self.faces {
+            let i0 = (floor_i32(f.x_lo.max(-1.0) - 0.5) - pad).clamp(0, w - 1) as usize;
+            let i1 = (ceil_i32(f.x_hi.min(f64::from(w) + 1.0) - 0.5) + pad).clamp(0, w - 1) as usize;
+            let j0 = (f.j0 - 1).clamp(0, h - 1) as usize;
+            let j1 = (f.j1 + 1).clamp(0, h - 1) as usize;
+            let r = PixelRect { i0, i1, j0, j1 };
+            rect = Some(rect.map_or(r, |q| q.union(r)));
+        }
+        rect
+    }
+
     /// `C_m(p) = H(p) · max over the 4-neighbours q of (1 − H(q))`, a neighbour outside the crop
     /// counting as `H = 0`; the first neighbour (left, right, up, down) wins ties.
-    fn inner_boundary(&mut self) {
+    /// Only pixels inside `rect` can have `H > 0`; the others keep `C_m = 0` and no argmax.
+    fn inner_boundary(&mut self, rect: PixelRect) {
         let (w, h) = (self.camera.width as usize, self.camera.height as usize);
-        for j in 0..h {
-            for i in 0..w {
+        for j in rect.j0..=rect.j1 {
+            for i in rect.i0..=rect.i1 {
                 let k = j * w + i;
                 let hp = self.sharp[k].0;
                 if hp == 0.0 {
@@ -620,41 +729,42 @@ fn centre_columns(lo: f64, hi: f64, width: u32) -> Option<(usize, usize)> {
 }
 
 /// `out[i] = 1` where every pixel of `src` within `r` columns of `i` (same row) is 1; pixels
-/// beyond the row's ends count as 0.
-fn erode_rows(src: &[u8], out: &mut [u8], w: usize, h: usize, r: usize) {
-    for j in 0..h {
-        let row = &src[j * w..(j + 1) * w];
-        let dst = &mut out[j * w..(j + 1) * w];
+/// beyond the row's ends count as 0. Over `rect` only, outside which `src` is 0 (so the runs
+/// start at its edges as they would at the nearest 0 beyond them).
+fn erode_rows(src: &[u8], out: &mut [u8], w: usize, rect: PixelRect, r: usize) {
+    for j in rect.j0..=rect.j1 {
+        let row = &src[rect.row(j, w)];
+        let dst = &mut out[rect.row(j, w)];
         // Distance to the nearest 0 on the left (inclusive), then the same from the right.
         let mut run = 0usize;
-        for i in 0..w {
-            run = if row[i] != 0 { run + 1 } else { 0 };
-            dst[i] = u8::from(run > r && i + r < w);
+        for (x, (&s, d)) in row.iter().zip(dst.iter_mut()).enumerate() {
+            run = if s != 0 { run + 1 } else { 0 };
+            *d = u8::from(run > r && rect.i0 + x + r < w);
         }
         let mut run = 0usize;
-        for i in (0..w).rev() {
-            run = if row[i] != 0 { run + 1 } else { 0 };
-            dst[i] &= u8::from(run > r);
+        for (&s, d) in row.iter().zip(dst.iter_mut()).rev() {
+            run = if s != 0 { run + 1 } else { 0 };
+            *d &= u8::from(run > r);
         }
     }
 }
 
 /// [`erode_rows`] along columns.
-fn erode_columns(src: &[u8], out: &mut [u8], w: usize, h: usize, r: usize) {
-    let mut up = vec![0usize; w];
-    for j in 0..h {
-        for (i, run) in up.iter_mut().enumerate() {
-            let k = j * w + i;
-            *run = if src[k] != 0 { *run + 1 } else { 0 };
-            out[k] = u8::from(*run > r && j + r < h);
+fn erode_columns(src: &[u8], out: &mut [u8], w: usize, h: usize, rect: PixelRect, r: usize) {
+    let mut run = vec![0usize; rect.width()];
+    for j in rect.j0..=rect.j1 {
+        let row = rect.row(j, w);
+        for ((run, &s), o) in run.iter_mut().zip(&src[row.clone()]).zip(&mut out[row]) {
+            *run = if s != 0 { *run + 1 } else { 0 };
+            *o = u8::from(*run > r && j + r < h);
         }
     }
-    let mut down = vec![0usize; w];
-    for j in (0..h).rev() {
-        for (i, run) in down.iter_mut().enumerate() {
-            let k = j * w + i;
-            *run = if src[k] != 0 { *run + 1 } else { 0 };
-            out[k] &= u8::from(*run > r);
+    run.fill(0);
+    for j in (rect.j0..=rect.j1).rev() {
+        let row = rect.row(j, w);
+        for ((run, &s), o) in run.iter_mut().zip(&src[row.clone()]).zip(&mut out[row]) {
+            *run = if s != 0 { *run + 1 } else { 0 };
+            *o &= u8::from(*run > r);
         }
     }
 }

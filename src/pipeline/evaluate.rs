@@ -25,11 +25,11 @@ use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
 use crate::io::SceneBundle;
 use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
-use crate::metrics::shape::{normalized_scores, raw_scores};
-use crate::metrics::volume::VOXEL_PITCH_M;
-use crate::metrics::{
-    MetricsError, intersection_volume_cm3, intersection_volume_obman_cm3, mask_iou, mpjpe, pa_mpjpe,
+use crate::metrics::shape::{normalized_scores_of, raw_scores_of, sample_pair};
+use crate::metrics::volume::{
+    CappedWinding, VOXEL_PITCH_M, intersection_volume_cm3_with, intersection_volume_obman_cm3_with,
 };
+use crate::metrics::{MetricsError, mask_iou, mpjpe, pa_mpjpe};
 use crate::raster::Mask;
 use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
 
@@ -176,6 +176,9 @@ pub fn score_result(
         let mut hands = Vec::new();
         for (k, &side) in scored.iter().enumerate() {
             let region = body.submesh(&model.hand_region(side));
+            // The hand's and the object's inside tests, built once for both IVs (and the SDF's
+            // sign).
+            let region_wn = CappedWinding::new(&region);
             let c = contact_metrics(&region.positions, &sdf);
             let pa_mpjpe_mm = truth_skel.as_ref().and_then(|ts| {
                 let joints = hand_joints(model, side);
@@ -189,9 +192,21 @@ pub fn score_result(
             });
             hands.push(HandScore {
                 side,
-                iv_cm3: intersection_volume_cm3(&region, state.object, VOXEL_PITCH_M).map_err(metric_err)?,
-                iv_obman_cm3: intersection_volume_obman_cm3(&region, state.object, VOXEL_PITCH_M)
-                    .map_err(metric_err)?,
+                iv_cm3: intersection_volume_cm3_with(
+                    &region,
+                    state.object,
+                    &region_wn,
+                    sdf.capped_winding(),
+                    VOXEL_PITCH_M,
+                )
+                .map_err(metric_err)?,
+                iv_obman_cm3: intersection_volume_obman_cm3_with(
+                    &region,
+                    state.object,
+                    &region_wn,
+                    VOXEL_PITCH_M,
+                )
+                .map_err(metric_err)?,
                 pd_mean_mm: c.pd_mean_mm,
                 pd_max_mm: c.pd_max_mm,
                 cpp_percent: c.cpp_percent,
@@ -244,14 +259,15 @@ pub fn score_result(
     });
     let object_scores = || match (truth, &truth_skel) {
         (Some(Truth { object: Some(true_object), .. }), Some(ts)) => {
-            let raw = raw_scores(
-                after.object,
+            // One pair of sample sets for both variants.
+            let samples = sample_pair(after.object, true_object);
+            let raw = raw_scores_of(
+                &samples,
                 skel.joint_position(pelvis),
-                true_object,
                 ts.joint_position(pelvis),
                 RAW_FSCORE_THRESHOLD_M,
             );
-            let norm = normalized_scores(after.object, true_object);
+            let norm = normalized_scores_of(samples);
             match (raw, norm) {
                 (Ok(r), Ok(n)) => Ok(Some(ObjectScore {
                     scd_raw_cm: 100.0 * r.chamfer,

@@ -307,7 +307,7 @@ fn forward_chunk<T: Real>(rs: &RowSetup<T>, kc: &KernelConsts<T>, base: i32, chu
 }
 
 /// Pixels per chunk of the pixel kernels.
-const CHUNK: usize = 4;
+pub(super) const CHUNK: usize = 4;
 
 /// Per-lane sums of the backward kernel: `[edge][term][lane]`.
 pub(super) type LaneSums<T> = [[[T; CHUNK]; 4]; 3];

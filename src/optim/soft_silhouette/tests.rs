@@ -195,3 +195,43 @@ fn f32_kernels_agree_with_f64() {
     let diff = g64.iter().zip(&g32).map(|(a, b)| (*a - *b).length_squared()).sum::<f64>().sqrt();
     assert!(norm > 0.0 && diff < 1e-4 * norm, "gradients differ by {diff} of {norm}");
 }
+
+/// Each rendering only touches the rectangle its faces reach and puts back the previous one's:
+/// a rasterizer that drew a large mesh elsewhere first gives, bit for bit, what a fresh one
+/// gives (silhouette, contour and vertex gradients), and nothing outside the new rectangle.
+#[test]
+fn a_reused_rasterizer_renders_like_a_fresh_one() {
+    let cam = camera(160, 300.0);
+    let big = TriMesh::icosphere(Vec3::new(-0.03, -0.02, 0.4), 0.06, 3);
+    let small = TriMesh::icosphere(Vec3::new(0.07, 0.05, 0.45), 0.02, 3);
+    let run = |ras: &mut SoftRasterizer<f32>, mesh: &TriMesh| {
+        ras.render(&dverts(mesh), &mesh.triangles).unwrap();
+        let n = ras.camera().num_pixels();
+        // Some loss gradient everywhere, so that any stale pixel would show.
+        let d_sil: Vec<f64> = (0..n).map(|k| ((k % 7) as f64 - 3.0) * 0.1).collect();
+        let d_cnt: Vec<f64> = (0..n).map(|k| ((k % 5) as f64 - 2.0) * 0.2).collect();
+        let mut g = vec![DVec3::ZERO; mesh.positions.len()];
+        ras.backward(&d_sil, &d_cnt, &mut g).unwrap();
+        (ras.silhouette().to_vec(), ras.contour().to_vec(), g)
+    };
+    let mut reused = SoftRasterizer::<f32>::new(cam, SoftRasterParams::default()).unwrap();
+    let first = run(&mut reused, &big);
+    let again = run(&mut reused, &small);
+    let fresh = run(&mut SoftRasterizer::<f32>::new(cam, SoftRasterParams::default()).unwrap(), &small);
+    assert!(first.0.iter().filter(|&&s| s > 0.5).count() > 1000, "the first mesh drew little");
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&again.0), bits(&fresh.0), "silhouette");
+    assert_eq!(bits(&again.1), bits(&fresh.1), "contour");
+    assert!(again.2.iter().any(|g| g.length() > 0.0));
+    assert_eq!(again.2, fresh.2, "vertex gradients");
+    // Outside the rectangle nothing was drawn.
+    let rect = reused.drawn_rect().unwrap();
+    let w = cam.width as usize;
+    for (k, &s) in again.0.iter().enumerate() {
+        let (i, j) = (k % w, k / w);
+        if !(rect.i0..=rect.i1).contains(&i) || !(rect.j0..=rect.j1).contains(&j) {
+            assert_eq!(s, 0.0, "pixel {i},{j} outside {rect:?}");
+        }
+    }
+    assert!(rect.width() < w, "the small mesh's rectangle is the whole crop: {rect:?}");
+}
