@@ -5,7 +5,9 @@ use glam::Vec3;
 use super::contact::{ContactMetrics, SignedDistanceToMesh, contact_metrics};
 use super::extent::{MetricsError, check_mesh, unit_warning};
 use super::shape::{ShapeScores, raw_scores};
-use super::volume::{VOXEL_PITCH_M, intersection_volume_cm3, intersection_volume_obman_cm3};
+use super::volume::{
+    CappedWinding, VOXEL_PITCH_M, intersection_volume_cm3_with, intersection_volume_obman_cm3_with,
+};
 use crate::geometry::TriMesh;
 
 /// The F-score threshold of the pair report: 5 mm.
@@ -57,14 +59,16 @@ pub fn hand_object_report(hand: &TriMesh, object: &TriMesh) -> Result<HandObject
     let sdf =
         SignedDistanceToMesh::new(object).map_err(|source| MetricsError::Mesh { what: "object", source })?;
     let contact = contact_metrics(&hand.positions, &sdf);
+    // The hand's inside test, built once for both IVs (the object's is the SDF's sign).
+    let hand_wn = CappedWinding::new(hand);
     let shape = match raw_scores(hand, Vec3::ZERO, object, Vec3::ZERO, PAIR_FSCORE_THRESHOLD_M) {
         Ok(s) => Some(s),
         Err(MetricsError::NoPoints { .. }) => None,
         Err(e) => return Err(e),
     };
     Ok(HandObjectReport {
-        iv_cm3: intersection_volume_cm3(hand, object, VOXEL_PITCH_M)?,
-        iv_obman_cm3: intersection_volume_obman_cm3(hand, object, VOXEL_PITCH_M)?,
+        iv_cm3: intersection_volume_cm3_with(hand, object, &hand_wn, sdf.capped_winding(), VOXEL_PITCH_M)?,
+        iv_obman_cm3: intersection_volume_obman_cm3_with(hand, object, &hand_wn, VOXEL_PITCH_M)?,
         pd_mean_mm: contact.pd_mean_mm,
         pd_max_mm: contact.pd_max_mm,
         cpp_percent: contact.cpp_percent,
