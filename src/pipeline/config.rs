@@ -273,6 +273,20 @@ pub struct RefineConfig {
     /// τ of the barrier for the joints of a closing finger, degrees (the others keep
     /// `finger_barrier_deg`).
     pub closing_barrier_deg: f64,
+    /// Our addition, the per-finger barrier from the evidence (`optim::grasp_fit`): τ of the
+    /// barrier, degrees, for the joints of a finger whose palm-aligned keypoints disagree with
+    /// its projection by more than the keypoints' noise. 0 turns the rule off.
+    pub evidence_barrier_deg: f64,
+    /// The factor on such a finger's keypoint weights.
+    pub evidence_keypoint_gain: f64,
+    /// A finger disagrees when its RMS keypoint residual (px) exceeds this many times the
+    /// keypoint noise estimated from the palm alignment's residual…
+    pub evidence_noise_factor: f64,
+    /// …and this floor, px.
+    pub evidence_floor_px: f64,
+    /// Our addition: the fine stage keeps its best iterate under which no hand's contact
+    /// plausibility (CPP, measured with the fit's SDF grid) falls below the seated input's.
+    pub contact_guard: bool,
 }
 
 /// The object's signed-distance grid, built once per placement and shared by `seat` and `refine`
@@ -401,6 +415,11 @@ impl Default for RefineConfig {
             closing_mask_fraction: 0.5,
             closing_mask_px: 4,
             closing_barrier_deg: 45.0,
+            evidence_barrier_deg: 0.0,
+            evidence_keypoint_gain: 1.0,
+            evidence_noise_factor: 3.0,
+            evidence_floor_px: 4.0,
+            contact_guard: false,
         }
     }
 }
@@ -517,6 +536,20 @@ impl PipelineConfig {
                 return Err(ConfigError {
                     path: path.into(),
                     message: format!("a loss weight must be finite and in [0, {MAX_WEIGHT:e}], got {w}"),
+                });
+            }
+        }
+        let r = &self.refine;
+        for (path, v) in [
+            (".refine.evidence_barrier_deg", r.evidence_barrier_deg),
+            (".refine.evidence_keypoint_gain", r.evidence_keypoint_gain),
+            (".refine.evidence_noise_factor", r.evidence_noise_factor),
+            (".refine.evidence_floor_px", r.evidence_floor_px),
+        ] {
+            if !(v.is_finite() && (0.0..=MAX_WEIGHT).contains(&v)) {
+                return Err(ConfigError {
+                    path: path.into(),
+                    message: format!("must be finite and in [0, {MAX_WEIGHT:e}], got {v}"),
                 });
             }
         }

@@ -13,7 +13,7 @@ use super::config::RefineConfig;
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyPose, Finger, Side};
 use crate::optim::grasp_fit::{
-    ContactTerm, FixedJoints, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
+    ContactTerm, EvidenceOptions, FixedJoints, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
     StageOptions, fit_grasp_with_progress,
 };
 pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
@@ -52,6 +52,9 @@ pub struct RefinedHand {
     /// True when the palm was closed onto the surface (no pair touched after seating).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub closing_palm: bool,
+    /// The fingers whose barrier the evidence rule loosened (their keypoints disagree).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub evidence_fingers: Vec<Finger>,
 }
 
 /// Result of [`refine_grasp`].
@@ -117,6 +120,13 @@ fn fit_options(c: &RefineConfig) -> GraspFitOptions {
         hinge_prior: c.hinge_prior,
         align_keypoints: c.align_keypoints,
         object_scale_anchor: c.object_scale_anchor,
+        evidence: EvidenceOptions {
+            barrier_deg: c.evidence_barrier_deg,
+            keypoint_gain: c.evidence_keypoint_gain,
+            noise_factor: c.evidence_noise_factor,
+            floor_px: c.evidence_floor_px,
+        },
+        contact_guard: c.contact_guard,
         closing_barrier_deg: c.closing_barrier_deg,
         fixed: FixedJoints::NONE,
     }
@@ -230,6 +240,7 @@ fn refined_hand(hand: &HandFit, input: &RefineHand) -> RefinedHand {
         max_arm_rotation_deg: hand.max_arm_rotation_deg,
         closing_fingers: input.closing_fingers.clone(),
         closing_palm: input.closing_palm,
+        evidence_fingers: hand.evidence_fingers.clone(),
     }
 }
 

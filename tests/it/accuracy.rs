@@ -51,6 +51,8 @@ struct Figures {
     wrist_mm: [f64; 2],
     /// Largest joint displacement of the arm and hand, refined against seated input, mm.
     joints_moved_mm: f64,
+    /// Every joint's displacement (shoulder, elbow, wrist, the finger joints), mm.
+    joint_motions: Vec<(String, f64)>,
     /// The refinement's gated pairs, whether it fell back to nearest-surface contact, and the
     /// fingers it closed.
     contact: String,
@@ -71,14 +73,17 @@ fn wrist(model: &BodyModel, pose: &BodyPose, side: Side) -> Vec3 {
     model.forward(pose).joint_position(model.joint(Joint::Wrist(side)))
 }
 
-fn joint_motion(model: &BodyModel, a: &BodyPose, b: &BodyPose, side: Side) -> f64 {
+/// Each arm and hand joint's displacement from `a` to `b`, mm.
+fn joint_motions(model: &BodyModel, a: &BodyPose, b: &BodyPose, side: Side) -> Vec<(String, f64)> {
     let (sa, sb) = (model.forward(a), model.forward(b));
-    let moved = [Joint::Shoulder(side), Joint::Elbow(side), Joint::Wrist(side)]
+    [Joint::Shoulder(side), Joint::Elbow(side), Joint::Wrist(side)]
         .into_iter()
         .chain(Joint::hand(side))
-        .map(|j| (sa.joint_position(model.joint(j)) - sb.joint_position(model.joint(j))).length())
-        .fold(0.0, f32::max);
-    1e3 * f64::from(moved)
+        .map(|j| {
+            let d = (sa.joint_position(model.joint(j)) - sb.joint_position(model.joint(j))).length();
+            (format!("{j:?}"), 1e3 * f64::from(d))
+        })
+        .collect()
 }
 
 /// The defaults, or with `GRASPHOI_ACCURACY_CONFIG` (a `config` section as JSON) over them, for
@@ -125,6 +130,7 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
     let pa = |h: &[grasphoi::pipeline::evaluate::HandScore]| {
         h.iter().find(|h| h.side == side).and_then(|h| h.pa_mpjpe_mm).unwrap_or(f64::NAN)
     };
+    let motions = joint_motions(&model, seated_pose, refined_pose, side);
     let finite = refined.positions.iter().all(|p| p.is_finite())
         && run.body_mesh.as_ref().unwrap().positions.iter().all(|p| p.is_finite());
     Figures {
@@ -139,11 +145,12 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
             1e3 * f64::from((wrist(&model, seated_pose, side) - wrist(&model, &truth.pose, side)).length()),
             1e3 * f64::from((wrist(&model, refined_pose, side) - wrist(&model, &truth.pose, side)).length()),
         ],
-        joints_moved_mm: joint_motion(&model, seated_pose, refined_pose, side),
+        joints_moved_mm: motions.iter().map(|m| m.1).fold(0.0, f64::max),
+        joint_motions: motions,
         contact: run.refine.as_ref().map_or(String::new(), |r| {
             let h = &r.hands[0];
             format!(
-                "{}{} {}",
+                "{}{} {} e:{}{}",
                 h.pairs,
                 if h.nearest_surface {
                     "ns"
@@ -152,7 +159,9 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
                 } else {
                     ""
                 },
-                h.closing_fingers.iter().map(|f| &f.name()[..1]).collect::<String>()
+                h.closing_fingers.iter().map(|f| &f.name()[..1]).collect::<String>(),
+                h.evidence_fingers.iter().map(|f| &f.name()[..1]).collect::<String>(),
+                if r.fine.guard_rejected > 0 { format!(" g{}", r.fine.guard_rejected) } else { String::new() },
             )
         }),
         finite,
@@ -273,6 +282,26 @@ fn scenes(objects: &[&'static str], seeds: &[u64]) -> Vec<(&'static str, u64)> {
 /// `hard` presets on three of its scenes.
 #[test]
 fn refinement_accuracy_on_held_out_scenes() {
+    // `GRASPHOI_ACCURACY_SCENES=lemon/22/none,can/21/hard` measures those scenes alone and prints
+    // every joint's motion (nothing asserted).
+    if let Ok(list) = std::env::var("GRASPHOI_ACCURACY_SCENES") {
+        for item in list.split(',') {
+            let parts: Vec<&str> = item.split('/').collect();
+            let [object, seed, noise] = parts[..] else { panic!("object/seed/noise, got {item}") };
+            let noise = match noise {
+                "none" => NoisePreset::None,
+                "paper" => NoisePreset::Paper,
+                "hard" => NoisePreset::Hard,
+                _ => panic!("noise none, paper or hard, got {noise}"),
+            };
+            let f = measure(object, seed.parse().unwrap(), noise);
+            eprintln!("{}", table(item, std::slice::from_ref(&f)));
+            for (j, d) in &f.joint_motions {
+                eprintln!("  {j:<28} {d:6.2} mm");
+            }
+        }
+        return;
+    }
     if std::env::var("GRASPHOI_ACCURACY_SET").as_deref() == Ok("tuning") {
         let fs = measure_all(&scenes(&TUNING_OBJECTS, &TUNING_SEEDS), NoisePreset::Paper);
         eprintln!("{}", table("tuning set, paper preset", &fs));

@@ -70,6 +70,36 @@ impl Problem<'_> {
     }
 }
 
+/// The band of the contact guard's plausibility, metres: the evaluation's CPP band
+/// (`metrics::contact`, −2 ≤ d ≤ 10 mm), here with the fit's grid distance.
+const PLAUSIBLE_INNER_M: f32 = -2e-3;
+const PLAUSIBLE_OUTER_M: f32 = 10e-3;
+
+impl Problem<'_> {
+    /// Per hand at `params`: the fraction of its region vertices within `PLAUSIBLE_OUTER_M` of
+    /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (1 when none is near), the
+    /// evaluation's CPP measured with the fit's SDF grid and scale.
+    pub(super) fn plausibility(&self, params: &[f64], ws: &mut Workspace) -> Vec<f64> {
+        self.set_skeleton(params, ws);
+        let s = self.scale.value(params[self.scale_index()]) as f32 * self.sdf_base;
+        self.hands
+            .iter()
+            .map(|hand| {
+                self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
+                let (mut near, mut band) = (0usize, 0usize);
+                for &li in &hand.region {
+                    let d = self.sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value;
+                    if d <= PLAUSIBLE_OUTER_M {
+                        near += 1;
+                        band += usize::from(d >= PLAUSIBLE_INNER_M);
+                    }
+                }
+                if near == 0 { 1.0 } else { band as f64 / near as f64 }
+            })
+            .collect()
+    }
+}
+
 /// The largest rotation (degrees) of an arm joint and of a finger joint of `hand` from `input`
 /// to `refined`.
 pub(super) fn max_rotations_deg(hand: &HandProblem, input: &BodyPose, refined: &BodyPose) -> (f64, f64) {

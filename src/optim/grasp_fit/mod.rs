@@ -56,6 +56,27 @@
 //!   yet the default: on the held-out set PA-MPJPE 12.32 → 8.72 mm (−29 %; CPP 97.9 %, PD 1.20 mm,
 //!   IV 0.25 cm³), but a noise-free lemon's joints move 38.6 mm and the `hard` preset's CPP
 //!   falls 100 → 70.3 %.
+//! - **Per-finger barrier from the evidence** (fine stage; off when
+//!   [`EvidenceOptions::barrier_deg`] is 0): the barrier that holds every finger within `τ` of
+//!   its start keeps a true grasp in place but also keeps a wrong one, and loosening it for all
+//!   fingers lets the contact pairs bend the fingers that were right. So the image decides, per
+//!   finger: after the palm alignment, a finger whose two keypoints its own joints move (PIP and
+//!   DIP, the thumb's MCP and IP) lie farther from its projections, RMS, than
+//!   `max(k σ̂, floor)` gets the threshold `τ_e` on its three joints and its two keypoints' weight
+//!   times `g`; a finger that agrees keeps `τ` and its weight. `σ̂` is the keypoints' own noise,
+//!   estimated from the palm similarity's residual (4 parameters fitted to 10 coordinates leave
+//!   6/10 of the noise), so nothing but the keypoints' disagreement beyond their scatter frees a
+//!   finger: on noise-free scenes nothing disagrees and nothing moves.
+//!   ([`Problem::align_finger_targets`]; measured below.)
+//! - **Contact guard** (fine stage, [`GraspFitOptions::contact_guard`]): the kept iterate is the
+//!   best, under the selection objective, whose contact plausibility is at least the stage
+//!   start's for every hand: the fraction of the hand-region vertices within 10 mm of the object
+//!   that are no deeper than 2 mm (the evaluation's CPP band, measured with the fit's grid).
+//!   The start always qualifies, so the refinement never lowers that fraction. It is needed where
+//!   the keypoints are too noisy to trust in depth: a loosened finger follows its keypoints along
+//!   the camera ray, and the keypoint term (pixels²) outweighs the penetration term (metres²)
+//!   there. Every iterate is kept (allocated before the loop) and checked after the stage, best
+//!   first.
 //! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
 //!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
 //!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.
@@ -177,6 +198,13 @@ pub struct LossCurves {
     pub steps: u32,
     /// A non-finite loss or gradient stopped the stage.
     pub stopped_early: bool,
+    /// Better iterates the contact guard passed over (0: it kept the stage's best).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub guard_rejected: u32,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// The weights of the four terms in the total (Eq. 11).
@@ -232,11 +260,38 @@ pub struct GraspFitOptions {
     pub align_keypoints: bool,
     /// `λ_s` of the object-size anchor `λ_s (ln s_o)²` in the regulariser (0: off).
     pub object_scale_anchor: f64,
+    /// The per-finger barrier from the evidence (fine stage; see the module docs).
+    pub evidence: EvidenceOptions,
+    /// Fine stage: keep the best iterate under which no hand's contact plausibility (the
+    /// grid's CPP, see the module docs) falls below its value at the stage's start.
+    pub contact_guard: bool,
     /// The barrier's threshold `τ` (degrees) for the joints of a closing finger.
     pub closing_barrier_deg: f64,
     /// Joints pinned at their starting rotation (the editor's locks): their parameters get no
     /// update in either stage, so they come back bit-identical.
     pub fixed: FixedJoints,
+}
+
+/// Which fingers the fine stage lets follow their keypoints: a finger whose palm-aligned
+/// keypoints disagree with its projection at the stage's start by more than the keypoints' noise
+/// gets the barrier threshold `barrier_deg` instead of `τ` and its keypoints' weight times
+/// `keypoint_gain`; the others keep both (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvidenceOptions {
+    /// The loosened barrier's threshold, degrees (0: the rule is off).
+    pub barrier_deg: f64,
+    /// Factor on the keypoint weights of a loosened finger's joints.
+    pub keypoint_gain: f64,
+    /// A finger disagrees when its RMS keypoint residual exceeds this many times the noise
+    /// estimated from the palm alignment's residual…
+    pub noise_factor: f64,
+    /// …and this floor, px.
+    pub floor_px: f64,
+}
+
+impl EvidenceOptions {
+    /// The rule off.
+    pub const OFF: Self = Self { barrier_deg: 0.0, keypoint_gain: 1.0, noise_factor: 3.0, floor_px: 4.0 };
 }
 
 /// A per-hand mask of the refined joints whose rotations the fit must not change: bit `k` of a
@@ -308,6 +363,8 @@ impl Default for GraspFitOptions {
             hinge_prior: 0.0,
             align_keypoints: false,
             object_scale_anchor: 0.0,
+            evidence: EvidenceOptions::OFF,
+            contact_guard: false,
             closing_barrier_deg: 30.0,
             fixed: FixedJoints::NONE,
         }
@@ -357,6 +414,8 @@ pub enum GraspFitError {
     BadPenetrationMargin(f64),
     #[error("finger_barrier_deg must be positive, got {0}")]
     BadFingerBarrier(f64),
+    #[error("{field} must be finite and non-negative, got {value}")]
+    BadEvidence { field: &'static str, value: f64 },
     #[error("the input pose is not finite")]
     PoseNotFinite,
     #[error("the {} hand is listed twice", .0.name())]
@@ -439,6 +498,8 @@ pub struct HandFit {
     /// Largest rotation of a finger joint and of an arm joint away from the input pose, degrees.
     pub max_finger_rotation_deg: f64,
     pub max_arm_rotation_deg: f64,
+    /// The fingers the evidence rule loosened (OpenPose order).
+    pub evidence_fingers: Vec<Finger>,
 }
 
 /// One stage's losses and, when it stopped early, why.
@@ -509,9 +570,7 @@ pub fn fit_grasp_with_progress(
         None
     };
     problem.set_reference(&params, &mut ws);
-    if options.align_keypoints {
-        problem.align_finger_targets(&params, &mut ws);
-    }
+    problem.align_finger_targets(&params, &mut ws, options.align_keypoints, &options.evidence);
     let fine = problem.run_stage(&Schedule::fine(&options.fine), &mut params, &mut ws, &mut |t| {
         progress(f64::from(coarse_steps + t) / planned)
     });
@@ -534,6 +593,7 @@ pub fn fit_grasp_with_progress(
                 end,
                 max_finger_rotation_deg,
                 max_arm_rotation_deg,
+                evidence_fingers: hand.evidence_fingers.clone(),
             }
         })
         .collect();

@@ -7,10 +7,12 @@
 
 use glam::{DQuat, DVec3, Vec2, Vec3};
 
-use super::{ContactTerm, FitStage, GraspFitError, GraspFitInputs, GraspFitOptions, RefineHand};
+use super::{
+    ContactTerm, EvidenceOptions, FitStage, GraspFitError, GraspFitInputs, GraspFitOptions, RefineHand,
+};
 use crate::body::layout::FINGER_JOINT_KEYPOINTS;
 use crate::body::{
-    BodyModel, BodyPose, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch,
+    BodyModel, BodyPose, Finger, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch,
 };
 use crate::camera::CameraIntrinsics;
 use crate::geometry::SdfGrid;
@@ -43,7 +45,7 @@ impl ScaleParam {
     }
 
     /// The `u` of scale `s` (clamped into the open range).
-    fn inverse(self, s: f64) -> f64 {
+    pub(super) fn inverse(self, s: f64) -> f64 {
         let span = self.hi - self.lo;
         if span <= 0.0 {
             return 0.0;
@@ -93,6 +95,8 @@ pub(super) struct HandProblem {
     pub(super) closing: Vec<Vec<u32>>,
     /// Per joint (shoulder, elbow, wrist, fingers): the barrier threshold `τ`, radians.
     pub(super) barrier_tau: [f64; JOINTS_PER_HAND],
+    /// The fingers the evidence rule loosened for the fine stage (OpenPose order).
+    pub(super) evidence_fingers: Vec<Finger>,
 }
 
 /// Everything the loss needs, fixed over a run.
@@ -120,6 +124,8 @@ pub(super) struct Problem<'a> {
     pub(super) contact_hands: usize,
     /// The joints pinned at their start ([`GraspFitOptions::fixed`]).
     pub(super) fixed: super::FixedJoints,
+    /// [`GraspFitOptions::contact_guard`].
+    pub(super) contact_guard: bool,
 }
 
 /// Reused buffers.
@@ -179,6 +185,17 @@ fn check_options(options: &GraspFitOptions, pose: &BodyPose) -> Result<(), Grasp
         let tau = deg.to_radians();
         if !(tau.is_finite() && tau > 0.0) {
             return Err(GraspFitError::BadFingerBarrier(deg));
+        }
+    }
+    let e = &options.evidence;
+    for (field, value) in [
+        ("evidence_barrier_deg", e.barrier_deg),
+        ("evidence_keypoint_gain", e.keypoint_gain),
+        ("evidence_noise_factor", e.noise_factor),
+        ("evidence_floor_px", e.floor_px),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(GraspFitError::BadEvidence { field, value });
         }
     }
     if pose.rotations.iter().any(|r| !r.is_finite()) || !pose.translation.is_finite() {
@@ -353,6 +370,7 @@ impl<'a> Problem<'a> {
                         options.finger_barrier_deg.to_radians()
                     }
                 }),
+                evidence_fingers: Vec::new(),
             });
         }
         let dirty = dirty_flags.iter().enumerate().filter(|(_, d)| **d).map(|(j, _)| j).collect();
@@ -378,6 +396,7 @@ impl<'a> Problem<'a> {
             scale_anchor: options.object_scale_anchor,
             contact_hands,
             fixed: options.fixed,
+            contact_guard: options.contact_guard,
         })
     }
 
@@ -450,18 +469,81 @@ impl<'a> Problem<'a> {
     }
 }
 
+/// The 2D similarity `b ≈ cb + z (a − ca)` (z a complex number as `(zr, zi)`) that takes the
+/// palm's keypoints `a` onto its projections `b`, confidence-weighted least squares, and its
+/// weighted mean squared residual per point (px²).
+#[derive(Clone, Copy, Debug)]
+struct PalmSimilarity {
+    ca: glam::DVec2,
+    cb: glam::DVec2,
+    z: glam::DVec2,
+    residual_px2: f64,
+}
+
+impl PalmSimilarity {
+    fn apply(&self, a: Vec2) -> Vec2 {
+        let d = a.as_dvec2() - self.ca;
+        let (zr, zi) = (self.z.x, self.z.y);
+        (self.cb + glam::DVec2::new(zr * d.x - zi * d.y, zi * d.x + zr * d.y)).as_vec2()
+    }
+
+    /// Fits the similarity to `(a, b, w)`; `None` with fewer than two points or a degenerate
+    /// spread.
+    fn fit(pairs: &[(glam::DVec2, glam::DVec2, f64)]) -> Option<Self> {
+        let sw: f64 = pairs.iter().map(|p| p.2).sum();
+        if pairs.len() < 2 || !(sw > 0.0) {
+            return None;
+        }
+        let ca = pairs.iter().map(|&(a, _, w)| w * a).sum::<glam::DVec2>() / sw;
+        let cb = pairs.iter().map(|&(_, b, w)| w * b).sum::<glam::DVec2>() / sw;
+        // z = Σ w conj(a') b' / Σ w |a'|², complex numbers as 2D vectors.
+        let (mut re, mut im, mut aa) = (0.0, 0.0, 0.0);
+        for &(a, b, w) in pairs {
+            let (a, b) = (a - ca, b - cb);
+            re += w * (a.x * b.x + a.y * b.y);
+            im += w * (a.x * b.y - a.y * b.x);
+            aa += w * a.length_squared();
+        }
+        if aa.is_nan() || aa <= 0.0 {
+            return None;
+        }
+        let mut sim = Self { ca, cb, z: glam::DVec2::new(re / aa, im / aa), residual_px2: 0.0 };
+        sim.residual_px2 = pairs
+            .iter()
+            .map(|&(a, b, w)| w * (sim.apply(a.as_vec2()).as_dvec2() - b).length_squared())
+            .sum::<f64>()
+            / sw;
+        Some(sim)
+    }
+}
+
+/// The fraction of pure keypoint noise a 4-parameter similarity fitted to five 2D points leaves
+/// in their residual: (10 − 4) / 10 of the coordinates' degrees of freedom.
+const PALM_RESIDUAL_DOF_FRACTION: f64 = 0.6;
+
 impl Problem<'_> {
-    /// Palm-aligned keypoints: maps the finger keypoints of every hand by the 2D similarity
-    /// (scale, rotation, translation; least squares, confidence-weighted) that takes the palm's
-    /// WiLoR keypoints onto the palm's projections at `params`. The palm is rigid in the model, so
-    /// what separates its keypoints from its projections is the placement of the hand (its depth,
-    /// wrist position and roll), not the fingers; without the alignment the fingers bend to make
-    /// up for it. A hand with fewer than two palm keypoints keeps its targets.
-    pub(super) fn align_finger_targets(&mut self, params: &[f64], ws: &mut Workspace) {
+    /// Before the fine stage, for every hand: with `align`, the palm-aligned keypoints (the finger
+    /// keypoints mapped by the 2D similarity — scale, rotation, translation; least squares,
+    /// confidence-weighted — that takes the palm's WiLoR keypoints onto the palm's projections at
+    /// `params`). The palm is rigid in the model, so what separates its keypoints from its
+    /// projections is the placement of the hand (its depth, wrist position and roll), not the
+    /// fingers; without the alignment the fingers bend to make up for it. Then the evidence rule
+    /// (when `evidence.barrier_deg > 0`): a finger whose two keypoints that its own joints move
+    /// (OpenPose `4f + 2`, `4f + 3`: the joints after its base) lie farther from its
+    /// projections, RMS, than `max(noise_factor σ̂, floor_px)` gets the loosened barrier and
+    /// keypoint gain. `σ̂²`, the mean squared residual per point that pure keypoint noise gives,
+    /// is estimated from the palm similarity's own residual, which keeps
+    /// [`PALM_RESIDUAL_DOF_FRACTION`] of it. A hand with fewer than two palm keypoints keeps its
+    /// targets and its barrier.
+    pub(super) fn align_finger_targets(
+        &mut self,
+        params: &[f64],
+        ws: &mut Workspace,
+        align: bool,
+        evidence: &EvidenceOptions,
+    ) {
         self.set_skeleton(params, ws);
         for hand in &mut self.hands {
-            let mut sw = 0.0f64;
-            let (mut ca, mut cb) = (glam::DVec2::ZERO, glam::DVec2::ZERO);
             let mut pairs = [(glam::DVec2::ZERO, glam::DVec2::ZERO, 0.0f64); 5];
             let mut n = 0;
             for k in 0..5 {
@@ -473,34 +555,46 @@ impl Problem<'_> {
                 if w <= 0.0 {
                     continue;
                 }
-                let a = hand.palm_keypoints[k].as_dvec2();
-                pairs[n] = (a, b.as_dvec2(), w);
+                pairs[n] = (hand.palm_keypoints[k].as_dvec2(), b.as_dvec2(), w);
                 n += 1;
-                sw += w;
-                ca += w * a;
-                cb += w * b.as_dvec2();
             }
-            if n < 2 {
+            let Some(sim) = PalmSimilarity::fit(&pairs[..n]) else { continue };
+            if align {
+                for k in 0..15 {
+                    if hand.point_weights[k] > 0.0 {
+                        hand.targets[k] = sim.apply(hand.finger_keypoints[k]);
+                    }
+                }
+            }
+            if evidence.barrier_deg <= 0.0 {
                 continue;
             }
-            (ca, cb) = (ca / sw, cb / sw);
-            // z = Σ w conj(a') b' / Σ w |a'|², complex numbers as 2D vectors.
-            let (mut re, mut im, mut aa) = (0.0, 0.0, 0.0);
-            for &(a, b, w) in &pairs[..n] {
-                let (a, b) = (a - ca, b - cb);
-                re += w * (a.x * b.x + a.y * b.y);
-                im += w * (a.x * b.y - a.y * b.x);
-                aa += w * a.length_squared();
-            }
-            if aa.is_nan() || aa <= 0.0 {
-                continue;
-            }
-            let (zr, zi) = (re / aa, im / aa);
-            for k in 0..15 {
-                if hand.point_weights[k] > 0.0 {
-                    let d = hand.finger_keypoints[k].as_dvec2() - ca;
-                    let m = cb + glam::DVec2::new(zr * d.x - zi * d.y, zi * d.x + zr * d.y);
-                    hand.targets[k] = m.as_vec2();
+            let noise = (sim.residual_px2 / PALM_RESIDUAL_DOF_FRACTION).sqrt();
+            let threshold = (evidence.noise_factor * noise).max(evidence.floor_px);
+            for (f, &finger) in Finger::OPENPOSE_ORDER.iter().enumerate() {
+                // Points 3f + 1, 3f + 2 of the finger-joint list: the finger's second and third
+                // joints, which its first and second rotations move (its base is on the palm).
+                let moved = [3 * f + 1, 3 * f + 2];
+                let (mut se, mut sw) = (0.0f64, 0.0f64);
+                for &k in &moved {
+                    let wk = f64::from(hand.point_weights[k]);
+                    let x = self.model.point_position(&ws.skel, hand.points[k]);
+                    let Some(q) = self.camera.project(x) else { continue };
+                    if wk > 0.0 {
+                        se += wk * f64::from((q - hand.targets[k]).length_squared());
+                        sw += wk;
+                    }
+                }
+                if sw <= 0.0 || (se / sw).sqrt() <= threshold {
+                    continue;
+                }
+                hand.evidence_fingers.push(finger);
+                for &k in &moved {
+                    hand.point_weights[k] *= evidence.keypoint_gain as f32;
+                }
+                let first = ARM_JOINTS + 3 * finger.mano_index();
+                for tau in &mut hand.barrier_tau[first..first + 3] {
+                    *tau = tau.max(evidence.barrier_deg.to_radians());
                 }
             }
         }

@@ -62,6 +62,11 @@ impl Problem<'_> {
         let mut adam = Adam::new(n, schedule.options.lr);
         let mut best = params.to_vec();
         let mut best_value = f64::INFINITY;
+        // The contact guard chooses among all iterates after the loop: every iterate and its
+        // summary are kept (allocated up front).
+        let guard = self.contact_guard && schedule.fingers;
+        let mut history: Vec<f64> = Vec::with_capacity(if guard { cap * n } else { 0 });
+        let mut summaries: Vec<LossTerms> = Vec::with_capacity(if guard { cap } else { 0 });
         let final_w = schedule.final_weights();
         let scale_index = self.scale_index();
         let frozen = |i: usize| {
@@ -92,6 +97,10 @@ impl Problem<'_> {
                 curves.start = summary;
             }
             curves.end = summary;
+            if guard {
+                history.extend_from_slice(params);
+                summaries.push(summary);
+            }
             if summary.total < best_value {
                 best_value = summary.total;
                 best.copy_from_slice(params);
@@ -117,6 +126,45 @@ impl Problem<'_> {
         }
         // The start when nothing beat it (a non-finite selection objective included).
         params.copy_from_slice(&best);
+        if guard && !summaries.is_empty() {
+            self.guard_contact(&history, &summaries, params, ws, &mut curves);
+        }
         StageFit { curves, stopped }
+    }
+
+    /// The contact guard: replaces the kept iterate in `params` (and `curves.best`) by the best
+    /// iterate of `history`, under the selection objective, whose contact plausibility is at
+    /// least the start's (entry 0) for every hand; the start itself always qualifies.
+    fn guard_contact(
+        &self,
+        history: &[f64],
+        summaries: &[LossTerms],
+        params: &mut [f64],
+        ws: &mut Workspace,
+        curves: &mut LossCurves,
+    ) {
+        let n = params.len();
+        let start = self.plausibility(&history[..n], ws);
+        if self.plausibility(params, ws).iter().zip(&start).all(|(a, b)| a >= b) {
+            return;
+        }
+        let mut order: Vec<usize> = (1..summaries.len()).filter(|&t| summaries[t].total.is_finite()).collect();
+        order.sort_by(|&a, &b| summaries[a].total.total_cmp(&summaries[b].total));
+        let mut chosen = 0;
+        for t in order {
+            if summaries[t].total >= summaries[0].total {
+                break;
+            }
+            let p = &history[t * n..(t + 1) * n];
+            if self.plausibility(p, ws).iter().zip(&start).all(|(a, b)| a >= b) {
+                chosen = t;
+                break;
+            }
+        }
+        let kept = summaries[chosen].total;
+        curves.guard_rejected = summaries.iter().filter(|s| s.total < kept).count() as u32;
+        params.copy_from_slice(&history[chosen * n..(chosen + 1) * n]);
+        curves.best = summaries[chosen];
+        curves.best_iteration = chosen;
     }
 }

@@ -577,8 +577,108 @@ fn palm_aligned_keypoints_undo_the_hands_placement() {
     problem.set_reference(&params, &mut ws);
     let w = LossWeights { kp: 1.0, cont: 0.0, pen: 0.0, reg: 0.0 };
     let raw = problem.evaluate(&params, w, true, &mut ws, false).kp;
-    problem.align_finger_targets(&params, &mut ws);
+    problem.align_finger_targets(&params, &mut ws, true, &EvidenceOptions::OFF);
     let aligned = problem.evaluate(&params, w, true, &mut ws, false).kp;
     assert!(raw > 1.0, "the moved keypoints are off: {raw} px²");
     assert!(aligned < 1e-3, "aligned on the palm, the fingers fit: {aligned} px²");
+}
+
+/// The right hand's keypoints: the projections of `pose`'s hand keypoints moved by one image
+/// similarity (as the hand's placement error would), then `offsets` added per OpenPose index.
+fn moved_keypoints(f: &Fixture, pose: &BodyPose, offsets: &[(usize, Vec2)]) -> Vec<RefineHand> {
+    let mut hands = f.hands.clone();
+    let kp = f.model.hand_keypoints(&f.model.forward(pose), Side::Right);
+    let (c, r) = (Vec2::new(300.0, 200.0), Vec2::from_angle(-5f32.to_radians()));
+    for (k, p) in hands[0].keypoints.iter_mut().zip(kp) {
+        let q = f.scene.camera.project(p).unwrap();
+        *k = c + 0.95 * r.rotate(q - c) + Vec2::new(-6.0, 9.0);
+    }
+    for &(i, d) in offsets {
+        hands[0].keypoints[i] += d;
+    }
+    hands
+}
+
+/// The fingers the evidence rule loosens for `hands` at the true pose, with each finger joint's
+/// barrier threshold (degrees) and keypoint weight afterwards.
+fn evidence_of(f: &Fixture, hands: &[RefineHand]) -> (Vec<crate::body::Finger>, Vec<f64>, Vec<f32>) {
+    let pose0 = &f.scene.body_pose;
+    let options = GraspFitOptions::default();
+    let mut problem = Problem::new(&inputs(f, pose0, &f.scene.object_camera, &f.sdf, hands), &options).unwrap();
+    let mut ws = Workspace::new(&f.model, pose0, &problem);
+    let params = problem.params_from_pose(pose0);
+    problem.set_reference(&params, &mut ws);
+    let evidence = EvidenceOptions { barrier_deg: 30.0, keypoint_gain: 10.0, noise_factor: 3.0, floor_px: 4.0 };
+    problem.align_finger_targets(&params, &mut ws, true, &evidence);
+    let h = &problem.hands[0];
+    let taus = h.barrier_tau[ARM_JOINTS..].iter().map(|t| t.to_degrees()).collect();
+    (h.evidence_fingers.clone(), taus, h.point_weights[..15].to_vec())
+}
+
+#[test]
+fn evidence_loosens_only_the_fingers_whose_keypoints_disagree() {
+    use crate::body::Finger;
+    let f = right();
+    // Keypoints that agree with the pose up to the hand's placement: nothing is loosened.
+    let (fingers, taus, base_weights) = evidence_of(f, &moved_keypoints(f, &f.scene.body_pose, &[]));
+    assert!(fingers.is_empty(), "{fingers:?}");
+    assert!(taus.iter().all(|&t| (t - 3.0).abs() < 1e-9), "{taus:?}");
+    // The index finger's PIP and DIP keypoints (OpenPose 6, 7) 25 px off: the index alone,
+    // its three joints (MANO 0–2) at the loosened threshold and its two moved keypoints (finger
+    // points 4, 5) ten times the weight.
+    let off = [(6, Vec2::new(25.0, 0.0)), (7, Vec2::new(18.0, 17.0))];
+    let (fingers, taus, weights) = evidence_of(f, &moved_keypoints(f, &f.scene.body_pose, &off));
+    assert_eq!(fingers, vec![Finger::Index]);
+    for (j, t) in taus.iter().enumerate() {
+        let want = if j < 3 { 30.0 } else { 3.0 };
+        assert!((t - want).abs() < 1e-9, "joint {j}: {t}° (want {want}°)");
+    }
+    for k in 0..15 {
+        let gain = if k == 4 || k == 5 { 10.0 } else { 1.0 };
+        assert!((weights[k] - gain * base_weights[k]).abs() <= 1e-7, "point {k}: {} vs {}", weights[k], base_weights[k]);
+    }
+    // The same disagreement when the palm's own keypoints scatter by 20 px: within the noise
+    // that the palm's residual shows, nothing is loosened.
+    let palm = [0usize, 5, 9, 13, 17].map(|i| (i, Vec2::new(if i % 2 == 0 { 20.0 } else { -20.0 }, 0.0)));
+    let noisy: Vec<(usize, Vec2)> = off.iter().copied().chain(palm).collect();
+    let (fingers, _, _) = evidence_of(f, &moved_keypoints(f, &f.scene.body_pose, &noisy));
+    assert!(fingers.is_empty(), "{fingers:?}");
+}
+
+#[test]
+fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    // Every finger keypoint dragged 60 px towards the object's centre in the image, and no
+    // penetration term: the fit pushes the fingers into the ball.
+    let centre = f.scene.camera.project(f.scene.object_camera.aabb().unwrap().center()).unwrap();
+    let kp = f.model.hand_keypoints(&f.model.forward(pose0), Side::Right);
+    let mut hands = f.hands.clone();
+    for (k, p) in hands[0].keypoints.iter_mut().zip(kp) {
+        let q = f.scene.camera.project(p).unwrap();
+        *k = q + 60.0 * (centre - q).normalize_or_zero();
+    }
+    let mut options = GraspFitOptions::default();
+    options.fine.iterations = 150;
+    options.fine.weights.kp = 10.0;
+    options.fine.weights.pen = 0.0;
+    options.fine.late_penetration = 0.0;
+    options.finger_barrier_deg = 45.0;
+    let fit_inputs = inputs(f, pose0, &f.scene.object_camera, &f.sdf, &hands);
+    let plausibility = |pose: &BodyPose, s_o: f64| {
+        let problem = Problem::new(&fit_inputs, &options).unwrap();
+        let mut ws = Workspace::new(&f.model, pose, &problem);
+        let mut params = problem.params_from_pose(pose);
+        params[problem.scale_index()] = problem.scale.inverse(s_o);
+        problem.plausibility(&params, &mut ws)[0]
+    };
+    let start = plausibility(pose0, 1.0);
+    let free = fit_grasp(&fit_inputs, &options).unwrap();
+    let free_end = plausibility(&free.pose, free.object_scale);
+    assert!(free_end < start - 0.05, "the unguarded fit sinks the fingers in: {start} → {free_end}");
+    let guarded = fit_grasp(&fit_inputs, &GraspFitOptions { contact_guard: true, ..options }).unwrap();
+    let guarded_end = plausibility(&guarded.pose, guarded.object_scale);
+    assert!(guarded_end >= start, "guarded: {start} → {guarded_end}");
+    assert!(guarded.fine.curves.guard_rejected > 0);
+    assert!(guarded.fine.curves.best.total >= free.fine.curves.best.total);
 }
