@@ -74,12 +74,20 @@ impl Problem<'_> {
 /// (`metrics::contact`, −2 ≤ d ≤ 10 mm), here with the fit's grid distance.
 const PLAUSIBLE_INNER_M: f32 = -2e-3;
 const PLAUSIBLE_OUTER_M: f32 = 10e-3;
+/// How much deeper than the band's inner edge an iterate's vertex may be before the guard counts
+/// it against that iterate (the start is counted at the edge itself). The penetration term's
+/// compliance margin is the band's edge (2 mm), so vertices at about that depth drift across it
+/// freely under every objective, and the grid's trilinear distance is off the mesh's by a
+/// fraction of its 2.3 mm cells; without the slack the guard refuses every step on scenes where
+/// the refinement only shifts such vertices.
+pub(super) const GUARD_DEPTH_SLACK_M: f32 = 0.5e-3;
 
 impl Problem<'_> {
     /// Per hand at `params`: the fraction of its region vertices within `PLAUSIBLE_OUTER_M` of
     /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (1 when none is near), the
-    /// evaluation's CPP measured with the fit's SDF grid and scale.
-    pub(super) fn plausibility(&self, params: &[f64], ws: &mut Workspace) -> Vec<f64> {
+    /// evaluation's CPP measured with the fit's SDF grid and scale; a vertex up to `slack` m
+    /// deeper still counts as in the band.
+    pub(super) fn plausibility(&self, params: &[f64], ws: &mut Workspace, slack: f32) -> Vec<f64> {
         self.set_skeleton(params, ws);
         let s = self.scale.value(params[self.scale_index()]) as f32 * self.sdf_base;
         self.hands
@@ -91,7 +99,7 @@ impl Problem<'_> {
                     let d = self.sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value;
                     if d <= PLAUSIBLE_OUTER_M {
                         near += 1;
-                        band += usize::from(d >= PLAUSIBLE_INNER_M);
+                        band += usize::from(d >= PLAUSIBLE_INNER_M - slack);
                     }
                 }
                 if near == 0 { 1.0 } else { band as f64 / near as f64 }

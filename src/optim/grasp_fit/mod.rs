@@ -71,8 +71,9 @@
 //! - **Contact guard** (fine stage, [`GraspFitOptions::contact_guard`]): the kept iterate is the
 //!   best, under the selection objective, whose contact plausibility is at least the stage
 //!   start's for every hand: the fraction of the hand-region vertices within 10 mm of the object
-//!   that are no deeper than 2 mm (the evaluation's CPP band, measured with the fit's grid).
-//!   The start always qualifies, so the refinement never lowers that fraction. It is needed where
+//!   that are no deeper than 2 mm (the evaluation's CPP band, measured with the fit's grid; an
+//!   iterate's vertices get 0.5 mm of slack, since the penetration term's 2 mm compliance margin
+//!   lets vertices drift across the band's edge under any objective). The start always qualifies, so the refinement never lowers that fraction. It is needed where
 //!   the keypoints are too noisy to trust in depth: a loosened finger follows its keypoints along
 //!   the camera ray, and the keypoint term (pixels²) outweighs the penetration term (metres²)
 //!   there. Every iterate is kept (allocated before the loop) and checked after the stage, best

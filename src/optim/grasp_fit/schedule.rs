@@ -133,8 +133,9 @@ impl Problem<'_> {
     }
 
     /// The contact guard: replaces the kept iterate in `params` (and `curves.best`) by the best
-    /// iterate of `history`, under the selection objective, whose contact plausibility is at
-    /// least the start's (entry 0) for every hand; the start itself always qualifies.
+    /// iterate of `history`, under the selection objective, whose contact plausibility (with
+    /// [`super::measure::GUARD_DEPTH_SLACK_M`]) is at least the start's (entry 0, without it) for
+    /// every hand; the start itself always qualifies.
     fn guard_contact(
         &self,
         history: &[f64],
@@ -144,8 +145,9 @@ impl Problem<'_> {
         curves: &mut LossCurves,
     ) {
         let n = params.len();
-        let start = self.plausibility(&history[..n], ws);
-        if self.plausibility(params, ws).iter().zip(&start).all(|(a, b)| a >= b) {
+        let start = self.plausibility(&history[..n], ws, 0.0);
+        let slack = super::measure::GUARD_DEPTH_SLACK_M;
+        if self.plausibility(params, ws, slack).iter().zip(&start).all(|(a, b)| a >= b) {
             return;
         }
         let mut order: Vec<usize> = (1..summaries.len()).filter(|&t| summaries[t].total.is_finite()).collect();
@@ -156,7 +158,7 @@ impl Problem<'_> {
                 break;
             }
             let p = &history[t * n..(t + 1) * n];
-            if self.plausibility(p, ws).iter().zip(&start).all(|(a, b)| a >= b) {
+            if self.plausibility(p, ws, slack).iter().zip(&start).all(|(a, b)| a >= b) {
                 chosen = t;
                 break;
             }

@@ -670,7 +670,7 @@ fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
         let mut ws = Workspace::new(&f.model, pose, &problem);
         let mut params = problem.params_from_pose(pose);
         params[problem.scale_index()] = problem.scale.inverse(s_o);
-        problem.plausibility(&params, &mut ws)[0]
+        problem.plausibility(&params, &mut ws, 0.0)[0]
     };
     let start = plausibility(pose0, 1.0);
     let free = fit_grasp(&fit_inputs, &options).unwrap();
