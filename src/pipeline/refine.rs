@@ -13,8 +13,8 @@ use super::config::RefineConfig;
 use super::{StageError, StageId, Warning};
 use crate::body::{BodyPose, Finger, Side};
 use crate::optim::grasp_fit::{
-    ContactTerm, EvidenceOptions, FixedJoints, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions, HandFit, LossWeights,
-    StageOptions, fit_grasp_with_progress,
+    ContactTerm, EvidenceOptions, FixedJoints, GraspFit, GraspFitError, GraspFitInputs, GraspFitOptions,
+    HandFit, LossWeights, StageOptions, fit_grasp_with_progress,
 };
 pub use crate::optim::grasp_fit::{LossCurves, LossTerms, RefineHand};
 

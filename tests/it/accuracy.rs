@@ -161,7 +161,11 @@ fn measure(object: &str, seed: u64, noise: NoisePreset) -> Figures {
                 },
                 h.closing_fingers.iter().map(|f| &f.name()[..1]).collect::<String>(),
                 h.evidence_fingers.iter().map(|f| &f.name()[..1]).collect::<String>(),
-                if r.fine.guard_rejected > 0 { format!(" g{}", r.fine.guard_rejected) } else { String::new() },
+                if r.fine.guard_rejected > 0 {
+                    format!(" g{}", r.fine.guard_rejected)
+                } else {
+                    String::new()
+                },
             )
         }),
         finite,

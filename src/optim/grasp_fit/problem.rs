@@ -12,7 +12,8 @@ use super::{
 };
 use crate::body::layout::FINGER_JOINT_KEYPOINTS;
 use crate::body::{
-    BodyModel, BodyPose, Finger, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint, VjpScratch,
+    BodyModel, BodyPose, Finger, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint,
+    VjpScratch,
 };
 use crate::camera::CameraIntrinsics;
 use crate::geometry::SdfGrid;
@@ -491,7 +492,7 @@ impl PalmSimilarity {
     /// spread.
     fn fit(pairs: &[(glam::DVec2, glam::DVec2, f64)]) -> Option<Self> {
         let sw: f64 = pairs.iter().map(|p| p.2).sum();
-        if pairs.len() < 2 || !(sw > 0.0) {
+        if pairs.len() < 2 || sw.is_nan() || sw <= 0.0 {
             return None;
         }
         let ca = pairs.iter().map(|&(a, _, w)| w * a).sum::<glam::DVec2>() / sw;

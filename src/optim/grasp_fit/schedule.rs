@@ -150,7 +150,8 @@ impl Problem<'_> {
         if self.plausibility(params, ws, slack).iter().zip(&start).all(|(a, b)| a >= b) {
             return;
         }
-        let mut order: Vec<usize> = (1..summaries.len()).filter(|&t| summaries[t].total.is_finite()).collect();
+        let mut order: Vec<usize> =
+            (1..summaries.len()).filter(|&t| summaries[t].total.is_finite()).collect();
         order.sort_by(|&a, &b| summaries[a].total.total_cmp(&summaries[b].total));
         let mut chosen = 0;
         for t in order {

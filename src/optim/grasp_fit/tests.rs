@@ -604,11 +604,13 @@ fn moved_keypoints(f: &Fixture, pose: &BodyPose, offsets: &[(usize, Vec2)]) -> V
 fn evidence_of(f: &Fixture, hands: &[RefineHand]) -> (Vec<crate::body::Finger>, Vec<f64>, Vec<f32>) {
     let pose0 = &f.scene.body_pose;
     let options = GraspFitOptions::default();
-    let mut problem = Problem::new(&inputs(f, pose0, &f.scene.object_camera, &f.sdf, hands), &options).unwrap();
+    let mut problem =
+        Problem::new(&inputs(f, pose0, &f.scene.object_camera, &f.sdf, hands), &options).unwrap();
     let mut ws = Workspace::new(&f.model, pose0, &problem);
     let params = problem.params_from_pose(pose0);
     problem.set_reference(&params, &mut ws);
-    let evidence = EvidenceOptions { barrier_deg: 30.0, keypoint_gain: 10.0, noise_factor: 3.0, floor_px: 4.0 };
+    let evidence =
+        EvidenceOptions { barrier_deg: 30.0, keypoint_gain: 10.0, noise_factor: 3.0, floor_px: 4.0 };
     problem.align_finger_targets(&params, &mut ws, true, &evidence);
     let h = &problem.hands[0];
     let taus = h.barrier_tau[ARM_JOINTS..].iter().map(|t| t.to_degrees()).collect();
@@ -635,7 +637,12 @@ fn evidence_loosens_only_the_fingers_whose_keypoints_disagree() {
     }
     for k in 0..15 {
         let gain = if k == 4 || k == 5 { 10.0 } else { 1.0 };
-        assert!((weights[k] - gain * base_weights[k]).abs() <= 1e-7, "point {k}: {} vs {}", weights[k], base_weights[k]);
+        assert!(
+            (weights[k] - gain * base_weights[k]).abs() <= 1e-7,
+            "point {k}: {} vs {}",
+            weights[k],
+            base_weights[k]
+        );
     }
     // The same disagreement when the palm's own keypoints scatter by 20 px: within the noise
     // that the palm's residual shows, nothing is loosened.
