@@ -554,15 +554,12 @@ fn ghosts_and_truth_toggle_in_both_views() {
     assert!(!h.state().orbit_layers.ghost && !h.state().image_layers.ghost && h.state().orbit_layers.truth);
 }
 
-/// A two-handed synthetic scene: both hands are listed; locking the left hand from the panel
-/// re-runs only the refinement, and the left hand's fingers and wrist come out bit-identical to
-/// where it starts while the right hand is still refined.
-#[test]
-fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
-    use grasphoi::body::{Finger, Joint, Side};
+/// The two-handed synthetic scene of the tests (the ball, seed 2) written to `dir/bundle`, loaded,
+/// and run through every stage.
+fn two_handed_ball(
+    dir: &std::path::Path,
+) -> (Arc<grasphoi::app::worker::Scene>, Arc<grasphoi::pipeline::PipelineRun>) {
     use grasphoi::synth::scene::{HandsChoice, SynthOptions};
-    let dir = std::env::temp_dir().join(format!("grasphoi-app-two-hands-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
     let model = grasphoi::body::BodyModel::builtin_makehuman().unwrap();
     let options =
         SynthOptions { object: "ball".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
@@ -573,6 +570,18 @@ fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
         run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
             .expect("two hands run"),
     );
+    (scene, run)
+}
+
+/// A two-handed synthetic scene: both hands are listed; locking the left hand from the panel
+/// re-runs only the refinement, and the left hand's fingers and wrist come out bit-identical to
+/// where it starts while the right hand is still refined.
+#[test]
+fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
+    use grasphoi::body::{Finger, Joint, Side};
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-two-hands-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let (scene, run) = two_handed_ball(&dir);
     let start = run.body_pose_after(StageId::Seat, &scene.bundle, &scene.model);
     let free = run.refine.as_ref().unwrap().pose.clone();
     let m = scene.model.clone();
@@ -822,19 +831,9 @@ fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
 #[test]
 fn the_gizmo_picks_and_bends_either_hand_of_a_two_handed_scene() {
     use grasphoi::body::Side;
-    use grasphoi::synth::scene::{HandsChoice, SynthOptions};
     let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-two-hands-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
-    let model = grasphoi::body::BodyModel::builtin_makehuman().unwrap();
-    let options =
-        SynthOptions { object: "ball".into(), seed: 2, hands: HandsChoice::Both, ..SynthOptions::default() };
-    let synth = grasphoi::synth::scene::generate(&model, &options).unwrap();
-    grasphoi::synth::write::write_bundle(&synth, &model, &dir.join("bundle")).unwrap();
-    let scene = Arc::new(grasphoi::app::load_scene(&dir.join("bundle")).unwrap());
-    let run = Arc::new(
-        run_pipeline(&scene.bundle, &scene.model, &scene.config, StageId::Metrics, |_| {})
-            .expect("two hands run"),
-    );
+    let (scene, run) = two_handed_ball(&dir);
     let mut h = Harness::builder()
         .with_size(SIZE)
         .wgpu()
