@@ -95,6 +95,8 @@ pub enum Action {
     SelectFingers(Option<FingerSelection>),
     /// Selects a finger joint (its hand and finger in the finger tools), or no joint.
     SelectJoint(Option<JointId>),
+    /// The finger tools were opened for a joint picked in the 3D view.
+    FingerToolsRevealed,
     /// A finger's rotations (`None`: back to hand assembly's) as part of a gesture.
     SetFingerRotations {
         side: Side,
@@ -212,6 +214,7 @@ impl EditorApp {
                 self.finger_selection = selection;
             }
             Action::SelectJoint(joint) => self.select_joint(joint),
+            Action::FingerToolsRevealed => self.reveal_finger_tools = false,
             Action::SetFingerRotations { side, finger, rotations, gesture } => {
                 self.set_finger_rotations(side, finger, rotations, gesture);
             }

@@ -120,6 +120,7 @@ impl EditorApp {
             && let Some(joint) = self.joint_at(&skel, &drawn, pos)
         {
             self.select_joint(Some(joint));
+            self.reveal_finger_tools = true;
             self.status = format!("selected {}", joint.label());
             return;
         }

@@ -165,6 +165,8 @@ pub struct EditorApp {
     /// The finger joint picked in the 3D view (of the selected finger; see
     /// [`Self::selected_joint`]).
     picked_joint: Option<gizmo::JointId>,
+    /// A joint was picked in the 3D view: the next layout opens the finger tools.
+    reveal_finger_tools: bool,
     /// The gizmo ring being dragged.
     gizmo_drag: Option<gizmo_ui::GizmoDrag>,
     /// The joint limits of the loaded body's hands (left, right).
@@ -283,6 +285,7 @@ impl EditorApp {
             finger_selection: None,
             past_limits: false,
             picked_joint: None,
+            reveal_finger_tools: false,
             gizmo_drag: None,
             hand_limits: None,
             truth_pose: None,

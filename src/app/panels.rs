@@ -27,11 +27,11 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
     ("Space", "run all stages"),
     ("1 … 9, 0, -", "select stage 1 … 11"),
     ("Up, Down", "previous, next stage"),
-    ("B", "A/B: swap with the stage selected before (seat at first)"),
+    ("B", "A/B: swap with the previous stage (seat first)"),
     ("R", "reset the 3D view"),
     ("F1", "show or hide this help"),
-    ("H", "image view: frame the hands"),
-    ("O", "image view: frame the object"),
+    ("image view: H", "frame the hands"),
+    ("image view: O", "frame the object"),
     ("image view: scroll", "zoom about the pointer"),
     ("image view: right or middle drag", "pan"),
     ("image view: double-click", "the whole photo again"),
@@ -42,7 +42,9 @@ pub const SHORTCUTS: &[(&str, &str)] = &[
     ("3D view: drag", "orbit"),
     ("3D view: right or middle drag", "pan"),
     ("3D view: scroll", "zoom"),
-    ("click a pair line", "select the pair (also in the pairs list)"),
+    ("3D view: click a joint", "select it (opens the finger tools)"),
+    ("3D view: drag its ring", "bend it (flexion, spread)"),
+    ("3D view: click a pair line", "select the pair"),
     ("scroll over the N slider", "fine steps of N"),
 ];
 
@@ -360,8 +362,14 @@ fn edit_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
 
 /// The finger tools: pick a hand and a finger, bend it (curl, spread, each joint's flexion, in the
 /// joint limits unless "past the limits"), lock it or the hand, close or open the selection.
+/// A joint picked in the 3D view opens the section once (the user may close it again).
 fn finger_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
-    egui::CollapsingHeader::new("Fingers").default_open(false).show(ui, |ui| finger_tools(app, ui, actions));
+    let mut header = egui::CollapsingHeader::new("Fingers").default_open(false);
+    if app.reveal_finger_tools {
+        header = header.open(Some(true));
+        actions.push(Action::FingerToolsRevealed);
+    }
+    header.show(ui, |ui| finger_tools(app, ui, actions));
 }
 
 fn finger_tools(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
@@ -795,17 +803,43 @@ fn heat_legend(app: &EditorApp, ui: &mut egui::Ui) {
     });
 }
 
+/// The help window's content: what edits do, then every shortcut, the keys on the left and the
+/// views' mouse gestures (grouped by view) on the right.
 fn help(ui: &mut egui::Ui) {
-    egui::Grid::new("shortcuts").num_columns(2).striped(true).show(ui, |ui| {
-        for (keys, what) in SHORTCUTS {
-            ui.monospace(*keys);
-            ui.label(*what);
-            ui.end_row();
-        }
-    });
-    ui.separator();
     ui.label("Edits re-run contact to metrics (object moves) or seat to metrics (N) on a background thread; the newest edit wins.");
     ui.label("Save edits writes edits.json beside scene.json; nothing else in the bundle is changed.");
+    ui.separator();
+    let views = ["image view: ", "3D view: "];
+    let in_view = |keys: &str| views.iter().any(|v| keys.starts_with(v));
+    let row = |ui: &mut egui::Ui, keys: &str, what: &str| {
+        ui.monospace(keys);
+        ui.label(what);
+        ui.end_row();
+    };
+    ui.horizontal_top(|ui| {
+        ui.vertical(|ui| {
+            ui.strong("keys");
+            egui::Grid::new("shortcuts").num_columns(2).striped(true).show(ui, |ui| {
+                for &(keys, what) in SHORTCUTS.iter().filter(|(k, _)| !in_view(k)) {
+                    row(ui, keys, what);
+                }
+            });
+        });
+        ui.separator();
+        ui.vertical(|ui| {
+            egui::Grid::new("gestures").num_columns(2).striped(true).show(ui, |ui| {
+                for view in views {
+                    ui.strong(view.trim_end_matches(": "));
+                    ui.end_row();
+                    for (keys, what) in
+                        SHORTCUTS.iter().filter_map(|&(k, w)| Some((k.strip_prefix(view)?, w)))
+                    {
+                        row(ui, keys, what);
+                    }
+                }
+            });
+        });
+    });
 }
 
 fn views(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) -> [Option<ViewSlot>; 2] {

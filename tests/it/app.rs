@@ -177,7 +177,14 @@ fn overview_snapshot_and_help() {
     h.key_press(egui::Key::F1);
     h.run();
     assert!(h.state().show_help);
-    h.get_by_label("Ctrl+Shift+Z, Ctrl+Y");
+    // Every shortcut is listed, the last ones too (the window scrolls when they do not fit).
+    // (the views' gestures under the view's heading, without its name).
+    for (keys, what) in grasphoi::app::panels::SHORTCUTS {
+        let keys = keys.rsplit(": ").next().unwrap();
+        for label in [keys, what] {
+            assert!(h.query_all_by_label(label).next().is_some(), "help lists {label:?}");
+        }
+    }
     let image = snapshot(&mut h, "app_help");
     screenshot(&image, "editor_help");
 }
@@ -756,8 +763,10 @@ fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
     h.run();
     let side = h.state().run().hands.as_ref().unwrap().hands[0].side;
     assert!(h.state().selected_joint().is_none());
+    assert!(h.query_by_label("whole hand").is_none(), "the finger tools start closed");
     let picked = click_each_joint(&mut h, side);
     assert!(picked.len() >= 5, "clicks on at least a third of the joints select them: {picked:?}");
+    assert!(h.query_by_label("whole hand").is_some(), "picking a joint opened the finger tools");
     // An empty corner of the view selects no other joint.
     let view = h.get_by_label("3D view").rect();
     let selected = h.state().selected_joint();
