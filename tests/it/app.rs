@@ -43,7 +43,14 @@ fn fixture() -> &'static Fixture {
 
 fn harness() -> Harness<'static, EditorApp> {
     let f = fixture();
-    let (scene, run) = (f.scene.clone(), f.run.clone());
+    harness_on(f.scene.clone(), f.run.clone())
+}
+
+/// The editor on `scene` with `run` shown, laid out once (no cursor, no timings: snapshots).
+fn harness_on(
+    scene: Arc<grasphoi::app::worker::Scene>,
+    run: Arc<grasphoi::pipeline::PipelineRun>,
+) -> Harness<'static, EditorApp> {
     let mut h = Harness::builder()
         .with_size(SIZE)
         .with_render_cursor(false)
@@ -52,6 +59,19 @@ fn harness() -> Harness<'static, EditorApp> {
     h.state_mut().hide_timings = true;
     h.run();
     h
+}
+
+/// The editor on a copy of the demo bundle in a fresh temporary folder `grasphoi-app-{tag}-PID`
+/// (so the shared one stays unedited): the folder, the copy's path and the harness.
+fn harness_on_copy(tag: &str) -> (std::path::PathBuf, std::path::PathBuf, Harness<'static, EditorApp>) {
+    let f = fixture();
+    let dir = std::env::temp_dir().join(format!("grasphoi-app-{tag}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    let bundle_dir = dir.join("bundle");
+    f.scene.bundle.save_as(&bundle_dir).unwrap();
+    let scene = Arc::new(grasphoi::app::load_scene(&bundle_dir).unwrap());
+    (dir, bundle_dir, harness_on(scene, f.run.clone()))
 }
 
 /// Steps the harness until the worker's newest job has come back (bounded).
@@ -317,20 +337,7 @@ fn n_edits_rerun_from_seat_and_the_newest_edit_wins() {
 
 #[test]
 fn edits_are_saved_beside_the_bundle_and_results_export() {
-    let f = fixture();
-    let dir = std::env::temp_dir().join(format!("grasphoi-app-export-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).unwrap();
-    // A copy of the bundle, so the shared one stays unedited.
-    let bundle_dir = dir.join("bundle");
-    f.scene.bundle.save_as(&bundle_dir).unwrap();
-    let scene = Arc::new(grasphoi::app::load_scene(&bundle_dir).unwrap());
-    let run = f.run.clone();
-    let mut h = Harness::builder()
-        .with_size(SIZE)
-        .wgpu()
-        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
-    h.run();
+    let (dir, bundle_dir, mut h) = harness_on_copy("export");
     let files_before: Vec<_> =
         std::fs::read_dir(&bundle_dir).unwrap().map(|e| e.unwrap().file_name()).collect();
     let edit = Edit { seat_n: Some(1.01 * h.state().searched_n().unwrap()), ..Edit::default() };
@@ -592,11 +599,7 @@ fn locking_one_hand_of_a_two_handed_scene_pins_it_through_the_rerun() {
     let start = run.body_pose_after(StageId::Seat, &scene.bundle, &scene.model);
     let free = run.refine.as_ref().unwrap().pose.clone();
     let m = scene.model.clone();
-    let mut h = Harness::builder()
-        .with_size(SIZE)
-        .wgpu()
-        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
-    h.run();
+    let mut h = harness_on(scene, run);
     h.get_by_label("Fingers").click();
     h.run();
     h.get_by_label("left hand").click();
@@ -746,21 +749,7 @@ fn drag_ring(h: &mut Harness<'static, EditorApp>, handle: grasphoi::app::gizmo::
 fn clicking_a_joint_selects_it_and_dragging_its_gizmo_bends_it() {
     use grasphoi::app::gizmo::Handle;
     let f = fixture();
-    let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).unwrap();
-    // A copy of the bundle, so the shared one stays unedited.
-    let bundle_dir = dir.join("bundle");
-    f.scene.bundle.save_as(&bundle_dir).unwrap();
-    let scene = Arc::new(grasphoi::app::load_scene(&bundle_dir).unwrap());
-    let run = f.run.clone();
-    let mut h = Harness::builder()
-        .with_size(SIZE)
-        .with_render_cursor(false)
-        .wgpu()
-        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
-    h.state_mut().hide_timings = true;
-    h.run();
+    let (dir, bundle_dir, mut h) = harness_on_copy("gizmo");
     let side = h.state().run().hands.as_ref().unwrap().hands[0].side;
     assert!(h.state().selected_joint().is_none());
     assert!(h.query_by_label("whole hand").is_none(), "the finger tools start closed");
@@ -843,11 +832,7 @@ fn the_gizmo_picks_and_bends_either_hand_of_a_two_handed_scene() {
     let dir = std::env::temp_dir().join(format!("grasphoi-app-gizmo-two-hands-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let (scene, run) = two_handed_ball(&dir);
-    let mut h = Harness::builder()
-        .with_size(SIZE)
-        .wgpu()
-        .build_eframe(move |cc| EditorApp::new(cc, Startup::Loaded { scene, run: Some(run) }));
-    h.run();
+    let mut h = harness_on(scene, run);
     let right = click_each_joint(&mut h, Side::Right);
     assert!(!right.is_empty(), "some right-hand joint is pickable");
     assert_eq!(h.state().finger_selection.unwrap().side, Side::Right);
