@@ -158,7 +158,8 @@ fn whole_run(c: &mut Criterion) {
 /// What the editor's UI thread does when a new result arrives (issue 17's target: ≤ 3 ms): the
 /// state after the shown stage (`scene_view::stage_state`: the posed skeleton, hand regions,
 /// ghosts, pair lines) and the meshes both views draw (`view_cache::view_meshes`: normals and
-/// colours), with the default layers; the upload to the GPU is not counted.
+/// colours), with the default layers, and the per-finger table's columns
+/// (`app::fingers::finger_contacts`); the upload to the GPU is not counted.
 fn editor_ui(c: &mut Criterion) {
     use grasphoi::app::view_cache::view_meshes;
     use grasphoi::scene_view as sv;
@@ -188,6 +189,11 @@ fn editor_ui(c: &mut Criterion) {
     let state = sv::stage_state_with_truth(&bundle, &body, truth, &done, StageId::Refine);
     g.bench_function("view_meshes/synthetic_can", |b| {
         b.iter(|| view_meshes(black_box(&bundle), &done, &state, &layers, &kind, None))
+    });
+    // The per-finger table's columns, made once per result.
+    let object = state.object.as_ref().unwrap();
+    g.bench_function("finger_contacts/synthetic_can", |b| {
+        b.iter(|| grasphoi::app::fingers::finger_contacts(&body, black_box(&state.hand_regions), object))
     });
     g.finish();
     std::fs::remove_dir_all(&dir).ok();
