@@ -158,8 +158,9 @@ fn whole_run(c: &mut Criterion) {
 /// What the editor's UI thread does when a new result arrives (issue 17's target: ≤ 3 ms): the
 /// state after the shown stage (`scene_view::stage_state`: the posed skeleton, hand regions,
 /// ghosts, pair lines) and the meshes both views draw (`view_cache::view_meshes`: normals and
-/// colours), with the default layers, and the per-finger table's columns
-/// (`app::fingers::finger_contacts`); the upload to the GPU is not counted.
+/// colours), with the default layers; the upload to the GPU is not counted. Also the per-finger
+/// table's columns (`app::fingers::finger_contacts`), which the editor measures on a thread of
+/// their own while the table is open, not on the UI thread.
 fn editor_ui(c: &mut Criterion) {
     use grasphoi::app::view_cache::view_meshes;
     use grasphoi::scene_view as sv;
@@ -190,7 +191,7 @@ fn editor_ui(c: &mut Criterion) {
     g.bench_function("view_meshes/synthetic_can", |b| {
         b.iter(|| view_meshes(black_box(&bundle), &done, &state, &layers, &kind, None))
     });
-    // The per-finger table's columns, made once per result.
+    // The per-finger table's columns, once per result while the table is open.
     let object = state.object.as_ref().unwrap();
     g.bench_function("finger_contacts/synthetic_can", |b| {
         b.iter(|| grasphoi::app::fingers::finger_contacts(&body, black_box(&state.hand_regions), object))

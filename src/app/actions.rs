@@ -97,6 +97,8 @@ pub enum Action {
     SelectJoint(Option<JointId>),
     /// The finger tools were opened for a joint picked in the 3D view.
     FingerToolsRevealed,
+    /// The per-finger table is open: measure its contact columns (on a thread).
+    MeasureFingerContacts,
     /// A finger's rotations (`None`: back to hand assembly's) as part of a gesture.
     SetFingerRotations {
         side: Side,
@@ -215,6 +217,7 @@ impl EditorApp {
             }
             Action::SelectJoint(joint) => self.select_joint(joint),
             Action::FingerToolsRevealed => self.reveal_finger_tools = false,
+            Action::MeasureFingerContacts => self.measure_finger_contacts(),
             Action::SetFingerRotations { side, finger, rotations, gesture } => {
                 self.set_finger_rotations(side, finger, rotations, gesture);
             }

@@ -176,8 +176,10 @@ pub struct EditorApp {
     /// The image view's zoom and pan (the whole photo when a bundle is shown).
     image_zoom: image_zoom::ImageZoom,
     /// The per-finger contact columns of the selected stage's state, made once per shown run
-    /// and stage.
+    /// and stage, off the UI thread, while the per-finger table is open.
     finger_contacts: Option<FingerContactCache>,
+    /// Wakes the UI (a background measurement is done).
+    repaint: egui::Context,
 }
 
 /// [`fingers::finger_contacts`] of one run's state after one stage (the run is kept so that the
@@ -185,7 +187,8 @@ pub struct EditorApp {
 struct FingerContactCache {
     run: Arc<PipelineRun>,
     stage: StageId,
-    rows: Result<Vec<fingers::FingerContact>, String>,
+    /// Filled by the measuring thread.
+    rows: Arc<std::sync::OnceLock<Result<Vec<fingers::FingerContact>, String>>>,
 }
 
 impl std::fmt::Debug for EditorApp {
@@ -257,6 +260,7 @@ impl EditorApp {
     /// The app for an eframe creation context (a window, or a kittest harness).
     pub fn new(cc: &eframe::CreationContext<'_>, startup: Startup) -> Self {
         let ctx = cc.egui_ctx.clone();
+        let repaint = ctx.clone();
         let mut app = Self {
             scene: None,
             run: Arc::new(PipelineRun::default()),
@@ -291,6 +295,7 @@ impl EditorApp {
             truth_pose: None,
             image_zoom: image_zoom::ImageZoom::whole(Vec2::ONE),
             finger_contacts: None,
+            repaint,
         };
         app.image_layers.heatmap = false;
         app.orbit_layers.background = false;
@@ -682,31 +687,56 @@ impl EditorApp {
         self.status = format!("image view: {what}");
     }
 
-    /// The per-finger contact columns of the selected stage's state, if made (see
-    /// [`Self::prepare_finger_contacts`]); an error says why there are none.
+    /// The per-finger contact columns of the selected stage's state, once measured (see
+    /// [`Self::measure_finger_contacts`]); an error says why there are none.
     pub fn finger_contacts(&self) -> Option<&Result<Vec<fingers::FingerContact>, String>> {
+        self.finger_contacts_cache()?.rows.get()
+    }
+
+    fn finger_contacts_cache(&self) -> Option<&FingerContactCache> {
         self.finger_contacts
             .as_ref()
             .filter(|c| Arc::ptr_eq(&c.run, &self.run) && c.stage == self.selected_stage)
-            .map(|c| &c.rows)
     }
 
-    /// Makes the per-finger contact columns of the selected stage's state when the run or the
-    /// stage changed (a few milliseconds: the object's distance structures and the fingers'
-    /// vertices, once per result, not per frame).
-    fn prepare_finger_contacts(&mut self) {
-        if self.finger_contacts().is_some() {
+    /// Whether the shown run and stage's per-finger contact columns are neither measured nor
+    /// being measured.
+    pub fn finger_contacts_missing(&self) -> bool {
+        self.finger_contacts_cache().is_none()
+    }
+
+    /// Measures the per-finger contact columns of the selected stage's state on a thread of
+    /// their own (about 13 ms, mostly the object's distance structure: too long for the UI
+    /// thread on every result), unless they are measured or being measured; the UI is woken
+    /// when they are done. An earlier run's measurement still under way is left to finish and
+    /// dropped.
+    fn measure_finger_contacts(&mut self) {
+        if !self.finger_contacts_missing() {
             return;
         }
         let (Some(scene), Some(state)) = (&self.scene, self.views.state(self.selected_stage)) else { return };
-        let rows = match &state.object {
-            Some(object) if !state.hand_regions.is_empty() => {
-                fingers::finger_contacts(&scene.model, &state.hand_regions, object).map_err(|e| e.to_string())
-            }
-            _ => Err("no object or hands at this stage".into()),
+        let rows = Arc::new(std::sync::OnceLock::new());
+        self.finger_contacts = Some(FingerContactCache {
+            run: self.run.clone(),
+            stage: self.selected_stage,
+            rows: rows.clone(),
+        });
+        let (scene, state, repaint) = (scene.clone(), state.clone(), self.repaint.clone());
+        let measure = move || {
+            let result = match &state.object {
+                Some(object) if !state.hand_regions.is_empty() => {
+                    fingers::finger_contacts(&scene.model, &state.hand_regions, object)
+                        .map_err(|e| e.to_string())
+                }
+                _ => Err("no object or hands at this stage".into()),
+            };
+            rows.set(result).ok();
+            repaint.request_repaint();
         };
-        self.finger_contacts =
-            Some(FingerContactCache { run: self.run.clone(), stage: self.selected_stage, rows });
+        if let Err(e) = std::thread::Builder::new().name("finger contacts".into()).spawn(measure) {
+            let failed = Arc::new(std::sync::OnceLock::from(Err(format!("could not start a thread: {e}"))));
+            self.finger_contacts.as_mut().unwrap().rows = failed;
+        }
     }
 
     /// The joint limits of `side`'s hand of the loaded body.
@@ -910,7 +940,6 @@ impl eframe::App for EditorApp {
         if let Some(scene) = &self.scene {
             let heat = self.orbit_layers.heatmap || self.image_layers.heatmap;
             self.views.prepare(scene, &self.run, self.selected_stage, heat);
-            self.prepare_finger_contacts();
         }
         let mut actions = Vec::new();
         let layout = panels::ui(self, ui, &mut actions);

@@ -300,7 +300,7 @@ fn inspector(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
         ui.separator();
         heat_legend(app, ui);
     }
-    finger_table(app, ui);
+    finger_table(app, ui, actions);
 }
 
 fn edit_panel(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
@@ -539,7 +539,7 @@ fn metrics_panel(app: &EditorApp, ui: &mut egui::Ui) {
 /// Per finger: the refinement's turn of each joint (degrees), with ground truth the mean
 /// distance of its joints to the true ones, and against the object at the selected stage:
 /// contact, deepest penetration and the signed distance of its nearest vertex (mm).
-fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
+fn finger_table(app: &EditorApp, ui: &mut egui::Ui, actions: &mut Vec<Action>) {
     let Some(scene) = app.scene() else { return };
     let contacts = app.finger_contacts();
     let turns = match (&app.run().refine, &app.run().hands) {
@@ -551,7 +551,7 @@ fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
         }
         _ => Vec::new(),
     };
-    if turns.is_empty() && contacts.is_none_or(|c| c.is_err()) {
+    if turns.is_empty() && app.run().hands.is_none() {
         return;
     }
     let errors: Vec<f64> = turns.iter().filter_map(|r| r.truth_error_mm).flatten().collect();
@@ -570,6 +570,9 @@ fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
         ui.end_row();
     };
     egui::CollapsingHeader::new("Per finger").default_open(false).show(ui, |ui| {
+        if app.finger_contacts_missing() {
+            actions.push(Action::MeasureFingerContacts);
+        }
         if !turns.is_empty() {
             egui::Grid::new("finger table").num_columns(3).striped(true).show(ui, |ui| {
                 ui.weak("finger");
@@ -619,7 +622,12 @@ fn finger_table(app: &EditorApp, ui: &mut egui::Ui) {
             Some(Err(why)) => {
                 ui.weak(why.as_str());
             }
-            None => {}
+            None => {
+                ui.horizontal(|ui| {
+                    ui.spinner();
+                    ui.weak("measuring…");
+                });
+            }
         }
     });
 }

@@ -1017,9 +1017,14 @@ fn the_loss_plot_has_a_legend_and_log_axis() {
 #[test]
 fn the_per_finger_table_shows_contact_depth_and_distance() {
     let mut h = harness();
-    let rows = match h.state().finger_contacts() {
-        Some(Ok(rows)) => rows.clone(),
-        other => panic!("the metrics stage's state has finger contacts: {other:?}"),
+    // Measured only while the table is open, off the UI thread.
+    assert!(h.state().finger_contacts().is_none() && h.state().finger_contacts_missing());
+    h.get_by_label("Per finger").scroll_to_me();
+    h.run();
+    h.get_by_label("Per finger").click();
+    let rows = match wait_for_finger_contacts(&mut h) {
+        Ok(rows) => rows,
+        Err(e) => panic!("the metrics stage's state has finger contacts: {e}"),
     };
     assert_eq!(rows.len(), 5, "one hand, five fingers");
     assert!(rows.iter().any(|r| r.contact), "the demo grasp touches: {rows:?}");
@@ -1030,10 +1035,6 @@ fn the_per_finger_table_shows_contact_depth_and_distance() {
             assert!((r.pd_max_mm + r.surface_distance_mm).abs() < 1e-9, "{r:?}");
         }
     }
-    h.get_by_label("Per finger").scroll_to_me();
-    h.run();
-    h.get_by_label("Per finger").click();
-    h.run();
     h.get_by_label("surface mm").scroll_to_me();
     h.run();
     for title in ["turned °", "truth mm", "surface mm"] {
@@ -1050,7 +1051,23 @@ fn the_per_finger_table_shows_contact_depth_and_distance() {
     screenshot(&image, "editor_finger_table");
     // Another stage, another state: the columns follow it.
     h.get_by_label(StageId::Pairs.name()).click();
-    h.run();
-    h.run();
-    assert!(matches!(h.state().finger_contacts(), Some(Ok(r)) if r.len() == 5));
+    assert!(matches!(wait_for_finger_contacts(&mut h), Ok(r) if r.len() == 5));
+}
+
+/// Steps the harness until the shown stage's per-finger contact columns are measured (bounded).
+fn wait_for_finger_contacts(
+    h: &mut Harness<'static, EditorApp>,
+) -> Result<Vec<grasphoi::app::fingers::FingerContact>, String> {
+    let deadline = Instant::now() + WORKER_TIMEOUT;
+    loop {
+        // `step`: the spinner repaints while it waits.
+        h.step();
+        if let Some(rows) = h.state().finger_contacts() {
+            let rows = rows.clone();
+            h.run();
+            return rows;
+        }
+        assert!(Instant::now() < deadline, "the finger contacts were not measured in time");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
 }
