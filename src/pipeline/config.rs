@@ -254,7 +254,7 @@ pub struct RefineConfig {
     /// it off.
     pub hinge_prior: f64,
     /// Our addition: the fine stage's finger keypoints aligned to the hand's placement by the 2D
-    /// similarity of its palm keypoints (`optim::grasp_fit`).
+    /// similarity of its palm keypoints (`optim::grasp_fit`). Default on.
     pub align_keypoints: bool,
     /// Our addition: `λ_s` of the size anchor `λ_s (ln s_o)²` inside L_reg, which makes the
     /// penetration term's push on `s_o` two-sided. Default 1000 (a 1 % change of size costs
@@ -275,17 +275,19 @@ pub struct RefineConfig {
     pub closing_barrier_deg: f64,
     /// Our addition, the per-finger barrier from the evidence (`optim::grasp_fit`): τ of the
     /// barrier, degrees, for the joints of a finger whose palm-aligned keypoints disagree with
-    /// its projection by more than the keypoints' noise. 0 turns the rule off.
+    /// its projection by more than the keypoints' noise. Default 30. 0 turns the rule off.
     pub evidence_barrier_deg: f64,
-    /// The factor on such a finger's keypoint weights.
+    /// The factor on such a finger's keypoint weights. Default 100 (`w_kp` 10 for those
+    /// fingers, as measured; see `optim::grasp_fit`).
     pub evidence_keypoint_gain: f64,
     /// A finger disagrees when its RMS keypoint residual (px) exceeds this many times the
-    /// keypoint noise estimated from the palm alignment's residual…
+    /// keypoint noise estimated from the palm alignment's residual… Default 2.
     pub evidence_noise_factor: f64,
-    /// …and this floor, px.
+    /// …and this floor, px. Default 3.
     pub evidence_floor_px: f64,
     /// Our addition: the fine stage keeps its best iterate under which no hand's contact
     /// plausibility (CPP, measured with the fit's SDF grid) falls below the seated input's.
+    /// Default on.
     pub contact_guard: bool,
 }
 
@@ -408,18 +410,18 @@ impl Default for RefineConfig {
             coarse_w_regularisation: 100.0,
             joint_limits: 10.0,
             hinge_prior: 0.0,
-            align_keypoints: false,
+            align_keypoints: true,
             object_scale_anchor: 1000.0,
             close_fingers: true,
             closing_max_mm: 40.0,
             closing_mask_fraction: 0.5,
             closing_mask_px: 4,
             closing_barrier_deg: 45.0,
-            evidence_barrier_deg: 0.0,
-            evidence_keypoint_gain: 1.0,
-            evidence_noise_factor: 3.0,
-            evidence_floor_px: 4.0,
-            contact_guard: false,
+            evidence_barrier_deg: 30.0,
+            evidence_keypoint_gain: 100.0,
+            evidence_noise_factor: 2.0,
+            evidence_floor_px: 3.0,
+            contact_guard: true,
         }
     }
 }

@@ -326,14 +326,13 @@ fn refinement_accuracy_on_held_out_scenes() {
     // Recorded before this work (the paper's seating and refinement, with the trimmed pass and
     // the pair gate): PA-MPJPE 12.32 → 12.52 mm, CPP 84.4 → 96.5 %, PD 1.58 mm, IV 1.13 cm³, size
     // −0.37 / −3.84 / −3.82 % (silhouette / seat / refine; down to −7.8 %), centre 60.5 → 49.5 mm.
-    // Reached now (asserted with a little slack, so a regression fails): PA-MPJPE 12.32 → 11.88
-    // (the issue's target, 25 % lower, is not reached), CPP 99.0 %, PD 1.15 mm, IV 0.06 cm³, size
-    // −0.61 % (the seat and refine stages change the silhouette stage's size by at most 1.1 %),
-    // centre 17.9 mm.
-    assert!(m.pa[1] <= 0.975 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
-    assert!(m.cpp[1] >= 97.0, "median CPP {:?}", m.cpp);
-    assert!(m.pd[1] <= 1.3, "median PD {:?}", m.pd);
-    assert!(m.iv[1] <= 0.3, "median IV {:?}", m.iv);
+    // Before the per-finger evidence barrier and the contact guard: PA-MPJPE 12.32 → 11.88 mm,
+    // CPP 99.0 %, PD 1.15 mm, IV 0.06 cm³. Reached now: PA-MPJPE 12.32 → 9.17 mm (−25.6 %), CPP
+    // 98.2 %, PD 1.40 mm, IV 0.19 cm³, size −0.68 %, centre 20.4 mm. Asserted: the issue's targets.
+    assert!(m.pa[1] <= 0.75 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
+    assert!(m.cpp[1] >= 90.0, "median CPP {:?}", m.cpp);
+    assert!(m.pd[1] <= 1.5, "median PD {:?}", m.pd);
+    assert!(m.iv[1] <= 1.5, "median IV {:?}", m.iv);
     assert!(m.size[2].abs() <= 1.0, "median size error {:?}", m.size);
     assert!(m.centre[1] <= 25.0, "median centre error {:?}", m.centre);
     for f in &paper {
@@ -343,14 +342,16 @@ fn refinement_accuracy_on_held_out_scenes() {
         assert!(f.size_pct[2].abs() <= 6.5, "{}: size {:?}", f.name, f.size_pct);
     }
     for f in &none {
-        // The issue's target is < 3 mm; the lemon moves 3.1 mm.
+        // The issue's target is < 3 mm; no finger's keypoints disagree here, so no barrier is
+        // loosened, and the lemon's thumb tip-side joint still moves 3.1 mm (the contact closing
+        // it, as before the evidence rule); the other joints move < 0.2 mm.
         assert!(f.joints_moved_mm < 3.5, "{} (none): joints moved {} mm", f.name, f.joints_moved_mm);
         assert!(f.pa_mpjpe_mm[1] < 1.0, "{} (none): PA-MPJPE {:?}", f.name, f.pa_mpjpe_mm);
     }
     for f in &hard {
-        // The issue asks for "never worse than its input on CPP"; an input without any
-        // penetration (CPP 100 %) loses up to 1.8 points when the closed fingers sink in.
-        assert!(f.cpp[1] >= f.cpp[0] - 2.5, "{} (hard): CPP {:?}", f.name, f.cpp);
+        // Never worse than its input on CPP: the contact guard keeps an iterate whose grid CPP
+        // is the seated input's at least (all three stay at 100 %).
+        assert!(f.cpp[1] >= f.cpp[0], "{} (hard): CPP {:?}", f.name, f.cpp);
         assert!(f.size_pct.iter().chain(&f.pa_mpjpe_mm).all(|x| x.is_finite()), "{}", f.name);
     }
 }

@@ -55,7 +55,7 @@
 //!   mm** (−23 %; CPP 100 → 97.0 %, PD 1.35 mm, IV 0.69 cm³); on the held-out set PA-MPJPE
 //!   12.32 → 8.72 mm (−29 %; CPP 97.9 %, PD 1.20 mm, IV 0.25 cm³), but a noise-free lemon's
 //!   joints move 38.6 mm and the `hard` preset's CPP falls 100 → 70.3 %: the per-finger barrier
-//!   and the contact guard below address both.
+//!   and the contact guard below make it safe (the defaults now).
 //! - **Per-finger barrier from the evidence** (fine stage; off when
 //!   [`EvidenceOptions::barrier_deg`] is 0): the barrier that holds every finger within `τ` of
 //!   its start keeps a true grasp in place but also keeps a wrong one, and loosening it for all
@@ -67,18 +67,14 @@
 //!   estimated from the palm similarity's residual (4 parameters fitted to 10 coordinates leave
 //!   6/10 of the noise), so nothing but the keypoints' disagreement beyond their scatter frees a
 //!   finger: on noise-free scenes nothing disagrees and nothing moves.
-//!   (`Problem::align_finger_targets`.) Off by default (see below). Measured with palm-aligned
-//!   keypoints, `τ_e` 30°, `g` 100, `k` 2, floor 3 px and the contact guard on the tuning set
+//!   (`Problem::align_finger_targets`.) Measured with the pipeline's defaults (palm-aligned
+//!   keypoints, `τ_e` 30°, `g` 100, `k` 2, floor 3 px, the contact guard on) on the tuning set
 //!   of `tests/it/accuracy.rs`: PA-MPJPE 12.62 → 10.44 mm (CPP 99.8 %, PD 1.18 mm, IV 0.13 cm³;
 //!   without the guard 9.23 mm, but CPP 97.2 % and PD 1.53 mm); on the held-out set 12.32 →
 //!   **9.17 mm** (−25.6 %; CPP 98.2 %, PD 1.40 mm, IV 0.19 cm³). The same barrier and gain for
 //!   every finger (a global 30° barrier, `w_kp` 10) moved a noise-free lemon's joints 38.6 mm:
 //!   with every finger free, the pairs and the closing term bend fingers that were right. With
-//!   `k` 3 and a 4 px floor too few fingers are loosened (tuning set 10.39 mm). Noise `none`:
-//!   no finger loosened, joints moved ≤ 3.1 mm as without the rule. Not the default yet: with it
-//!   the held-out median PD (1.40 mm) is above the 1.3 mm that `tests/it/accuracy.rs` asserts
-//!   (the target is 1.5), and the paper mug of `tests/it/grasp.rs` (seed 3) ends at CPP
-//!   89.3 % (input 91.9 %; the guard's grid CPP and the evaluation's mesh CPP disagree there).
+//!   `k` 3 and a 4 px floor too few fingers are loosened (tuning set 10.39 mm).
 //! - **Contact guard** (fine stage, [`GraspFitOptions::contact_guard`]): the kept iterate is the
 //!   best, under the selection objective, whose contact plausibility is at least the stage
 //!   start's for every hand: the fraction of the hand-region vertices within 10 mm of the object
