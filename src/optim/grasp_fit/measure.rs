@@ -6,6 +6,7 @@ use glam::{DQuat, Vec3};
 use super::problem::{ARM_JOINTS, HandProblem, JOINTS_PER_HAND, Problem, Workspace};
 use super::{ContactTerm, HandMeasure};
 use crate::body::{BodyPose, so3};
+use crate::geometry::{MeshBvh, TriMesh};
 
 impl Problem<'_> {
     /// Contact, penetration and keypoint measurements per hand at `params`.
@@ -71,35 +72,66 @@ impl Problem<'_> {
 }
 
 /// The band of the contact guard's plausibility, metres: the evaluation's CPP band
-/// (`metrics::contact`, −2 ≤ d ≤ 10 mm), here with the fit's grid distance.
+/// (`metrics::contact`, −2 ≤ d ≤ 10 mm).
 const PLAUSIBLE_INNER_M: f32 = -2e-3;
 const PLAUSIBLE_OUTER_M: f32 = 10e-3;
-/// How much deeper than the band's inner edge an iterate's vertex may be before the guard counts
-/// it against that iterate (the start is counted at the edge itself). The penetration term's
-/// compliance margin is the band's edge (2 mm), so vertices at about that depth drift across it
-/// freely under every objective, and the grid's trilinear distance is off the mesh's by a
-/// fraction of its 2.3 mm cells; without the slack the guard refuses every step on scenes where
-/// the refinement only shifts such vertices.
-pub(super) const GUARD_DEPTH_SLACK_M: f32 = 0.5e-3;
+/// Half-width, in grid cells, of the zones about the band's edges where the guard replaces the
+/// grid's distance by the exact distance to the object mesh. The grid's node values lie within
+/// half a cell above the true unsigned distance and its trilinear interpolation adds an error of
+/// order `h²κ` (a good fraction of a cell near creases: `geometry::sdf`), so outside these zones
+/// the grid and the mesh put a vertex on the same side of both edges.
+const EXACT_ZONE_CELLS: f32 = 1.0;
+
+/// The object mesh the contact guard measures against: the fit's camera-space object (at
+/// `s_o = 1`) and its BVH, for exact distances near the CPP band's edges.
+pub(super) struct ExactObject {
+    bvh: MeshBvh,
+}
+
+impl ExactObject {
+    /// `None` for a mesh the BVH rejects (the guard then uses the grid alone).
+    pub(super) fn new(object: &TriMesh) -> Option<Self> {
+        MeshBvh::new(object).ok().map(|bvh| Self { bvh })
+    }
+}
 
 impl Problem<'_> {
     /// Per hand at `params`: the fraction of its region vertices within `PLAUSIBLE_OUTER_M` of
-    /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (1 when none is near), the
-    /// evaluation's CPP measured with the fit's SDF grid and scale; a vertex up to `slack` m
-    /// deeper still counts as in the band.
-    pub(super) fn plausibility(&self, params: &[f64], ws: &mut Workspace, slack: f32) -> Vec<f64> {
+    /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (1 when none is near): the
+    /// evaluation's CPP. A vertex whose grid distance is within [`EXACT_ZONE_CELLS`] of either
+    /// edge of the band gets, with `exact`, the exact distance to the scaled object mesh
+    /// (`s_o · dist(v / s_o)`; the sign the grid's, and within 2 mm of the surface the vertex is
+    /// in the band whatever its sign), so that the guard and the evaluation, which measures on
+    /// the mesh, count the same vertices in the band.
+    pub(super) fn plausibility(
+        &self,
+        params: &[f64],
+        ws: &mut Workspace,
+        exact: Option<&ExactObject>,
+    ) -> Vec<f64> {
         self.set_skeleton(params, ws);
-        let s = self.scale.value(params[self.scale_index()]) as f32 * self.sdf_base;
+        let s_o = self.scale.value(params[self.scale_index()]) as f32;
+        let s = s_o * self.sdf_base;
+        let zone = EXACT_ZONE_CELLS * self.sdf.cell_size() * s;
         self.hands
             .iter()
             .map(|hand| {
                 self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
                 let (mut near, mut band) = (0usize, 0usize);
                 for &li in &hand.region {
-                    let d = self.sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value;
+                    let v = ws.posed[li as usize];
+                    let mut d = self.sdf.scaled_value_and_gradient(v, s).value;
+                    if let Some(exact) = exact {
+                        let at_edge =
+                            (d - PLAUSIBLE_INNER_M).abs() <= zone || (d - PLAUSIBLE_OUTER_M).abs() <= zone;
+                        if at_edge {
+                            let u = s_o * exact.bvh.closest_point(v / s_o).distance;
+                            d = if u <= -PLAUSIBLE_INNER_M { u } else { u.copysign(d) };
+                        }
+                    }
                     if d <= PLAUSIBLE_OUTER_M {
                         near += 1;
-                        band += usize::from(d >= PLAUSIBLE_INNER_M - slack);
+                        band += usize::from(d >= PLAUSIBLE_INNER_M);
                     }
                 }
                 if near == 0 { 1.0 } else { band as f64 / near as f64 }

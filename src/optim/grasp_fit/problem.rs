@@ -16,7 +16,7 @@ use crate::body::{
     VjpScratch,
 };
 use crate::camera::CameraIntrinsics;
-use crate::geometry::SdfGrid;
+use crate::geometry::{SdfGrid, TriMesh};
 
 /// Joints refined per hand: shoulder, elbow, wrist, then the 15 finger joints in MANO order.
 pub(super) const JOINTS_PER_HAND: usize = 18;
@@ -105,6 +105,8 @@ pub(super) struct Problem<'a> {
     pub(super) model: &'a BodyModel,
     pub(super) camera: &'a CameraIntrinsics,
     pub(super) sdf: &'a SdfGrid,
+    /// The camera-space object at `s_o = 1` (the contact guard's exact distances).
+    pub(super) object: &'a TriMesh,
     /// The grid is of the object divided by this: lookups use the scale `sdf_base · s_o`.
     pub(super) sdf_base: f32,
     pub(super) hands: Vec<HandProblem>,
@@ -382,6 +384,7 @@ impl<'a> Problem<'a> {
             model,
             camera,
             sdf,
+            object,
             sdf_base: sdf_scale as f32,
             hands: out,
             dirty,

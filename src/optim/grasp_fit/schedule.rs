@@ -1,6 +1,7 @@
 //! One stage of the grasp fit: its weights over the iterations, what it may move, and the Adam
 //! loop that keeps the best iterate under the stage's final weights.
 
+use super::measure::ExactObject;
 use super::problem::{ARM_JOINTS, PARAMS_PER_HAND, Problem, Workspace};
 use super::{FitStage, GraspFitError, LossCurves, LossTerms, LossWeights, StageFit, StageOptions};
 use crate::optim::adam::Adam;
@@ -133,9 +134,9 @@ impl Problem<'_> {
     }
 
     /// The contact guard: replaces the kept iterate in `params` (and `curves.best`) by the best
-    /// iterate of `history`, under the selection objective, whose contact plausibility (with
-    /// [`super::measure::GUARD_DEPTH_SLACK_M`]) is at least the start's (entry 0, without it) for
-    /// every hand; the start itself always qualifies.
+    /// iterate of `history`, under the selection objective, whose contact plausibility (measured
+    /// as the evaluation does, [`Problem::plausibility`] with the exact object) is at least the
+    /// start's (entry 0) for every hand; the start itself always qualifies.
     fn guard_contact(
         &self,
         history: &[f64],
@@ -145,9 +146,13 @@ impl Problem<'_> {
         curves: &mut LossCurves,
     ) {
         let n = params.len();
-        let start = self.plausibility(&history[..n], ws, 0.0);
-        let slack = super::measure::GUARD_DEPTH_SLACK_M;
-        if self.plausibility(params, ws, slack).iter().zip(&start).all(|(a, b)| a >= b) {
+        let exact = ExactObject::new(self.object);
+        let exact = exact.as_ref();
+        let start = self.plausibility(&history[..n], ws, exact);
+        let passes = |p: &[f64], ws: &mut Workspace| {
+            self.plausibility(p, ws, exact).iter().zip(&start).all(|(a, b)| a >= b)
+        };
+        if passes(params, ws) {
             return;
         }
         let mut order: Vec<usize> =
@@ -158,8 +163,7 @@ impl Problem<'_> {
             if summaries[t].total >= summaries[0].total {
                 break;
             }
-            let p = &history[t * n..(t + 1) * n];
-            if self.plausibility(p, ws, slack).iter().zip(&start).all(|(a, b)| a >= b) {
+            if passes(&history[t * n..(t + 1) * n], ws) {
                 chosen = t;
                 break;
             }

@@ -672,12 +672,13 @@ fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
     options.fine.late_penetration = 0.0;
     options.finger_barrier_deg = 45.0;
     let fit_inputs = inputs(f, pose0, &f.scene.object_camera, &f.sdf, &hands);
+    let exact = super::measure::ExactObject::new(&f.scene.object_camera).unwrap();
     let plausibility = |pose: &BodyPose, s_o: f64| {
         let problem = Problem::new(&fit_inputs, &options).unwrap();
         let mut ws = Workspace::new(&f.model, pose, &problem);
         let mut params = problem.params_from_pose(pose);
         params[problem.scale_index()] = problem.scale.inverse(s_o);
-        problem.plausibility(&params, &mut ws, 0.0)[0]
+        problem.plausibility(&params, &mut ws, Some(&exact))[0]
     };
     let start = plausibility(pose0, 1.0);
     let free = fit_grasp(&fit_inputs, &options).unwrap();
