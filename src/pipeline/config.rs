@@ -198,9 +198,17 @@ pub struct RefineConfig {
     /// measured with a 10° finger barrier: median hand PA-MPJPE after refinement 11.8 mm at 0.01,
     /// 10.9 at 0.1).
     pub w_keypoints: f64,
-    /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e3 (S2.6).
+    /// Weight of L_pen (Eq. 8) up to `penetration_switch`. Default 3e4; the paper's is 3e3
+    /// (S2.6). With the evidence rule's keypoint gain (`evidence_keypoint_gain`, 100) the
+    /// keypoint term (pixels²) outweighs the paper's penetration weights (metres²): a loosened
+    /// finger follows its keypoints along the camera ray into the object, and the contact guard
+    /// then keeps an early iterate (on 5 of the 16 tuning scenes of `tests/it/accuracy.rs` it
+    /// refused every step or all but the first few dozen). With 3e4 → 1.5e6 and ε = 1.5 mm no
+    /// tuning scene is refused and the median hand PA-MPJPE after refinement is 9.22 mm instead
+    /// of 10.63 (see `optim::grasp_fit`).
     pub w_penetration: f64,
-    /// Weight of L_pen after `penetration_switch`. Default 1.5e4 (S2.6).
+    /// Weight of L_pen after `penetration_switch`. Default 1.5e6; the paper's is 1.5e4 (S2.6;
+    /// see `w_penetration`).
     pub w_penetration_late: f64,
     /// Iteration after which the late penetration weights apply (both stages). Default 200
     /// (S2.6, "iterations 1-200").
@@ -209,7 +217,11 @@ pub struct RefineConfig {
     pub w_regularisation: f64,
     /// Weight of L_cont (Eq. 10). Default 3e4 (S2.6).
     pub w_contact: f64,
-    /// The penetration term's compliance margin ε, mm. Default 2 (S2.6).
+    /// The penetration term's compliance margin ε, mm. Default 1.5; the paper's is 2 (S2.6),
+    /// the inner edge of the CPP band itself, so that with the stronger penetration weights
+    /// (`w_penetration`) the vertices pressed against the surface settled just past the band's
+    /// edge and the contact guard refused the iterates (tuning set: 9.24 mm median PA-MPJPE
+    /// with ε = 2, 5 scenes with more than 200 iterates refused; 9.22 mm and none with 1.5).
     pub penetration_epsilon_mm: f64,
     /// Lower bound of the object scalar s_o. Default 0.95 (S2.6, `s_o ∈ [0.95, 1.05]`).
     pub object_scale_lo: f64,
@@ -388,12 +400,12 @@ impl Default for RefineConfig {
             iterations: 500,
             lr: 3e-3,
             w_keypoints: 0.1,
-            w_penetration: 3e3,
-            w_penetration_late: 1.5e4,
+            w_penetration: 3e4,
+            w_penetration_late: 1.5e6,
             penetration_switch: 200,
             w_regularisation: 100.0,
             w_contact: 3e4,
-            penetration_epsilon_mm: 2.0,
+            penetration_epsilon_mm: 1.5,
             object_scale_lo: 0.95,
             object_scale_hi: 1.05,
             reg_arms: 20.0,

@@ -55,7 +55,7 @@
 //!   mm** (−23 %; CPP 100 → 97.0 %, PD 1.35 mm, IV 0.69 cm³); on the held-out set PA-MPJPE
 //!   12.32 → 8.72 mm (−29 %; CPP 97.9 %, PD 1.20 mm, IV 0.25 cm³), but a noise-free lemon's
 //!   joints move 38.6 mm and the `hard` preset's CPP falls 100 → 70.3 %: the per-finger barrier
-//!   and the contact guard below make it safe (the defaults now).
+//!   and the contact guard below make it safe (the pipeline's defaults now).
 //! - **Per-finger barrier from the evidence** (fine stage; off when
 //!   [`EvidenceOptions::barrier_deg`] is 0): the barrier that holds every finger within `τ` of
 //!   its start keeps a true grasp in place but also keeps a wrong one, and loosening it for all
@@ -67,25 +67,44 @@
 //!   estimated from the palm similarity's residual (4 parameters fitted to 10 coordinates leave
 //!   6/10 of the noise), so nothing but the keypoints' disagreement beyond their scatter frees a
 //!   finger: on noise-free scenes nothing disagrees and nothing moves.
-//!   (`Problem::align_finger_targets`.) Measured with the pipeline's defaults (palm-aligned
-//!   keypoints, `τ_e` 30°, `g` 100, `k` 2, floor 3 px, the contact guard on) on the tuning set
-//!   of `tests/it/accuracy.rs`: PA-MPJPE 12.62 → 10.44 mm (CPP 99.8 %, PD 1.18 mm, IV 0.13 cm³;
-//!   without the guard 9.23 mm, but CPP 97.2 % and PD 1.53 mm); on the held-out set 12.32 →
-//!   **9.17 mm** (−25.6 %; CPP 98.2 %, PD 1.40 mm, IV 0.19 cm³). The same barrier and gain for
-//!   every finger (a global 30° barrier, `w_kp` 10) moved a noise-free lemon's joints 38.6 mm:
-//!   with every finger free, the pairs and the closing term bend fingers that were right. With
-//!   `k` 3 and a 4 px floor too few fingers are loosened (tuning set 10.39 mm).
+//!   (`Problem::align_finger_targets`.) Measured with palm-aligned keypoints, `τ_e` 30°, `g` 100,
+//!   `k` 2, floor 3 px, the contact guard on and the paper's penetration weights on the tuning
+//!   set of `tests/it/accuracy.rs`: PA-MPJPE 12.62 → 10.44 mm (CPP 99.8 %, PD 1.18 mm, IV 0.13
+//!   cm³; without the guard 9.23 mm, but CPP 97.2 % and PD 1.53 mm); on the held-out set 12.32 →
+//!   9.17 mm (−25.6 %). The same barrier and gain for every finger (a global 30° barrier, `w_kp`
+//!   10) moved a noise-free lemon's joints 38.6 mm: with every finger free, the pairs and the
+//!   closing term bend fingers that were right. With `k` 3 and a 4 px floor too few fingers are
+//!   loosened (tuning set 10.39 mm).
 //! - **Contact guard** (fine stage, [`GraspFitOptions::contact_guard`]): the kept iterate is the
 //!   best, under the selection objective, whose contact plausibility is at least the stage
 //!   start's for every hand: the fraction of the hand-region vertices within 10 mm of the object
-//!   that are no deeper than 2 mm (the evaluation's CPP band, measured with the fit's grid; an
-//!   iterate's vertices get 0.5 mm of slack, since the penetration term's 2 mm compliance margin
-//!   lets vertices drift across the band's edge under any objective). The start always qualifies, so the refinement never lowers that fraction. It is needed where
+//!   that are no deeper than 2 mm, the evaluation's CPP. It is measured as the evaluation
+//!   measures it: the fit's grid gives each vertex's distance, and a vertex whose grid distance
+//!   lies within one grid cell of either edge of the band gets the exact distance to the object
+//!   mesh instead (`measure::ExactObject`, a BVH of the fit's object built once per guarded
+//!   stage), since the grid's values lie up to half a cell above the true distance and its
+//!   interpolation errs by a fraction of a cell more. An earlier version judged on the grid with
+//!   0.5 mm of depth slack for the iterates; it let the paper mug of `tests/it/grasp.rs` (seed 3)
+//!   fall from CPP 91.9 to 89.3 % on the mesh while the slackened grid figure held, and now that
+//!   scene keeps 91.9 → 92.2 % (the guard's figure and the evaluation's agree to the vertex). The
+//!   start always qualifies, so the refinement never lowers that fraction. It is needed where
 //!   the keypoints are too noisy to trust in depth: a loosened finger follows its keypoints along
 //!   the camera ray, and the keypoint term (pixels²) outweighs the penetration term (metres²)
 //!   there. Every iterate is kept (allocated before the loop) and checked after the stage, best
-//!   first. On the `hard` preset (three scenes) CPP stays 100 → 100 % (it fell to 70.3 % with
-//!   the loosened barrier alone).
+//!   first.
+//! - **Penetration weights and margin** (the pipeline's `RefineConfig`, not this module's
+//!   defaults, which stay the paper's): with the evidence rule's keypoint gain the paper's
+//!   penetration weights (3e3 → 1.5e4) are no match for the keypoints, so the loosened fingers
+//!   sink in and the guard can only keep an early iterate: on the tuning set it refused every
+//!   step on three scenes (milk 2, ball 1, bread 2) and all but the first few dozen on two more
+//!   (mug 2, domino 1). The pipeline uses 3e4 → 1.5e6 (a hundred times the late weight, as the
+//!   gain is a hundred) and `ε` = 1.5 mm, inside the CPP band's 2 mm edge (with `ε` = 2 mm the
+//!   vertices pressed on the surface settle just past the edge and the guard still refused
+//!   over 200 iterates on five tuning scenes). Tuning set: PA-MPJPE 12.62 → **9.22 mm** (was
+//!   10.63 with the paper's weights; no scene refused, CPP 100 %, PD 0.95 mm); held-out set
+//!   12.32 → **7.28 mm** (−40.9 %; was 9.17; CPP 100 %, PD 0.87 mm, IV 0.06 cm³). Noise `none`:
+//!   no finger loosened, joints moved ≤ 3.1 mm; `hard`: CPP stays 100 → 100 % on the three
+//!   scenes, and the scene the guard kept at its start (milk 23) now improves 21.99 → 19.19 mm.
 //! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
 //!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
 //!   `s_o` shrinks the object whenever a finger sinks in; the anchor makes the push two-sided.
