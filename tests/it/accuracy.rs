@@ -327,8 +327,11 @@ fn refinement_accuracy_on_held_out_scenes() {
     // the pair gate): PA-MPJPE 12.32 → 12.52 mm, CPP 84.4 → 96.5 %, PD 1.58 mm, IV 1.13 cm³, size
     // −0.37 / −3.84 / −3.82 % (silhouette / seat / refine; down to −7.8 %), centre 60.5 → 49.5 mm.
     // Before the per-finger evidence barrier and the contact guard: PA-MPJPE 12.32 → 11.88 mm,
-    // CPP 99.0 %, PD 1.15 mm, IV 0.06 cm³. Reached now: PA-MPJPE 12.32 → 9.17 mm (−25.6 %), CPP
-    // 98.2 %, PD 1.40 mm, IV 0.19 cm³, size −0.68 %, centre 20.4 mm. Asserted: the targets.
+    // CPP 99.0 %, PD 1.15 mm, IV 0.06 cm³. With them and the paper's penetration weights:
+    // PA-MPJPE 12.32 → 9.17 mm (−25.6 %), CPP 98.2 %, PD 1.40 mm, IV 0.19 cm³. Reached now (the
+    // guard measuring CPP on the mesh, penetration weights 3e4 → 1.5e6, ε 1.5 mm): PA-MPJPE
+    // 12.32 → 7.28 mm (−40.9 %), CPP 100 %, PD 0.87 mm, IV 0.06 cm³, size −0.64 %, centre
+    // 20.5 mm. Asserted: the targets.
     assert!(m.pa[1] <= 0.75 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
     assert!(m.cpp[1] >= 90.0, "median CPP {:?}", m.cpp);
     assert!(m.pd[1] <= 1.5, "median PD {:?}", m.pd);
