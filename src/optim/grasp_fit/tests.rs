@@ -690,3 +690,67 @@ fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
     assert!(guarded.fine.curves.guard_rejected > 0);
     assert!(guarded.fine.curves.best.total >= free.fine.curves.best.total);
 }
+
+/// The contact guard's plausibility is the evaluation's CPP (`metrics::contact` on the scaled
+/// object mesh), at the start, at a fit that sinks the fingers in and at an opened hand: the guard
+/// measures near the band's edges on the mesh, not on the grid.
+#[test]
+fn the_guards_plausibility_is_the_evaluations_cpp() {
+    use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    let centre = f.scene.camera.project(f.scene.object_camera.aabb().unwrap().center()).unwrap();
+    let kp = f.model.hand_keypoints(&f.model.forward(pose0), Side::Right);
+    let mut hands = f.hands.clone();
+    for (k, p) in hands[0].keypoints.iter_mut().zip(kp) {
+        let q = f.scene.camera.project(p).unwrap();
+        *k = q + 60.0 * (centre - q).normalize_or_zero();
+    }
+    let mut options = GraspFitOptions::default();
+    options.fine.iterations = 150;
+    options.fine.weights.kp = 10.0;
+    options.fine.weights.pen = 0.0;
+    options.fine.late_penetration = 0.0;
+    options.finger_barrier_deg = 45.0;
+    // A coarse grid (cells of about a centimetre), whose distances near the surface are off the
+    // mesh's by millimetres.
+    let coarse =
+        SdfGrid::build(&f.scene.object_camera, SdfGridOptions { resolution: 16, ..Default::default() })
+            .unwrap();
+    let fit_inputs = inputs(f, pose0, &f.scene.object_camera, &coarse, &hands);
+    let sunk = fit_grasp(&fit_inputs, &options).unwrap();
+    let mut grid_off = 0usize;
+    let exact = super::measure::ExactObject::new(&f.scene.object_camera).unwrap();
+    let opened_pose = opened(&f.model, pose0, Side::Right, 10.0);
+    let region_ids = f.model.hand_region(Side::Right);
+    for (name, pose, s_o) in
+        [("start", pose0, 1.0), ("sunk", &sunk.pose, sunk.object_scale), ("opened", &opened_pose, 1.0)]
+    {
+        let problem = Problem::new(&fit_inputs, &options).unwrap();
+        let mut ws = Workspace::new(&f.model, pose, &problem);
+        let mut params = problem.params_from_pose(pose);
+        params[problem.scale_index()] = problem.scale.inverse(s_o);
+        let s = problem.scale.value(params[problem.scale_index()]) as f32;
+        let guard = problem.plausibility(&params, &mut ws, Some(&exact))[0];
+        let grid = problem.plausibility(&params, &mut ws, None)[0];
+        let object = TriMesh::new(
+            f.scene.object_camera.positions.iter().map(|&p| s * p).collect(),
+            f.scene.object_camera.triangles.clone(),
+        );
+        let body = f.model.pose_mesh(pose);
+        let region: Vec<Vec3> = region_ids.iter().map(|&v| body.positions[v as usize]).collect();
+        let c = contact_metrics(&region, &SignedDistanceToMesh::new(&object).unwrap());
+        let cpp = c.cpp_percent / 100.0;
+        eprintln!(
+            "{name}: guard {guard:.4}, grid alone {grid:.4}, evaluation {cpp:.4} ({} near)",
+            c.near_vertices
+        );
+        grid_off += usize::from((grid - cpp).abs() > 1.0 / c.near_vertices.max(1) as f64 + 1e-12);
+        // Within one vertex (a vertex exactly at an edge may round either way).
+        assert!(
+            (guard - cpp).abs() <= 1.0 / c.near_vertices.max(1) as f64 + 1e-12,
+            "{name}: guard {guard} vs the evaluation's CPP {cpp}"
+        );
+    }
+    assert!(grid_off > 0, "the coarse grid alone agrees with the mesh everywhere: the test shows nothing");
+}
