@@ -333,6 +333,8 @@ fn refinement_accuracy_on_held_out_scenes() {
     // 12.32 → 7.28 mm (−40.9 %), CPP 100 %, PD 0.87 mm, IV 0.06 cm³, size −0.64 %, centre
     // 20.5 mm. Asserted: the targets.
     assert!(m.pa[1] <= 0.75 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
+    // And what is reached, with a little slack, so that a regression fails (0.59 now).
+    assert!(m.pa[1] <= 0.65 * m.pa[0], "median PA-MPJPE {:?} (was 12.32 → 7.28 mm)", m.pa);
     assert!(m.cpp[1] >= 90.0, "median CPP {:?}", m.cpp);
     assert!(m.pd[1] <= 1.5, "median PD {:?}", m.pd);
     assert!(m.iv[1] <= 1.5, "median IV {:?}", m.iv);
