@@ -91,8 +91,8 @@ fn refinement_improves_contact_on_paper_noise() {
         assert!(a.cpp_percent >= 90.0, "{object}: CPP {} → {}", b.cpp_percent, a.cpp_percent);
         assert!(a.pd_mean_mm <= 3.0, "{object}: mean PD {} mm", a.pd_mean_mm);
         // "Not worse than the input's", within 1.5 mm (`accuracy.rs` measures the improvement
-        // on held-out scenes): four of these five improve or hold (−2.6 … +0.2 mm); the mug gets
-        // 1.35 mm worse (a finger closed against the side of the mug holding the handle).
+        // on held-out scenes): all five improve now (−1.5 … −9.4 mm; CPP 100 % on every one, the
+        // mug 91.9 → 100 %, which the grid-measured contact guard once let fall to 89.3 %).
         assert!(pa_a <= pa_b + 1.5, "{object}: hand PA-MPJPE {pa_b} → {pa_a} mm");
         assert!(run.final_object().as_ref().unwrap().positions.iter().all(|p| p.is_finite()));
         assert_eq!(run.records.len(), StageId::ALL.len());
