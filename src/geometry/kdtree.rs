@@ -7,12 +7,22 @@
 
 use glam::Vec3;
 
+/// Ranges of at most this many points are scanned by [`KdTree::nearest_from`] instead of split.
+const LEAF_SCAN: usize = 8;
+
+/// Stack entries of [`KdTree::nearest_from`]: one per level of the balanced tree.
+const NEAREST_STACK: usize = 64;
+
 pub struct KdTree {
     /// Points arranged as an implicit balanced tree: the median of each range is its node.
     points: Vec<Vec3>,
     /// The box of all points (the root node's box).
     lo: Vec3,
     hi: Vec3,
+    /// For each point, the tight box of the points of the subtree it is the root of (the
+    /// range it is the median of): far tighter than the splitting planes' cells around a
+    /// sampled surface, so [`Self::nearest_from`] prunes most of the tree.
+    tight: Vec<(Vec3, Vec3)>,
 }
 
 impl KdTree {
@@ -20,7 +30,9 @@ impl KdTree {
         build(&mut points, 0);
         let (lo, hi) =
             points.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
-        Self { points, lo, hi }
+        let mut tight = vec![(Vec3::ZERO, Vec3::ZERO); points.len()];
+        tight_boxes(&points, 0, points.len(), &mut tight);
+        Self { points, lo, hi, tight }
     }
 
     /// Distance from `q` to the nearest point of the set; infinite for an empty set.
@@ -42,12 +54,66 @@ impl KdTree {
     /// query's answer) seeds the search's bound, which prunes most of the tree at once when
     /// queries come in spatial order; the answer does not depend on it (ties aside).
     pub fn nearest_from(&self, q: Vec3, hint: Option<usize>) -> Option<(f32, usize)> {
-        let mut best: Vec<(f32, usize)> = Vec::with_capacity(2);
-        best.extend(
-            hint.filter(|&i| i < self.points.len()).map(|i| ((self.points[i] - q).length_squared(), i)),
-        );
-        self.search_k(q, 0, self.points.len(), 0, self.lo, self.hi, 1, &mut best);
-        best.first().copied()
+        let n = self.points.len();
+        if n == 0 {
+            return None;
+        }
+        // The same squared distances as the k-nearest search computes, and an exact minimum:
+        // a subtree is skipped only when the tight box of its points is at least the best
+        // distance away, and a box's distance never exceeds the (f32) distance of a point in
+        // it. So the distance returned is the one a brute-force scan finds.
+        let (mut best_d2, mut best_i) = match hint.filter(|&i| i < n) {
+            Some(i) => ((self.points[i] - q).length_squared(), i),
+            None => (f32::INFINITY, usize::MAX),
+        };
+        let bound = |lo: usize, hi: usize| {
+            let (bmin, bmax) = self.tight[lo + (hi - lo) / 2];
+            Self::box_distance_squared(q, bmin, bmax)
+        };
+        // Depth-first over point ranges, nearer child first; the implicit tree is balanced, so
+        // its depth (and the stack, one entry per level) is under 64.
+        let mut stack = [(0usize, 0usize, 0f32); NEAREST_STACK];
+        stack[0] = (0, n, bound(0, n));
+        let mut top = 1;
+        while top > 0 {
+            top -= 1;
+            let (mut lo, mut hi, d) = stack[top];
+            if best_i != usize::MAX && d >= best_d2 {
+                continue;
+            }
+            while lo < hi {
+                if hi - lo <= LEAF_SCAN {
+                    for (i, p) in self.points[lo..hi].iter().enumerate() {
+                        let d2 = (*p - q).length_squared();
+                        if best_i == usize::MAX || d2 < best_d2 {
+                            (best_d2, best_i) = (d2, lo + i);
+                        }
+                    }
+                    break;
+                }
+                let mid = lo + (hi - lo) / 2;
+                let d2 = (self.points[mid] - q).length_squared();
+                if best_i == usize::MAX || d2 < best_d2 {
+                    (best_d2, best_i) = (d2, mid);
+                }
+                // Both children are non-empty here (the range has more than LEAF_SCAN points).
+                let (dl, dr) = (bound(lo, mid), bound(mid + 1, hi));
+                let ((near_lo, near_hi, dn), far) = if dl <= dr {
+                    ((lo, mid, dl), (mid + 1, hi, dr))
+                } else {
+                    ((mid + 1, hi, dr), (lo, mid, dl))
+                };
+                if far.2 < best_d2 && top < NEAREST_STACK {
+                    stack[top] = far;
+                    top += 1;
+                }
+                if dn >= best_d2 {
+                    break;
+                }
+                (lo, hi) = (near_lo, near_hi);
+            }
+        }
+        Some((best_d2, best_i))
     }
 
     /// Squared distances to the `k` nearest points of the set, ascending (fewer when the set is
@@ -111,6 +177,20 @@ impl KdTree {
     }
 }
 
+/// Fills `tight[mid]` for the range `lo..hi` (median `mid`) and its subranges; returns the box.
+fn tight_boxes(points: &[Vec3], lo: usize, hi: usize, tight: &mut [(Vec3, Vec3)]) -> (Vec3, Vec3) {
+    if lo >= hi {
+        return (Vec3::INFINITY, Vec3::NEG_INFINITY);
+    }
+    let mid = lo + (hi - lo) / 2;
+    let (a_min, a_max) = tight_boxes(points, lo, mid, tight);
+    let (b_min, b_max) = tight_boxes(points, mid + 1, hi, tight);
+    let p = points[mid];
+    let b = (a_min.min(b_min).min(p), a_max.max(b_max).max(p));
+    tight[mid] = b;
+    b
+}
+
 fn build(points: &mut [Vec3], axis: usize) {
     if points.len() <= 1 {
         return;
@@ -150,6 +230,19 @@ mod tests {
             hint = if k % 7 == 0 { Some(k * 3) } else { Some(i) };
         }
         assert_eq!(KdTree::new(Vec::new()).nearest_from(Vec3::ZERO, Some(0)), None);
+        // Points on a sphere (a sampled surface, whose subtrees' tight boxes are flat) queried
+        // from another sphere beside it, in the tree order of the queries as Chamfer runs them.
+        let mut on_sphere = |c: Vec3, r: f32| (pt() - Vec3::splat(0.5)).normalize_or(Vec3::X) * r + c;
+        let shell: Vec<Vec3> = (0..3000).map(|_| on_sphere(Vec3::ZERO, 1.0)).collect();
+        let queries = KdTree::new((0..500).map(|_| on_sphere(Vec3::new(2.5, 0.3, 0.0), 0.7)).collect());
+        let shell_tree = KdTree::new(shell.clone());
+        let mut hint = None;
+        for &q in queries.points() {
+            let brute = shell.iter().map(|p| (*p - q).length_squared()).fold(f32::INFINITY, f32::min);
+            let (d2, i) = shell_tree.nearest_from(q, hint).unwrap();
+            assert_eq!(d2, brute);
+            hint = Some(i);
+        }
         // Far from the set (where pruning by splitting planes alone degrades to a full scan).
         let far = Vec3::new(40.0, -25.0, 13.0);
         let brute = set.iter().map(|p| (*p - far).length()).fold(f32::INFINITY, f32::min);

@@ -245,7 +245,16 @@ pub(super) fn certify(
 ) -> NodeDistance {
     let GridLayout { cell, dims, .. } = *layout;
     let [nx, ny, _] = dims.map(|d| d as usize);
-    let axes: Vec<usize> = (0..3).filter(|&a| split[a]).collect();
+    // The split axes, ascending (fixed-size: this runs for most nodes of the grid).
+    let mut axes_buf = [0usize; 3];
+    let mut n_axes = 0;
+    for (a, &halfway) in split.iter().enumerate() {
+        if halfway {
+            axes_buf[n_axes] = a;
+            n_axes += 1;
+        }
+    }
+    let axes = &axes_buf[..n_axes];
     if axes.iter().any(|&a| ijk[a] + step >= dims[a] as usize) {
         // At the upper boundary, without neighbours on both sides: search.
         let hint = axes.first().map(|&a| {
@@ -297,34 +306,33 @@ pub(super) fn certify(
         o
     };
     // Along each split axis (distance s).
-    let along: Vec<[i32; 3]> = axes.iter().flat_map(|&a| [unit(a, -1), unit(a, 1)]).collect();
-    stencil(&along, 1.0);
+    let mut along = [[0i32; 3]; 6];
+    for (x, &a) in axes.iter().enumerate() {
+        along[2 * x] = unit(a, -1);
+        along[2 * x + 1] = unit(a, 1);
+    }
+    stencil(&along[..2 * axes.len()], 1.0);
     // Diagonals within each pair of split axes (distance s √2).
     for (x, &a) in axes.iter().enumerate() {
         for &b in &axes[x + 1..] {
-            let diag: Vec<[i32; 3]> = [(-1, -1), (-1, 1), (1, -1), (1, 1)]
-                .iter()
-                .map(|&(u, v)| {
-                    let mut o = [0; 3];
-                    o[a] = u;
-                    o[b] = v;
-                    o
-                })
-                .collect();
+            let diag: [[i32; 3]; 4] = [(-1, -1), (-1, 1), (1, -1), (1, 1)].map(|(u, v)| {
+                let mut o = [0; 3];
+                o[a] = u;
+                o[b] = v;
+                o
+            });
             stencil(&diag, std::f32::consts::SQRT_2);
         }
     }
     // The corners of the coarser cell, for a cell centre (distance s √3).
     if axes.len() == 3 {
-        let corners: Vec<[i32; 3]> = (0..8)
-            .map(|c| {
-                [
-                    if c & 1 == 0 { -1 } else { 1 },
-                    if c & 2 == 0 { -1 } else { 1 },
-                    if c & 4 == 0 { -1 } else { 1 },
-                ]
-            })
-            .collect();
+        let corners: [[i32; 3]; 8] = std::array::from_fn(|c| {
+            [
+                if c & 1 == 0 { -1 } else { 1 },
+                if c & 2 == 0 { -1 } else { 1 },
+                if c & 4 == 0 { -1 } else { 1 },
+            ]
+        });
         stencil(&corners, 3f32.sqrt());
     }
     let upper = best_d2.sqrt();
@@ -437,7 +445,7 @@ pub(super) fn components(radius: &[f32], layout: &GridLayout) -> (Vec<u32>, Vec<
 
 /// Inside flags for a closed mesh: one winding number per component, at its representative.
 pub(super) fn inside_closed(
-    bvh: &Bvh,
+    wn: &WindingNumber,
     dist: &[f32],
     err: &[f32],
     layout: &GridLayout,
@@ -446,7 +454,6 @@ pub(super) fn inside_closed(
     let radius: Vec<f32> = dist.iter().zip(err).map(|(d, e)| d - e).collect();
     let (root_of, reps) = components(&radius, layout);
     let points: Vec<Vec3> = reps.iter().map(|&(_, r)| layout.node_position(r as usize)).collect();
-    let wn = WindingNumber::from_bvh(bvh, WindingNumber::DEFAULT_BETA);
     let w = wn.query_many_with_threads(&points, threads);
     let mut inside_root = vec![false; dist.len()];
     for (&(root, _), w) in reps.iter().zip(w) {
