@@ -59,9 +59,7 @@
 //! it is exactly `d` when `d` is under 3 cells. Measured on a 20k-face sphere at 64³: 13% of the
 //! nodes are in the band, 8% need a search, and the largest excess is 0.17 cells. The stages run in z slices over
 //! the available cores, and no node depends on another node of the same pass. So the values do
-//! not depend on the number of threads. With two or more, the closedness test and the winding
-//! number's expansions (which need only the mesh and its hierarchy) are built on a thread of
-//! their own meanwhile.
+//! not depend on the number of threads.
 //!
 //! **Sign, from the winding number, exact for closed meshes.** When every edge of the welded
 //! mesh is used as often in one direction as in the other (closed and consistently oriented,
@@ -325,23 +323,10 @@ impl SdfGrid {
     /// Samples the signed distance to `mesh` (checked) on the nodes of `layout`.
     fn sample(mesh: &TriMesh, layout: GridLayout, threads: usize) -> Self {
         let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
-        // Whether the mesh is closed, and then its winding-number expansions, depend only on the
-        // mesh and the hierarchy: with a second core they are found while the distances are.
-        let side = || {
-            let closed = is_closed(mesh);
-            (closed, closed.then(|| WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA)))
-        };
-        let ((mut values, errors), (closed, wn)) = if threads > 1 {
-            std::thread::scope(|scope| {
-                let beside = scope.spawn(side);
-                let distances = unsigned_distances(&bvh, &layout, threads);
-                (distances, beside.join().unwrap_or_else(|_| side()))
-            })
-        } else {
-            (unsigned_distances(&bvh, &layout, 1), side())
-        };
-        let inside = if let (true, Some(wn)) = (closed, &wn) {
-            inside_closed(wn, &values, &errors, &layout, threads)
+        let (mut values, errors) = unsigned_distances(&bvh, &layout, threads.max(1));
+        let inside = if is_closed(mesh) {
+            let wn = WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA);
+            inside_closed(&wn, &values, &errors, &layout, threads)
         } else {
             let capped = mesh.capped();
             if is_closed(&capped) {
