@@ -325,7 +325,8 @@ impl SdfGrid {
         let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
         let (mut values, errors) = unsigned_distances(&bvh, &layout, threads.max(1));
         let inside = if is_closed(mesh) {
-            inside_closed(&bvh, &values, &errors, &layout, threads)
+            let wn = WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA);
+            inside_closed(&wn, &values, &errors, &layout, threads)
         } else {
             let capped = mesh.capped();
             if is_closed(&capped) {
