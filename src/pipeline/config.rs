@@ -603,7 +603,12 @@ mod tests {
             (d.silhouette.iterations, d.silhouette.crop_px, d.silhouette.contour_eta),
             (300, 384, 400.0)
         );
-        assert_eq!((d.refine.iterations, d.refine.w_contact, d.refine.w_penetration_late), (500, 3e4, 1.5e4));
+        assert_eq!((d.refine.iterations, d.refine.w_contact, d.refine.lr), (500, 3e4, 3e-3));
+        // Departures from the paper's refinement, documented on their fields: penetration
+        // 3e3 → 1.5e4 raised to 3e4 → 1.5e6 and ε 2 → 1.5 mm (so the evidence fingers' keypoint
+        // gain does not sink them in).
+        let r = &d.refine;
+        assert_eq!((r.w_penetration, r.w_penetration_late, r.penetration_epsilon_mm), (3e4, 1.5e6, 1.5));
         assert_eq!((d.seat.range_lo, d.seat.range_hi, d.seat.grid_levels), (0.2, 5.0, 4));
         assert_eq!(PipelineConfig::from_overrides(None).unwrap(), d);
         let v = serde_json::json!({ "refine": { "lr": 0.01 }, "seat": { "grid_levels": 5 } });

@@ -258,12 +258,28 @@ fn the_fit_defaults_are_the_configuration_defaults() {
     let c = RefineConfig::default();
     let paper = crate::optim::grasp_fit::GraspFitOptions::default();
     let ours = crate::optim::grasp_fit::GraspFitOptions {
-        fine: StageOptions { weights: LossWeights { kp: c.w_keypoints, ..paper.fine.weights }, ..paper.fine },
+        fine: StageOptions {
+            weights: LossWeights { kp: c.w_keypoints, pen: c.w_penetration, ..paper.fine.weights },
+            late_penetration: c.w_penetration_late,
+            ..paper.fine
+        },
+        penetration_epsilon_mm: c.penetration_epsilon_mm,
         reg_arms: c.reg_arms,
         joint_limits: c.joint_limits,
         object_scale_anchor: c.object_scale_anchor,
         closing_barrier_deg: c.closing_barrier_deg,
+        align_keypoints: c.align_keypoints,
+        evidence: crate::optim::grasp_fit::EvidenceOptions {
+            barrier_deg: c.evidence_barrier_deg,
+            keypoint_gain: c.evidence_keypoint_gain,
+            noise_factor: c.evidence_noise_factor,
+            floor_px: c.evidence_floor_px,
+        },
+        contact_guard: c.contact_guard,
         ..paper
     };
+    // Each addition is on in the stage and off (or the paper's value) in the fit.
+    assert_ne!(ours.fine.late_penetration, paper.fine.late_penetration);
+    assert!(ours.contact_guard && !paper.contact_guard && ours.align_keypoints && !paper.align_keypoints);
     assert_eq!(fit_options(&c), ours);
 }
