@@ -652,12 +652,10 @@ fn evidence_loosens_only_the_fingers_whose_keypoints_disagree() {
     assert!(fingers.is_empty(), "{fingers:?}");
 }
 
-#[test]
-fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
-    let f = right();
+/// Every finger keypoint of the right hand dragged 60 px towards the object's centre in the
+/// image, and no penetration term: options with which the fit pushes the fingers into the ball.
+fn sinking_fit(f: &Fixture) -> (Vec<RefineHand>, GraspFitOptions) {
     let pose0 = &f.scene.body_pose;
-    // Every finger keypoint dragged 60 px towards the object's centre in the image, and no
-    // penetration term: the fit pushes the fingers into the ball.
     let centre = f.scene.camera.project(f.scene.object_camera.aabb().unwrap().center()).unwrap();
     let kp = f.model.hand_keypoints(&f.model.forward(pose0), Side::Right);
     let mut hands = f.hands.clone();
@@ -671,6 +669,14 @@ fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
     options.fine.weights.pen = 0.0;
     options.fine.late_penetration = 0.0;
     options.finger_barrier_deg = 45.0;
+    (hands, options)
+}
+
+#[test]
+fn the_contact_guard_keeps_an_iterate_no_less_plausible_than_the_start() {
+    let f = right();
+    let pose0 = &f.scene.body_pose;
+    let (hands, options) = sinking_fit(f);
     let fit_inputs = inputs(f, pose0, &f.scene.object_camera, &f.sdf, &hands);
     let exact = super::measure::ExactObject::new(&f.scene.object_camera).unwrap();
     let plausibility = |pose: &BodyPose, s_o: f64| {
@@ -699,19 +705,7 @@ fn the_guards_plausibility_is_the_evaluations_cpp() {
     use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
     let f = right();
     let pose0 = &f.scene.body_pose;
-    let centre = f.scene.camera.project(f.scene.object_camera.aabb().unwrap().center()).unwrap();
-    let kp = f.model.hand_keypoints(&f.model.forward(pose0), Side::Right);
-    let mut hands = f.hands.clone();
-    for (k, p) in hands[0].keypoints.iter_mut().zip(kp) {
-        let q = f.scene.camera.project(p).unwrap();
-        *k = q + 60.0 * (centre - q).normalize_or_zero();
-    }
-    let mut options = GraspFitOptions::default();
-    options.fine.iterations = 150;
-    options.fine.weights.kp = 10.0;
-    options.fine.weights.pen = 0.0;
-    options.fine.late_penetration = 0.0;
-    options.finger_barrier_deg = 45.0;
+    let (hands, options) = sinking_fit(f);
     // A coarse grid (cells of about a centimetre), whose distances near the surface are off the
     // mesh's by millimetres.
     let coarse =
