@@ -141,8 +141,13 @@ impl Default for FixOptions {
         fit.fine.weights.kp = 0.0;
         fit.coarse.weights.kp = 0.0;
         fit.object_scale = (1.0, 1.0);
-        // The artist's tolerance is tighter than a photo's: 0.5 mm of compliance.
+        // The artist's tolerance is tighter than a photo's: 0.5 mm of compliance, and the
+        // pipeline's stronger penetration weights (`RefineConfig`: 3e4 → 1.5e6 instead of the
+        // paper's 3e3 → 1.5e4), so no vertex is left more than 2 mm deep.
         fit.penetration_epsilon_mm = 0.5;
+        let refine = super::config::RefineConfig::default();
+        fit.fine.weights.pen = refine.w_penetration;
+        fit.fine.late_penetration = refine.w_penetration_late;
         Self {
             frames: FrameChoice::Keyframes,
             hands: HandChoice::Near,
