@@ -73,8 +73,8 @@ impl Problem<'_> {
 
 /// The band of the contact guard's plausibility, metres: the evaluation's CPP band
 /// (`metrics::contact`, −2 ≤ d ≤ 10 mm).
-const PLAUSIBLE_INNER_M: f32 = -2e-3;
-const PLAUSIBLE_OUTER_M: f32 = 10e-3;
+const PLAUSIBLE_INNER_M: f32 = (crate::metrics::contact::CPP_INNER_MM * 1e-3) as f32;
+const PLAUSIBLE_OUTER_M: f32 = (crate::metrics::contact::CPP_OUTER_MM * 1e-3) as f32;
 /// Half-width, in grid cells, of the zones about the band's edges where the guard replaces the
 /// grid's distance by the exact distance to the object mesh. The grid's node values lie within
 /// half a cell above the true unsigned distance and its trilinear interpolation adds an error of
