@@ -171,8 +171,6 @@ pub struct EditorApp {
     gizmo_drag: Option<gizmo_ui::GizmoDrag>,
     /// The joint limits of the loaded body's hands (left, right).
     hand_limits: Option<Arc<[crate::body::HandLimits; 2]>>,
-    /// The ground truth's body pose, when the bundle has one.
-    truth_pose: Option<crate::body::BodyPose>,
     /// The image view's zoom and pan (the whole photo when a bundle is shown).
     image_zoom: image_zoom::ImageZoom,
     /// The per-finger contact columns of the selected stage's state, made once per shown run
@@ -292,7 +290,6 @@ impl EditorApp {
             reveal_finger_tools: false,
             gizmo_drag: None,
             hand_limits: None,
-            truth_pose: None,
             image_zoom: image_zoom::ImageZoom::whole(Vec2::ONE),
             finger_contacts: None,
             repaint,
@@ -481,7 +478,6 @@ impl EditorApp {
         self.finger_selection = None;
         self.picked_joint = None;
         self.gizmo_drag = None;
-        self.truth_pose = scene.truth.as_ref().map(|t| t.pose.clone());
         self.scene = Some(scene);
         self.views.new_bundle();
         self.run = Arc::new(PipelineRun::default());
@@ -600,7 +596,7 @@ impl EditorApp {
 
     /// The ground truth's body pose, when the bundle has one.
     pub fn truth_pose(&self) -> Option<&crate::body::BodyPose> {
-        self.truth_pose.as_ref()
+        self.scene.as_ref()?.truth.as_ref().map(|t| &t.pose)
     }
 
     /// The image view's zoom and pan.
