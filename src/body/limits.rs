@@ -46,8 +46,9 @@
 //! Each upper flexion bound is the larger of the two tables' values (the functional maxima are
 //! active motion; passive flexion goes further) rounded up, so that no real grasp is outside.
 //! The distal joints' bounds (DIP, thumb IP: 90° and 80° in the tables) are raised to 100°, the
-//! most `synth::grasp` flexes any joint (about `e_f` exactly), so that no true synthetic grasp is
-//! pulled by the prior (a test checks five of them).
+//! most `synth::grasp` flexes any joint (about `e_f` exactly); it flexes no joint past its upper
+//! bound here, so no true synthetic grasp is pulled by the prior (a test checks every shipped
+//! object's).
 //! The thumb CMC is a saddle joint whose axes are not those of the fingers; its box is wide, in
 //! the spirit of the tables' combined flexion–abduction arc, and only keeps it from twisting or
 //! bending backward grossly. "No twist" at the hinges is a ±5° band rather than zero, so a pose
@@ -359,14 +360,15 @@ mod tests {
         }
     }
 
-    /// The synthetic true grasps (`synth::grasp`, fingers closed about `e_f`) are inside the
-    /// ranges: the prior never pulls a true grasp.
+    /// The synthetic true grasps (`synth::grasp`, fingers closed about `e_f`) of every shipped
+    /// object are inside the ranges: the prior never pulls a true grasp. (The lemon and the
+    /// domino once closed the thumb's MCP to 100°, 40° past its range.)
     #[test]
     fn true_synthetic_grasps_are_inside_the_limits() {
         use crate::synth::noise::NoisePreset;
-        use crate::synth::scene::{HandsChoice, SynthOptions, generate};
+        use crate::synth::scene::{BUILTIN_OBJECTS, HandsChoice, SynthOptions, generate};
         let model = model();
-        for (object, seed) in [("can", 1), ("mug", 3), ("ball", 5), ("milk", 6), ("gelatin_box", 2)] {
+        for (object, seed) in BUILTIN_OBJECTS.iter().zip(1..).map(|(o, s)| (o.name, s)) {
             let options = SynthOptions {
                 object: object.into(),
                 seed,

@@ -9,19 +9,22 @@
 //! 3. [`close_fingers`]: each finger's three joints flexed together in small steps about the axis
 //!    that curls the bone toward the palm; a segment that touches the object freezes with its
 //!    proximal joints while the distal ones go on; every step that would push any hand vertex
-//!    deeper than [`MAX_DEPTH_M`] is halved until it does not. The result touches the surface
-//!    without sinking in.
+//!    deeper than [`MAX_DEPTH_M`] is halved until it does not; no joint flexes past its
+//!    anatomical range ([`JointRange`], 60° at the thumb's MCP and CMC). The result touches the
+//!    surface without sinking in, in a pose a hand can take.
 
 use glam::{Mat3, Quat, Vec3};
 
-use crate::body::{BodyModel, BodyPose, Finger, Joint, PosedSkeleton, Side, so3};
+use crate::body::limits::{HandLimits, JointRange};
+use crate::body::{BodyModel, BodyPose, Finger, HandJoint, Joint, PosedSkeleton, Side, so3};
 use crate::geometry::{MeshError, MeshSdf, TriMesh};
 
 /// No ground-truth hand vertex may be deeper inside the object than this (2 mm).
 pub const MAX_DEPTH_M: f32 = 0.002;
 /// A segment counts as touching when one of its vertices is within this of the surface (1 mm).
 pub const TOUCH_M: f32 = 0.001;
-/// Largest flexion of one finger joint (radians): 100°.
+/// Largest flexion of one finger joint (radians): 100°, or the joint's anatomical upper bound
+/// when lower ([`JointRange`]).
 const MAX_FLEX: f32 = 1.745;
 
 /// Palm frame of a posed hand, from its keypoints.
@@ -253,6 +256,7 @@ pub fn close_fingers_on(
 ) {
     let object_sdf = signed_distance;
     let hand_ids = model.hand_region(side);
+    let limits = HandLimits::new(model, side);
     for &finger in fingers {
         let joints: [usize; 3] = [1, 2, 3].map(|level| model.hand_joint(side, finger, level));
         // Vertices that move with this finger: those weighted on any of its joints.
@@ -289,6 +293,14 @@ pub fn close_fingers_on(
             .collect();
         let base: Vec<Vec3> =
             joints.iter().map(|&j| pose.rotations.get(j).copied().unwrap_or(Vec3::ZERO)).collect();
+        // How far each joint may still flex: to 100° or its anatomical upper bound, less the
+        // flexion it starts with (its anatomical angle, [`HandLimits`]).
+        let max_flex: [f32; 3] = std::array::from_fn(|k| {
+            let joint = HandJoint { side, finger, level: k as u8 + 1 };
+            let limit = &limits.joints[joint.mano_index()];
+            let upper = (JointRange::of(finger, joint.level).flexion.1 as f32).min(MAX_FLEX);
+            (upper - limit.angles(base[k].as_dvec3()).x as f32).max(0.0)
+        });
         let mut angle = [0.0_f32; 3];
         let mut active = [true; 3];
         let apply = |pose: &mut BodyPose, angle: &[f32; 3]| {
@@ -303,7 +315,7 @@ pub fn close_fingers_on(
             let mut trial = angle;
             for k in 0..3 {
                 if active[k] {
-                    trial[k] = (trial[k] + step).min(MAX_FLEX);
+                    trial[k] = (trial[k] + step).min(max_flex[k]);
                 }
             }
             if trial == angle {
@@ -332,7 +344,7 @@ pub fn close_fingers_on(
                 }
             }
             for k in 0..3 {
-                if angle[k] >= MAX_FLEX {
+                if angle[k] >= max_flex[k] {
                     active[k] = false;
                 }
             }

@@ -347,10 +347,11 @@ fn refinement_accuracy_on_held_out_scenes() {
         assert!(f.size_pct[2].abs() <= 6.5, "{}: size {:?}", f.name, f.size_pct);
     }
     for f in &none {
-        // The target is < 3 mm; no finger's keypoints disagree here, so no barrier is
-        // loosened, and the lemon's thumb tip-side joint still moves 3.1 mm (the contact closing
-        // it, as before the evidence rule); the other joints move < 0.2 mm.
-        assert!(f.joints_moved_mm < 3.5, "{} (none): joints moved {} mm", f.name, f.joints_moved_mm);
+        // The target: < 3 mm. No finger's keypoints disagree here, so no barrier is
+        // loosened. The lemon's thumb moved 3.1 mm while the synthetic grasp flexed its MCP to
+        // 100°, 40° past its anatomical range, which the joint-limit prior pulled back; closed
+        // within the range, the largest motion is 2.3 mm (the can).
+        assert!(f.joints_moved_mm < 3.0, "{} (none): joints moved {} mm", f.name, f.joints_moved_mm);
         assert!(f.pa_mpjpe_mm[1] < 1.0, "{} (none): PA-MPJPE {:?}", f.name, f.pa_mpjpe_mm);
     }
     for f in &hard {

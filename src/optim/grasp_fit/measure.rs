@@ -97,8 +97,8 @@ impl ExactObject {
 
 impl Problem<'_> {
     /// Per hand at `params`: the fraction of its region vertices within `PLAUSIBLE_OUTER_M` of
-    /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (1 when none is near): the
-    /// evaluation's CPP. A vertex whose grid distance is within [`EXACT_ZONE_CELLS`] of either
+    /// the object that are no deeper than `−PLAUSIBLE_INNER_M` (0 when none is near, as the
+    /// evaluation counts a hand that left the object): the evaluation's CPP. A vertex whose grid distance is within [`EXACT_ZONE_CELLS`] of either
     /// edge of the band gets, with `exact`, the exact distance to the scaled object mesh
     /// (`s_o · dist(v / s_o)`; the sign the grid's, and within 2 mm of the surface the vertex is
     /// in the band whatever its sign), so that the guard and the evaluation, which measures on
@@ -134,7 +134,7 @@ impl Problem<'_> {
                         band += usize::from(d >= PLAUSIBLE_INNER_M);
                     }
                 }
-                if near == 0 { 1.0 } else { band as f64 / near as f64 }
+                if near == 0 { 0.0 } else { band as f64 / near as f64 }
             })
             .collect()
     }

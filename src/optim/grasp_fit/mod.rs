@@ -78,7 +78,9 @@
 //! - **Contact guard** (fine stage, [`GraspFitOptions::contact_guard`]): the kept iterate is the
 //!   best, under the selection objective, whose contact plausibility is at least the stage
 //!   start's for every hand: the fraction of the hand-region vertices within 10 mm of the object
-//!   that are no deeper than 2 mm, the evaluation's CPP. It is measured as the evaluation
+//!   that are no deeper than 2 mm, the evaluation's CPP (0 for a hand with no vertex within
+//!   10 mm, as the evaluation counts it: a hand drawn off the object fails the guard; until
+//!   this was so, the domino's palm closing could leave it at CPP 0 %). It is measured as the evaluation
 //!   measures it: the fit's grid gives each vertex's distance, and a vertex whose grid distance
 //!   lies within one grid cell of either edge of the band gets the exact distance to the object
 //!   mesh instead (`measure::ExactObject`, a BVH of the fit's object built once per guarded

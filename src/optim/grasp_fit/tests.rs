@@ -747,4 +747,16 @@ fn the_guards_plausibility_is_the_evaluations_cpp() {
         );
     }
     assert!(grid_off > 0, "the coarse grid alone agrees with the mesh everywhere: the test shows nothing");
+    // A hand drawn off the object (the body 30 cm aside): no vertex within 10 mm, which the
+    // evaluation counts as CPP 0, and so must the guard, or a fit that leaves the object passes it.
+    let mut away = pose0.clone();
+    away.translation += Vec3::new(0.3, 0.0, 0.0);
+    let problem = Problem::new(&fit_inputs, &options).unwrap();
+    let mut ws = Workspace::new(&f.model, &away, &problem);
+    let params = problem.params_from_pose(&away);
+    let body = f.model.pose_mesh(&away);
+    let region: Vec<Vec3> = region_ids.iter().map(|&v| body.positions[v as usize]).collect();
+    let c = contact_metrics(&region, &SignedDistanceToMesh::new(&f.scene.object_camera).unwrap());
+    assert_eq!((c.near_vertices, c.cpp_percent), (0, 0.0));
+    assert_eq!(problem.plausibility(&params, &mut ws, Some(&exact))[0], 0.0);
 }
