@@ -331,7 +331,8 @@ fn refinement_accuracy_on_held_out_scenes() {
     // PA-MPJPE 12.32 → 9.17 mm (−25.6 %), CPP 98.2 %, PD 1.40 mm, IV 0.19 cm³. Reached now (the
     // guard measuring CPP on the mesh, penetration weights 3e4 → 1.5e6, ε 1.5 mm): PA-MPJPE
     // 12.32 → 7.28 mm (−40.9 %), CPP 100 %, PD 0.87 mm, IV 0.06 cm³, size −0.64 %, centre
-    // 20.5 mm. Asserted: the targets.
+    // 20.5 mm; with the lemon's true thumb closed within its range (its three scenes changed):
+    // the same PA-MPJPE, PD 0.85 mm, size −0.52 %, centre 17.0 mm. Asserted: the targets.
     assert!(m.pa[1] <= 0.75 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
     // And what is reached, with a little slack, so that a regression fails (0.59 now).
     assert!(m.pa[1] <= 0.65 * m.pa[0], "median PA-MPJPE {:?} (was 12.32 → 7.28 mm)", m.pa);

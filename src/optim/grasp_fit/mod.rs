@@ -105,7 +105,8 @@
 //!   over 200 iterates on five tuning scenes). Tuning set: PA-MPJPE 12.62 → **9.22 mm** (was
 //!   10.63 with the paper's weights; no scene refused, CPP 100 %, PD 0.95 mm); held-out set
 //!   12.32 → **7.28 mm** (−40.9 %; was 9.17; CPP 100 %, PD 0.87 mm, IV 0.06 cm³). Noise `none`:
-//!   no finger loosened, joints moved ≤ 3.1 mm; `hard`: CPP stays 100 → 100 % on the three
+//!   no finger loosened, joints moved ≤ 2.3 mm (3.1 mm while the synthetic lemon's thumb was flexed past
+//!   its anatomical range, which the joint-limit prior pulled back); `hard`: CPP stays 100 → 100 % on the three
 //!   scenes, and the scene the guard kept at its start (milk 23) now improves 21.99 → 19.19 mm.
 //! - **Size anchor** in L_reg: `λ_s (ln s_o)²`, gradient `2 λ_s ln s_o / s_o`. The penetration term
 //!   pushes on `s_o` from one side only (a smaller object leaves the fingers), so without it
