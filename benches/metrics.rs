@@ -1,6 +1,8 @@
 //! Metrics on one hand–object pair: the MakeHuman right hand (3,166 faces) against a lemon
 //! (528 faces) and the gelatin box scan (16,376 faces), each pushed halfway into the palm.
-//! SPEC §10 target: all metrics of one pair ≤ 100 ms.
+//! SPEC §10 target: all metrics of one pair ≤ 100 ms. And the pipeline's `metrics` stage as it
+//! runs on the demo scene (the synthetic can, both states and the ground-truth scores), re-run
+//! on a finished run as the editor re-runs it; issue 17's target: ≤ 40 ms.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -53,5 +55,47 @@ fn metrics(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, metrics);
+fn metrics_stage(c: &mut Criterion) {
+    use grasphoi::body::BodyModel;
+    use grasphoi::io::SceneBundle;
+    use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+    use grasphoi::pipeline::{Overrides, PipelineConfig, StageId, run_stages};
+    use grasphoi::synth::scene::{SynthOptions, generate};
+
+    let model = BodyModel::builtin_makehuman().unwrap();
+    let dir = std::env::temp_dir().join(format!("grasphoi-bench-metrics-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let scene = generate(&model, &SynthOptions::default()).unwrap();
+    grasphoi::synth::write::write_bundle(&scene, &model, &dir).unwrap();
+    let bundle = SceneBundle::load(&dir).unwrap();
+    let body = load_body_model(&bundle).unwrap();
+    let config = PipelineConfig::default();
+    let done = run_pipeline(&bundle, &body, &config, StageId::Metrics, |_| {}).unwrap();
+    let mut g = c.benchmark_group("metrics");
+    g.sample_size(20);
+    g.bench_function("stage/demo", |b| {
+        b.iter_batched(
+            || done.clone(),
+            |mut run| {
+                run_stages(
+                    &bundle,
+                    &body,
+                    &config,
+                    &mut run,
+                    StageId::Metrics,
+                    StageId::Metrics,
+                    &Overrides::default(),
+                    |_| {},
+                )
+                .unwrap();
+                run
+            },
+            criterion::BatchSize::LargeInput,
+        )
+    });
+    g.finish();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+criterion_group!(benches, metrics, metrics_stage);
 criterion_main!(benches);

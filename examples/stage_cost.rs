@@ -6,7 +6,11 @@
 //! cargo build --example stage_cost
 //! valgrind --tool=callgrind target/debug/examples/stage_cost sdf 1
 //! valgrind --tool=callgrind target/debug/examples/stage_cost metrics BUNDLE 1
+//! valgrind --tool=callgrind target/debug/examples/stage_cost metrics-rerun BUNDLE 1
 //! ```
+//!
+//! `metrics` scores afresh each time (a first run); `metrics-rerun` keeps the stage's
+//! [`MetricsCache`] between repetitions, after one that fills it, as the editor's re-runs do.
 //!
 //! The work is deterministic, so the instructions of one repetition are the difference between
 //! the counts of `N = 2` and `N = 1` (setup cancels; spawned threads are counted too).
@@ -14,7 +18,9 @@
 use glam::Vec3;
 use grasphoi::geometry::{SdfGrid, SdfGridOptions, TriMesh};
 use grasphoi::io::SceneBundle;
-use grasphoi::pipeline::evaluate::{SceneState, bundle_truth, score_result};
+use grasphoi::pipeline::evaluate::{
+    MetricsCache, SceneState, bundle_truth, score_result, score_result_cached,
+};
 use grasphoi::pipeline::run::load_body_model;
 
 fn main() -> anyhow::Result<()> {
@@ -66,6 +72,30 @@ fn main() -> anyhow::Result<()> {
                 &SdfGrid::build(&TriMesh::icosphere(Vec3::ZERO, 0.05, 5), SdfGridOptions::default())?,
             );
         }
+        Some("metrics-rerun") => {
+            // The stage as the editor re-runs it: what it derives from the truth alone kept
+            // between repetitions (the first fills it).
+            let dir = args.get(1).ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
+            let n = count(args.get(2))?;
+            let bundle = SceneBundle::load(dir)?;
+            let model = load_body_model(&bundle)?;
+            let truth = bundle_truth(&bundle, &model)?.ok_or_else(|| anyhow::anyhow!("no ground truth"))?;
+            let object = truth.object.clone().ok_or_else(|| anyhow::anyhow!("no true object"))?;
+            let state = SceneState { pose: &truth.pose, object: &object };
+            let cache = MetricsCache::default();
+            for _ in 0..n + 1 {
+                std::hint::black_box(score_result_cached(
+                    &model,
+                    &bundle.manifest.camera,
+                    &bundle.object_mask,
+                    &[],
+                    state,
+                    state,
+                    Some(&truth),
+                    &cache,
+                )?);
+            }
+        }
         Some("metrics-json") => {
             let dir = args.get(1).ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
             let bundle = SceneBundle::load(dir)?;
@@ -85,7 +115,8 @@ fn main() -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&out)?);
         }
         _ => anyhow::bail!(
-            "usage: stage_cost sdf N | stage_cost metrics BUNDLE N | sdf-values | metrics-json BUNDLE"
+            "usage: stage_cost sdf N | stage_cost metrics BUNDLE N | stage_cost metrics-rerun BUNDLE N | \
+             sdf-values | metrics-json BUNDLE"
         ),
     }
     Ok(())

@@ -539,33 +539,57 @@ impl TriMesh {
     /// The closed loops of boundary edges (edges used by one triangle), each as a vertex cycle
     /// ordered as the edges run in their triangles. Empty for a closed mesh.
     pub fn boundary_loops(&self) -> Vec<Vec<u32>> {
-        let mut count: HashMap<(u32, u32), i32> = HashMap::new();
+        // Undirected edges as sorted keys: an edge is a boundary edge when its key occurs once.
+        let key = |a: u32, b: u32| (u64::from(a.min(b)) << 32) | u64::from(a.max(b));
+        let mut keys: Vec<u64> =
+            self.triangles.iter().flat_map(|t| (0..3).map(move |k| key(t[k], t[(k + 1) % 3]))).collect();
+        keys.sort_unstable();
+        let once = |k: u64| {
+            let first = keys.partition_point(|&x| x < k);
+            keys.get(first + 1) != Some(&k)
+        };
+        // Directed boundary edges a -> b as they run in their triangle, grouped by `a` (a stable
+        // sort keeps each group in triangle order).
+        let mut next: Vec<(u32, u32)> = Vec::new();
         for t in &self.triangles {
             for k in 0..3 {
                 let (a, b) = (t[k], t[(k + 1) % 3]);
-                *count.entry((a.min(b), a.max(b))).or_default() += 1;
-            }
-        }
-        // Directed boundary edges a -> b as they run in their triangle.
-        let mut next: HashMap<u32, Vec<u32>> = HashMap::new();
-        for t in &self.triangles {
-            for k in 0..3 {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                if count[&(a.min(b), a.max(b))] == 1 {
-                    next.entry(a).or_default().push(b);
+                if once(key(a, b)) {
+                    next.push((a, b));
                 }
             }
         }
-        let mut starts: Vec<u32> = next.keys().copied().collect();
-        starts.sort_unstable();
+        next.sort_by_key(|&(a, _)| a);
+        // Each group's start vertex and the end of its edges not yet used (taken from the back).
+        let mut groups: Vec<(u32, usize, usize)> = Vec::new();
+        for (i, &(a, _)) in next.iter().enumerate() {
+            match groups.last_mut() {
+                Some(g) if g.0 == a => g.2 = i + 1,
+                _ => groups.push((a, i, i + 1)),
+            }
+        }
+        let mut pop = |v: u32| -> Option<u32> {
+            let g = groups.binary_search_by_key(&v, |g| g.0).ok()?;
+            let (_, begin, end) = &mut groups[g];
+            (*end > *begin).then(|| {
+                *end -= 1;
+                next[*end].1
+            })
+        };
+        let starts: Vec<u32> = next.iter().map(|e| e.0).collect();
         let mut loops = Vec::new();
+        let mut last = None;
         for start in starts {
-            while let Some(b) = next.get_mut(&start).and_then(Vec::pop) {
+            if last == Some(start) {
+                continue;
+            }
+            last = Some(start);
+            while let Some(b) = pop(start) {
                 let mut cycle = vec![start];
                 let mut cur = b;
                 while cur != start {
                     cycle.push(cur);
-                    match next.get_mut(&cur).and_then(Vec::pop) {
+                    match pop(cur) {
                         Some(n) => cur = n,
                         None => break, // A non-manifold boundary that does not close: keep the chain.
                     }
@@ -918,6 +942,67 @@ mod tests {
         for (p, n) in s.positions.iter().zip(s.vertex_normals()) {
             let radial = (*p - Vec3::new(1.0, 2.0, 3.0)).normalize();
             assert!(n.dot(radial) > 0.999, "normal {n} vs radial {radial}");
+        }
+    }
+
+    /// The boundary walk as first written, over hash maps: the reference the sorted version must
+    /// reproduce loop for loop, vertex for vertex.
+    fn boundary_loops_reference(mesh: &TriMesh) -> Vec<Vec<u32>> {
+        let mut count: HashMap<(u32, u32), i32> = HashMap::new();
+        for t in &mesh.triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                *count.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        let mut next: HashMap<u32, Vec<u32>> = HashMap::new();
+        for t in &mesh.triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                if count[&(a.min(b), a.max(b))] == 1 {
+                    next.entry(a).or_default().push(b);
+                }
+            }
+        }
+        let mut starts: Vec<u32> = next.keys().copied().collect();
+        starts.sort_unstable();
+        let mut loops = Vec::new();
+        for start in starts {
+            while let Some(b) = next.get_mut(&start).and_then(Vec::pop) {
+                let mut cycle = vec![start];
+                let mut cur = b;
+                while cur != start {
+                    cycle.push(cur);
+                    match next.get_mut(&cur).and_then(Vec::pop) {
+                        Some(n) => cur = n,
+                        None => break,
+                    }
+                }
+                loops.push(cycle);
+            }
+        }
+        loops
+    }
+
+    #[test]
+    fn boundary_loops_match_the_reference_walk() {
+        let sphere = TriMesh::icosphere(Vec3::ZERO, 1.0, 3);
+        let mut holes = sphere.clone();
+        // Several holes, two of them touching at a vertex (a non-manifold boundary vertex).
+        let drop = [0usize, 1, 2, 40, 41, 77, 200, 201, 202, 203, 500, 1000];
+        holes.triangles =
+            (0..sphere.triangles.len()).filter(|t| !drop.contains(t)).map(|t| sphere.triangles[t]).collect();
+        let mut dome = sphere.clone();
+        dome.triangles.retain(|t| t.iter().map(|&v| sphere.positions[v as usize].z).sum::<f32>() > 0.0);
+        // Two fans sharing one vertex and a dangling triangle: chains that do not close.
+        let fans = TriMesh::new(
+            vec![Vec3::ZERO, Vec3::X, Vec3::Y, -Vec3::X, -Vec3::Y, Vec3::Z, Vec3::ONE],
+            vec![[0, 1, 2], [0, 3, 4], [0, 5, 6], [0, 1, 2]],
+        );
+        for (name, mesh) in [("holes", &holes), ("dome", &dome), ("fans", &fans), ("closed", &sphere)] {
+            let loops = mesh.boundary_loops();
+            assert_eq!(loops, boundary_loops_reference(mesh), "{name}");
+            assert_eq!(loops.is_empty(), name == "closed", "{name}");
         }
     }
 

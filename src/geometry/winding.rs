@@ -106,6 +106,9 @@ struct Expansion {
     cubic: [f32; 10],
 }
 
+/// The accuracy parameter of [`WindingNumber::is_inside_coarse_first`]'s first, coarse query.
+const COARSE_BETA: f32 = 2.0;
+
 /// Maximum triangles per leaf of the winding-number hierarchy.
 const LEAF_SIZE: usize = 4;
 
@@ -242,12 +245,42 @@ impl WindingNumber {
 
     /// The winding number at `p`.
     pub fn query(&self, p: Vec3) -> f64 {
+        self.query_scaled(p, 1.0)
+    }
+
+    /// Inside means a winding number above one half, decided by a coarse query first: with
+    /// `β = 2` instead of 3 (each expansion used from `2R` instead of `3R`, about half the work
+    /// near the surface), whose error stays within 1e-2 (the module's table), so a coarse value
+    /// below 1/4 or above 3/4 decides; the values in between, near the surface or at holes, are
+    /// decided by [`Self::is_inside`]'s full-accuracy query.
+    /// A hierarchy built with `β ≤ 2`, or the exact `β = ∞`, has no coarser query and decides
+    /// with its own.
+    pub fn is_inside_coarse_first(&self, p: Vec3) -> bool {
+        let coarse_beta2 = COARSE_BETA * COARSE_BETA;
+        if !(self.beta2.is_finite() && self.beta2 > coarse_beta2) {
+            return self.is_inside(p);
+        }
+        // (2/β)² scales every squared far-field radius (βR)² down to (2R)².
+        let coarse = self.query_scaled(p, coarse_beta2 / self.beta2);
+        if coarse > 0.75 {
+            true
+        } else if coarse < 0.25 {
+            false
+        } else {
+            self.is_inside(p)
+        }
+    }
+
+    /// The winding number at `p` with every squared far-field radius (`(βR)²`) times `scale`:
+    /// `scale = 1` is [`Self::query`] to the bit.
+    #[inline(always)]
+    fn query_scaled(&self, p: Vec3, scale: f32) -> f64 {
         let Some(root) = self.nodes.first() else {
             return 0.0;
         };
         let q = p.as_dvec3();
         let mut w = 0.0_f64;
-        if (root.center - p).length_squared() > root.far2 {
+        if (root.center - p).length_squared() > root.far2 * scale {
             return f64::from(far_field(&self.expansions[0], root.center - p));
         }
         // Depth first over nodes already known to be near; the stack grows by at most one entry
@@ -261,14 +294,14 @@ impl WindingNumber {
             if node.count > 0 {
                 let start = node.index as usize;
                 for &[a, b, c] in &self.corners[start..start + node.count as usize] {
-                    w += self.triangle(q, p, a, b, c);
+                    w += self.triangle(q, p, a, b, c, scale);
                 }
                 continue;
             }
             for child in [i + 1, node.index] {
                 let n = &self.nodes[child as usize];
                 let r = n.center - p;
-                if r.length_squared() > n.far2 {
+                if r.length_squared() > n.far2 * scale {
                     w += f64::from(far_field(&self.expansions[child as usize], r));
                 } else {
                     stack[top] = child;
@@ -283,13 +316,13 @@ impl WindingNumber {
     /// about its centroid, where the first moment vanishes) when `q` is beyond `β` times the
     /// triangle's radius, the exact solid angle otherwise.
     #[inline]
-    fn triangle(&self, q: DVec3, p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> f64 {
+    fn triangle(&self, q: DVec3, p: Vec3, a: Vec3, b: Vec3, c: Vec3, scale: f32) -> f64 {
         let g = (a + b + c) * (1.0 / 3.0);
         let (ea, eb, ec) = (a - g, b - g, c - g);
         let rad2 = ea.length_squared().max(eb.length_squared()).max(ec.length_squared());
         let r = g - p;
         let r2 = r.length_squared();
-        if r2 > self.beta2 * rad2 {
+        if r2 > self.beta2 * scale * rad2 {
             // With Q = Σ_v e_v e_vᵀ / 12 and e_v ⟂ A n: the second-order term and the u part of
             // the third vanish, leaving (A n·r)/|r|³ (1 + (-3/2 tr Q + 15/2 rᵀQr/|r|²)/|r|²).
             let an = (b - a).cross(c - a) * (0.5 / (4.0 * std::f32::consts::PI));
@@ -461,6 +494,38 @@ mod tests {
         let (max, mean) = errors(&tiled, &wn, &probe_points(&tiled, 500, 500, 13));
         eprintln!("tiled cube: max error {max:.1e}, mean {mean:.1e}");
         assert!(max < TOL && mean < 4e-4, "tiled cube: max error {max}, mean {mean}");
+    }
+
+    /// The coarse first query (β = 2) stays far inside its margin (1/4 from the decision), so
+    /// the coarse-first inside test decides every point as the full-accuracy one does: on closed
+    /// meshes, an open one (the fractional values of a hole), a self-overlapping union (values
+    /// of 2) and points just off the surfaces on both sides.
+    #[test]
+    fn coarse_first_inside_test_decides_as_the_full_query() {
+        let sphere = TriMesh::icosphere(Vec3::new(0.01, -0.02, 0.03), 0.05, 4);
+        let mut dome = sphere.clone();
+        dome.triangles.retain(|t| t.iter().map(|&v| sphere.positions[v as usize].z).sum::<f32>() > 0.09);
+        let mut overlap = sphere.clone();
+        overlap.append(&TriMesh::icosphere(Vec3::new(0.04, -0.02, 0.03), 0.04, 3));
+        for (name, mesh) in
+            [("sphere", &sphere), ("tiled cube", &tiled_cube(24)), ("dome", &dome), ("overlap", &overlap)]
+        {
+            let wn = WindingNumber::new(mesh);
+            let pts = probe_points(mesh, 1500, 1500, 31);
+            let mut worst = 0.0_f64;
+            for &p in &pts {
+                let exact = winding_number_exact(mesh, p);
+                let coarse = wn.query_scaled(p, (COARSE_BETA / WindingNumber::DEFAULT_BETA).powi(2));
+                worst = worst.max((coarse - exact).abs());
+                assert_eq!(wn.is_inside_coarse_first(p), wn.is_inside(p), "{name} {p}: {exact}");
+            }
+            eprintln!("{name}: coarse max error {worst:.1e}");
+            assert!(worst < 0.05, "{name}: coarse error {worst}");
+        }
+        // No coarser query below β = 2 or for the exact sum: the full query decides.
+        let exact = WindingNumber::with_accuracy(&sphere, f32::INFINITY);
+        let near = Vec3::new(0.01, -0.02, 0.0799);
+        assert_eq!(exact.is_inside_coarse_first(near), exact.is_inside(near));
     }
 
     /// The unit cube `[0, 1]³` with each face split into `n × n` squares (two triangles each),

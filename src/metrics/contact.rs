@@ -31,7 +31,7 @@ impl SignedDistanceToMesh {
     /// Signed distance of `p` in metres, positive outside.
     pub fn signed_distance(&self, p: Vec3) -> f32 {
         let d = self.surface.closest_point(p).distance;
-        if self.inside.winding().is_inside(p) { -d } else { d }
+        if self.inside.is_inside(p) { -d } else { d }
     }
 
     /// The capped mesh's winding number (the sign), for the IV of the same object

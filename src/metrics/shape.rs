@@ -53,35 +53,46 @@ pub fn chamfer_fscore(
         }
         check_points(what, points, MAX_POINT_COORDINATE)?;
     }
-    // The queries run in the spatial order of a tree over them, each seeded with the previous
-    // query's answer: far-apart clouds then cost ~10× less than in sample order. One tree per
-    // set serves both directions (as the searched set and as the query order); the two trees
-    // are built, and the two directions run, on two threads.
+    // One tree per set serves both directions (as the searched set and as the query order); the
+    // two trees are built, and the two directions run, on two threads.
     let (predicted_tree, truth_tree) = std::thread::scope(|scope| {
         let back = scope.spawn(|| KdTree::new(truth.to_vec()));
         let forward = KdTree::new(predicted.to_vec());
         (forward, back.join().unwrap_or_else(|_| KdTree::new(truth.to_vec())))
     });
-    let directed = |order: &KdTree, tree: &KdTree, from: &[Vec3]| {
-        let mut sum = 0.0_f64;
-        let mut within = 0usize;
-        let mut hint = None;
-        for &p in order.points() {
-            let Some((d2, i)) = tree.nearest_from(p, hint) else { continue };
-            hint = Some(i);
-            let d = f64::from(d2.sqrt());
-            sum += d;
-            within += usize::from(d < threshold);
-        }
-        (sum / from.len() as f64, within as f64 / from.len() as f64)
-    };
-    let ((to_truth, precision), (to_predicted, recall)) = std::thread::scope(|scope| {
-        let back = scope.spawn(|| directed(&truth_tree, &predicted_tree, truth));
-        let forward = directed(&predicted_tree, &truth_tree, predicted);
+    let (forward, back) = std::thread::scope(|scope| {
+        let back = scope.spawn(|| directed(&truth_tree, &predicted_tree, threshold));
+        let forward = directed(&predicted_tree, &truth_tree, threshold);
         (forward, back.join().unwrap_or((f64::NAN, f64::NAN)))
     });
+    Ok(scores_of(forward, back, threshold))
+}
+
+/// Mean nearest distance and share within `threshold` from every point of `order` (in the tree's
+/// order: each query is seeded with the previous query's answer, so far-apart clouds cost ~10×
+/// less than in sample order) to the set of `tree`.
+fn directed(order: &KdTree, tree: &KdTree, threshold: f64) -> (f64, f64) {
+    let mut sum = 0.0_f64;
+    let mut within = 0usize;
+    let mut hint = None;
+    for &p in order.points() {
+        let Some((d2, i)) = tree.nearest_from(p, hint) else { continue };
+        hint = Some(i);
+        let d = f64::from(d2.sqrt());
+        sum += d;
+        within += usize::from(d < threshold);
+    }
+    let n = order.points().len() as f64;
+    (sum / n, within as f64 / n)
+}
+
+fn scores_of(
+    (to_truth, precision): (f64, f64),
+    (to_predicted, recall): (f64, f64),
+    threshold: f64,
+) -> ShapeScores {
     let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
-    Ok(ShapeScores {
+    ShapeScores {
         chamfer: 0.5 * (to_truth + to_predicted),
         chamfer_predicted_to_truth: to_truth,
         chamfer_truth_to_predicted: to_predicted,
@@ -89,7 +100,70 @@ pub fn chamfer_fscore(
         recall,
         fscore,
         threshold,
-    })
+    }
+}
+
+/// The tree of a point set [`chamfer_fscore`] accepts, or its error.
+fn checked_tree(what: &'static str, points: Vec<Vec3>) -> Result<KdTree, MetricsError> {
+    if points.is_empty() {
+        return Err(MetricsError::NoPoints { what });
+    }
+    check_points(what, &points, MAX_POINT_COORDINATE)?;
+    Ok(KdTree::new(points))
+}
+
+/// The true side of the raw and the diameter-normalised scores ([`raw_scores_of`],
+/// [`normalized_scores_of`]), prepared once: the true samples' trees in both variants (or the
+/// errors those would give). It depends on the true mesh and the true origin alone, so a caller
+/// scoring many predictions against one truth (the editor's re-runs) builds it once;
+/// [`TrueShape::scores`] gives the same numbers and errors as the two functions, to the bit.
+pub struct TrueShape {
+    raw: Result<KdTree, MetricsError>,
+    /// Outer: the normalisation; inner: the check of the normalised points.
+    normalized: Result<Result<KdTree, MetricsError>, MetricsError>,
+}
+
+impl TrueShape {
+    /// From the true samples ([`sample_pair`]'s second set) and the truth's origin.
+    pub fn new(true_samples: &[Vec3], truth_origin: Vec3) -> Self {
+        let raw = checked_tree("true points", true_samples.iter().map(|&x| x - truth_origin).collect());
+        let normalized =
+            normalize("true points", true_samples.to_vec()).map(|n| checked_tree("true points", n));
+        Self { raw, normalized }
+    }
+
+    /// The raw scores at `threshold` ([`raw_scores_of`]) and the diameter-normalised ones
+    /// ([`normalized_scores_of`]) of `predicted` samples against this truth; the two variants
+    /// run on two threads.
+    pub fn scores(
+        &self,
+        predicted: &[Vec3],
+        predicted_origin: Vec3,
+        threshold: f64,
+    ) -> (Result<ShapeScores, MetricsError>, Result<ShapeScores, MetricsError>) {
+        let raw = || {
+            let p =
+                checked_tree("predicted points", predicted.iter().map(|&x| x - predicted_origin).collect())?;
+            let t = self.raw.as_ref().map_err(Clone::clone)?;
+            Ok(scores_of(directed(&p, t, threshold), directed(t, &p, threshold), threshold))
+        };
+        let normalized = || {
+            let p = normalize("predicted points", predicted.to_vec())?;
+            let t = self.normalized.as_ref().map_err(Clone::clone)?;
+            let p = checked_tree("predicted points", p)?;
+            let t = t.as_ref().map_err(Clone::clone)?;
+            Ok(scores_of(
+                directed(&p, t, NORMALIZED_THRESHOLD),
+                directed(t, &p, NORMALIZED_THRESHOLD),
+                NORMALIZED_THRESHOLD,
+            ))
+        };
+        std::thread::scope(|scope| {
+            let n = scope.spawn(normalized);
+            let r = raw();
+            (r, n.join().unwrap_or_else(|_| normalized()))
+        })
+    }
 }
 
 /// Seeded surface samples of a predicted and a true mesh ([`SAMPLES`] each).
@@ -134,16 +208,21 @@ pub fn normalized_scores(predicted: &TriMesh, truth: &TriMesh) -> Result<ShapeSc
 
 /// [`normalized_scores`] of the samples [`sample_pair`] gave.
 pub fn normalized_scores_of((p, t): (Vec<Vec3>, Vec<Vec3>)) -> Result<ShapeScores, MetricsError> {
-    let normalize = |what: &'static str, pts: Vec<Vec3>| -> Result<Vec<Vec3>, MetricsError> {
-        check_points(what, &pts, MAX_POINT_COORDINATE)?;
-        let (c, r) = enclosing_sphere(&pts).ok_or(MetricsError::NoPoints { what })?;
-        if r > 0.0 {
-            Ok(pts.into_iter().map(|x| (x - c) / (2.0 * r)).collect())
-        } else {
-            Err(MetricsError::NoExtent { what })
-        }
-    };
-    chamfer_fscore(&normalize("predicted points", p)?, &normalize("true points", t)?, 0.05)
+    chamfer_fscore(&normalize("predicted points", p)?, &normalize("true points", t)?, NORMALIZED_THRESHOLD)
+}
+
+/// The threshold of the diameter-normalised F-score: 0.05 of the diameter.
+const NORMALIZED_THRESHOLD: f64 = 0.05;
+
+/// A sample set centred on its minimal enclosing sphere and divided by its diameter.
+fn normalize(what: &'static str, pts: Vec<Vec3>) -> Result<Vec<Vec3>, MetricsError> {
+    check_points(what, &pts, MAX_POINT_COORDINATE)?;
+    let (c, r) = enclosing_sphere(&pts).ok_or(MetricsError::NoPoints { what })?;
+    if r > 0.0 {
+        Ok(pts.into_iter().map(|x| (x - c) / (2.0 * r)).collect())
+    } else {
+        Err(MetricsError::NoExtent { what })
+    }
 }
 
 /// The centroid-aligned variant: each sample set loses its own centroid translation, keeping

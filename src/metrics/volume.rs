@@ -67,6 +67,12 @@ impl CappedWinding {
     pub fn winding(&self) -> &WindingNumber {
         &self.0
     }
+
+    /// The inside test of the metrics: winding number above one half
+    /// ([`WindingNumber::is_inside_coarse_first`]).
+    pub fn is_inside(&self, p: Vec3) -> bool {
+        self.0.is_inside_coarse_first(p)
+    }
 }
 
 /// [`intersection_volume_cm3`] with the capped winding numbers already built (`hand_wn` of
@@ -119,7 +125,7 @@ fn count_centres_inside(region: &Aabb, h: f64, first: &WindingNumber, second: &W
         for j in centre_range(region.min.y, region.max.y, h) {
             for i in centre_range(region.min.x, region.max.x, h) {
                 let p = ((glam::DVec3::new(f64::from(i), f64::from(j), f64::from(k)) + 0.5) * h).as_vec3();
-                if first.is_inside(p) && second.is_inside(p) {
+                if first.is_inside_coarse_first(p) && second.is_inside_coarse_first(p) {
                     count += 1;
                 }
             }
@@ -313,7 +319,7 @@ fn count_shell_inside(object: &TriMesh, pitch_m: f64, hand_box: &Aabb, hand_wn: 
     let count = surface_shell_voxels_near(object, pitch_m, hand_box)
         .into_iter()
         .map(|k| (k.as_dvec3() * pitch_m).as_vec3())
-        .filter(|&p| hand_box.contains(p) && hand_wn.is_inside(p))
+        .filter(|&p| hand_box.contains(p) && hand_wn.is_inside_coarse_first(p))
         .count();
     count as f64 * pitch_m.powi(3) * M3_TO_CM3
 }

@@ -23,15 +23,16 @@ use crate::body::layout::{NUM_BODY_JOINTS, NUM_HAND_JOINTS};
 use crate::body::{BodyModel, BodyPose, Joint, Side};
 use crate::camera::CameraIntrinsics;
 use crate::geometry::TriMesh;
+use crate::geometry::sample::sample_surface_points;
 use crate::io::SceneBundle;
 use crate::metrics::contact::{SignedDistanceToMesh, contact_metrics};
-use crate::metrics::shape::{normalized_scores_of, raw_scores_of, sample_pair};
+use crate::metrics::shape::{SAMPLES, SEED_PREDICTED, SEED_TRUTH, TrueShape};
 use crate::metrics::volume::{
     CappedWinding, VOXEL_PITCH_M, intersection_volume_cm3_with, intersection_volume_obman_cm3_with,
 };
 use crate::metrics::{MetricsError, mask_iou, mpjpe, pa_mpjpe};
 use crate::raster::Mask;
-use crate::synth::raster::{RasterMesh, RasterScene, rasterize};
+use crate::synth::raster::{RasterMesh, RasterScene, full_mask, visible_mask};
 
 /// Threshold of the raw object F-score (paper: 5 cm).
 pub const RAW_FSCORE_THRESHOLD_M: f64 = 0.05;
@@ -142,6 +143,93 @@ pub struct SceneState<'a> {
     pub object: &'a TriMesh,
 }
 
+/// What the metrics stage derives from the ground truth alone, kept between its runs: the true
+/// hand regions' silhouettes and the true object's shape-score trees ([`TrueShape`]). The editor
+/// re-runs the stage on every edit and the truth does not change, so a re-run skips them.
+///
+/// Entries are keyed by everything they are computed from, compared to the bit (the camera, the
+/// true hand region's mesh; the true object's mesh and the true pelvis), so a cache shared by any
+/// runs gives the numbers a fresh computation gives; it keeps the last few entries.
+#[derive(Default)]
+pub struct MetricsCache {
+    inner: std::sync::Mutex<CacheEntries>,
+}
+
+#[derive(Default)]
+struct CacheEntries {
+    silhouettes: Vec<(CameraIntrinsics, TriMesh, std::sync::Arc<Mask>)>,
+    shapes: Vec<(TriMesh, Vec3, std::sync::Arc<TrueShape>)>,
+}
+
+/// Entries of each kind kept (both hands, and an older truth).
+const CACHE_ENTRIES: usize = 4;
+
+impl std::fmt::Debug for MetricsCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (s, o) = self.inner.lock().map_or((0, 0), |e| (e.silhouettes.len(), e.shapes.len()));
+        f.debug_struct("MetricsCache").field("silhouettes", &s).field("shapes", &o).finish()
+    }
+}
+
+fn same_points(a: &[Vec3], b: &[Vec3]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(p, q)| p.to_array().map(f32::to_bits) == q.to_array().map(f32::to_bits))
+}
+
+fn same_mesh(a: &TriMesh, b: &TriMesh) -> bool {
+    a.triangles == b.triangles && same_points(&a.positions, &b.positions)
+}
+
+fn same_camera(a: &CameraIntrinsics, b: &CameraIntrinsics) -> bool {
+    [a.fx, a.fy, a.cx, a.cy].map(f64::to_bits) == [b.fx, b.fy, b.cx, b.cy].map(f64::to_bits)
+        && (a.width, a.height) == (b.width, b.height)
+}
+
+/// Keeps the newest `CACHE_ENTRIES` entries.
+fn remember<T>(entries: &mut Vec<T>, entry: T) {
+    if entries.len() >= CACHE_ENTRIES {
+        entries.remove(0);
+    }
+    entries.push(entry);
+}
+
+impl MetricsCache {
+    /// The silhouette of `region` (a true hand region) seen by `camera`.
+    fn silhouette(&self, region: &TriMesh, camera: &CameraIntrinsics) -> std::sync::Arc<Mask> {
+        let found = self.inner.lock().ok().and_then(|e| {
+            e.silhouettes
+                .iter()
+                .find(|(c, r, _)| same_camera(c, camera) && same_mesh(r, region))
+                .map(|(_, _, m)| m.clone())
+        });
+        found.unwrap_or_else(|| {
+            let mask = std::sync::Arc::new(mesh_silhouette(region.clone(), camera));
+            if let Ok(mut e) = self.inner.lock() {
+                remember(&mut e.silhouettes, (*camera, region.clone(), mask.clone()));
+            }
+            mask
+        })
+    }
+
+    /// The shape-score trees of `object` (the true object) about `origin` (the true pelvis).
+    fn true_shape(&self, object: &TriMesh, origin: Vec3) -> std::sync::Arc<TrueShape> {
+        let found = self.inner.lock().ok().and_then(|e| {
+            e.shapes
+                .iter()
+                .find(|(m, o, _)| same_points(&[*o], &[origin]) && same_mesh(m, object))
+                .map(|(_, _, s)| s.clone())
+        });
+        found.unwrap_or_else(|| {
+            let samples = sample_surface_points(object, SAMPLES, SEED_TRUTH);
+            let shape = std::sync::Arc::new(TrueShape::new(&samples, origin));
+            if let Ok(mut e) = self.inner.lock() {
+                remember(&mut e.shapes, (object.clone(), origin, shape.clone()));
+            }
+            shape
+        })
+    }
+}
+
 /// Stage 11 on the seated input (`before`) and the refined result (`after`).
 pub fn score_result(
     model: &BodyModel,
@@ -152,6 +240,25 @@ pub fn score_result(
     after: SceneState<'_>,
     truth: Option<&Truth>,
 ) -> Result<MetricsOutput, StageError> {
+    score_result_cached(model, camera, s_vis, contacting, before, after, truth, &MetricsCache::default())
+}
+
+/// [`score_result`] with what it derives from the truth kept in `cache` (see [`MetricsCache`]):
+/// the same output to the bit, cache full or empty.
+///
+/// Parallel: the two states are scored on two threads, then the visible-object IoU with the raw
+/// shape scores on one and the normalised shape scores on the other.
+#[allow(clippy::too_many_arguments)]
+pub fn score_result_cached(
+    model: &BodyModel,
+    camera: &CameraIntrinsics,
+    s_vis: &Mask,
+    contacting: &[Side],
+    before: SceneState<'_>,
+    after: SceneState<'_>,
+    truth: Option<&Truth>,
+    cache: &MetricsCache,
+) -> Result<MetricsOutput, StageError> {
     let err = |message: String| StageError::input(super::StageId::Metrics, message);
     let metric_err = |e: MetricsError| StageError::new(super::StageId::Metrics, e);
     let (scored, from_truth) = match truth {
@@ -159,17 +266,20 @@ pub fn score_result(
         _ => (contacting.to_vec(), false),
     };
     let truth_skel = truth.map(|t| model.forward(&t.pose));
-    let truth_silhouettes: Vec<Option<Mask>> = match truth.map(|t| model.pose_mesh(&t.pose)) {
-        Some(true_body) => {
-            scored.iter().map(|&side| Some(hand_silhouette(&true_body, model, side, camera))).collect()
+    let truth_silhouettes: Vec<Option<std::sync::Arc<Mask>>> = match truth {
+        Some(t) => {
+            let true_body = model.pose_mesh(&t.pose);
+            scored
+                .iter()
+                .map(|&side| Some(cache.silhouette(&true_body.submesh(&model.hand_region(side)), camera)))
+                .collect()
         }
         None => vec![None; scored.len()],
     };
-    // Each state's body is skinned once and serves its hand regions, its coverage and (after)
-    // the visible-object IoU.
-    let before_body = model.pose_mesh(before.pose);
-    let after_body = model.pose_mesh(after.pose);
-    let score_state = |state: SceneState<'_>, body: &TriMesh| -> Result<StateScore, StageError> {
+    // One state: its body skinned once serves its hand regions and its silhouettes (and, after,
+    // the visible-object IoU).
+    let score_state = |state: SceneState<'_>| -> Result<(StateScore, TriMesh), StageError> {
+        let body = model.pose_mesh(state.pose);
         let sdf = SignedDistanceToMesh::new(state.object)
             .map_err(|e| StageError::mesh(super::StageId::Metrics, "object mesh", e))?;
         let skel = model.forward(state.pose);
@@ -186,27 +296,25 @@ pub fn score_result(
                 let t: Vec<Vec3> = joints.iter().map(|&j| ts.joint_position(j)).collect();
                 pa_mpjpe(&p, &t).map(|m| 1e3 * m)
             });
+            let iv_cm3 = intersection_volume_cm3_with(
+                &region,
+                state.object,
+                &region_wn,
+                sdf.capped_winding(),
+                VOXEL_PITCH_M,
+            )
+            .map_err(metric_err)?;
+            let iv_obman_cm3 =
+                intersection_volume_obman_cm3_with(&region, state.object, &region_wn, VOXEL_PITCH_M)
+                    .map_err(metric_err)?;
             let coverage = truth_silhouettes[k].as_ref().and_then(|reference| {
-                let projected = hand_silhouette(body, model, side, camera);
+                let projected = mesh_silhouette(region, camera);
                 crate::metrics::projected_coverage(&projected, reference).ok().flatten()
             });
             hands.push(HandScore {
                 side,
-                iv_cm3: intersection_volume_cm3_with(
-                    &region,
-                    state.object,
-                    &region_wn,
-                    sdf.capped_winding(),
-                    VOXEL_PITCH_M,
-                )
-                .map_err(metric_err)?,
-                iv_obman_cm3: intersection_volume_obman_cm3_with(
-                    &region,
-                    state.object,
-                    &region_wn,
-                    VOXEL_PITCH_M,
-                )
-                .map_err(metric_err)?,
+                iv_cm3,
+                iv_obman_cm3,
                 pd_mean_mm: c.pd_mean_mm,
                 pd_max_mm: c.pd_max_mm,
                 cpp_percent: c.cpp_percent,
@@ -218,35 +326,34 @@ pub fn score_result(
         let mean = |f: fn(&HandScore) -> f64| {
             if hands.is_empty() { 0.0 } else { hands.iter().map(f).sum::<f64>() / hands.len() as f64 }
         };
-        Ok(StateScore {
+        let score = StateScore {
             iv_cm3: mean(|h| h.iv_cm3),
             pd_mean_mm: mean(|h| h.pd_mean_mm),
             cpp_percent: mean(|h| h.cpp_percent),
             hands,
-        })
+        };
+        Ok((score, body))
     };
-    // The two states on two threads, then the visible-object IoU beside the shape scores.
+    // The two states on two threads.
     let (before_score, after_score) = std::thread::scope(|scope| {
-        let before_thread = scope.spawn(|| score_state(before, &before_body));
-        let after_score = score_state(after, &after_body);
+        let before_thread = scope.spawn(|| score_state(before));
+        let after_score = score_state(after);
         let before_score =
             before_thread.join().unwrap_or_else(|_| Err(err("scoring the seated input failed".into())));
         (before_score, after_score)
     });
-    let (before_score, after_score) = (before_score?, after_score?);
+    let ((before_score, _), (after_score, after_body)) = (before_score?, after_score?);
 
     // Visible-object IoU: the object where nothing of the body is in front of it.
     let visible_iou = move || -> Result<f64, StageError> {
         const BODY: u16 = 1;
         const OBJECT: u16 = 2;
-        let raster = rasterize(
+        let visible = visible_mask(
             &RasterScene::new(*camera)
                 .with_mesh(RasterMesh::uniform(after_body, Vec3::ONE, BODY))
                 .with_mesh(RasterMesh::uniform(after.object.clone(), Vec3::ONE, OBJECT)),
+            OBJECT,
         );
-        let visible =
-            Mask::new(camera.width, camera.height, raster.id.iter().map(|&i| i == OBJECT).collect())
-                .map_err(|e| StageError::new(super::StageId::Metrics, e))?;
         mask_iou(&visible, s_vis).map_err(|e| StageError::new(super::StageId::Metrics, e))
     };
     let skel = model.forward(after.pose);
@@ -257,18 +364,22 @@ pub fn score_result(
         let t: Vec<Vec3> = body_joints.iter().map(|&j| ts.joint_position(j)).collect();
         mpjpe(&p, &t, Some(0)).map(|m| 1e3 * m)
     });
-    let object_scores = || match (truth, &truth_skel) {
+    let (visible_iou, object) = match (truth, &truth_skel) {
         (Some(Truth { object: Some(true_object), .. }), Some(ts)) => {
-            // One pair of sample sets for both variants.
-            let samples = sample_pair(after.object, true_object);
-            let raw = raw_scores_of(
-                &samples,
-                skel.joint_position(pelvis),
-                ts.joint_position(pelvis),
-                RAW_FSCORE_THRESHOLD_M,
-            );
-            let norm = normalized_scores_of(samples);
-            match (raw, norm) {
+            let true_shape = cache.true_shape(true_object, ts.joint_position(pelvis));
+            let predicted = sample_surface_points(after.object, SAMPLES, SEED_PREDICTED);
+            // The IoU on a thread of its own beside the raw shape scores; the normalised ones on
+            // a second (`TrueShape::scores`).
+            let (visible_iou, (raw, norm)) = std::thread::scope(|scope| {
+                let iou_thread = scope.spawn(visible_iou);
+                let scores =
+                    true_shape.scores(&predicted, skel.joint_position(pelvis), RAW_FSCORE_THRESHOLD_M);
+                (
+                    iou_thread.join().unwrap_or_else(|_| Err(err("the visible-object raster failed".into()))),
+                    scores,
+                )
+            });
+            let object = match (raw, norm) {
                 (Ok(r), Ok(n)) => Ok(Some(ObjectScore {
                     scd_raw_cm: 100.0 * r.chamfer,
                     sf_raw: r.fscore,
@@ -280,15 +391,11 @@ pub fn score_result(
                 (Err(e @ MetricsError::OutOfRange { .. }), _)
                 | (_, Err(e @ MetricsError::OutOfRange { .. })) => Err(metric_err(e)),
                 _ => Ok(None),
-            }
+            };
+            (visible_iou, object)
         }
-        _ => Ok(None),
+        _ => (visible_iou(), Ok(None)),
     };
-    let (visible_iou, object) = std::thread::scope(|scope| {
-        let iou_thread = scope.spawn(visible_iou);
-        let object = object_scores();
-        (iou_thread.join().unwrap_or_else(|_| Err(err("the visible-object raster failed".into()))), object)
-    });
     let (visible_iou, object) = (visible_iou?, object?);
     Ok(MetricsOutput {
         scored_hands: scored,
@@ -306,18 +413,62 @@ fn hand_joints(model: &BodyModel, side: Side) -> Vec<usize> {
     std::iter::once(Joint::Wrist(side)).chain(Joint::hand(side)).map(|j| model.joint(j)).collect()
 }
 
-/// The silhouette of the hand region of `side` of the posed `body` alone (nothing occludes it).
-fn hand_silhouette(body: &TriMesh, model: &BodyModel, side: Side, camera: &CameraIntrinsics) -> Mask {
-    let region = body.submesh(&model.hand_region(side));
-    let out = rasterize(&RasterScene::new(*camera).with_mesh(RasterMesh::uniform(region, Vec3::ONE, 1)));
-    Mask::new(camera.width, camera.height, (0..out.depth_m.len()).map(|k| out.is_covered(k)).collect())
-        .unwrap_or_else(|_| Mask::empty(camera.width, camera.height))
+/// The silhouette of `mesh` alone (nothing occludes it).
+fn mesh_silhouette(mesh: TriMesh, camera: &CameraIntrinsics) -> Mask {
+    full_mask(&RasterScene::new(*camera).with_mesh(RasterMesh::uniform(mesh, Vec3::ONE, 1)), 1)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::synth::scene::{SynthOptions, generate};
+
+    /// The cache of what is derived from the truth gives the fresh numbers to the bit: filled,
+    /// reused, for a moved object, and for another truth (another object and hand pose) beside
+    /// the first's entries.
+    #[test]
+    fn the_metrics_cache_gives_the_fresh_scores() {
+        let model = BodyModel::builtin_makehuman().unwrap();
+        let s = generate(&model, &SynthOptions::default()).unwrap();
+        let truth = Truth {
+            pose: s.body_pose.clone(),
+            object: Some(s.object_camera.clone()),
+            contact_hands: s.hands.iter().map(|h| h.side).collect(),
+        };
+        let state = SceneState { pose: &s.body_pose, object: &s.object_camera };
+        let moved = s.object_camera.translated(Vec3::new(0.004, -0.002, 0.003));
+        let after = SceneState { pose: &s.body_pose, object: &moved };
+        let cache = MetricsCache::default();
+        let score = |after: SceneState<'_>, truth: &Truth, cache: Option<&MetricsCache>| {
+            let args = (&model, &s.camera, &s.object_mask, &[][..], state, after, Some(truth));
+            match cache {
+                Some(c) => score_result_cached(args.0, args.1, args.2, args.3, args.4, args.5, args.6, c),
+                None => score_result(args.0, args.1, args.2, args.3, args.4, args.5, args.6),
+            }
+            .unwrap()
+        };
+        let fresh = score(after, &truth, None);
+        assert_eq!(score(after, &truth, Some(&cache)), fresh, "filling the cache");
+        assert_eq!(score(after, &truth, Some(&cache)), fresh, "reusing it");
+        let fresh_state = score(state, &truth, None);
+        assert_ne!(fresh_state, fresh);
+        assert_eq!(score(state, &truth, Some(&cache)), fresh_state, "the object moved back");
+        // Another truth: another object (the moved one, scaled) and a posed hand of the other
+        // side; both are new entries beside the first truth's.
+        let mut other_pose = s.body_pose.clone();
+        for r in other_pose.rotations.iter_mut().skip(20) {
+            *r += Vec3::new(0.05, -0.03, 0.02);
+        }
+        let other = Truth {
+            pose: other_pose,
+            object: Some(crate::pipeline::seat::scaled_about_camera(&moved, 1.05)),
+            contact_hands: vec![Side::Left, Side::Right],
+        };
+        let fresh_other = score(after, &other, None);
+        assert_ne!(fresh_other.object, fresh.object);
+        assert_eq!(score(after, &other, Some(&cache)), fresh_other, "another truth");
+        assert_eq!(score(after, &truth, Some(&cache)), fresh, "the first truth again");
+    }
 
     /// The true grasp of a synthetic scene scores like the generator says, with zero pose errors
     /// against itself; a hand pushed into the object scores worse.

@@ -36,7 +36,9 @@ use crate::raster::MaskError;
 pub use config::{ConfigError, PipelineConfig};
 pub use contact::{ContactOutput, HandContact, associate_contacts};
 pub use depth::{DepthGauge, apply_gauge, depth_gauge};
-pub use evaluate::{MetricsOutput, SceneState, Truth, bundle_truth, score_result};
+pub use evaluate::{
+    MetricsCache, MetricsOutput, SceneState, Truth, bundle_truth, score_result, score_result_cached,
+};
 pub use hand_edit::{FingerEdit, HandEdit, HandEdits};
 pub use hands::{AssembledHand, HandsOutput, assemble_hands};
 pub use pairs::{HandPairs, PairsOutput, palmar_pairs};

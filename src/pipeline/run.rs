@@ -16,7 +16,7 @@ use super::config::{PipelineConfig, SdfConfig};
 use super::contact::{ContactOutput, associate_contacts};
 use super::contact_gate::{ClosingEvidence, contact_hands};
 use super::depth::{DepthGauge, apply_gauge, depth_gauge};
-use super::evaluate::{MetricsOutput, SceneState, bundle_truth, score_result};
+use super::evaluate::{MetricsCache, MetricsOutput, SceneState, bundle_truth, score_result_cached};
 use super::hand_edit::HandEdits;
 use super::hands::{HandsOutput, assemble_hands};
 use super::pairs::{PairsOutput, palmar_pairs};
@@ -109,6 +109,9 @@ pub struct PipelineRun {
     pub edited_pose: Option<BodyPose>,
     /// The body pose after the last stage that changed it (hands, pairs with finger edits, refine).
     pub body_pose: Option<BodyPose>,
+    /// What the `metrics` stage derives from the ground truth alone, kept for its re-runs (keyed
+    /// by content, so shared by clones of this run and never stale).
+    pub metrics_cache: Arc<MetricsCache>,
 }
 
 impl PipelineRun {
@@ -536,7 +539,7 @@ pub fn run_stages(
                     .map(|c| c.contacting().map(|h| h.side).collect())
                     .unwrap_or_default();
                 let out = time("score", || {
-                    score_result(
+                    score_result_cached(
                         model,
                         &camera,
                         &bundle.object_mask,
@@ -544,6 +547,7 @@ pub fn run_stages(
                         SceneState { pose: hands_pose, object: &seat.seated },
                         SceneState { pose: final_pose, object: &final_object },
                         truth.as_ref(),
+                        &run.metrics_cache,
                     )
                 })?;
                 let json = recorded(&out);

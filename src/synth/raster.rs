@@ -232,6 +232,33 @@ pub fn full_mask(scene: &RasterScene, id: u16) -> Mask {
     }
 }
 
+/// Pixels where the nearest surface belongs to a mesh labelled `id`: the same mask as
+/// [`mask_of`]`(&`[`rasterize`]`(scene), id)` (for [`BACKGROUND_ID`], the background and the
+/// unlabelled occluders), from the depth pass alone (no normals or albedo).
+///
+/// # Panics
+/// On an invalid scene, as [`rasterize`].
+pub fn visible_mask(scene: &RasterScene, id: u16) -> Mask {
+    scene.validate();
+    let coverage = cover(scene, |_| true);
+    // The global triangle numbers of each mesh labelled `id`, as ranges.
+    let mut ranges = Vec::new();
+    let mut first = 0u32;
+    for m in &scene.meshes {
+        let count = m.mesh.triangles.len() as u32;
+        if m.id == id && count > 0 {
+            ranges.push(first..first + count);
+        }
+        first += count;
+    }
+    let data = coverage
+        .triangle
+        .iter()
+        .map(|&t| if t == NO_TRIANGLE { id == BACKGROUND_ID } else { ranges.iter().any(|r| r.contains(&t)) })
+        .collect();
+    Mask { width: scene.camera.width, height: scene.camera.height, data }
+}
+
 /// The depth buffer as a metric [`DepthMap`] (0 where nothing is visible).
 pub fn depth_map(output: &RasterOutput) -> DepthMap {
     DepthMap { width: output.width, height: output.height, values_m: output.depth_m.clone() }
@@ -790,6 +817,14 @@ mod tests {
             "amodal mask includes the hidden part"
         );
         assert_eq!(visible_far.count() + visible_near.count(), full_far.count());
+        // The depth pass alone gives the same visible masks, whatever the drawing order, and the
+        // background as `mask_of` does.
+        for scene in [&a, &b] {
+            for id in [BACKGROUND_ID, 1, 2, 3] {
+                assert_eq!(visible_mask(scene, id), mask_of(&out, id), "label {id}");
+            }
+        }
+        assert_eq!(visible_mask(&a, BACKGROUND_ID).count(), 64 * 48 - 60 * 48);
         for k in 0..out.id.len() {
             let d = out.depth_m[k];
             match out.id[k] {
