@@ -17,8 +17,6 @@
 //! what the hand covers. Coordinates beyond [`MAX_COORDINATE_M`] and lattices beyond
 //! [`MAX_GRID_POINTS`] (a hand in the wrong unit) are [`MetricsError`]s (see [`super::extent`]).
 
-use std::collections::BTreeSet;
-
 use glam::{DVec3, IVec3, Vec3};
 
 use super::extent::{MAX_COORDINATE_M, MAX_GRID_POINTS, MetricsError, check_points};
@@ -159,7 +157,8 @@ pub fn surface_shell_voxels_near(mesh: &TriMesh, h: f64, region: &Aabb) -> Vec<I
 }
 
 fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
-    let mut set = BTreeSet::new();
+    // Every visited lattice point, then sorted without repeats.
+    let mut set = Vec::new();
     for t in 0..mesh.num_triangles() {
         let [a, b, c] = mesh.corners(t);
         let longest = (b - a).length().max((c - b).length()).max((a - c).length());
@@ -167,7 +166,7 @@ fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
         let mut add = |i: u32, j: u32| {
             let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
             let p = a + u * (b - a) + v * (c - a);
-            set.insert((p.as_dvec3() / h).round().as_ivec3().to_array());
+            set.push((p.as_dvec3() / h).round().as_ivec3().to_array());
         };
         let Some(region) = region else {
             for i in 0..=n {
@@ -187,6 +186,8 @@ fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
             }
         }
     }
+    set.sort_unstable();
+    set.dedup();
     set.into_iter().map(IVec3::from_array).collect()
 }
 

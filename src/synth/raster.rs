@@ -149,7 +149,7 @@ impl RasterOutput {
 /// not matching their mesh, triangle indices out of range.
 pub fn rasterize(scene: &RasterScene) -> RasterOutput {
     scene.validate();
-    let coverage = cover(scene, |_| true);
+    let coverage = cover(scene, |_| true, None);
     let cam = &scene.camera;
     let (width, height) = (cam.width, cam.height);
     let n = width as usize * height as usize;
@@ -224,7 +224,7 @@ pub fn mask_of(output: &RasterOutput, id: u16) -> Mask {
 /// On an invalid scene, as [`rasterize`].
 pub fn full_mask(scene: &RasterScene, id: u16) -> Mask {
     scene.validate();
-    let coverage = cover(scene, |m| m.id == id);
+    let coverage = cover(scene, |m| m.id == id, None);
     Mask {
         width: scene.camera.width,
         height: scene.camera.height,
@@ -238,9 +238,14 @@ pub fn full_mask(scene: &RasterScene, id: u16) -> Mask {
 ///
 /// # Panics
 /// On an invalid scene, as [`rasterize`].
+///
+/// Only the other meshes' triangles whose pixel box meets the labelled meshes' (all their
+/// triangles in front of the near plane) are drawn: a pixel the labelled meshes cover sees the
+/// same triangles in the same order, so the same one wins there; the others are not in the mask.
 pub fn visible_mask(scene: &RasterScene, id: u16) -> Mask {
     scene.validate();
-    let coverage = cover(scene, |_| true);
+    let window = (id != BACKGROUND_ID).then(|| labelled_window(scene, id)).flatten();
+    let coverage = cover(scene, |_| true, window.map(|w| (id, w)));
     // The global triangle numbers of each mesh labelled `id`, as ranges.
     let mut ranges = Vec::new();
     let mut first = 0u32;
@@ -445,7 +450,40 @@ fn project(cam: &CameraIntrinsics, p: DVec3) -> Screen {
     Screen { u: q.x, v: q.y, z: p.z }
 }
 
-fn cover(scene: &RasterScene, include: impl Fn(&RasterMesh) -> bool) -> Coverage {
+/// Pixel-centre index bounds `[i0, i1] × [j0, j1]` (unclamped) inside a triangle's screen box,
+/// as [`raster_triangle`] computes them; `None` when not finite.
+fn pixel_box(p: [Screen; 3]) -> Option<[f64; 4]> {
+    let (min_u, max_u) = (p[0].u.min(p[1].u).min(p[2].u), p[0].u.max(p[1].u).max(p[2].u));
+    let (min_v, max_v) = (p[0].v.min(p[1].v).min(p[2].v), p[0].v.max(p[1].v).max(p[2].v));
+    let b = [(min_u - 0.5).ceil(), (max_u - 0.5).floor(), (min_v - 0.5).ceil(), (max_v - 0.5).floor()];
+    (b.iter().all(|x| x.is_finite()) && p.iter().all(|q| q.u.is_finite() && q.v.is_finite())).then_some(b)
+}
+
+/// The union of the pixel boxes of every triangle of the meshes labelled `id`; `None` (no
+/// window) when one of them is not wholly in front of the near plane or not finite.
+fn labelled_window(scene: &RasterScene, id: u16) -> Option<[f64; 4]> {
+    let mut window = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+    for rm in scene.meshes.iter().filter(|m| m.id == id) {
+        for tri in &rm.mesh.triangles {
+            let p = tri.map(|v| rm.mesh.positions[v as usize].as_dvec3());
+            if !p.iter().all(|q| q.is_finite() && q.z >= scene.near_m) {
+                return None;
+            }
+            let b = pixel_box(p.map(|q| project(&scene.camera, q)))?;
+            window = [window[0].min(b[0]), window[1].max(b[1]), window[2].min(b[2]), window[3].max(b[3])];
+        }
+    }
+    Some(window)
+}
+
+/// The z-buffer pass over the meshes `include` accepts. With `window = Some((id, w))`, a
+/// triangle of a mesh not labelled `id`, wholly in front of the near plane, whose pixel box
+/// misses `w` is skipped (see [`visible_mask`]).
+fn cover(
+    scene: &RasterScene,
+    include: impl Fn(&RasterMesh) -> bool,
+    window: Option<(u16, [f64; 4])>,
+) -> Coverage {
     let cam = &scene.camera;
     let near = scene.near_m;
     let (w, h) = (cam.width as usize, cam.height as usize);
@@ -473,7 +511,16 @@ fn cover(scene: &RasterScene, include: impl Fn(&RasterMesh) -> bool) -> Coverage
                 let front = p.map(|q| q.z >= near);
                 match front.iter().filter(|&&f| f).count() {
                     0 => {}
-                    3 => raster_triangle(idx.map(|v| screen[v]), prim, &mut buf, w, h),
+                    3 => {
+                        let s = idx.map(|v| screen[v]);
+                        if let Some((id, [i0, i1, j0, j1])) = window
+                            && rm.id != id
+                            && pixel_box(s).is_some_and(|b| b[1] < i0 || b[0] > i1 || b[3] < j0 || b[2] > j1)
+                        {
+                            continue;
+                        }
+                        raster_triangle(s, prim, &mut buf, w, h)
+                    }
                     _ => {
                         // Sutherland–Hodgman against z = near: 3 or 4 vertices in order, then a fan.
                         let mut poly = [Screen { u: 0.0, v: 0.0, z: 0.0 }; 4];
@@ -832,6 +879,64 @@ mod tests {
                 2 => assert_eq!(d, 1.0),
                 _ => assert_eq!(d, 0.0),
             }
+        }
+    }
+
+    /// The depth-pass-only visible mask, which skips the triangles whose pixel box misses the
+    /// labelled meshes', equals the full raster's: random triangle soups of three labels
+    /// (small, large, overlapping at equal depth, crossing the near plane, off screen).
+    #[test]
+    fn visible_mask_is_the_full_rasters_on_random_soups() {
+        let cam = camera(80.0, 40.0, 30.0, 80, 60);
+        let mut rng = Rng::new(17);
+        for round in 0..12 {
+            let mut scene = RasterScene::new(cam);
+            for id in [1u16, 2, 3] {
+                let mut mesh = TriMesh::default();
+                // Label 3 is one small cluster: the window is then a small part of the image.
+                let (centre, spread) = if id == 3 {
+                    (Vec3::new(rng.uniform(-0.5, 0.5) as f32, rng.uniform(-0.4, 0.4) as f32, 2.0), 0.15)
+                } else {
+                    (Vec3::new(0.0, 0.0, 2.0), 1.6)
+                };
+                for _ in 0..40 {
+                    let a = centre
+                        + Vec3::new(
+                            rng.uniform(-spread, spread) as f32,
+                            rng.uniform(-spread, spread) as f32,
+                            // Label 3 wholly in front of the near plane (it has a window), the
+                            // others crossing it at times.
+                            if id == 3 { rng.uniform(-0.5, 0.5) } else { rng.uniform(-1.9, 1.5) } as f32,
+                        );
+                    let size = if rng.next_f64() < 0.3 { 0.8 } else { 0.15 };
+                    let mut corner = || {
+                        a + Vec3::new(
+                            rng.uniform(-size, size) as f32,
+                            rng.uniform(-size, size) as f32,
+                            rng.uniform(-0.2, 0.2) as f32,
+                        )
+                    };
+                    let base = mesh.positions.len() as u32;
+                    mesh.positions.extend([corner(), corner(), corner()]);
+                    mesh.triangles.push([base, base + 1, base + 2]);
+                }
+                // A flat triangle at one depth, drawn again by the next label (equal-depth ties).
+                if round % 2 == 0 {
+                    let base = mesh.positions.len() as u32;
+                    mesh.positions.extend([
+                        Vec3::new(-0.3, -0.3, 1.5),
+                        Vec3::new(0.3, -0.3, 1.5),
+                        Vec3::new(0.0, 0.3, 1.5),
+                    ]);
+                    mesh.triangles.push([base, base + 1, base + 2]);
+                }
+                scene.push(RasterMesh::uniform(mesh, GREY, id));
+            }
+            let out = rasterize(&scene);
+            for id in [BACKGROUND_ID, 1, 2, 3, 4] {
+                assert_eq!(visible_mask(&scene, id), mask_of(&out, id), "round {round}, label {id}");
+            }
+            assert!(labelled_window(&scene, 3).is_some());
         }
     }
 
