@@ -107,7 +107,7 @@ struct Expansion {
 }
 
 /// The accuracy parameter of [`WindingNumber::is_inside_coarse_first`]'s first, coarse query.
-const COARSE_BETA: f32 = 2.0;
+const COARSE_BETA: f32 = 1.5;
 
 /// Maximum triangles per leaf of the winding-number hierarchy.
 const LEAF_SIZE: usize = 4;
@@ -249,18 +249,20 @@ impl WindingNumber {
     }
 
     /// Inside means a winding number above one half, decided by a coarse query first: with
-    /// `β = 2` instead of 3 (each expansion used from `2R` instead of `3R`, about half the work
-    /// near the surface), whose error stays within 1e-2 (the module's table), so a coarse value
-    /// below 1/4 or above 3/4 decides; the values in between, near the surface or at holes, are
-    /// decided by [`Self::is_inside`]'s full-accuracy query.
-    /// A hierarchy built with `β ≤ 2`, or the exact `β = ∞`, has no coarser query and decides
+    /// `β = 1.5` instead of 3 (each expansion used from `1.5R` instead of `3R`, about a third of
+    /// the work near the surface), whose error stays within 3e-2 (measured on closed, open and
+    /// self-overlapping meshes by the tests), so a coarse value below 1/4 or above 3/4 decides;
+    /// the values in between (at holes, or where the coarse error would matter) are decided by
+    /// [`Self::is_inside`]'s full-accuracy query. On a closed mesh the winding number is 0 or 1
+    /// off the surface, so the full query is rarely needed.
+    /// A hierarchy built with `β ≤ 1.5`, or the exact `β = ∞`, has no coarser query and decides
     /// with its own.
     pub fn is_inside_coarse_first(&self, p: Vec3) -> bool {
         let coarse_beta2 = COARSE_BETA * COARSE_BETA;
         if !(self.beta2.is_finite() && self.beta2 > coarse_beta2) {
             return self.is_inside(p);
         }
-        // (2/β)² scales every squared far-field radius (βR)² down to (2R)².
+        // (1.5/β)² scales every squared far-field radius (βR)² down to (1.5R)².
         let coarse = self.query_scaled(p, coarse_beta2 / self.beta2);
         if coarse > 0.75 {
             true
@@ -496,7 +498,7 @@ mod tests {
         assert!(max < TOL && mean < 4e-4, "tiled cube: max error {max}, mean {mean}");
     }
 
-    /// The coarse first query (β = 2) stays far inside its margin (1/4 from the decision), so
+    /// The coarse first query (β = 1.5) stays far inside its margin (1/4 from the decision), so
     /// the coarse-first inside test decides every point as the full-accuracy one does: on closed
     /// meshes, an open one (the fractional values of a hole), a self-overlapping union (values
     /// of 2) and points just off the surfaces on both sides.
@@ -522,7 +524,7 @@ mod tests {
             eprintln!("{name}: coarse max error {worst:.1e}");
             assert!(worst < 0.05, "{name}: coarse error {worst}");
         }
-        // No coarser query below β = 2 or for the exact sum: the full query decides.
+        // No coarser query below β = 1.5 or for the exact sum: the full query decides.
         let exact = WindingNumber::with_accuracy(&sphere, f32::INFINITY);
         let near = Vec3::new(0.01, -0.02, 0.0799);
         assert_eq!(exact.is_inside_coarse_first(near), exact.is_inside(near));
