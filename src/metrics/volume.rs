@@ -17,8 +17,6 @@
 //! what the hand covers. Coordinates beyond [`MAX_COORDINATE_M`] and lattices beyond
 //! [`MAX_GRID_POINTS`] (a hand in the wrong unit) are [`MetricsError`]s (see [`super::extent`]).
 
-use std::collections::BTreeSet;
-
 use glam::{DVec3, IVec3, Vec3};
 
 use super::extent::{MAX_COORDINATE_M, MAX_GRID_POINTS, MetricsError, check_points};
@@ -66,6 +64,12 @@ impl CappedWinding {
 
     pub fn winding(&self) -> &WindingNumber {
         &self.0
+    }
+
+    /// The inside test of the metrics: winding number above one half
+    /// ([`WindingNumber::is_inside_coarse_first`]).
+    pub fn is_inside(&self, p: Vec3) -> bool {
+        self.0.is_inside_coarse_first(p)
     }
 }
 
@@ -119,7 +123,7 @@ fn count_centres_inside(region: &Aabb, h: f64, first: &WindingNumber, second: &W
         for j in centre_range(region.min.y, region.max.y, h) {
             for i in centre_range(region.min.x, region.max.x, h) {
                 let p = ((glam::DVec3::new(f64::from(i), f64::from(j), f64::from(k)) + 0.5) * h).as_vec3();
-                if first.is_inside(p) && second.is_inside(p) {
+                if first.is_inside_coarse_first(p) && second.is_inside_coarse_first(p) {
                     count += 1;
                 }
             }
@@ -153,7 +157,8 @@ pub fn surface_shell_voxels_near(mesh: &TriMesh, h: f64, region: &Aabb) -> Vec<I
 }
 
 fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
-    let mut set = BTreeSet::new();
+    // Every visited lattice point, then sorted without repeats.
+    let mut set = Vec::new();
     for t in 0..mesh.num_triangles() {
         let [a, b, c] = mesh.corners(t);
         let longest = (b - a).length().max((c - b).length()).max((a - c).length());
@@ -161,7 +166,7 @@ fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
         let mut add = |i: u32, j: u32| {
             let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
             let p = a + u * (b - a) + v * (c - a);
-            set.insert((p.as_dvec3() / h).round().as_ivec3().to_array());
+            set.push((p.as_dvec3() / h).round().as_ivec3().to_array());
         };
         let Some(region) = region else {
             for i in 0..=n {
@@ -181,6 +186,8 @@ fn shell_voxels(mesh: &TriMesh, h: f64, region: Option<&Aabb>) -> Vec<IVec3> {
             }
         }
     }
+    set.sort_unstable();
+    set.dedup();
     set.into_iter().map(IVec3::from_array).collect()
 }
 
@@ -313,7 +320,7 @@ fn count_shell_inside(object: &TriMesh, pitch_m: f64, hand_box: &Aabb, hand_wn: 
     let count = surface_shell_voxels_near(object, pitch_m, hand_box)
         .into_iter()
         .map(|k| (k.as_dvec3() * pitch_m).as_vec3())
-        .filter(|&p| hand_box.contains(p) && hand_wn.is_inside(p))
+        .filter(|&p| hand_box.contains(p) && hand_wn.is_inside_coarse_first(p))
         .count();
     count as f64 * pitch_m.powi(3) * M3_TO_CM3
 }
