@@ -104,15 +104,18 @@ pub struct SilhouetteConfig {
     /// A final IoU below this flags the placement as unreliable. Default 0.7 (S2.4).
     pub reliable_iou: f64,
     /// Coarse levels before the `crop_px` crop, each half the side of the next (the fit runs
-    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 0: the fit at `crop_px`
-    /// alone, as the paper does; 2 gives 96², 192², then 384² (not yet the default: it lands on a
-    /// better-converged pose than the 300-iteration single level, so results move).
+    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 2: 96², 192², then 384²;
+    /// 0 fits at `crop_px` alone for every iteration, as the paper does (with `converge_window:
+    /// 0`). Coarse to fine lands on a better-converged pose than the paper's 300 iterations at
+    /// 384², in about half the time: on the shipped objects' synthetic scenes the median size
+    /// error against the truth after this stage falls from 1.6 % to 0.35 % and the mean IoU rises
+    /// from 0.951 to 0.962 (README, "Accuracy").
     pub coarse_levels: u32,
     /// Adam iterations at each coarse level, out of `iterations`. Default 120.
     pub coarse_iterations: u32,
     /// The full-resolution level stops once its best loss has dropped by no more than
-    /// `converge_tolerance` of itself over this many iterations. Default 0: every iteration runs
-    /// (20 with `coarse_levels: 2`).
+    /// `converge_tolerance` of itself over this many iterations (the output's `stop_reason` says
+    /// so). Default 20; 0: every iteration runs.
     pub converge_window: u32,
     /// See `converge_window`. Default 1e-3.
     pub converge_tolerance: f64,
@@ -356,9 +359,9 @@ impl Default for SilhouetteConfig {
             contour_weight_start: 0.3,
             contour_weight_end: 1.0,
             reliable_iou: 0.7,
-            coarse_levels: 0,
+            coarse_levels: 2,
             coarse_iterations: 120,
-            converge_window: 0,
+            converge_window: 20,
             converge_tolerance: 1e-3,
         }
     }

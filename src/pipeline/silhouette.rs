@@ -1,10 +1,19 @@
 //! Stage 6, silhouette and contour refinement of the object placement (paper §3.2, Eq. 2–5,
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
 //! [`crate::optim::object_fit::fit_object`] (at most 300 Adam iterations, lr 3e-3, contour
-//! weight 0.3 → 1, best iterate kept), at 384² or, with `coarse_levels: 2`, coarse to fine: 120
-//! iterations each on 96² and 192² crops of the same region, then at 384² until the best loss has
-//! converged (the output records the levels and why the fit stopped). A final IoU below 0.7 flags
-//! the placement as unreliable.
+//! weight 0.3 → 1, best iterate kept), coarse to fine by default (`coarse_levels: 2`,
+//! `converge_window: 20`): 120 iterations each on 96² and 192² crops of the same region, then at
+//! 384² until the best loss has converged (the output records the levels and why the fit
+//! stopped); `coarse_levels: 0, converge_window: 0` is the paper's 300 iterations at 384². A final
+//! IoU below 0.7 flags the placement as unreliable.
+//!
+//! What the stage cannot see: the silhouette of a thin box a few dozen pixels across barely
+//! changes when the box tilts a few degrees and shrinks a few per cent together, so a rotation
+//! error in the initial pose comes out partly as a size error. The held-out gelatin box at seed
+//! 23 (1.85 m away, 25 px across, its initial pose 10° off) ends −5.4 % small after the paper's
+//! 300 iterations at 384², still descending (best iterate 298); from the true pose the same fit
+//! holds its size to −0.2 %, and its depth is right (centroid distance +0.8 %), so the loss is
+//! not biased: the fit is slow along that valley. Coarse to fine goes further along it (−3.5 %).
 //!
 //! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
 //! mesh above [`PROXY_MAX_FACES`] faces is fitted through a proxy of at most that many faces
