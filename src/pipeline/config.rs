@@ -109,7 +109,7 @@ pub struct SilhouetteConfig {
     /// 0`). Coarse to fine lands on a better-converged pose than the paper's 300 iterations at
     /// 384², in about half the time: on the shipped objects' synthetic scenes the median size
     /// error against the truth after this stage falls from 1.6 % to 0.35 % and the mean IoU rises
-    /// from 0.951 to 0.962 (README, "Accuracy").
+    /// from 0.951 to 0.962 (README, "Benchmarks").
     pub coarse_levels: u32,
     /// Adam iterations at each coarse level, out of `iterations`. Default 120.
     pub coarse_iterations: u32,
