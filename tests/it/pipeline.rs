@@ -521,7 +521,11 @@ fn a_finely_subdivided_object_is_fitted_on_a_proxy_and_placed_in_full() {
         "{:?}",
         record.warnings
     );
-    assert_eq!(fractions.len(), 300);
+    // One report per Adam step over the levels, and a last one of 1 when the fit stopped early
+    // (converged).
+    let steps: usize = sil.levels.iter().map(|l| l.steps).sum();
+    assert_eq!(fractions.len(), steps + usize::from(sil.stop_reason.is_some()), "{:?}", sil.stop_reason);
+    assert!(steps <= 300, "{steps} steps");
     assert!(fractions.windows(2).all(|w| w[0] < w[1]) && fractions.last() == Some(&1.0));
     assert_eq!(run.final_object().unwrap().num_triangles(), faces, "the full mesh is placed");
 
