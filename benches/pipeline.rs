@@ -1,7 +1,6 @@
 //! The pipeline's long stages and a whole run on a synthetic scene.
 //! Targets (issue "Object placement", then issue 17): `silhouette` ≤ 0.4 s for a 5k-face mesh
-//! (`fit_coarse_to_fine`, the pipeline's default; `fit_300_iterations` is the paper's single
-//! level, `optim::object_fit`'s default); the run through
+//! (`fit_coarse_to_fine`; the single level is the default for now); the run through
 //! `silhouette` ≤ 2 s. (Issue "Contact, seating and refinement"): seating ≤ 20 ms, fine
 //! refinement of one hand ≤ 50 ms, two hands with the coarse stage ≤ 150 ms, the whole run ≤ 3 s.
 

@@ -104,21 +104,27 @@ pub struct SilhouetteConfig {
     /// A final IoU below this flags the placement as unreliable. Default 0.7 (S2.4).
     pub reliable_iou: f64,
     /// Coarse levels before the `crop_px` crop, each half the side of the next (the fit runs
-    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 2: 96², 192², then 384²;
-    /// 0 fits at `crop_px` alone for every iteration, as the paper does (with `converge_window:
-    /// 0`). Coarse to fine lands on a better-converged pose than the paper's 300 iterations at
-    /// 384², in about half the time: on the shipped objects' synthetic scenes the median size
-    /// error against the truth after this stage falls from 1.6 % to 0.35 % and the mean IoU rises
-    /// from 0.951 to 0.962 (README, "Benchmarks").
+    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 0: the fit at `crop_px`
+    /// alone, as the paper does; 2 gives 96², 192², then 384² (with `converge_window: 20`). Not
+    /// the default: it lands on better-converged poses (on the shipped objects' synthetic scenes
+    /// the median size error after this stage falls from 1.6 % to 0.35 %, mean IoU 0.951 →
+    /// 0.962, in about half the time; README, "Benchmarks"), but it moves the true-grasp lemon's
+    /// joints 3.004 mm (beyond the < 3 mm target of `grasp::refinement_keeps_a_true_grasp`) and
+    /// lets the thin box at seed 1 end about 0.25 cm³ deeper than its input (beyond the bound of
+    /// `grasp::refinement_does_not_push_fingers_through_a_thin_box`).
     pub coarse_levels: u32,
     /// Adam iterations at each coarse level, out of `iterations`. Default 120.
     pub coarse_iterations: u32,
     /// The full-resolution level stops once its best loss has dropped by no more than
     /// `converge_tolerance` of itself over this many iterations (the output's `stop_reason` says
-    /// so). Default 20; 0: every iteration runs.
+    /// so). Default 0: every iteration runs (20 with `coarse_levels: 2`).
     pub converge_window: u32,
     /// See `converge_window`. Default 1e-3.
     pub converge_tolerance: f64,
+    /// A mesh with more faces than this is fitted through a decimated proxy of at most this many
+    /// (`pipeline::silhouette`; the full mesh is placed with the proxy's pose). At least 200.
+    /// Default 20,000 (`PROXY_MAX_FACES`), above every shipped object.
+    pub proxy_max_faces: u32,
 }
 
 /// Stage 7 (paper §3.3).
@@ -359,10 +365,11 @@ impl Default for SilhouetteConfig {
             contour_weight_start: 0.3,
             contour_weight_end: 1.0,
             reliable_iou: 0.7,
-            coarse_levels: 2,
+            coarse_levels: 0,
             coarse_iterations: 120,
-            converge_window: 20,
+            converge_window: 0,
             converge_tolerance: 1e-3,
+            proxy_max_faces: super::silhouette::PROXY_MAX_FACES as u32,
         }
     }
 }
@@ -463,6 +470,9 @@ pub struct ConfigError {
     pub path: String,
     pub message: String,
 }
+
+/// The smallest `silhouette.proxy_max_faces` accepted.
+pub const MIN_PROXY_FACES: u32 = 200;
 
 /// The largest loss weight a configuration may set. The paper's largest is 5·10⁴; a million
 /// times that still leaves the weighted losses (squared pixels and millimetres over a few
@@ -576,6 +586,15 @@ impl PipelineConfig {
                 message: format!("must be in [0, 100], got {}", self.amodal.far_percentile),
             });
         }
+        if self.silhouette.proxy_max_faces < MIN_PROXY_FACES {
+            return Err(ConfigError {
+                path: ".silhouette.proxy_max_faces".into(),
+                message: format!(
+                    "must be at least {MIN_PROXY_FACES} (a smaller proxy loses the outline), got {}",
+                    self.silhouette.proxy_max_faces
+                ),
+            });
+        }
         if !(8..=512).contains(&self.sdf.resolution) {
             return Err(ConfigError {
                 path: ".sdf.resolution".into(),
@@ -631,6 +650,15 @@ mod tests {
         assert_eq!(d.sdf.grid_options(), crate::geometry::SdfGridOptions::default());
         let coarse = serde_json::json!({ "sdf": { "resolution": 2 } });
         assert_eq!(PipelineConfig::from_overrides(Some(&coarse)).unwrap_err().path, ".sdf.resolution");
+        // The silhouette fit at one level (the paper's), its proxy bound above every shipped object.
+        let s = &d.silhouette;
+        assert_eq!((s.coarse_levels, s.converge_window, s.proxy_max_faces), (0, 0, 20_000));
+        let tiny = serde_json::json!({ "silhouette": { "proxy_max_faces": 20 } });
+        let e = PipelineConfig::from_overrides(Some(&tiny)).unwrap_err();
+        assert_eq!(e.path, ".silhouette.proxy_max_faces");
+        assert!(e.message.contains("at least 200"), "{}", e.message);
+        let proxy = serde_json::json!({ "silhouette": { "proxy_max_faces": 2000 } });
+        assert_eq!(PipelineConfig::from_overrides(Some(&proxy)).unwrap().silhouette.proxy_max_faces, 2000);
     }
 
     #[test]

@@ -1,11 +1,10 @@
 //! Stage 6, silhouette and contour refinement of the object placement (paper §3.2, Eq. 2–5,
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
 //! [`crate::optim::object_fit::fit_object`] (at most 300 Adam iterations, lr 3e-3, contour
-//! weight 0.3 → 1, best iterate kept), coarse to fine by default (`coarse_levels: 2`,
-//! `converge_window: 20`): 120 iterations each on 96² and 192² crops of the same region, then at
-//! 384² until the best loss has converged (the output records the levels and why the fit
-//! stopped); `coarse_levels: 0, converge_window: 0` is the paper's 300 iterations at 384². A final
-//! IoU below 0.7 flags the placement as unreliable.
+//! weight 0.3 → 1, best iterate kept), at 384² or, with `coarse_levels: 2, converge_window: 20`,
+//! coarse to fine: 120 iterations each on 96² and 192² crops of the same region, then at 384²
+//! until the best loss has converged (the output records the levels and why the fit stopped). A
+//! final IoU below 0.7 flags the placement as unreliable.
 //!
 //! What the stage cannot see: the silhouette of a thin box a few dozen pixels across barely
 //! changes when the box tilts a few degrees and shrinks a few per cent together, so a rotation
@@ -16,7 +15,8 @@
 //! not biased: the fit is slow along that valley. Coarse to fine goes further along it (−3.5 %).
 //!
 //! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
-//! mesh above [`PROXY_MAX_FACES`] faces is fitted through a proxy of at most that many faces
+//! mesh above `proxy_max_faces` ([`PROXY_MAX_FACES`] by default) faces is fitted through a proxy
+//! of at most that many faces
 //! ([`TriMesh::decimated`], vertex clustering: the outline within one grid cell), in the same
 //! local frame. The fitted `(s, R, t)` are rigid-plus-scale parameters of that frame, so
 //! [`SilhouetteOutput::place`] puts the full mesh exactly where the proxy was fitted. The output
@@ -61,7 +61,7 @@ pub struct SilhouetteOutput {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_reason: Option<String>,
     /// Faces of the decimated proxy fitted instead of the mesh, when it had more than
-    /// [`PROXY_MAX_FACES`]; absent otherwise.
+    /// `proxy_max_faces`; absent otherwise.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub proxy_faces: Option<usize>,
 }
@@ -133,12 +133,13 @@ pub fn refine_silhouette_with_progress(
         converge_tolerance: config.converge_tolerance,
         ..FitOptions::default()
     };
-    let proxy = (sphere_scaled.num_triangles() > PROXY_MAX_FACES).then(|| {
-        let (proxy, cell) = crate::phase::time("decimate proxy", || sphere_scaled.decimated(PROXY_MAX_FACES));
+    let max_faces = (config.proxy_max_faces as usize).max(1);
+    let proxy = (sphere_scaled.num_triangles() > max_faces).then(|| {
+        let (proxy, cell) = crate::phase::time("decimate proxy", || sphere_scaled.decimated(max_faces));
         warnings.push(Warning {
             stage: StageId::Silhouette,
             message: format!(
-                "the mesh has {} faces (more than {PROXY_MAX_FACES}): fitted on a proxy of {} faces \
+                "the mesh has {} faces (more than {max_faces}): fitted on a proxy of {} faces \
                  (vertex clustering, {:.2} mm cells) and placed the full mesh with its pose",
                 sphere_scaled.num_triangles(),
                 proxy.num_triangles(),

@@ -40,9 +40,7 @@ fn first_difference(a: &str, b: &str) -> String {
     }
 }
 
-/// The stage outputs of `grasphoi run` on `synth --object OBJECT`, and the factor the synthetic
-/// bundle's mesh was scaled by (its true size is the mesh over this factor).
-fn run_object(object: &str) -> (String, f64) {
+fn run_object(object: &str) -> String {
     let dir = std::env::temp_dir().join(format!("grasphoi-golden-{object}-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let bin = env!("CARGO_BIN_EXE_grasphoi");
@@ -54,10 +52,8 @@ fn run_object(object: &str) -> (String, f64) {
     let run = Command::new(bin).arg("run").arg(&dir).arg("--json").arg("--out").arg(&out).output().unwrap();
     assert!(run.status.success(), "run {object}: {}", String::from_utf8_lossy(&run.stderr));
     let result: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    let synth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("gt/synth.json")).unwrap()).unwrap();
     std::fs::remove_dir_all(&dir).ok();
-    (stage_outputs(&result), synth["object_scale_factor"].as_f64().unwrap())
+    stage_outputs(&result)
 }
 
 #[test]
@@ -65,25 +61,17 @@ fn run_stage_outputs_match_the_goldens_on_every_shipped_object() {
     let update = std::env::var_os("UPDATE_SNAPSHOTS").is_some();
     let names: Vec<&str> = BUILTIN_OBJECTS.iter().map(|o| o.name).collect();
     // Two at a time: the machine has two cores and each run is single-threaded for most stages.
-    let outputs: Vec<(String, String, f64)> = std::thread::scope(|scope| {
+    let outputs: Vec<(String, String)> = std::thread::scope(|scope| {
         let chunks: Vec<_> = names
             .chunks(names.len().div_ceil(2))
             .map(|chunk| {
-                scope.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|o| {
-                            let (stages, factor) = run_object(o);
-                            (o.to_string(), stages, factor)
-                        })
-                        .collect::<Vec<_>>()
-                })
+                scope.spawn(move || chunk.iter().map(|o| (o.to_string(), run_object(o))).collect::<Vec<_>>())
             })
             .collect();
         chunks.into_iter().flat_map(|h| h.join().unwrap()).collect()
     });
     let mut failures = silhouette_within_reference(&outputs);
-    for (object, now, _) in outputs {
+    for (object, now) in outputs {
         let path = golden_dir().join(format!("{object}.json"));
         match std::fs::read_to_string(&path) {
             Ok(golden) if golden == now => {}
@@ -99,44 +87,29 @@ fn run_stage_outputs_match_the_goldens_on_every_shipped_object() {
     assert!(failures.is_empty(), "stage outputs changed:\n{}", failures.join("\n"));
 }
 
-/// The silhouette stage's IoU and size on each object against
-/// `tests/goldens/silhouette_reference.json`, the single-level fit's (the paper's 300 iterations at
-/// 384²) before the fit ran coarse to fine, whatever the goldens say now: the IoU at most 0.01
-/// below the reference's, and the size error against the truth (`s_sph · s` times the synthetic
-/// mesh's scale factor, minus 1) at most 0.5 % larger in magnitude than the reference's.
-///
-/// Coarse to fine lands on other poses than the single level (its scale moves by up to 8 %, on the
-/// gelatin box, towards the truth), so the reference's own IoU and scale are not the bar. Measured
-/// when it became the default: the size error shrinks on seven of eight objects (median |·|
-/// 1.6 → 0.35 %, the gelatin box −7.9 → −0.6 %, the domino −5.1 → −1.1 %; the can −0.03 →
-/// +0.35 %) and the IoU rises on six (mean 0.951 → 0.962); it drops by 0.007 on the can and 0.009
-/// on the milk carton, hence the 0.01.
-fn silhouette_within_reference(outputs: &[(String, String, f64)]) -> Vec<String> {
+/// The silhouette stage's IoU and scale on each object against
+/// `tests/goldens/silhouette_reference.json` (the single-level fit's, before the fit ran coarse
+/// to fine): within ±0.005 IoU and ±0.5 % scale, whatever the goldens say now.
+fn silhouette_within_reference(outputs: &[(String, String)]) -> Vec<String> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens/silhouette_reference.json");
     let reference: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let mut failures = Vec::new();
-    for (object, now, factor) in outputs {
+    for (object, now) in outputs {
         let stages: serde_json::Value = serde_json::from_str(now).unwrap();
-        let output =
-            |name: &str| &stages.as_array().unwrap().iter().find(|s| s["stage"] == name).unwrap()["output"];
-        let out = output("silhouette");
-        let s_sph = output("scale")["s_sph"].as_f64().unwrap();
+        let out = &stages.as_array().unwrap().iter().find(|s| s["stage"] == "silhouette").unwrap()["output"];
         let r = &reference["objects"][object.as_str()];
         let (iou, scale) = (out["iou"].as_f64().unwrap(), out["scale"].as_f64().unwrap());
         let (iou_ref, scale_ref) = (r["iou"].as_f64().unwrap(), r["scale"].as_f64().unwrap());
-        let size_error = |s: f64| s_sph * s * factor - 1.0;
-        let (err, err_ref) = (size_error(scale), size_error(scale_ref));
         eprintln!(
-            "{object}: silhouette IoU {iou_ref:.4} → {iou:.4}, size error {:+.2} → {:+.2} %, {}",
-            100.0 * err_ref,
-            100.0 * err,
+            "{object}: silhouette IoU {iou_ref:.4} → {iou:.4}, scale {scale_ref:.5} → {scale:.5} ({:+.3} %), {}",
+            100.0 * (scale / scale_ref - 1.0),
             out["stop_reason"]
         );
-        if iou < iou_ref - 0.01 || err.abs() > err_ref.abs() + 0.005 {
+        if (iou - iou_ref).abs() > 0.005 || (scale / scale_ref - 1.0).abs() > 0.005 {
             failures.push(format!(
-                "{object}: silhouette IoU {iou} (reference {iou_ref}) or size error {err:+.4} \
-                 (reference {err_ref:+.4}) worse than the reference by more than 0.01 / 0.5 %"
+                "{object}: silhouette IoU {iou} (reference {iou_ref}) or scale {scale} (reference {scale_ref}) \
+                 beyond ±0.005 / ±0.5 %"
             ));
         }
     }
