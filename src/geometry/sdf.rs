@@ -264,13 +264,15 @@ impl GridLayout {
     }
 
     /// The cell holding `q` (a point in the box) and the position of `q` in it, in `[0, 1]³`.
-    #[inline]
+    #[inline(always)]
     fn locate(&self, q: Vec3) -> ([u32; 3], Vec3) {
         let u = (q - self.origin) / self.cell;
         let mut cell = [0u32; 3];
         let mut t = Vec3::ZERO;
         for a in 0..3 {
-            let i = (u[a].floor().max(0.0) as u32).min(self.dims[a] - 2);
+            // `max(0.0) as u32` truncates: the floor for every `u ≥ 0` (and 0 below, as
+            // `floor().max(0.0)` gives), without the libm call `floor` is on baseline x86-64.
+            let i = (u[a].max(0.0) as u32).min(self.dims[a] - 2);
             cell[a] = i;
             t[a] = (u[a] - i as f32).clamp(0.0, 1.0);
         }
@@ -289,6 +291,8 @@ pub struct SdfGrid {
     /// (queries are mapped into the grid's frame) and the rotation `world_from_grid` (gradients
     /// are mapped back). `None`: the grid's frame is the world.
     frame: Option<(Affine3A, Mat3A)>,
+    /// [`Self::lipschitz_bound`], computed once from the values (a moved grid keeps it).
+    lipschitz: f32,
 }
 
 impl SdfGrid {
@@ -344,7 +348,8 @@ impl SdfGrid {
                 *v = -*v;
             }
         }
-        Self { layout, values, frame: None }
+        let lipschitz = lipschitz_of(&layout, &values);
+        Self { layout, values, frame: None, lipschitz }
     }
 
     /// The grid of the same mesh moved by the rigid motion `world_from_mesh` (a rotation and a
@@ -425,31 +430,9 @@ impl SdfGrid {
     /// inside the box the trilinear interpolant's gradient has components bounded by the largest
     /// node difference along each axis over a cell; outside, the distance to the box
     /// (1-Lipschitz) is added. A moved grid has the same constant (its frame is rigid). Never
-    /// below 2; infinite when a node value is not finite.
+    /// below 2; infinite when a node value is not finite. Computed once, when the grid is built.
     pub fn lipschitz_bound(&self) -> f32 {
-        let [nx, ny, nz] = self.layout.dims.map(|d| d as usize);
-        let v = &self.values;
-        let mut m = [0f32; 3];
-        for k in 0..nz {
-            for j in 0..ny {
-                for i in 0..nx {
-                    let n = i + nx * (j + ny * k);
-                    let c = v[n];
-                    if i + 1 < nx {
-                        m[0] = m[0].max((v[n + 1] - c).abs());
-                    }
-                    if j + 1 < ny {
-                        m[1] = m[1].max((v[n + nx] - c).abs());
-                    }
-                    if k + 1 < nz {
-                        m[2] = m[2].max((v[n + nx * ny] - c).abs());
-                    }
-                }
-            }
-        }
-        let inside = Vec3::from_array(m).length() / self.layout.cell;
-        // Never below the true SDF's 1 (√3 for a sampled one) plus the outside term, and finite.
-        if inside.is_finite() { inside.max(1.0) * 1.01 + 1.0 } else { f32::INFINITY }
+        self.lipschitz
     }
 
     /// The signed distance at `p`: trilinear inside the grid box; outside, the value at the
@@ -528,8 +511,14 @@ impl SdfGrid {
         ScaledSdf { value: s * v, grad_p: g, d_ds: v - g.dot(q) }
     }
 
+    /// [`Self::scaled_value_and_gradient`]'s value alone, bit for bit (the same interpolation,
+    /// without the gradient's arithmetic).
+    pub fn scaled_value(&self, p: Vec3, s: f32) -> f32 {
+        s * self.value(p / s)
+    }
+
     /// The values at the eight corners of `cell`, x fastest then y then z.
-    #[inline]
+    #[inline(always)]
     fn corners(&self, [i, j, k]: [u32; 3]) -> [f32; 8] {
         let [nx, ny, _] = self.layout.dims.map(|d| d as usize);
         let base = self.layout.index(i, j, k);
@@ -546,6 +535,32 @@ impl SdfGrid {
             v[base + dz + dy + 1],
         ]
     }
+}
+
+/// [`SdfGrid::lipschitz_bound`] of the node values `v` laid out by `layout`.
+fn lipschitz_of(layout: &GridLayout, v: &[f32]) -> f32 {
+    let [nx, ny, nz] = layout.dims.map(|d| d as usize);
+    let mut m = [0f32; 3];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let n = i + nx * (j + ny * k);
+                let c = v[n];
+                if i + 1 < nx {
+                    m[0] = m[0].max((v[n + 1] - c).abs());
+                }
+                if j + 1 < ny {
+                    m[1] = m[1].max((v[n + nx] - c).abs());
+                }
+                if k + 1 < nz {
+                    m[2] = m[2].max((v[n + nx * ny] - c).abs());
+                }
+            }
+        }
+    }
+    let inside = Vec3::from_array(m).length() / layout.cell;
+    // Never below the true SDF's 1 (√3 for a sampled one) plus the outside term, and finite.
+    if inside.is_finite() { inside.max(1.0) * 1.01 + 1.0 } else { f32::INFINITY }
 }
 
 #[cfg(test)]

@@ -194,7 +194,7 @@ fn coarse_to_fine(la: f64, lb: f64, levels: u32, mut f: impl FnMut(f64) -> f64) 
 /// the object scaled by `n` (0 when none is).
 fn penetration(sdf: &SdfGrid, points: &[Vec3], n: f64) -> (f64, f64) {
     let s = n as f32;
-    penetration_by(points, |p| sdf.scaled_value_and_gradient(p, s).value)
+    penetration_by(points, |p| sdf.scaled_value(p, s))
 }
 
 /// Deepest penetration (m, ≥ 0) and the mean squared depth over the points of `points` inside
