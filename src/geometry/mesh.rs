@@ -260,8 +260,34 @@ impl TriMesh {
     /// Unit normal of each vertex: the angle-weighted mean of its faces' normals
     /// (Thürmer & Wüthrich 1998), one entry per vertex; zero for vertices in no face.
     pub fn vertex_normals(&self) -> Vec<Vec3> {
+        self.angle_weighted_normals(|_| true)
+    }
+
+    /// [`Self::vertex_normals`] of the vertices `ids` alone (bit for bit: the same faces summed
+    /// in the same order), zero for every other vertex: only the faces touching them are visited.
+    pub fn vertex_normals_of(&self, ids: &[u32]) -> Vec<Vec3> {
+        let mut wanted = vec![false; self.positions.len()];
+        for &v in ids {
+            if let Some(w) = wanted.get_mut(v as usize) {
+                *w = true;
+            }
+        }
+        let mut normals = self.angle_weighted_normals(|tri| tri.iter().any(|&v| wanted[v as usize]));
+        for (n, w) in normals.iter_mut().zip(&wanted) {
+            if !w {
+                *n = Vec3::ZERO;
+            }
+        }
+        normals
+    }
+
+    /// The angle-weighted vertex normals summed over the faces `visit` accepts.
+    fn angle_weighted_normals(&self, visit: impl Fn(&[u32; 3]) -> bool) -> Vec<Vec3> {
         let mut acc = vec![Vec3::ZERO; self.positions.len()];
         for (t, tri) in self.triangles.iter().enumerate() {
+            if !visit(tri) {
+                continue;
+            }
             let p = self.corners(t);
             let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or_zero();
             for k in 0..3 {
@@ -475,14 +501,16 @@ impl TriMesh {
         }
         let limit = max_edge * max_edge;
         loop {
-            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+            let mut mid: EdgeMap = EdgeMap::default();
             for t in &mesh.triangles {
                 for k in 0..3 {
                     let (a, b) = (t[k], t[(k + 1) % 3]);
                     let key = (a.min(b), a.max(b));
                     let (pa, pb) = (mesh.positions[a as usize], mesh.positions[b as usize]);
-                    if (pa - pb).length_squared() > limit && !mid.contains_key(&key) {
-                        mid.insert(key, mesh.positions.len() as u32);
+                    if (pa - pb).length_squared() > limit
+                        && let std::collections::hash_map::Entry::Vacant(slot) = mid.entry(key)
+                    {
+                        slot.insert(mesh.positions.len() as u32);
                         mesh.positions.push(0.5 * (pa + pb));
                         points.push(points[a as usize].midpoint(&points[b as usize]));
                     }
@@ -494,16 +522,17 @@ impl TriMesh {
             let split = |a: u32, b: u32| mid.get(&(a.min(b), a.max(b))).copied();
             let mut triangles = Vec::with_capacity(mesh.triangles.len() * 3);
             for &[a, b, c] in &mesh.triangles {
+                let s = [split(a, b), split(b, c), split(c, a)];
                 // Rotate so that a split edge comes first: (a b) splits whenever any edge does,
                 // and with two split edges they are (a b) and (b c).
-                let rot = match [split(a, b), split(b, c), split(c, a)].map(|m| m.is_some()) {
+                let rot = match s.map(|m| m.is_some()) {
                     [false, true, false] | [false, true, true] => 1,
                     [false, false, true] | [true, false, true] => 2,
                     _ => 0,
                 };
                 let v = [a, b, c];
                 let (a, b, c) = (v[rot], v[(rot + 1) % 3], v[(rot + 2) % 3]);
-                match (split(a, b), split(b, c), split(c, a)) {
+                match (s[rot], s[(rot + 1) % 3], s[(rot + 2) % 3]) {
                     (Some(x), None, None) => triangles.extend([[a, x, c], [x, b, c]]),
                     (Some(x), Some(y), None) => {
                         triangles.push([x, b, y]);
@@ -735,6 +764,36 @@ fn acos_approx(x: f32) -> f32 {
     if x < 0.0 { std::f32::consts::PI - r } else { r }
 }
 
+/// The midpoints of one pass of [`TriMesh::with_short_edges`], keyed by edge (smaller index
+/// first).
+type EdgeMap = HashMap<(u32, u32), u32, std::hash::BuildHasherDefault<EdgeHasher>>;
+
+/// A multiplicative hash (rustc's "Fx" mix) for [`EdgeMap`]'s keys: std's SipHash, built to
+/// resist chosen keys, was most of the cost of densifying a mesh, and the map only answers
+/// lookups (its iteration order is never used), so the hash changes nothing else.
+#[derive(Default)]
+struct EdgeHasher(u64);
+
+impl EdgeHasher {
+    fn mix(&mut self, x: u64) {
+        self.0 = (self.0.rotate_left(5) ^ x).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
+impl std::hash::Hasher for EdgeHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        bytes.iter().for_each(|&b| self.mix(u64::from(b)));
+    }
+
+    fn write_u32(&mut self, x: u32) {
+        self.mix(u64::from(x));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -909,6 +968,23 @@ mod tests {
                 let degrees = (*e - *f).length().to_degrees();
                 assert!(degrees < 0.01, "vertex {k}: {e} vs {f}, {degrees}°");
             }
+        }
+    }
+
+    #[test]
+    fn normals_of_chosen_vertices_are_the_whole_meshs_bit_for_bit() {
+        let mut sphere = TriMesh::icosphere(Vec3::ZERO, 0.05, 3);
+        for (k, p) in sphere.positions.iter_mut().enumerate().step_by(7) {
+            *p *= 1.0 + 0.2 * ((k % 5) as f32 / 5.0);
+        }
+        let all = sphere.vertex_normals();
+        let ids: Vec<u32> =
+            (0..sphere.num_vertices() as u32).filter(|v| v % 3 == 1).chain([u32::MAX]).collect();
+        let some = sphere.vertex_normals_of(&ids);
+        assert_eq!(some.len(), all.len());
+        for (v, (a, s)) in all.iter().zip(&some).enumerate() {
+            let want = if v % 3 == 1 { *a } else { Vec3::ZERO };
+            assert_eq!(s.to_array().map(f32::to_bits), want.to_array().map(f32::to_bits), "vertex {v}");
         }
     }
 

@@ -356,7 +356,9 @@ pub(crate) fn pairs_with(
     if body.positions.iter().any(|p| !p.is_finite()) {
         return Err(err("the posed body has non-finite vertices".into()));
     }
-    let normals = body.vertex_normals();
+    // The normals of the contacting hands' regions, the only vertices whose normals are read.
+    let regions: Vec<Vec<u32>> = contacting.iter().map(|c| model.hand_region(c.side)).collect();
+    let normals = body.vertex_normals_of(&regions.concat());
     let radius = config.ray_radius_px as f32;
     // The candidates: the vertices of the object with its long edges split (same surface).
     let near =
@@ -380,12 +382,12 @@ pub(crate) fn pairs_with(
             err(format!("contact names hand {} but the bundle has {} hands", contact.entry, hands.len()))
         })?;
         let side = contact.side;
-        let region = model.hand_region(side);
-        let sub = body.submesh(&region);
+        let region = &regions[k];
+        let sub = body.submesh(region);
         if sub.triangles.is_empty() {
             return Err(err(format!("the body model's {} hand region has no faces", side.name())));
         }
-        let palm = palm_of(model, &skel, side, &region, &body.positions, &normals).ok_or_else(|| {
+        let palm = palm_of(model, &skel, side, region, &body.positions, &normals).ok_or_else(|| {
             err(format!("the {} hand's wrist and knuckles coincide: no palm normal", side.name()))
         })?;
 
