@@ -165,6 +165,26 @@ impl Mask {
         let d = self.distance_transform();
         Self { data: d.iter().map(|&v| v <= radius).collect(), ..self.clone() }
     }
+
+    /// Whether pixel `(x, y)` is within `radius` (Euclidean, pixels) of the set: the pixel of
+    /// [`Self::dilated`] (the same distances, so the same answer), found by scanning the pixels
+    /// within `radius` instead of transforming the whole image. False outside the image.
+    pub fn within(&self, x: u32, y: u32, radius: f32) -> bool {
+        if x >= self.width || y >= self.height || radius.is_nan() || radius < 0.0 {
+            return false;
+        }
+        let reach = radius.min(self.width.max(self.height) as f32) as u32;
+        let (x0, x1) = (x.saturating_sub(reach), x.saturating_add(reach).min(self.width - 1));
+        let (y0, y1) = (y.saturating_sub(reach), y.saturating_add(reach).min(self.height - 1));
+        (y0..=y1).any(|yy| {
+            let row = &self.data[yy as usize * self.width as usize..][..self.width as usize];
+            (x0..=x1).any(|xx| {
+                let (dx, dy) = (u64::from(xx.abs_diff(x)), u64::from(yy.abs_diff(y)));
+                // As the distance transform has it: the exact squared distance, its root in f64.
+                row[xx as usize] && ((dx * dx + dy * dy) as f64).sqrt() as f32 <= radius
+            })
+        })
+    }
 }
 
 /// Squared distance transform of one line of sampled costs `f` (0 or ∞ here) into `out`.
@@ -235,5 +255,31 @@ mod tests {
         assert_eq!(Mask::empty(4, 3).bounding_box(), None);
         let grown = m.dilated(1.5);
         assert!(grown.count() > m.count() && m.data.iter().zip(&grown.data).all(|(a, g)| !a || *g));
+    }
+
+    #[test]
+    fn within_is_the_dilated_mask_pixel_by_pixel() {
+        let (w, h) = (31, 19);
+        let mut rng = crate::math::Rng::new(4);
+        for density in [0.0, 0.01, 0.05, 0.3] {
+            let data: Vec<bool> = (0..w * h).map(|_| rng.next_f64() < density).collect();
+            let m = Mask::new(w, h, data).unwrap();
+            // Radii on and beside the integer distances (√2, 2, √5, 4, 5), none, and beyond the image.
+            for radius in
+                [-0.0, 0.0, 0.99, 1.0, 1.41, 2f32.sqrt(), 2.0, 5f32.sqrt(), 4.0, 5.0, 7.5, 40.0, 1e9]
+            {
+                let grown = m.dilated(radius);
+                for k in 0..w * h {
+                    let (x, y) = (k % w, k / w);
+                    assert_eq!(
+                        m.within(x, y, radius),
+                        grown.get(x, y),
+                        "density {density}, radius {radius}, ({x}, {y})"
+                    );
+                }
+            }
+            assert!(!m.within(0, 0, -1.0) && !m.within(0, 0, f32::NAN));
+            assert!(!m.within(w, 0, 1e9) && !m.within(0, h, 1e9), "outside the image");
+        }
     }
 }

@@ -123,10 +123,14 @@ fn closing_fingers(
     let skel = &model.forward(pose);
     let limits = crate::body::HandLimits::new(model, hand.side);
     let c = &config.refine;
-    let mask = if c.closing_mask_px > 0 {
-        evidence.amodal.dilated(c.closing_mask_px as f32)
-    } else {
-        evidence.amodal.clone()
+    // S_a dilated by `closing_mask_px`, asked at the keypoints only.
+    let on_mask = |p: Vec2| {
+        let (x, y) = (p.x as u32, p.y as u32);
+        if c.closing_mask_px > 0 {
+            evidence.amodal.within(x, y, c.closing_mask_px as f32)
+        } else {
+            x < evidence.amodal.width && y < evidence.amodal.height && evidence.amodal.get(x, y)
+        }
     };
     let side = hand.side;
     let normal = palm_normal(model, skel, side);
@@ -141,7 +145,7 @@ fn closing_fingers(
                 continue;
             }
             total += w;
-            if p.x >= 0.0 && p.y >= 0.0 && mask.get(p.x as u32, p.y as u32) {
+            if p.x >= 0.0 && p.y >= 0.0 && on_mask(p) {
                 on += w;
             }
         }
