@@ -42,5 +42,5 @@ pub use limits::{HandLimits, JointLimit, JointRange};
 pub use makehuman::makehuman_name_map;
 pub use model::{BodyModel, Influences, ModelError, PoseBlend, ShapeBlend, SkinnedPoint, SmplhMap};
 pub use name_map::{MapChoice, NamePreset, RigCheck, RigNames, UserMap};
-pub use pose::{BodyPose, PosedSkeleton};
+pub use pose::{BodyPose, PackedSkin, PosedSkeleton};
 pub use smplh_npz::{SMPLH_FINGERTIP_VERTICES, SMPLH_NPZ_ARRAYS, SMPLH_NUM_VERTICES};

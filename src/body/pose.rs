@@ -164,6 +164,47 @@ impl PosedSkeleton {
     }
 }
 
+/// Chosen vertices of a model without blend shapes, laid out for posing them again and again
+/// (an optimiser's iterations): each vertex's rest position and its used influences, in the
+/// order [`Influences::iter`] gives them. [`Self::pose`] is [`BodyModel::posed_vertices_of`] bit
+/// for bit (the same products summed in the same order) without the per-vertex model look-ups.
+///
+/// [`Influences::iter`]: super::model::Influences::iter
+#[derive(Clone, Debug, PartialEq)]
+pub struct PackedSkin {
+    vertices: Vec<PackedVertex>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PackedVertex {
+    rest: Vec3A,
+    joints: [u32; 4],
+    weights: [f32; 4],
+    used: usize,
+}
+
+impl PackedSkin {
+    /// The posed positions of the packed vertices under `skel`, written to `out` (cleared first).
+    pub fn pose(&self, skel: &PosedSkeleton, out: &mut Vec<Vec3>) {
+        out.clear();
+        out.extend(self.vertices.iter().map(|p| {
+            let mut x = Vec3A::ZERO;
+            for k in 0..p.used {
+                x += p.weights[k] * skel.world_from_rest[p.joints[k] as usize].transform_point3a(p.rest);
+            }
+            Vec3::from(x)
+        }));
+    }
+
+    pub fn len(&self) -> usize {
+        self.vertices.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.vertices.is_empty()
+    }
+}
+
 impl BodyModel {
     /// Forward kinematics for `pose`.
     pub fn forward(&self, pose: &BodyPose) -> PosedSkeleton {
@@ -278,6 +319,30 @@ impl BodyModel {
     /// All posed vertices.
     pub fn posed_vertices(&self, skel: &PosedSkeleton) -> Vec<Vec3> {
         (0..self.num_vertices()).map(|v| self.posed_vertex(skel, v)).collect()
+    }
+
+    /// The vertices `ids` packed for repeated posing ([`PackedSkin`]); `None` for a model with
+    /// shape or pose blend shapes (their rest positions depend on the pose) or an index out of
+    /// range.
+    pub fn packed_skin(&self, ids: &[u32]) -> Option<PackedSkin> {
+        if self.shape_blend.is_some() || self.pose_blend.is_some() {
+            return None;
+        }
+        let vertices = ids
+            .iter()
+            .map(|&v| {
+                let (rest, inf) = (self.rest_vertices.get(v as usize)?, self.weights.get(v as usize)?);
+                let mut p =
+                    PackedVertex { rest: Vec3A::from(*rest), joints: [0; 4], weights: [0.0; 4], used: 0 };
+                for (j, w) in inf.iter().take(4) {
+                    p.joints[p.used] = j as u32;
+                    p.weights[p.used] = w;
+                    p.used += 1;
+                }
+                Some(p)
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(PackedSkin { vertices })
     }
 
     /// Posed positions of the vertices `ids`, written to `out` (cleared first).

@@ -739,3 +739,22 @@ fn vjp_timing_for_the_hand_chain() {
         joints.len()
     );
 }
+
+#[test]
+fn packed_skin_poses_the_vertices_bit_for_bit() {
+    let model = makehuman();
+    let mut rng = Rng::new(21);
+    let ids: Vec<u32> = model.hand_region(Side::Right).into_iter().chain([0, 7, 5000]).collect();
+    let skin = model.packed_skin(&ids).expect("no blend shapes");
+    assert_eq!(skin.len(), ids.len());
+    let (mut packed, mut plain) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let skel = model.forward(&random_pose(&model, &mut rng, 0.8));
+        skin.pose(&skel, &mut packed);
+        model.posed_vertices_of(&skel, &ids, &mut plain);
+        let bits = |v: &[Vec3]| v.iter().map(|p| p.to_array().map(f32::to_bits)).collect::<Vec<_>>();
+        assert_eq!(bits(&packed), bits(&plain));
+    }
+    assert!(model.packed_skin(&[model.num_vertices() as u32]).is_none(), "an index out of range");
+    assert!(synthetic_smplh(3, true).packed_skin(&[0]).is_none(), "blend shapes: pose-dependent rest");
+}

@@ -75,7 +75,7 @@ impl Problem<'_> {
         let mut d_s = 0.0f64;
         let w_cont_hand = if self.contact_hands > 0 { w.cont / self.contact_hands as f64 } else { 0.0 };
         for (h, hand) in self.hands.iter().enumerate() {
-            self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
+            self.pose_vertices(hand, ws);
             ws.d_vertices.clear();
             ws.d_vertices.resize(hand.vertices.len(), Vec3::ZERO);
             let mut up = Upstream { d_vertices: &mut ws.d_vertices, d_s: &mut d_s };
@@ -131,10 +131,12 @@ impl Problem<'_> {
             if sf * (d0 - self.lipschitz * (q - q0).length() - CULL_SLACK_M) >= -self.epsilon {
                 continue;
             }
-            let sd = self.sdf.scaled_value_and_gradient(v, sf);
-            *slot = (q, sd.value * inv_s);
-            let depth = -sd.value - self.epsilon;
+            // The value first; the gradient only for a vertex past the margin.
+            let value = self.sdf.scaled_value(v, sf);
+            *slot = (q, value * inv_s);
+            let depth = -value - self.epsilon;
             if depth > 0.0 {
+                let sd = self.sdf.scaled_value_and_gradient(v, sf);
                 pen += f64::from(depth * depth);
                 let g = -2.0 * depth;
                 up.d_vertices[li as usize] += (w_pen32 * g) * sd.grad_p;
@@ -200,15 +202,16 @@ impl Problem<'_> {
         if !hand.closing.is_empty() {
             let inv_f = 1.0 / hand.closing.len() as f32;
             for candidates in &hand.closing {
-                let mut best: Option<(u32, crate::geometry::ScaledSdf)> = None;
+                let mut best: Option<(u32, f32)> = None;
                 for &li in candidates {
-                    let sd = self.sdf.scaled_value_and_gradient(posed[li as usize], sf);
-                    if best.is_none_or(|(_, b)| sd.value < b.value) {
-                        best = Some((li, sd));
+                    let value = self.sdf.scaled_value(posed[li as usize], sf);
+                    if best.is_none_or(|(_, b)| value < b) {
+                        best = Some((li, value));
                     }
                 }
-                let Some((li, sd)) = best else { continue };
-                if sd.value > 0.0 {
+                let Some((li, value)) = best else { continue };
+                if value > 0.0 {
+                    let sd = self.sdf.scaled_value_and_gradient(posed[li as usize], sf);
                     let (term, g) = outside_pull(sd.value, inv_f, squared);
                     cont += f64::from(term);
                     up.d_vertices[li as usize] += (wc * g) * sd.grad_p;

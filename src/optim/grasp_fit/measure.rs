@@ -15,11 +15,11 @@ impl Problem<'_> {
         let s = self.scale.value(params[self.scale_index()]) as f32 * self.sdf_base;
         let mut out = Vec::with_capacity(self.hands.len());
         for hand in &self.hands {
-            self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
+            self.pose_vertices(hand, ws);
             let mut m = HandMeasure::default();
             let mut depth_sum = 0.0;
             for &li in &hand.region {
-                let d = -f64::from(self.sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value);
+                let d = -f64::from(self.sdf.scaled_value(ws.posed[li as usize], s));
                 if d > 0.0 {
                     m.penetrating += 1;
                     depth_sum += d;
@@ -42,11 +42,7 @@ impl Problem<'_> {
                     1e3 * hand
                         .palm
                         .iter()
-                        .map(|&li| {
-                            f64::from(
-                                self.sdf.scaled_value_and_gradient(ws.posed[li as usize], s).value.max(0.0),
-                            )
-                        })
+                        .map(|&li| f64::from(self.sdf.scaled_value(ws.posed[li as usize], s).max(0.0)))
                         .sum::<f64>()
                         / hand.palm.len() as f64
                 }
@@ -116,11 +112,11 @@ impl Problem<'_> {
         self.hands
             .iter()
             .map(|hand| {
-                self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed);
+                self.pose_vertices(hand, ws);
                 let (mut near, mut band) = (0usize, 0usize);
                 for &li in &hand.region {
                     let v = ws.posed[li as usize];
-                    let mut d = self.sdf.scaled_value_and_gradient(v, s).value;
+                    let mut d = self.sdf.scaled_value(v, s);
                     if let Some(exact) = exact {
                         let at_edge =
                             (d - PLAUSIBLE_INNER_M).abs() <= zone || (d - PLAUSIBLE_OUTER_M).abs() <= zone;

@@ -12,8 +12,8 @@ use super::{
 };
 use crate::body::layout::FINGER_JOINT_KEYPOINTS;
 use crate::body::{
-    BodyModel, BodyPose, Finger, HandLimits, Joint, PoseGradient, PosedSkeleton, Side, SkinnedPoint,
-    VjpScratch,
+    BodyModel, BodyPose, Finger, HandLimits, Joint, PackedSkin, PoseGradient, PosedSkeleton, Side,
+    SkinnedPoint, VjpScratch,
 };
 use crate::camera::CameraIntrinsics;
 use crate::geometry::{SdfGrid, TriMesh};
@@ -68,6 +68,8 @@ pub(super) struct HandProblem {
     pub(super) joints: [usize; JOINTS_PER_HAND],
     /// Body-model vertices posed each iteration: the hand region, pair and palm vertices.
     pub(super) vertices: Vec<u32>,
+    /// `vertices` packed for posing (`None` for a model with blend shapes).
+    pub(super) skin: Option<PackedSkin>,
     /// Positions in `vertices` of the hand region (penetration).
     pub(super) region: Vec<u32>,
     /// Pairs: position in `vertices`, unscaled object vertex.
@@ -349,6 +351,7 @@ impl<'a> Problem<'a> {
             out.push(HandProblem {
                 side,
                 joints,
+                skin: model.packed_skin(&vertices),
                 vertices,
                 region,
                 pairs,
@@ -440,6 +443,14 @@ impl<'a> Problem<'a> {
             }
         }
         out
+    }
+
+    /// The posed positions of `hand`'s vertices under `ws.skel`, into `ws.posed`.
+    pub(super) fn pose_vertices(&self, hand: &HandProblem, ws: &mut Workspace) {
+        match &hand.skin {
+            Some(skin) => skin.pose(&ws.skel, &mut ws.posed),
+            None => self.model.posed_vertices_of(&ws.skel, &hand.vertices, &mut ws.posed),
+        }
     }
 
     /// Poses `ws.skel` at `params`.
