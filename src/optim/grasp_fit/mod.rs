@@ -141,7 +141,9 @@
 //! go through one vector–Jacobian product per hand and iteration
 //! ([`BodyModel::pose_vjp_with`]); forward kinematics is updated in place for the arm subtrees
 //! only ([`PosedSkeleton::update_transforms`]) and vertices are skinned for the hand regions and
-//! pair vertices only. A hand vertex's SDF is looked up only when a Lipschitz bound
+//! pair vertices only, from a [`PackedSkin`] of them (bit for bit the model's skinning). The SDF
+//! gradient is computed only where a term uses it (a vertex past the margin, a closing finger's
+//! nearest candidate outside the surface; the measures take values alone). A hand vertex's SDF is looked up only when a Lipschitz bound
 //! ([`SdfGrid::lipschitz_bound`]) from its last look-up cannot rule out a depth beyond the margin
 //! (exact: the loss and gradient are those of the full sum). Nothing is allocated inside the
 //! iteration loop.
@@ -156,6 +158,7 @@
 //! [`FINGER_JOINT_KEYPOINTS`]: crate::body::layout::FINGER_JOINT_KEYPOINTS
 //! [`so3::log_f64`]: crate::body::so3::log_f64
 //! [`PosedSkeleton::update_transforms`]: crate::body::PosedSkeleton::update_transforms
+//! [`PackedSkin`]: crate::body::PackedSkin
 
 mod loss;
 mod measure;
