@@ -372,9 +372,6 @@ pub(crate) fn pairs_with(
     let object = ProjectedObject::new(camera, &dense, radius.max(1.0));
     let diagonal = object_camera.aabb().map_or(0.0, |b| b.extent().length());
     let band = LAYER_BAND * diagonal;
-    // Outward object normals (a mesh wound inside out has negative volume).
-    let flip = if object_camera.signed_volume() < 0.0 { -1.0 } else { 1.0 };
-    let object_normals: Vec<Vec3> = dense.vertex_normals().into_iter().map(|n| flip * n).collect();
 
     let mut searches = Vec::with_capacity(contacting.len());
     for (k, contact) in contacting.iter().enumerate() {
@@ -454,10 +451,10 @@ pub(crate) fn pairs_with(
             let (lo, hi) = near.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &(j, _)| {
                 (lo.min(depth(j)), hi.max(depth(j)))
             });
+            // On the layer here; facing the hand below, once the candidates' normals are known.
             for &(j, d) in &near {
                 let on_layer = if far { depth(j) >= hi - band } else { depth(j) <= lo + band };
-                let facing = normals[v as usize].dot(object_normals[j as usize]) < opposed_cos;
-                if on_layer && facing {
+                if on_layer {
                     proposals.push(Proposal { hand: k, vertex: v, object: j, distance: d, far });
                 }
             }
@@ -482,9 +479,21 @@ pub(crate) fn pairs_with(
         searches.push(HandSearch { result, proposals, palmar: palmar.len() });
     }
 
-    // 5. One-to-one over all hands, by increasing image distance.
+    // The facing test of step 4, with the outward normals (a mesh wound inside out has negative
+    // volume) of the candidate object vertices only.
+    let flip = if object_camera.signed_volume() < 0.0 { -1.0 } else { 1.0 };
+    let candidates: Vec<u32> = searches.iter().flat_map(|s| s.proposals.iter().map(|p| p.object)).collect();
+    let object_normals = dense.vertex_normals_of(&candidates);
+    for search in &mut searches {
+        search.proposals.retain(|p| {
+            normals[p.vertex as usize].dot(flip * object_normals[p.object as usize]) < opposed_cos
+        });
+    }
+
+    // 5. One-to-one over all hands, by increasing image distance (the key is unique: a hand
+    // vertex proposes each object vertex once, so an unstable sort gives the same order).
     let mut all: Vec<Proposal> = searches.iter_mut().flat_map(|s| std::mem::take(&mut s.proposals)).collect();
-    all.sort_by(|a, b| {
+    all.sort_unstable_by(|a, b| {
         a.distance.total_cmp(&b.distance).then(a.vertex.cmp(&b.vertex)).then(a.object.cmp(&b.object))
     });
     let mut object_used = vec![false; dense.num_vertices()];
