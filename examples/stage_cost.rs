@@ -25,10 +25,11 @@
 //! the counts of `N = 2` and `N = 1` (setup cancels; spawned threads are counted too).
 
 use glam::{Affine3A, Vec3};
+use grasphoi::body::BodyModel;
 use grasphoi::geometry::{SdfGrid, SdfGridOptions, TriMesh};
 use grasphoi::io::SceneBundle;
 use grasphoi::pipeline::evaluate::{
-    MetricsCache, SceneState, bundle_truth, score_result, score_result_cached,
+    MetricsCache, SceneState, Truth, bundle_truth, score_result, score_result_cached,
 };
 use grasphoi::pipeline::run::{PipelineRun, load_body_model, run_pipeline};
 use grasphoi::pipeline::{Overrides, PipelineConfig, StageId, run_stages};
@@ -48,12 +49,8 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Some("metrics") => {
-            let dir = args.get(1).ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
+            let (bundle, model, truth, object) = true_scene(args.get(1))?;
             let n = count(args.get(2))?;
-            let bundle = SceneBundle::load(dir)?;
-            let model = load_body_model(&bundle)?;
-            let truth = bundle_truth(&bundle, &model)?.ok_or_else(|| anyhow::anyhow!("no ground truth"))?;
-            let object = truth.object.clone().ok_or_else(|| anyhow::anyhow!("no true object"))?;
             let camera = bundle.manifest.camera;
             let state = SceneState { pose: &truth.pose, object: &object };
             for _ in 0..n {
@@ -86,12 +83,8 @@ fn main() -> anyhow::Result<()> {
         Some("metrics-rerun") => {
             // The stage as the editor re-runs it: what it derives from the truth alone kept
             // between repetitions (the first fills it).
-            let dir = args.get(1).ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
+            let (bundle, model, truth, object) = true_scene(args.get(1))?;
             let n = count(args.get(2))?;
-            let bundle = SceneBundle::load(dir)?;
-            let model = load_body_model(&bundle)?;
-            let truth = bundle_truth(&bundle, &model)?.ok_or_else(|| anyhow::anyhow!("no ground truth"))?;
-            let object = truth.object.clone().ok_or_else(|| anyhow::anyhow!("no true object"))?;
             let state = SceneState { pose: &truth.pose, object: &object };
             let cache = MetricsCache::default();
             for _ in 0..n + 1 {
@@ -108,11 +101,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Some("metrics-json") => {
-            let dir = args.get(1).ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
-            let bundle = SceneBundle::load(dir)?;
-            let model = load_body_model(&bundle)?;
-            let truth = bundle_truth(&bundle, &model)?.ok_or_else(|| anyhow::anyhow!("no ground truth"))?;
-            let object = truth.object.clone().ok_or_else(|| anyhow::anyhow!("no true object"))?;
+            let (bundle, model, truth, object) = true_scene(args.get(1))?;
             let state = SceneState { pose: &truth.pose, object: &object };
             let out = score_result(
                 &model,
@@ -226,6 +215,17 @@ impl Rerun {
 }
 
 /// One line per grid: its name, node count and a hash of every value's bits.
+/// The bundle in folder `dir`, its body model, its ground truth and the true object: what the
+/// `metrics` modes score.
+fn true_scene(dir: Option<&String>) -> anyhow::Result<(SceneBundle, BodyModel, Truth, TriMesh)> {
+    let dir = dir.ok_or_else(|| anyhow::anyhow!("missing bundle folder"))?;
+    let bundle = SceneBundle::load(dir)?;
+    let model = load_body_model(&bundle)?;
+    let truth = bundle_truth(&bundle, &model)?.ok_or_else(|| anyhow::anyhow!("no ground truth"))?;
+    let object = truth.object.clone().ok_or_else(|| anyhow::anyhow!("no true object"))?;
+    Ok((bundle, model, truth, object))
+}
+
 fn print_grid(name: &str, grid: &SdfGrid) {
     use std::hash::{Hash, Hasher};
     let mut h = std::collections::hash_map::DefaultHasher::new();
