@@ -19,11 +19,12 @@
 //!    handle) is not seen.
 //! 2. When the thickness spans at least [`THIN_BELOW_CELLS`] = 4 default cells, the grid is the
 //!    default one, bit for bit. The thinnest shipped object, the domino, spans about five.
-//! 3. Otherwise the grid is laid out by the same rule in the principal frame (the mesh turned by
-//!    the rotation whose columns are the principal axes, the thinnest last) with enough cells
+//! 3. Otherwise the grid is laid out by the same rule in the principal frame (the mesh moved to
+//!    its vertices' mean and turned by the rotation whose columns are the principal axes, the
+//!    thinnest last) with enough cells
 //!    along the longest axis for the thickness to span [`THIN_TARGET_CELLS`] = 8 cells, fewer if
 //!    that exceeds [`MAX_REFINED_NODES`] = 4M nodes, never fewer than the default. It serves the
-//!    mesh through [`SdfGrid::moved_by`] by that rotation, so the box is tight around a thin
+//!    mesh through [`SdfGrid::moved_by`] by that motion, so the box is tight around a thin
 //!    object whatever its placement. The phone gets 1.06 mm cells (2.3M nodes); a 3 mm × 20 cm
 //!    plate is capped at about 2.3 cells across, still with two nodes inside at every point.
 //!
@@ -67,7 +68,11 @@
 //! connected piece of space off the surface. The open ball of radius `d(p)` about a node holds
 //! no surface. Two neighbouring nodes `p` and `q` with `d(p) + d(q) > |p - q|` (using lower
 //! bounds of `d`) have overlapping balls, so the segment between them misses the surface and
-//! they share the winding number. Nodes joined this way form components (union–find). The
+//! they share the winding number. The test keeps a margin above f32 rounding, which grows with
+//! the coordinates (1e-4 cell plus 16 ulps of the farthest node coordinate): two nodes across a
+//! face square to their segment have distances summing exactly to the cell, and a phone 2 m
+//! from the origin rounded that sum up past the old fixed margin, joining its inside to the
+//! outside. Nodes joined this way form components (union–find). The
 //! winding number is evaluated once per component, at its node farthest from the surface
 //! ([`WindingNumber`], accurate to about 1e-3 there), and a node is inside when it exceeds one
 //! half. That is about a thousand evaluations instead of one per node: nodes right at the
@@ -312,13 +317,13 @@ impl SdfGrid {
         match thin_object_frame(mesh, layout.cell) {
             None => Ok(Self::sample(mesh, layout, threads)),
             Some((mesh_from_frame, thickness)) => {
-                // Built on the mesh turned into its principal frame, then served for the mesh
-                // through the (rigid) turn back.
+                // Built on the mesh moved into its principal frame, then served for the mesh
+                // through the (rigid) motion back.
                 let frame_from_mesh = mesh_from_frame.inverse();
                 let turned = mesh.transformed(&frame_from_mesh);
                 let fine = GridLayout::refined(&turned, options, thickness);
                 let grid = Self::sample(&turned, fine, threads);
-                // The turn is a rotation to f32 rounding, so `moved_by` takes it.
+                // The turn is a rotation to f32 rounding, so `moved_by` takes the motion.
                 Ok(grid.moved_by(&mesh_from_frame).unwrap_or_else(|| Self::sample(mesh, layout, threads)))
             }
         }
@@ -676,6 +681,59 @@ mod tests {
                 (at(rng, d), d)
             })
             .collect()
+    }
+
+    /// The phone where a synthetic scene placed it, 1.9 m from the camera: nodes a cell apart
+    /// across its faces have distances summing to the cell within f32 rounding of those
+    /// coordinates, and a fixed margin joined the inside to the outside, so every inside node
+    /// came out positive (fingers pushed through were never seen).
+    #[test]
+    fn a_thin_object_far_from_the_origin_keeps_its_inside() {
+        let positions = [
+            [-0.109109044, 0.09170471, 1.947064],
+            [-0.1052852, -0.058010865, 1.9365894],
+            [-0.07456345, -0.05283576, 1.8738366],
+            [-0.07838729, 0.09687981, 1.8843113],
+            [-0.11675181, 0.0917709, 1.9433278],
+            [-0.086030066, 0.096946016, 1.8805751],
+            [-0.08220622, -0.05276956, 1.8701004],
+            [-0.11292797, -0.057944667, 1.9328531],
+        ]
+        .map(Vec3::from_array)
+        .to_vec();
+        let triangles = vec![
+            [0, 1, 2],
+            [0, 2, 3],
+            [4, 5, 6],
+            [4, 6, 7],
+            [0, 4, 7],
+            [0, 7, 1],
+            [3, 2, 6],
+            [3, 6, 5],
+            [0, 3, 5],
+            [0, 5, 4],
+            [1, 7, 6],
+            [1, 6, 2],
+        ];
+        let phone = TriMesh { positions, triangles };
+        let g = SdfGrid::build(&phone, SdfGridOptions::default()).unwrap();
+        assert!(g.frame.is_some(), "the phone gets a refined grid");
+        let exact = MeshSdf::new(&phone).unwrap();
+        let centre = phone.positions.iter().fold(Vec3::ZERO, |a, &p| a + p) / 8.0;
+        assert!(g.value(centre) < -3e-3, "the centre, 4.25 mm deep: {}", g.value(centre));
+        let mut rng = Rng::new(3);
+        let b = phone.aabb().unwrap();
+        let (mut inside, mut wrong) = (0, 0);
+        for _ in 0..20_000 {
+            let p = random_in(&mut rng, &b);
+            let e = exact.signed_distance(p);
+            inside += usize::from(e < 0.0);
+            if e.abs() > 2e-4 && (e < 0.0) != (g.value(p) < 0.0) {
+                wrong += 1;
+            }
+        }
+        assert!(inside > 1000, "{inside} of the samples inside");
+        assert_eq!(wrong, 0, "{wrong} samples with the wrong sign ({inside} inside)");
     }
 
     #[test]

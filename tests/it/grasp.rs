@@ -199,7 +199,9 @@ fn thin_box_obj(dir: &std::path::Path) -> PathBuf {
 }
 
 /// A thin box (a phone): refinement ends with no more penetration than the seated input had
-/// (the coarse default grid resolved the slab with under three cells and let fingers through).
+/// (the coarse default grid resolved the slab with under three cells and let fingers through),
+/// give or take two 5 mm voxels of IV, and no vertex deeper than 2.5 mm (the slab's half
+/// thickness is 4.25 mm; a grid that signed the phone's inside outside let seed 2 reach 3.95).
 #[test]
 fn refinement_does_not_push_fingers_through_a_thin_box() {
     let dir = std::env::temp_dir().join(format!("grasphoi-thin-box-{}", std::process::id()));
@@ -210,11 +212,15 @@ fn refinement_does_not_push_fingers_through_a_thin_box() {
         let run = run_all(&s, &PipelineConfig::default());
         let m = run.metrics.as_ref().unwrap();
         let (b, a) = (&m.before, &m.after);
+        let pd_max = a.hands[0].pd_max_mm;
         report.push(format!(
-            "seed {seed}: IV {:.2} → {:.2} cm³, CPP {:.1} → {:.1} %",
+            "seed {seed}: IV {:.2} → {:.2} cm³, CPP {:.1} → {:.1} %, PD max {pd_max:.2} mm",
             b.iv_cm3, a.iv_cm3, b.cpp_percent, a.cpp_percent
         ));
-        assert!(a.iv_cm3.is_finite() && a.iv_cm3 <= b.iv_cm3 + 0.25, "{}", report.join("\n"));
+        // Two voxels are 0.25 cm³ only to rounding (2 · 0.005³ m³ · 1e6 is 0.25000000000000006).
+        let voxel = 0.005f64.powi(3) * 1e6;
+        assert!(a.iv_cm3.is_finite() && a.iv_cm3 <= b.iv_cm3 + 2.0 * voxel + 1e-9, "{}", report.join("\n"));
+        assert!(pd_max <= 2.5, "{}", report.join("\n"));
     }
     std::fs::remove_dir_all(&dir).ok();
     eprintln!("{}", report.join("\n"));

@@ -403,8 +403,16 @@ pub(super) fn components(radius: &[f32], layout: &GridLayout) -> (Vec<u32>, Vec<
         }
         a
     }
-    // Overlapping balls, with a margin far above f32 rounding of the distances.
-    let joined = |a: usize, b: usize| radius[a] + radius[b] > cell * (1.0 + 1e-4);
+    // Overlapping balls, with a margin far above f32 rounding of the distances. That rounding
+    // is relative to the coordinates, not to the cell: a phone 1.9 m from the origin has node
+    // and vertex positions rounded to ~1e-7 m, 1e-4 of its 1 mm cells. Two nodes a cell apart
+    // across one of its faces, square to the segment, have exact distances that sum to the cell,
+    // and rounding up by that much joined the inside to the outside (every inside node was then
+    // signed outside). So the margin also covers 16 ulps of the largest coordinate.
+    let node_box = layout.node_box();
+    let reach = node_box.min.abs().max(node_box.max.abs()).max_element();
+    let margin = cell * 1e-4 + 16.0 * f32::EPSILON * reach;
+    let joined = |a: usize, b: usize| radius[a] + radius[b] > cell + margin;
     let union = |parent: &mut Vec<u32>, a: usize, b: usize| {
         let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
         if ra != rb {

@@ -20,7 +20,7 @@ pub const MAX_REFINED_NODES: u64 = 1 << 22;
 pub(super) const MAX_REFINED_RESOLUTION: u32 = 4096;
 
 /// The principal frame of a thin object: `Some((mesh_from_frame, thickness))`, a rotation
-/// whose columns are the principal axes of the vertices and the object's extent along the
+/// whose columns are the principal axes of the vertices about their mean (the frame's origin) and the object's extent along the
 /// thinnest of them, when that extent spans fewer than [`THIN_BELOW_CELLS`] cells of `cell`;
 /// `None` otherwise. The principal axes of a box are its edges, of a disc its normal and two
 /// radii, of a bar its axis and two across, so the smallest extent along them is the thickness.
@@ -54,7 +54,9 @@ pub(super) fn thin_object_frame(mesh: &TriMesh, cell: f32) -> Option<(Affine3A, 
     let (x, y) = (axes[(thin + 1) % 3], axes[(thin + 2) % 3]);
     let z = x.cross(y);
     let rotation = Mat3A::from_cols(x.as_vec3().into(), y.as_vec3().into(), z.as_vec3().into());
-    Some((Affine3A::from_mat3(rotation.into()), thickness))
+    // Centred on the vertices' mean, so the grid is sampled near the origin, where f32 rounds
+    // positions finest (an object 2 m away has ~1e-7 m steps, 1e-4 of a refined cell).
+    Some((Affine3A::from_mat3_translation(rotation.into(), mean.as_vec3()), thickness))
 }
 
 /// Orthonormal eigenvectors of a symmetric 3×3 matrix, by cyclic Jacobi rotations.
