@@ -1,6 +1,7 @@
 //! The pipeline's long stages and a whole run on a synthetic scene.
 //! Targets (issue "Object placement", then issue 17): `silhouette` ≤ 0.4 s for a 5k-face mesh
-//! (`fit_coarse_to_fine`; the single level is the default for now); the run through
+//! (`stage_defaults`: the stage as a run calls it; the fit on the full mesh, single level and
+//! coarse to fine, beside it); the run through
 //! `silhouette` ≤ 2 s. (Issue "Contact, seating and refinement"): seating ≤ 20 ms, fine
 //! refinement of one hand ≤ 50 ms, two hands with the coarse stage ≤ 150 ms, the whole run ≤ 3 s.
 
@@ -13,7 +14,9 @@ use grasphoi::camera::CameraIntrinsics;
 use grasphoi::geometry::TriMesh;
 use grasphoi::io::SceneBundle;
 use grasphoi::optim::object_fit::{FitOptions, ObjectPose, fit_object};
+use grasphoi::pipeline::pose::{PoseOutput, PoseSource};
 use grasphoi::pipeline::run::{load_body_model, run_pipeline};
+use grasphoi::pipeline::silhouette::refine_silhouette;
 use grasphoi::pipeline::{Overrides, PipelineConfig, StageId, run_stages};
 use grasphoi::raster::Mask;
 use grasphoi::synth::raster::{RasterMesh, RasterScene, rasterize};
@@ -50,6 +53,20 @@ fn silhouette(c: &mut Criterion) {
     let pyramid = opts.coarse_to_fine();
     g.bench_function("fit_coarse_to_fine/icosphere_5k_384px", |b| {
         b.iter(|| fit_object(black_box(&mesh), &cam, &mask, &init, &pyramid).unwrap())
+    });
+    // The stage as a run calls it, with its defaults: coarse to fine on the mesh's 2,000-face
+    // proxy, the full mesh placed (issue 17's target, ≤ 0.4 s).
+    let pose = PoseOutput {
+        source: PoseSource::Bundle,
+        rotation: glam::DQuat::from_scaled_axis(init.q).as_quat(),
+        translation: init.t.as_vec3().to_array(),
+        scale: init.s as f32,
+        iou: 0.0,
+        cloud_residual_m: None,
+    };
+    let config = PipelineConfig::default().silhouette;
+    g.bench_function("stage_defaults/icosphere_5k_384px", |b| {
+        b.iter(|| refine_silhouette(black_box(&mesh), &cam, &mask, &pose, &config, &mut Vec::new()).unwrap())
     });
     g.finish();
 }

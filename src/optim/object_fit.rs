@@ -682,6 +682,11 @@ pub struct FitOptions {
     /// off (every iteration runs).
     pub converge_window: usize,
     pub converge_tolerance: f64,
+    /// The full-resolution level's learning rate as a fraction of `learning_rate`, after coarse
+    /// levels (a single level always runs at `learning_rate`). It starts near the optimum, where
+    /// the full rate overshoots: on the shipped objects' scenes a fresh Adam at 3e-3 found no
+    /// better iterate at 384² for 20 steps, while a tenth of it gained 0.2–1 % IoU.
+    pub fine_learning_rate_scale: f64,
 }
 
 impl Default for FitOptions {
@@ -700,6 +705,7 @@ impl Default for FitOptions {
             coarse_iterations: 120,
             converge_window: 0,
             converge_tolerance: 1e-3,
+            fine_learning_rate_scale: 1.0,
         }
     }
 }
@@ -711,14 +717,15 @@ impl FitOptions {
         Self { coarse_levels: 0, converge_window: 0, ..self }
     }
 
-    /// Two coarse levels of 120 iterations, then full resolution until the best loss has not
-    /// dropped by 10⁻³ of itself in 20 iterations.
+    /// Two coarse levels of 120 iterations, then full resolution at a tenth of the learning rate
+    /// until the best loss has not dropped by 10⁻³ of itself in 20 iterations.
     pub fn coarse_to_fine(self) -> Self {
         Self {
             coarse_levels: 2,
             coarse_iterations: 120,
             converge_window: 20,
             converge_tolerance: 1e-3,
+            fine_learning_rate_scale: 0.1,
             ..self
         }
     }
@@ -830,6 +837,9 @@ pub fn fit_object_with_progress(
     if !(options.learning_rate.is_finite() && options.learning_rate > 0.0) {
         return Err(FitError::BadOptions("the learning rate must be positive"));
     }
+    if !(options.fine_learning_rate_scale.is_finite() && options.fine_learning_rate_scale > 0.0) {
+        return Err(FitError::BadOptions("the full-resolution learning-rate scale must be positive"));
+    }
     if !(options.contour_weight.0.is_finite() && options.contour_weight.1.is_finite()) {
         return Err(FitError::BadOptions("contour weights must be finite"));
     }
@@ -937,7 +947,12 @@ fn run_fit<T: Real>(
             obj = objective(size)?;
             x = best.2;
         }
-        let mut adam = Adam::new(7, options.learning_rate);
+        let rate = if fine && levels.len() > 1 {
+            options.learning_rate * options.fine_learning_rate_scale
+        } else {
+            options.learning_rate
+        };
+        let mut adam = Adam::new(7, rate);
         let (mut level_best, mut level_best_i, mut best_value) =
             (pose_of(&x).0, history.len(), f64::INFINITY);
         let mut level_best_x = x;

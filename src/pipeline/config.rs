@@ -104,26 +104,29 @@ pub struct SilhouetteConfig {
     /// A final IoU below this flags the placement as unreliable. Default 0.7 (S2.4).
     pub reliable_iou: f64,
     /// Coarse levels before the `crop_px` crop, each half the side of the next (the fit runs
-    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 0: the fit at `crop_px`
-    /// alone, as the paper does; 2 gives 96², 192², then 384² (with `converge_window: 20`). Not
-    /// the default: it lands on better-converged poses (on the shipped objects' synthetic scenes
-    /// the median size error after this stage falls from 1.6 % to 0.35 %, mean IoU 0.951 →
-    /// 0.962, in about half the time; README, "Benchmarks"), but it moves the true-grasp lemon's
-    /// joints 3.004 mm (beyond the < 3 mm target of `grasp::refinement_keeps_a_true_grasp`) and
-    /// lets the thin box at seed 1 end about 0.25 cm³ deeper than its input (beyond the bound of
-    /// `grasp::refinement_does_not_push_fingers_through_a_thin_box`).
+    /// coarse to fine; see `optim::object_fit::FitOptions`). Default 2: 120 iterations at 96²
+    /// and at 192², then 384² until converged (`converge_window`); 0 fits at `crop_px` alone, as
+    /// the paper does. Coarse to fine lands on better-converged poses in about half the time: a
+    /// thin box a few dozen pixels across whose initial pose is off tilts and shrinks together at
+    /// one level (the held-out gelatin box ended −6 % small), and the coarse levels carry it
+    /// along that valley (README, "Accuracy" and "Benchmarks").
     pub coarse_levels: u32,
     /// Adam iterations at each coarse level, out of `iterations`. Default 120.
     pub coarse_iterations: u32,
     /// The full-resolution level stops once its best loss has dropped by no more than
     /// `converge_tolerance` of itself over this many iterations (the output's `stop_reason` says
-    /// so). Default 0: every iteration runs (20 with `coarse_levels: 2`).
+    /// so). Default 20; 0 runs every iteration.
     pub converge_window: u32,
     /// See `converge_window`. Default 1e-3.
     pub converge_tolerance: f64,
+    /// After coarse levels, the 384² level's learning rate as a fraction of `lr`: it starts near
+    /// the optimum, where the full rate overshoots (a fresh Adam at 3e-3 found no better iterate
+    /// in 20 steps on most shipped objects). Default 0.1: with it the fit ends at a higher IoU
+    /// than the paper's single level on all eight shipped objects (README, "Benchmarks").
+    pub fine_lr_scale: f64,
     /// A mesh with more faces than this is fitted through a decimated proxy of at most this many
     /// (`pipeline::silhouette`; the full mesh is placed with the proxy's pose). At least 200.
-    /// Default 20,000 (`PROXY_MAX_FACES`), above every shipped object.
+    /// Default 2,000 (`PROXY_MAX_FACES`): the gelatin box and the ball are fitted on proxies.
     pub proxy_max_faces: u32,
 }
 
@@ -365,10 +368,11 @@ impl Default for SilhouetteConfig {
             contour_weight_start: 0.3,
             contour_weight_end: 1.0,
             reliable_iou: 0.7,
-            coarse_levels: 0,
+            coarse_levels: 2,
             coarse_iterations: 120,
-            converge_window: 0,
+            converge_window: 20,
             converge_tolerance: 1e-3,
+            fine_lr_scale: 0.1,
             proxy_max_faces: super::silhouette::PROXY_MAX_FACES as u32,
         }
     }
@@ -529,6 +533,7 @@ impl PipelineConfig {
             (".hands.elbow_lr", self.hands.elbow_lr),
             (".hands.wrist_lr", self.hands.wrist_lr),
             (".silhouette.lr", self.silhouette.lr),
+            (".silhouette.fine_lr_scale", self.silhouette.fine_lr_scale),
             (".refine.lr", self.refine.lr),
             (".refine.coarse_lr", self.refine.coarse_lr),
             (".seat.range_lo", self.seat.range_lo),
@@ -650,15 +655,21 @@ mod tests {
         assert_eq!(d.sdf.grid_options(), crate::geometry::SdfGridOptions::default());
         let coarse = serde_json::json!({ "sdf": { "resolution": 2 } });
         assert_eq!(PipelineConfig::from_overrides(Some(&coarse)).unwrap_err().path, ".sdf.resolution");
-        // The silhouette fit at one level (the paper's), its proxy bound above every shipped object.
+        // The silhouette fit coarse to fine, meshes above 2,000 faces through a proxy.
         let s = &d.silhouette;
-        assert_eq!((s.coarse_levels, s.converge_window, s.proxy_max_faces), (0, 0, 20_000));
+        assert_eq!((s.coarse_levels, s.converge_window, s.proxy_max_faces), (2, 20, 2_000));
         let tiny = serde_json::json!({ "silhouette": { "proxy_max_faces": 20 } });
         let e = PipelineConfig::from_overrides(Some(&tiny)).unwrap_err();
         assert_eq!(e.path, ".silhouette.proxy_max_faces");
         assert!(e.message.contains("at least 200"), "{}", e.message);
-        let proxy = serde_json::json!({ "silhouette": { "proxy_max_faces": 2000 } });
-        assert_eq!(PipelineConfig::from_overrides(Some(&proxy)).unwrap().silhouette.proxy_max_faces, 2000);
+        let proxy = serde_json::json!({ "silhouette": { "proxy_max_faces": 20000, "coarse_levels": 0 } });
+        let c = PipelineConfig::from_overrides(Some(&proxy)).unwrap().silhouette;
+        assert_eq!((c.proxy_max_faces, c.coarse_levels), (20_000, 0));
+        let stalled = serde_json::json!({ "silhouette": { "fine_lr_scale": 0.0 } });
+        assert_eq!(
+            PipelineConfig::from_overrides(Some(&stalled)).unwrap_err().path,
+            ".silhouette.fine_lr_scale"
+        );
     }
 
     #[test]

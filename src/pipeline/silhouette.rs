@@ -1,9 +1,10 @@
 //! Stage 6, silhouette and contour refinement of the object placement (paper §3.2, Eq. 2–5,
 //! S2.4): `V_o = s R(q) Ṽ + t` fitted to S_a on a mask-centred 384² crop by
 //! [`crate::optim::object_fit::fit_object`] (at most 300 Adam iterations, lr 3e-3, contour
-//! weight 0.3 → 1, best iterate kept), at 384² or, with `coarse_levels: 2, converge_window: 20`,
-//! coarse to fine: 120 iterations each on 96² and 192² crops of the same region, then at 384²
-//! until the best loss has converged (the output records the levels and why the fit stopped). A
+//! weight 0.3 → 1, best iterate kept), by default coarse to fine (`coarse_levels: 2,
+//! converge_window: 20`): 120 iterations each on 96² and 192² crops of the same region, then at
+//! 384², at a tenth of the learning rate (`fine_lr_scale`), until the best loss has converged (the output records the levels and why the fit
+//! stopped); `coarse_levels: 0, converge_window: 0` fits at 384² alone, as the paper does. A
 //! final IoU below 0.7 flags the placement as unreliable.
 //!
 //! What the stage cannot see: the silhouette of a thin box a few dozen pixels across barely
@@ -12,7 +13,8 @@
 //! 23 (1.85 m away, 25 px across, its initial pose 10° off) ends −5.4 % small after the paper's
 //! 300 iterations at 384², still descending (best iterate 298); from the true pose the same fit
 //! holds its size to −0.2 %, and its depth is right (centroid distance +0.8 %), so the loss is
-//! not biased: the fit is slow along that valley. Coarse to fine goes further along it (−3.5 %).
+//! not biased: the fit is slow along that valley. Coarse to fine goes further along it, and with
+//! the mesh's 2,000-face proxy (below) it ends within 2 % (README, "Accuracy").
 //!
 //! The soft silhouette only needs the outline, and its cost grows with the faces. A sphere-scaled
 //! mesh above `proxy_max_faces` ([`PROXY_MAX_FACES`] by default) faces is fitted through a proxy
@@ -20,8 +22,9 @@
 //! ([`TriMesh::decimated`], vertex clustering: the outline within one grid cell), in the same
 //! local frame. The fitted `(s, R, t)` are rigid-plus-scale parameters of that frame, so
 //! [`SilhouetteOutput::place`] puts the full mesh exactly where the proxy was fitted. The output
-//! records the proxy's face count and a warning says one was used. Meshes within the bound are
-//! fitted as they are (every shipped object is, with well under 20k faces).
+//! records the proxy's face count (its summary line shows it). Meshes within the bound are
+//! fitted as they are; of the shipped objects the gelatin box (16k faces) and the ball (5k) are
+//! fitted on proxies by default.
 
 use glam::{DQuat, DVec3, Quat};
 
@@ -33,9 +36,10 @@ use crate::geometry::TriMesh;
 use crate::optim::object_fit::{FitOptions, LossParams, ObjectPose, StopReason, fit_object_with_progress};
 use crate::raster::Mask;
 
-/// The most faces the silhouette fit renders: a larger object mesh is fitted through a decimated
-/// proxy of at most this many faces (see the module docs). Above every shipped object's count.
-pub const PROXY_MAX_FACES: usize = 20_000;
+/// The most faces the silhouette fit renders by default: a larger object mesh is fitted through
+/// a decimated proxy of at most this many faces (see the module docs). The gelatin box (16k
+/// faces) and the ball (5k) are; the other shipped objects have fewer.
+pub const PROXY_MAX_FACES: usize = 2_000;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct SilhouetteOutput {
@@ -131,21 +135,12 @@ pub fn refine_silhouette_with_progress(
         coarse_iterations: config.coarse_iterations as usize,
         converge_window: config.converge_window as usize,
         converge_tolerance: config.converge_tolerance,
+        fine_learning_rate_scale: config.fine_lr_scale,
         ..FitOptions::default()
     };
     let max_faces = (config.proxy_max_faces as usize).max(1);
     let proxy = (sphere_scaled.num_triangles() > max_faces).then(|| {
-        let (proxy, cell) = crate::phase::time("decimate proxy", || sphere_scaled.decimated(max_faces));
-        warnings.push(Warning {
-            stage: StageId::Silhouette,
-            message: format!(
-                "the mesh has {} faces (more than {max_faces}): fitted on a proxy of {} faces \
-                 (vertex clustering, {:.2} mm cells) and placed the full mesh with its pose",
-                sphere_scaled.num_triangles(),
-                proxy.num_triangles(),
-                f64::from(cell) * 1e3
-            ),
-        });
+        let (proxy, _cell) = crate::phase::time("decimate proxy", || sphere_scaled.decimated(max_faces));
         proxy
     });
     let fitted = proxy.as_ref().unwrap_or(sphere_scaled);

@@ -77,8 +77,9 @@ impl StageSummary for PoseOutput {
 
 impl StageSummary for SilhouetteOutput {
     fn summary(&self) -> String {
+        let proxy = self.proxy_faces.map_or(String::new(), |f| format!(", fitted on a {f}-face proxy"));
         format!(
-            "IoU {:.3} (reliable: {}), loss {:.1} → {:.1}, scale ×{:.3}",
+            "IoU {:.3} (reliable: {}), loss {:.1} → {:.1}, scale ×{:.3}{proxy}",
             self.iou, self.reliable, self.loss_start, self.loss_end, self.scale
         )
     }

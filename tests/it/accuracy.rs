@@ -332,7 +332,11 @@ fn refinement_accuracy_on_held_out_scenes() {
     // guard measuring CPP on the mesh, penetration weights 3e4 → 1.5e6, ε 1.5 mm): PA-MPJPE
     // 12.32 → 7.28 mm (−40.9 %), CPP 100 %, PD 0.87 mm, IV 0.06 cm³, size −0.64 %, centre
     // 20.5 mm; with the lemon's true thumb closed within its range (its three scenes changed):
-    // the same PA-MPJPE, PD 0.85 mm, size −0.52 %, centre 17.0 mm. Asserted: the targets.
+    // the same PA-MPJPE, PD 0.85 mm, size −0.52 %, centre 17.0 mm (worst size −6.1 %, the gelatin
+    // box). With the silhouette fit coarse to fine by default (its 384² level at a tenth of the
+    // learning rate, the box and the ball on 2,000-face proxies): PA-MPJPE 12.32 → 6.98 mm
+    // (−43.3 %), CPP 100 %, PD 0.86 mm, IV 0.00 cm³, size +0.19 / −0.09 / −0.17 % (worst 2.47 %),
+    // centre 16.1 mm. Asserted: the targets.
     assert!(m.pa[1] <= 0.75 * m.pa[0], "median PA-MPJPE {:?}", m.pa);
     // And what is reached, with a little slack, so that a regression fails (0.59 now).
     assert!(m.pa[1] <= 0.65 * m.pa[0], "median PA-MPJPE {:?} (was 12.32 → 7.28 mm)", m.pa);
@@ -342,16 +346,18 @@ fn refinement_accuracy_on_held_out_scenes() {
     assert!(m.size[2].abs() <= 1.0, "median size error {:?}", m.size);
     assert!(m.centre[1] <= 25.0, "median centre error {:?}", m.centre);
     for f in &paper {
-        // The silhouette stage's own error is up to 5.4 % (the gelatin box); seating and
-        // refinement add at most 1.5 % to it.
+        // The target: within 5 % on every scene (2.47 % at most now, the gelatin box at
+        // seed 21; the single-level silhouette fit left it −5.4 %). Seating and refinement add at
+        // most 1.5 % to the silhouette stage's own error.
         assert!((f.size_pct[2] - f.size_pct[0]).abs() <= 1.5, "{}: size {:?}", f.name, f.size_pct);
-        assert!(f.size_pct[2].abs() <= 6.5, "{}: size {:?}", f.name, f.size_pct);
+        assert!(f.size_pct[2].abs() <= 5.0, "{}: size {:?}", f.name, f.size_pct);
     }
     for f in &none {
         // The target: < 3 mm. No finger's keypoints disagree here, so no barrier is
         // loosened. The lemon's thumb moved 3.1 mm while the synthetic grasp flexed its MCP to
         // 100°, 40° past its anatomical range, which the joint-limit prior pulled back; closed
-        // within the range, the largest motion is 2.3 mm (the can).
+        // within the range, the largest motion is 2.3 mm (the can); 2.9 mm (the milk) with the
+        // silhouette fit coarse to fine.
         assert!(f.joints_moved_mm < 3.0, "{} (none): joints moved {} mm", f.name, f.joints_moved_mm);
         assert!(f.pa_mpjpe_mm[1] < 1.0, "{} (none): PA-MPJPE {:?}", f.name, f.pa_mpjpe_mm);
     }

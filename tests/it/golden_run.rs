@@ -88,8 +88,10 @@ fn run_stage_outputs_match_the_goldens_on_every_shipped_object() {
 }
 
 /// The silhouette stage's IoU and scale on each object against
-/// `tests/goldens/silhouette_reference.json` (the single-level fit's, before the fit ran coarse
-/// to fine): within ±0.005 IoU and ±0.5 % scale, whatever the goldens say now.
+/// `tests/goldens/silhouette_reference.json`: within ±0.005 IoU and ±0.5 % scale of the default
+/// fit's recorded figures (`default`, what speed work must keep, whatever the goldens say now),
+/// and an IoU no more than 0.005 below the paper's single-level fit (`single_level`, which the
+/// default replaced: it must fit the mask at least as well).
 fn silhouette_within_reference(outputs: &[(String, String)]) -> Vec<String> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens/silhouette_reference.json");
     let reference: serde_json::Value =
@@ -98,11 +100,15 @@ fn silhouette_within_reference(outputs: &[(String, String)]) -> Vec<String> {
     for (object, now) in outputs {
         let stages: serde_json::Value = serde_json::from_str(now).unwrap();
         let out = &stages.as_array().unwrap().iter().find(|s| s["stage"] == "silhouette").unwrap()["output"];
-        let r = &reference["objects"][object.as_str()];
+        let figures = |set: &str| {
+            let r = &reference[set][object.as_str()];
+            (r["iou"].as_f64().unwrap(), r["scale"].as_f64().unwrap())
+        };
+        let ((iou_ref, scale_ref), (iou_single, _)) = (figures("default"), figures("single_level"));
         let (iou, scale) = (out["iou"].as_f64().unwrap(), out["scale"].as_f64().unwrap());
-        let (iou_ref, scale_ref) = (r["iou"].as_f64().unwrap(), r["scale"].as_f64().unwrap());
         eprintln!(
-            "{object}: silhouette IoU {iou_ref:.4} → {iou:.4}, scale {scale_ref:.5} → {scale:.5} ({:+.3} %), {}",
+            "{object}: silhouette IoU {iou_ref:.4} → {iou:.4} (single level {iou_single:.4}), scale {scale_ref:.5} → \
+             {scale:.5} ({:+.3} %), {}",
             100.0 * (scale / scale_ref - 1.0),
             out["stop_reason"]
         );
@@ -111,6 +117,10 @@ fn silhouette_within_reference(outputs: &[(String, String)]) -> Vec<String> {
                 "{object}: silhouette IoU {iou} (reference {iou_ref}) or scale {scale} (reference {scale_ref}) \
                  beyond ±0.005 / ±0.5 %"
             ));
+        }
+        if iou < iou_single - 0.005 {
+            failures
+                .push(format!("{object}: silhouette IoU {iou} below the single-level fit's {iou_single}"));
         }
     }
     failures

@@ -479,7 +479,7 @@ fn silhouette_refinement_fixes_a_wrong_size_and_pose() {
 }
 
 /// A mesh above the silhouette stage's face bound is fitted through a decimated proxy (the output
-/// and a warning say so), and the full mesh lands where the same object at its normal resolution
+/// and its summary say so), and the full mesh lands where the same object at its normal resolution
 /// does: the can split into ~100k faces (the same surface) against the shipped can.
 #[test]
 fn a_finely_subdivided_object_is_fitted_on_a_proxy_and_placed_in_full() {
@@ -516,11 +516,7 @@ fn a_finely_subdivided_object_is_fitted_on_a_proxy_and_placed_in_full() {
     assert!(proxy <= PROXY_MAX_FACES && proxy > PROXY_MAX_FACES / 4, "{proxy} faces");
     let record = run.record(StageId::Silhouette).unwrap();
     assert_eq!(record.output["proxy_faces"], proxy);
-    assert!(
-        record.warnings.iter().any(|w| w.contains(&format!("proxy of {proxy} faces"))),
-        "{:?}",
-        record.warnings
-    );
+    assert!(record.summary.contains(&format!("{proxy}-face proxy")), "{}", record.summary);
     // One report per Adam step over the levels, and a last one of 1 when the fit stopped early
     // (converged).
     let steps: usize = sil.levels.iter().map(|l| l.steps).sum();
