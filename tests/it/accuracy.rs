@@ -344,6 +344,9 @@ fn refinement_accuracy_on_held_out_scenes() {
     assert!(m.pd[1] <= 1.5, "median PD {:?}", m.pd);
     assert!(m.iv[1] <= 1.5, "median IV {:?}", m.iv);
     assert!(m.size[2].abs() <= 1.0, "median size error {:?}", m.size);
+    // The "≤ 2 %": the median of the errors' magnitudes (0.74 % now).
+    let size_abs = median(paper.iter().map(|f| f.size_pct[2].abs()).collect());
+    assert!(size_abs <= 2.0, "median |size error| {size_abs:.2} %");
     assert!(m.centre[1] <= 25.0, "median centre error {:?}", m.centre);
     for f in &paper {
         // The target: within 5 % on every scene (2.47 % at most now, the gelatin box at
