@@ -41,8 +41,16 @@
 //!
 //! **Unsigned distance**, exact near the surface and certified within half a cell elsewhere.
 //! The node distances are computed in three stages (f32 arithmetic throughout):
-//! 1. *Band* (within [`BAND_CELLS`] = 3 cells of the surface): every triangle is compared with
-//!    the nodes near it, so these nodes hold the exact closest-triangle distance.
+//! 1. *Band* (within [`BAND_CELLS`] = 3 cells of the surface): these nodes hold the exact
+//!    closest-triangle distance. The nodes within 3 cells of a leaf box of the triangle
+//!    hierarchy are the candidates, and each searches the hierarchy for its closest triangle
+//!    closer than 3 cells. The answer is, to the bit, what comparing every triangle with the
+//!    nodes near it in slot order gives (how the band was first built, the test's reference):
+//!    where triangles tie to within f32 rounding (a shared closest vertex or edge, coplanar
+//!    neighbours) that scan's bounds decided which one wins, so the search keeps every triangle
+//!    within a rounding margin of its best and replays the scan's arithmetic on them when there
+//!    are several. On the 20k-face sphere that is a third fewer instructions for the band (about
+//!    500 M → 330 M in a dev build).
 //! 2. *Coarse lattice* (every fourth node on each axis): the remaining nodes are found by a
 //!    branch-and-bound search of a triangle hierarchy (surface-area splits), warm-started from
 //!    the previous node's closest triangle.
@@ -60,7 +68,9 @@
 //! it is exactly `d` when `d` is under 3 cells. Measured on a 20k-face sphere at 64³: 13% of the
 //! nodes are in the band, 8% need a search, and the largest excess is 0.17 cells. The stages run in z slices over
 //! the available cores, and no node depends on another node of the same pass. So the values do
-//! not depend on the number of threads.
+//! not depend on the number of threads. The serial steps run beside one another: the closedness
+//! test beside the hierarchy's build, and the winding number's expansions (split over the
+//! cores by node runs) beside the components of the sign below.
 //!
 //! **Sign, from the winding number, exact for closed meshes.** When every edge of the welded
 //! mesh is used as often in one direction as in the other (closed and consistently oriented,
@@ -331,11 +341,19 @@ impl SdfGrid {
 
     /// Samples the signed distance to `mesh` (checked) on the nodes of `layout`.
     fn sample(mesh: &TriMesh, layout: GridLayout, threads: usize) -> Self {
-        let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
+        // The closedness test (welding and an edge sort) beside the hierarchy's build.
+        let (bvh, closed) = if threads > 1 {
+            std::thread::scope(|sc| {
+                let closed = sc.spawn(|| is_closed(mesh));
+                let bvh = Bvh::build(mesh, 4, Split::SurfaceArea);
+                (bvh, closed.join().expect("closedness worker panicked"))
+            })
+        } else {
+            (Bvh::build(mesh, 4, Split::SurfaceArea), is_closed(mesh))
+        };
         let (mut values, errors) = unsigned_distances(&bvh, &layout, threads.max(1));
-        let inside = if is_closed(mesh) {
-            let wn = WindingNumber::from_bvh(&bvh, WindingNumber::DEFAULT_BETA);
-            inside_closed(&wn, &values, &errors, &layout, threads)
+        let inside = if closed {
+            inside_closed(&bvh, &values, &errors, &layout, threads)
         } else {
             let capped = mesh.capped();
             if is_closed(&capped) {
@@ -579,6 +597,130 @@ mod tests {
             rng.uniform(f64::from(b.min.y), f64::from(b.max.y)) as f32,
             rng.uniform(f64::from(b.min.z), f64::from(b.max.z)) as f32,
         )
+    }
+
+    /// The band pass as a triangle-major scan in slot order (the band pass before it became a
+    /// search per node), the reference [`band_distances`] keeps to the bit.
+    fn band_scan(bvh: &Bvh, layout: &GridLayout, band: f32, threads: usize) -> (Vec<f32>, Vec<u32>) {
+        let GridLayout { origin, cell, dims } = *layout;
+        let [nx, ny, nz] = dims.map(|d| d as usize);
+        let mut d2 = vec![band * band; nx * ny * nz];
+        let mut slot = vec![u32::MAX; nx * ny * nz];
+        // Index range of nodes within [lo, hi] along one axis.
+        let range = |lo: f32, hi: f32, o: f32, n: usize| {
+            let a = ((lo - o) / cell).ceil().max(0.0);
+            let b = ((hi - o) / cell).floor().min(n as f32 - 1.0);
+            (a as usize, b as isize)
+        };
+        let scan = |k_lo: usize, k_hi: usize, d2: &mut [f32], slot: &mut [u32]| {
+            // Distances (not squared) alongside, for the bounding-sphere test.
+            let mut dist = vec![band; d2.len()];
+            for (s, (&[a, b, c], plane)) in bvh.corners.iter().zip(&bvh.planes).enumerate() {
+                // Bounding sphere about the centroid; a node within `band` of the triangle is within
+                // `band + rho` of `g`.
+                let g = (a + b + c) / 3.0;
+                let rho = (a - g).length().max((b - g).length()).max((c - g).length());
+                let reach = band + rho;
+                let (k0, k1) = range(g.z - reach, g.z + reach, origin.z, nz);
+                let (k0, k1) = (k0.max(k_lo), k1.min(k_hi as isize - 1));
+                let (j0, j1) = range(g.y - reach, g.y + reach, origin.y, ny);
+                if k1 < k0 as isize || j1 < j0 as isize {
+                    continue;
+                }
+                let n = plane.truncate();
+                let dh = n.x * cell;
+                for k in k0..=k1 as usize {
+                    let dz = origin.z + cell * k as f32 - g.z;
+                    for j in j0..=j1 as usize {
+                        let dy = origin.y + cell * j as f32 - g.y;
+                        let rem = reach * reach - dy * dy - dz * dz;
+                        if rem <= 0.0 {
+                            continue;
+                        }
+                        let half = rem.sqrt();
+                        let (i0, i1) = range(g.x - half, g.x + half, origin.x, nx);
+                        let row = origin + cell * Vec3::new(0.0, j as f32, k as f32);
+                        // Signed plane distance along the row: h(i) = h0 + dh i; keep |h| < band.
+                        let h0 = n.dot(row) - plane.w;
+                        let (mut a0, mut a1) = (i0 as isize, i1);
+                        if dh.abs() > 1e-12 {
+                            let (t0, t1) = ((-band - h0) / dh, (band - h0) / dh);
+                            a0 = a0.max(t0.min(t1).floor() as isize);
+                            a1 = a1.min(t0.max(t1).ceil() as isize);
+                        } else if h0.abs() >= band {
+                            continue;
+                        }
+                        let base = nx * (j + ny * (k - k_lo));
+                        for i in a0.max(0)..=a1 {
+                            let i = i as usize;
+                            let idx = base + i;
+                            let h = h0 + dh * i as f32;
+                            let best = d2[idx];
+                            if h * h >= best {
+                                continue;
+                            }
+                            let p = row + Vec3::new(cell * i as f32, 0.0, 0.0);
+                            let t = dist[idx] + rho;
+                            if (p - g).length_squared() >= t * t {
+                                continue;
+                            }
+                            let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared();
+                            if e2 < best {
+                                d2[idx] = e2;
+                                dist[idx] = e2.sqrt();
+                                slot[idx] = s as u32;
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        let threads = threads.clamp(1, nz);
+        let per = nz.div_ceil(threads);
+        let slab = nx * ny * per;
+        std::thread::scope(|sc| {
+            for (t, (d2, slot)) in d2.chunks_mut(slab).zip(slot.chunks_mut(slab)).enumerate() {
+                let scan = &scan;
+                let k_lo = t * per;
+                let k_hi = (k_lo + per).min(nz);
+                if threads == 1 {
+                    scan(k_lo, k_hi, d2, slot);
+                } else {
+                    sc.spawn(move || scan(k_lo, k_hi, d2, slot));
+                }
+            }
+        });
+        (d2, slot)
+    }
+
+    #[test]
+    fn band_distances_are_those_of_the_triangle_scan() {
+        let mut hemi = TriMesh::icosphere(Vec3::ZERO, 0.05, 3);
+        hemi.triangles.retain(|t| t.iter().map(|&i| hemi.positions[i as usize].z).sum::<f32>() >= 0.0);
+        let meshes = [
+            ("cube", TriMesh::cuboid(Vec3::splat(-0.02), Vec3::new(0.03, 0.02, 0.01))),
+            ("can", asset("robosuite_objects/can.obj")),
+            ("mug", asset("pybullet_objects/mug.obj")),
+            ("domino", asset("pybullet_objects/domino.obj")),
+            ("icosphere", TriMesh::icosphere(Vec3::ZERO, 0.05, 4)),
+            ("hemisphere", hemi),
+        ];
+        for (name, mesh) in meshes {
+            let bvh = Bvh::build(&mesh, 4, Split::SurfaceArea);
+            let layout = GridLayout::around(&mesh, SdfGridOptions { resolution: 40, padding: 0.25 });
+            let band = BAND_CELLS * layout.cell;
+            let (d2, slot) = band_distances(&bvh, &layout, band, 2);
+            let (want_d2, want_slot) = band_scan(&bvh, &layout, band, 1);
+            let mut inside = 0;
+            for (n, ((d2, slot), (want_d2, want_slot))) in
+                d2.iter().zip(&slot).zip(want_d2.iter().zip(&want_slot)).enumerate()
+            {
+                assert_eq!(d2.to_bits(), want_d2.to_bits(), "{name}: node {n}");
+                assert_eq!(slot, want_slot, "{name}: node {n}");
+                inside += usize::from(*slot != u32::MAX);
+            }
+            assert!(inside > 0, "{name}: no node in the band");
+        }
     }
 
     fn asset(rel: &str) -> TriMesh {

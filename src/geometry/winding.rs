@@ -143,6 +143,13 @@ impl WindingNumber {
 
     /// Builds the expansions over an existing hierarchy of the mesh's triangles.
     pub(crate) fn from_bvh(bvh: &Bvh, beta: f32) -> Self {
+        Self::from_bvh_with_threads(bvh, beta, 1)
+    }
+
+    /// [`Self::from_bvh`] over up to `threads` threads, each taking a contiguous run of nodes
+    /// with about the same number of triangles below them (a node's work is linear in them).
+    /// Every node's expansion is computed alone, so the result is the same for any thread count.
+    pub(crate) fn from_bvh_with_threads(bvh: &Bvh, beta: f32, threads: usize) -> Self {
         let beta = if beta.is_nan() { Self::DEFAULT_BETA } else { beta.max(1.0) };
         // Per slot: area vector A n (half the cross product) and centroid, in f64.
         let tri: Vec<(DVec3, DVec3, f64)> = bvh
@@ -166,75 +173,95 @@ impl WindingNumber {
         }
         let inv4pi = 1.0 / (4.0 * std::f64::consts::PI);
         let beta2 = f64::from(beta).powi(2);
-        let (nodes, expansions) = bvh
-            .nodes
-            .iter()
-            .zip(&ranges)
-            .map(|(node, &(lo, hi))| {
-                let run = &tri[lo as usize..hi as usize];
-                let area: f64 = run.iter().map(|t| t.2).sum();
-                let center = if area > 0.0 {
-                    run.iter().map(|t| t.2 * t.1).sum::<DVec3>() / area
-                } else {
-                    run.iter().map(|t| t.1).sum::<DVec3>() / run.len() as f64
-                };
-                let dipole: DVec3 = run.iter().map(|t| t.0).sum();
-                // M = Σ (A n) ⊗ (c_t - c): column j holds (A n) (c_t - c)_j.
-                let mut cols = [DVec3::ZERO; 3];
-                let mut third = [DMat3::ZERO; 3];
-                for (&(an, ct, _), corners) in run.iter().zip(&bvh.corners[lo as usize..hi as usize]) {
-                    let d = ct - center;
-                    cols[0] += an * d.x;
-                    cols[1] += an * d.y;
-                    cols[2] += an * d.z;
-                    // Q = ∫ (x - c)(x - c)ᵀ dA / A = (Σ_v (v - c)(v - c)ᵀ + 9 (g - c)(g - c)ᵀ) / 12.
-                    let mut q = 9.0 * outer(d, d);
-                    for v in corners {
-                        let e = v.as_dvec3() - center;
-                        q += outer(e, e);
-                    }
-                    let q = q * (1.0 / 12.0);
-                    for (i, t) in third.iter_mut().enumerate() {
-                        *t += q * an[i];
+        let expand = |node: &super::bvh::Node, (lo, hi): (u32, u32)| {
+            let run = &tri[lo as usize..hi as usize];
+            let area: f64 = run.iter().map(|t| t.2).sum();
+            let center = if area > 0.0 {
+                run.iter().map(|t| t.2 * t.1).sum::<DVec3>() / area
+            } else {
+                run.iter().map(|t| t.1).sum::<DVec3>() / run.len() as f64
+            };
+            let dipole: DVec3 = run.iter().map(|t| t.0).sum();
+            // M = Σ (A n) ⊗ (c_t - c): column j holds (A n) (c_t - c)_j.
+            let mut cols = [DVec3::ZERO; 3];
+            let mut third = [DMat3::ZERO; 3];
+            for (&(an, ct, _), corners) in run.iter().zip(&bvh.corners[lo as usize..hi as usize]) {
+                let d = ct - center;
+                cols[0] += an * d.x;
+                cols[1] += an * d.y;
+                cols[2] += an * d.z;
+                // Q = ∫ (x - c)(x - c)ᵀ dA / A = (Σ_v (v - c)(v - c)ᵀ + 9 (g - c)(g - c)ᵀ) / 12.
+                let mut q = 9.0 * outer(d, d);
+                for v in corners {
+                    let e = v.as_dvec3() - center;
+                    q += outer(e, e);
+                }
+                let q = q * (1.0 / 12.0);
+                for (i, t) in third.iter_mut().enumerate() {
+                    *t += q * an[i];
+                }
+            }
+            // T_ijk = third[i].col(k)[j]; u_k = Σ_i T_iik, v_i = Σ_j T_ijj.
+            let t = |i: usize, j: usize, k: usize| third[i].col(k)[j];
+            let u = DVec3::from_array(std::array::from_fn(|k| (0..3).map(|i| t(i, i, k)).sum()));
+            let v = DVec3::from_array(std::array::from_fn(|i| (0..3).map(|j| t(i, j, j)).sum()));
+            // Fold the tensors into polynomial coefficients of r.
+            let m = |i: usize, j: usize| cols[j][i];
+            let quadratic = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+                .map(|(i, j)| if i == j { m(i, i) } else { m(i, j) + m(j, i) });
+            let mut cubic = [0.0_f64; 10];
+            for i in 0..3 {
+                for j in 0..3 {
+                    for k in 0..3 {
+                        cubic[cubic_slot(i, j, k)] += t(i, j, k);
                     }
                 }
-                // T_ijk = third[i].col(k)[j]; u_k = Σ_i T_iik, v_i = Σ_j T_ijj.
-                let t = |i: usize, j: usize, k: usize| third[i].col(k)[j];
-                let u = DVec3::from_array(std::array::from_fn(|k| (0..3).map(|i| t(i, i, k)).sum()));
-                let v = DVec3::from_array(std::array::from_fn(|i| (0..3).map(|j| t(i, j, j)).sum()));
-                // Fold the tensors into polynomial coefficients of r.
-                let m = |i: usize, j: usize| cols[j][i];
-                let quadratic = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
-                    .map(|(i, j)| if i == j { m(i, i) } else { m(i, j) + m(j, i) });
-                let mut cubic = [0.0_f64; 10];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        for k in 0..3 {
-                            cubic[cubic_slot(i, j, k)] += t(i, j, k);
-                        }
-                    }
+            }
+            let radius2 = bvh.corners[lo as usize..hi as usize]
+                .iter()
+                .flatten()
+                .map(|v| (v.as_dvec3() - center).length_squared())
+                .fold(0.0, f64::max);
+            let center32 = center.as_vec3();
+            // The ball must hold the triangles about the stored (rounded) centre too.
+            let slack = (center32.as_dvec3() - center).length();
+            let radius = radius2.sqrt() + slack;
+            let far2 = (beta2 * (radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
+            let node = Node { center: center32, far2: far2 as f32, index: node.index, count: node.count };
+            let expansion = Expansion {
+                dipole: (dipole * inv4pi).as_vec3(),
+                trace_m: ((cols[0].x + cols[1].y + cols[2].z) * inv4pi) as f32,
+                quadratic: quadratic.map(|c| (c * inv4pi) as f32),
+                linear3: ((2.0 * u + v) * inv4pi).as_vec3(),
+                cubic: cubic.map(|c| (c * inv4pi) as f32),
+            };
+            (node, expansion)
+        };
+        let run = |from: usize, to: usize| -> Vec<(Node, Expansion)> {
+            bvh.nodes[from..to].iter().zip(&ranges[from..to]).map(|(node, &r)| expand(node, r)).collect()
+        };
+        let n = bvh.nodes.len();
+        let threads = threads.clamp(1, n.max(1));
+        let (nodes, expansions): (Vec<Node>, Vec<Expansion>) = if threads == 1 {
+            run(0, n).into_iter().unzip()
+        } else {
+            // Cut the nodes where the running count of triangles below them passes each share.
+            let total: u64 = ranges.iter().map(|&(lo, hi)| u64::from(hi - lo)).sum();
+            let mut cuts = vec![0usize];
+            let mut acc = 0u64;
+            for (i, &(lo, hi)) in ranges.iter().enumerate() {
+                acc += u64::from(hi - lo);
+                if cuts.len() < threads && acc * threads as u64 >= total * cuts.len() as u64 {
+                    cuts.push(i + 1);
                 }
-                let radius2 = bvh.corners[lo as usize..hi as usize]
-                    .iter()
-                    .flatten()
-                    .map(|v| (v.as_dvec3() - center).length_squared())
-                    .fold(0.0, f64::max);
-                let center32 = center.as_vec3();
-                // The ball must hold the triangles about the stored (rounded) centre too.
-                let slack = (center32.as_dvec3() - center).length();
-                let radius = radius2.sqrt() + slack;
-                let far2 = (beta2 * (radius * (1.0 + 1e-6)).powi(2)).min(f64::from(f32::MAX));
-                let node = Node { center: center32, far2: far2 as f32, index: node.index, count: node.count };
-                let expansion = Expansion {
-                    dipole: (dipole * inv4pi).as_vec3(),
-                    trace_m: ((cols[0].x + cols[1].y + cols[2].z) * inv4pi) as f32,
-                    quadratic: quadratic.map(|c| (c * inv4pi) as f32),
-                    linear3: ((2.0 * u + v) * inv4pi).as_vec3(),
-                    cubic: cubic.map(|c| (c * inv4pi) as f32),
-                };
-                (node, expansion)
+            }
+            cuts.push(n);
+            std::thread::scope(|sc| {
+                let handles: Vec<_> =
+                    cuts.windows(2).map(|w| (w[0], w[1])).map(|(a, b)| sc.spawn(move || run(a, b))).collect();
+                handles.into_iter().flat_map(|h| h.join().expect("expansion worker panicked")).unzip()
             })
-            .unzip();
+        };
         Self { nodes, expansions, corners: bvh.corners.clone(), beta2: beta * beta }
     }
 

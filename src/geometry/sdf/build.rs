@@ -5,6 +5,7 @@
 
 #[allow(unused_imports)]
 use super::*;
+use crate::geometry::bvh::STACK;
 
 /// Levels of the coarse-to-fine distance pass above the finest (see [`unsigned_distances`]).
 pub(super) const COARSE_LEVELS: u32 = 2;
@@ -29,12 +30,14 @@ pub(super) struct NodeDistance {
 /// triangles (in cells), see [`band_distances`].
 pub(super) const BAND_CELLS: f32 = 3.0;
 
-/// Exact distances for the nodes within `band` of the surface: every triangle is compared with
-/// the nodes in its bounding box grown by `band`, row by row over only the stretch of each row
-/// within `band` of the triangle's plane. A node closer than `band` to the surface is within that
-/// stretch for its closest triangle, so its minimum is exact. Returns per node the squared
-/// distance (or `band²` when farther) and the closest slot. Threads split the z range, and every
-/// node sees the triangles in slot order, so the result does not depend on the thread count.
+/// Exact distances for the nodes within `band` of the surface. The candidates are the nodes
+/// within `band` (per axis) of a leaf box of the hierarchy, which every node closer than `band`
+/// to one of the leaf's triangles is. Each candidate then searches the hierarchy for its closest
+/// triangle closer than `band` ([`band_closest`]), warm-started from the previous candidate's.
+/// Returns per node the squared distance (or `band²` when farther) and the closest slot, the
+/// smallest slot among equally close triangles. Threads split the z range, and every node's
+/// answer is the same whatever the search order, so the result does not depend on the thread
+/// count.
 pub(super) fn band_distances(
     bvh: &Bvh,
     layout: &GridLayout,
@@ -51,66 +54,40 @@ pub(super) fn band_distances(
         let b = ((hi - o) / cell).floor().min(n as f32 - 1.0);
         (a as usize, b as isize)
     };
+    // The pruning of the searches keeps a margin above f32 rounding of the distances, which is
+    // relative to the coordinates (as in `components`).
+    let node_box = layout.node_box();
+    let reach = node_box.min.abs().max(node_box.max.abs()).max_element();
+    let margin = cell * 1e-4 + 64.0 * f32::EPSILON * reach;
+    // Leaf boxes grown by the band, a little more for rounding at its edge.
+    let grow = band + cell * 1e-3;
+    let leaves: Vec<(Vec3, Vec3)> =
+        bvh.nodes.iter().filter(|n| n.is_leaf()).map(|n| (n.min - grow, n.max + grow)).collect();
     let scan = |k_lo: usize, k_hi: usize, d2: &mut [f32], slot: &mut [u32]| {
-        // Distances (not squared) alongside, for the bounding-sphere test.
-        let mut dist = vec![band; d2.len()];
-        for (s, (&[a, b, c], plane)) in bvh.corners.iter().zip(&bvh.planes).enumerate() {
-            // Bounding sphere about the centroid; a node within `band` of the triangle is within
-            // `band + rho` of `g`.
-            let g = (a + b + c) / 3.0;
-            let rho = (a - g).length().max((b - g).length()).max((c - g).length());
-            let reach = band + rho;
-            let (k0, k1) = range(g.z - reach, g.z + reach, origin.z, nz);
+        let mut candidate = vec![false; d2.len()];
+        for &(lo, hi) in &leaves {
+            let (k0, k1) = range(lo.z, hi.z, origin.z, nz);
             let (k0, k1) = (k0.max(k_lo), k1.min(k_hi as isize - 1));
-            let (j0, j1) = range(g.y - reach, g.y + reach, origin.y, ny);
-            if k1 < k0 as isize || j1 < j0 as isize {
+            let (j0, j1) = range(lo.y, hi.y, origin.y, ny);
+            let (i0, i1) = range(lo.x, hi.x, origin.x, nx);
+            if k1 < k0 as isize || j1 < j0 as isize || i1 < i0 as isize {
                 continue;
             }
-            let n = plane.truncate();
-            let dh = n.x * cell;
             for k in k0..=k1 as usize {
-                let dz = origin.z + cell * k as f32 - g.z;
                 for j in j0..=j1 as usize {
-                    let dy = origin.y + cell * j as f32 - g.y;
-                    let rem = reach * reach - dy * dy - dz * dz;
-                    if rem <= 0.0 {
-                        continue;
-                    }
-                    let half = rem.sqrt();
-                    let (i0, i1) = range(g.x - half, g.x + half, origin.x, nx);
-                    let row = origin + cell * Vec3::new(0.0, j as f32, k as f32);
-                    // Signed plane distance along the row: h(i) = h0 + dh i; keep |h| < band.
-                    let h0 = n.dot(row) - plane.w;
-                    let (mut a0, mut a1) = (i0 as isize, i1);
-                    if dh.abs() > 1e-12 {
-                        let (t0, t1) = ((-band - h0) / dh, (band - h0) / dh);
-                        a0 = a0.max(t0.min(t1).floor() as isize);
-                        a1 = a1.min(t0.max(t1).ceil() as isize);
-                    } else if h0.abs() >= band {
-                        continue;
-                    }
                     let base = nx * (j + ny * (k - k_lo));
-                    for i in a0.max(0)..=a1 {
-                        let i = i as usize;
-                        let idx = base + i;
-                        let h = h0 + dh * i as f32;
-                        let best = d2[idx];
-                        if h * h >= best {
-                            continue;
-                        }
-                        let p = row + Vec3::new(cell * i as f32, 0.0, 0.0);
-                        let t = dist[idx] + rho;
-                        if (p - g).length_squared() >= t * t {
-                            continue;
-                        }
-                        let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared();
-                        if e2 < best {
-                            d2[idx] = e2;
-                            dist[idx] = e2.sqrt();
-                            slot[idx] = s as u32;
-                        }
-                    }
+                    candidate[base + i0..=base + i1 as usize].fill(true);
                 }
+            }
+        }
+        let mut hint = u32::MAX;
+        for (n, _) in candidate.iter().enumerate().filter(|c| *c.1) {
+            let ijk = [n % nx, (n / nx) % ny, k_lo + n / (nx * ny)];
+            let (e2, s) = band_closest(bvh, layout, band, ijk, hint, margin);
+            if s != u32::MAX {
+                d2[n] = e2;
+                slot[n] = s;
+                hint = s;
             }
         }
     };
@@ -130,6 +107,196 @@ pub(super) fn band_distances(
         }
     });
     (d2, slot)
+}
+
+/// What a triangle-by-triangle scan in slot order finds for node `ijk` (at `p`): the closest
+/// triangle closer than `band`, found by a search of the hierarchy. The scan, like the old
+/// triangle-major band pass whose values this keeps to the bit, skips a triangle when its plane
+/// or bounding sphere says it cannot beat the best so far, and f32 rounding of those bounds
+/// decides between triangles equally close to within rounding (those sharing the closest vertex
+/// or edge, coplanar neighbours). So the search also gathers every triangle within `2 margin`
+/// of its best, and when there are several (or the band's edge is that close), the scan's
+/// arithmetic is replayed on them in slot order ([`replay_scan`]): the other triangles are
+/// farther by more than rounding, so they cannot change its outcome. Returns the squared
+/// distance and the slot, or `(band², u32::MAX)` for a node farther than `band`.
+pub(super) fn band_closest(
+    bvh: &Bvh,
+    layout: &GridLayout,
+    band: f32,
+    ijk: [usize; 3],
+    hint: u32,
+    margin: f32,
+) -> (f32, u32) {
+    let GridLayout { origin, cell, .. } = *layout;
+    let p = origin + cell * Vec3::new(ijk[0] as f32, ijk[1] as f32, ijk[2] as f32);
+    let band2 = band * band;
+    let (mut best2, mut best) = (band2, u32::MAX);
+    if hint != u32::MAX {
+        let e2 = bvh.slot_distance_squared(p, hint);
+        if e2 < best2 {
+            (best2, best) = (e2, hint);
+        }
+    }
+    if bvh.nodes.is_empty() {
+        return (best2, best);
+    }
+    let widen = |b2: f32| {
+        let r = b2.sqrt() + 2.0 * margin;
+        r * r
+    };
+    let mut limit = widen(best2);
+    // Triangles within `limit` when they were measured (a superset of those within it at the
+    // end); past the buffer, `overflow` asks for a second search that keeps them all.
+    let mut near = [(0u32, 0.0f32); 16];
+    let (mut n_near, mut overflow) = (0usize, false);
+    let mut stack = [(0u32, 0.0f32); STACK];
+    let mut top = 1usize;
+    stack[0] = (0, bvh.nodes[0].box_distance_squared(p));
+    while top > 0 {
+        top -= 1;
+        let (i, box2) = stack[top];
+        if box2 > limit {
+            continue;
+        }
+        let node = &bvh.nodes[i as usize];
+        if node.is_leaf() {
+            for s in node.slots() {
+                let plane = bvh.planes[s];
+                let h = plane.truncate().dot(p) - plane.w;
+                if h * h > limit {
+                    continue;
+                }
+                let [a, b, c] = bvh.corners[s];
+                let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared();
+                let s = s as u32;
+                if e2 < best2 || (e2 == best2 && best != u32::MAX && s < best) {
+                    (best2, best) = (e2, s);
+                    limit = widen(best2);
+                }
+                if e2 <= limit {
+                    if n_near < near.len() {
+                        near[n_near] = (s, e2);
+                        n_near += 1;
+                    } else {
+                        overflow = true;
+                    }
+                }
+            }
+        } else {
+            let (l, r) = (i + 1, node.index);
+            let dl = bvh.nodes[l as usize].box_distance_squared(p);
+            let dr = bvh.nodes[r as usize].box_distance_squared(p);
+            // The nearer child on top, searched first.
+            let (near, far) = if dl <= dr { ((l, dl), (r, dr)) } else { ((r, dr), (l, dl)) };
+            if far.1 <= limit {
+                stack[top] = far;
+                top += 1;
+            }
+            if near.1 <= limit {
+                stack[top] = near;
+                top += 1;
+            }
+        }
+    }
+    let mut near: Vec<u32> = if overflow {
+        triangles_within(bvh, p, limit)
+    } else {
+        near[..n_near].iter().filter(|t| t.1 <= limit).map(|t| t.0).collect()
+    };
+    if near.len() <= 1 && limit < band2 {
+        return (best2, best);
+    }
+    near.sort_unstable();
+    near.dedup();
+    replay_scan(bvh, layout, band, ijk, &near)
+}
+
+/// Every triangle slot whose squared distance to `p` is at most `limit`.
+fn triangles_within(bvh: &Bvh, p: Vec3, limit: f32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut stack = vec![0u32];
+    while let Some(i) = stack.pop() {
+        let node = &bvh.nodes[i as usize];
+        if node.box_distance_squared(p) > limit {
+            continue;
+        }
+        if node.is_leaf() {
+            for s in node.slots() {
+                if bvh.slot_distance_squared(p, s as u32) <= limit {
+                    out.push(s as u32);
+                }
+            }
+        } else {
+            stack.push(node.index);
+            stack.push(i + 1);
+        }
+    }
+    out
+}
+
+/// The triangle-major band scan's answer at node `ijk` over the triangle slots `slots`
+/// (ascending), with its arithmetic to the bit: each triangle covers the nodes within its
+/// bounding sphere grown by `band` and within `band` of its plane along the row, and is skipped
+/// when its plane distance or bounding sphere cannot beat the best so far.
+fn replay_scan(bvh: &Bvh, layout: &GridLayout, band: f32, ijk: [usize; 3], slots: &[u32]) -> (f32, u32) {
+    let GridLayout { origin, cell, dims } = *layout;
+    let [nx, ny, nz] = dims.map(|d| d as usize);
+    let [i, j, k] = ijk;
+    let range = |lo: f32, hi: f32, o: f32, n: usize| {
+        let a = ((lo - o) / cell).ceil().max(0.0);
+        let b = ((hi - o) / cell).floor().min(n as f32 - 1.0);
+        (a as usize, b as isize)
+    };
+    let (mut best, mut dist, mut slot) = (band * band, band, u32::MAX);
+    for &s in slots {
+        let [a, b, c] = bvh.corners[s as usize];
+        let plane = bvh.planes[s as usize];
+        let g = (a + b + c) / 3.0;
+        let rho = (a - g).length().max((b - g).length()).max((c - g).length());
+        let reach = band + rho;
+        let (k0, k1) = range(g.z - reach, g.z + reach, origin.z, nz);
+        let (j0, j1) = range(g.y - reach, g.y + reach, origin.y, ny);
+        if k < k0 || k as isize > k1 || j < j0 || j as isize > j1 {
+            continue;
+        }
+        let n = plane.truncate();
+        let dh = n.x * cell;
+        let dz = origin.z + cell * k as f32 - g.z;
+        let dy = origin.y + cell * j as f32 - g.y;
+        let rem = reach * reach - dy * dy - dz * dz;
+        if rem <= 0.0 {
+            continue;
+        }
+        let half = rem.sqrt();
+        let (i0, i1) = range(g.x - half, g.x + half, origin.x, nx);
+        let row = origin + cell * Vec3::new(0.0, j as f32, k as f32);
+        let h0 = n.dot(row) - plane.w;
+        let (mut a0, mut a1) = (i0 as isize, i1);
+        if dh.abs() > 1e-12 {
+            let (t0, t1) = ((-band - h0) / dh, (band - h0) / dh);
+            a0 = a0.max(t0.min(t1).floor() as isize);
+            a1 = a1.min(t0.max(t1).ceil() as isize);
+        } else if h0.abs() >= band {
+            continue;
+        }
+        if (i as isize) < a0.max(0) || i as isize > a1 {
+            continue;
+        }
+        let h = h0 + dh * i as f32;
+        if h * h >= best {
+            continue;
+        }
+        let p = row + Vec3::new(cell * i as f32, 0.0, 0.0);
+        let t = dist + rho;
+        if (p - g).length_squared() >= t * t {
+            continue;
+        }
+        let e2 = (closest_point_on_triangle(p, a, b, c) - p).length_squared();
+        if e2 < best {
+            (best, dist, slot) = (e2, e2.sqrt(), s);
+        }
+    }
+    (best, slot)
 }
 
 /// Unsigned distance at every node (see the module docs); returns the distances and, per node,
@@ -452,15 +619,25 @@ pub(super) fn components(radius: &[f32], layout: &GridLayout) -> (Vec<u32>, Vec<
 }
 
 /// Inside flags for a closed mesh: one winding number per component, at its representative.
+/// The winding number's expansions over `bvh` are built while the components are found.
 pub(super) fn inside_closed(
-    wn: &WindingNumber,
+    bvh: &Bvh,
     dist: &[f32],
     err: &[f32],
     layout: &GridLayout,
     threads: usize,
 ) -> Vec<bool> {
     let radius: Vec<f32> = dist.iter().zip(err).map(|(d, e)| d - e).collect();
-    let (root_of, reps) = components(&radius, layout);
+    let beta = WindingNumber::DEFAULT_BETA;
+    let (wn, (root_of, reps)) = if threads > 1 {
+        std::thread::scope(|sc| {
+            let wn = sc.spawn(|| WindingNumber::from_bvh_with_threads(bvh, beta, threads));
+            let found = components(&radius, layout);
+            (wn.join().expect("expansion worker panicked"), found)
+        })
+    } else {
+        (WindingNumber::from_bvh(bvh, beta), components(&radius, layout))
+    };
     let points: Vec<Vec3> = reps.iter().map(|&(_, r)| layout.node_position(r as usize)).collect();
     let w = wn.query_many_with_threads(&points, threads);
     let mut inside_root = vec![false; dist.len()];
