@@ -278,6 +278,16 @@ impl GridLayout {
         Aabb { min: self.origin, max: self.origin + span }
     }
 
+    /// A margin above f32 rounding of distances between nodes and the surface: 1e-4 cell plus
+    /// `ulps` ulps of the largest node coordinate, since that rounding is relative to the
+    /// coordinates, not to the cell (a phone 1.9 m from the origin has positions rounded to
+    /// ~1e-7 m, 1e-4 of its 1 mm cells).
+    pub(crate) fn rounding_margin(&self, ulps: f32) -> f32 {
+        let node_box = self.node_box();
+        let reach = node_box.min.abs().max(node_box.max.abs()).max_element();
+        self.cell * 1e-4 + ulps * f32::EPSILON * reach
+    }
+
     /// The cell holding `q` (a point in the box) and the position of `q` in it, in `[0, 1]³`.
     #[inline(always)]
     fn locate(&self, q: Vec3) -> ([u32; 3], Vec3) {

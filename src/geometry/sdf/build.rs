@@ -55,10 +55,8 @@ pub(super) fn band_distances(
         (a as usize, b as isize)
     };
     // The pruning of the searches keeps a margin above f32 rounding of the distances, which is
-    // relative to the coordinates (as in `components`).
-    let node_box = layout.node_box();
-    let reach = node_box.min.abs().max(node_box.max.abs()).max_element();
-    let margin = cell * 1e-4 + 64.0 * f32::EPSILON * reach;
+    // relative to the coordinates ([`GridLayout::rounding_margin`]; `components` uses it too).
+    let margin = layout.rounding_margin(64.0);
     // Leaf boxes grown by the band, a little more for rounding at its edge.
     let grow = band + cell * 1e-3;
     let leaves: Vec<(Vec3, Vec3)> =
@@ -570,15 +568,11 @@ pub(super) fn components(radius: &[f32], layout: &GridLayout) -> (Vec<u32>, Vec<
         }
         a
     }
-    // Overlapping balls, with a margin far above f32 rounding of the distances. That rounding
-    // is relative to the coordinates, not to the cell: a phone 1.9 m from the origin has node
-    // and vertex positions rounded to ~1e-7 m, 1e-4 of its 1 mm cells. Two nodes a cell apart
-    // across one of its faces, square to the segment, have exact distances that sum to the cell,
-    // and rounding up by that much joined the inside to the outside (every inside node was then
-    // signed outside). So the margin also covers 16 ulps of the largest coordinate.
-    let node_box = layout.node_box();
-    let reach = node_box.min.abs().max(node_box.max.abs()).max_element();
-    let margin = cell * 1e-4 + 16.0 * f32::EPSILON * reach;
+    // Overlapping balls, with a margin far above f32 rounding of the distances (relative to the
+    // coordinates). Two nodes a cell apart across a face square to their segment have exact
+    // distances that sum to the cell; a fixed 1e-4-cell margin let rounding join a phone's
+    // inside to the outside 1.9 m from the origin (every inside node was then signed outside).
+    let margin = layout.rounding_margin(16.0);
     let joined = |a: usize, b: usize| radius[a] + radius[b] > cell + margin;
     let union = |parent: &mut Vec<u32>, a: usize, b: usize| {
         let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
